@@ -128,8 +128,7 @@ def cubemap_downsample_index(res: int, factor: int) -> np.ndarray:
 # --------------------------------------------------------------------------- lat-long
 def latlong_to_direction(u, v) -> np.ndarray:
     """Mitsuba envmap (u, v) in [0, 1]^2 to unit direction(s), shape ``(..., 3)``."""
-    u = np.asarray(u, dtype=np.float64)
-    v = np.asarray(v, dtype=np.float64)
+    u, v = np.broadcast_arrays(np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64))
     phi, theta = 2.0 * np.pi * u, np.pi * v
     st = np.sin(theta)
     return np.stack([np.sin(phi) * st, np.cos(theta), -np.cos(phi) * st], axis=-1)

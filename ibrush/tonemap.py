@@ -303,15 +303,12 @@ def apply(tm: ToneMap, rgb: Any) -> np.ndarray:
     cw = np.maximum(cw, 0.0)  # NaN propagates through np.maximum
     lw = luminance(cw)
     positive = lw > 0.0
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        lr = tm.exposure * lw
+    lr = tm.exposure * lw
+    with np.errstate(invalid="ignore", over="ignore"):  # only reached by non-finite input
         ld = lr / (1.0 + lr)
+        # black (Lw = 0): ratio 0, Ld 0, so Cd = 0 with no 0/0
         ratio = np.divide(cw, lw[..., None], out=np.zeros_like(cw), where=positive[..., None])
         cd = ld[..., None] * ratio**tm.saturation
-    cd = np.where(positive[..., None], cd, 0.0)
-    nan = np.isnan(lw)
-    if nan.any():
-        cd[nan] = np.nan
     return cd.astype(out_dtype, copy=False)
 
 

@@ -1,0 +1,1 @@
+"""File formats: HDR images (EXR, Radiance HDR), PNG, Mitsuba scene export."""

@@ -1,0 +1,97 @@
+"""HDR and LDR image files. Arrays are ``(H, W, 3)`` float32 linear RGB (HDR) or uint8 sRGB (PNG).
+
+EXR goes through the OpenEXR package (float32 RGB, no compression surprises); Radiance ``.hdr``
+is read through Mitsuba's ``Bitmap``; PNG through Pillow. All writes are atomic.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..cache import atomic_path
+from ..errors import IbrushError
+
+
+def write_exr(path, image) -> None:
+    """Write ``(H, W, 3)`` float linear RGB as a float32 EXR (atomically)."""
+    import OpenEXR
+
+    img = np.ascontiguousarray(np.asarray(image, np.float32))
+    if img.ndim != 3 or img.shape[2] not in (3, 4):
+        raise ValueError(f"expected an (H, W, 3) image, got shape {img.shape}")
+    channels = {"RGB" if img.shape[2] == 3 else "RGBA": img}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with atomic_path(path, suffix=".exr") as tmp:
+        with OpenEXR.File(header, channels) as f:
+            f.write(str(tmp))
+
+
+def read_hdr_image(path) -> np.ndarray:
+    """Read an EXR or Radiance HDR file as ``(H, W, 3)`` float32 linear RGB.
+
+    Raises :class:`IbrushError` for unreadable files, wrong channel layouts, NaN or negative texels.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise IbrushError("image file does not exist", file=path)
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".exr":
+            import OpenEXR
+
+            with OpenEXR.File(str(path)) as f:
+                ch = f.channels()
+                if "RGB" in ch:
+                    img = np.asarray(ch["RGB"].pixels, np.float32)
+                elif "RGBA" in ch:
+                    img = np.asarray(ch["RGBA"].pixels, np.float32)[..., :3]
+                elif all(c in ch for c in "RGB"):
+                    img = np.stack([np.asarray(ch[c].pixels, np.float32) for c in "RGB"], -1)
+                elif "Y" in ch:
+                    y = np.asarray(ch["Y"].pixels, np.float32)
+                    img = np.stack([y, y, y], -1)
+                else:
+                    raise IbrushError(f"EXR has no RGB channels (has {sorted(ch)})", file=path)
+        elif suffix in (".hdr", ".pic", ".rgbe"):
+            from ..backend import mitsuba
+
+            mi = mitsuba()
+            bmp = mi.Bitmap(str(path))
+            bmp = bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32, srgb_gamma=False)
+            img = np.array(bmp, np.float32)
+        else:
+            raise IbrushError(f"unsupported HDR image type '{path.suffix}' (use .exr or .hdr)", file=path)
+    except IbrushError:
+        raise
+    except Exception as exc:
+        raise IbrushError(f"not a readable {suffix[1:].upper()} image ({type(exc).__name__}: {exc})", file=path) from None
+    if img.ndim == 2:
+        img = np.stack([img] * 3, -1)
+    if not np.isfinite(img).all():
+        raise IbrushError(f"{int((~np.isfinite(img)).any(-1).sum())} texels are NaN or infinite", file=path)
+    if (img < 0).any():
+        raise IbrushError(f"{int((img < 0).any(-1).sum())} texels are negative", file=path)
+    return img
+
+
+def write_png(path, rgb_uint8) -> None:
+    """Write ``(H, W, 3|4)`` uint8 as PNG (atomically)."""
+    from PIL import Image
+
+    arr = np.ascontiguousarray(rgb_uint8, np.uint8)
+    with atomic_path(path, suffix=".png") as tmp:
+        Image.fromarray(arr).save(tmp, format="PNG")
+
+
+def read_ldr_image(path) -> np.ndarray:
+    """Read a PNG/JPEG as ``(H, W, 3)`` uint8 sRGB."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im.convert("RGB"), np.uint8)
+    except FileNotFoundError:
+        raise IbrushError("image file does not exist", file=path) from None
+    except (UnidentifiedImageError, OSError) as exc:
+        raise IbrushError(f"not a readable image ({exc})", file=path) from None

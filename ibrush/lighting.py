@@ -1,0 +1,216 @@
+"""Lighting: a set of L-SRBFs ``L(w) = sum_j c_j G(w; xi_j, lam_j)``.
+
+``centres (n, 3)`` unit world-space directions (+Y up), ``bandwidths (n,)``, ``coeffs (n, 3)``
+linear RGB radiance scale (the env map's radiance at ``xi_j`` from lobe j alone). ``L(w)`` is
+radiance *arriving from* direction ``w`` (the ``envmap`` convention).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import sphere, srbf
+from .cache import atomic_write
+from .errors import IbrushError
+
+FORMAT = "ibrush-lighting"
+VERSION = 1
+
+
+@dataclass
+class Lighting:
+    centres: np.ndarray
+    bandwidths: np.ndarray
+    coeffs: np.ndarray
+    name: str = ""
+    #: number of leading lobes that form the uniform base grid (the rest were added, e.g. by
+    #: specular strokes); kept so that the base can be re-identified after rotations
+    n_base: int = field(default=-1)
+
+    def __post_init__(self):
+        self.centres = np.asarray(self.centres, np.float64).reshape(-1, 3)
+        self.centres = self.centres / np.linalg.norm(self.centres, axis=1, keepdims=True)
+        self.bandwidths = np.broadcast_to(np.asarray(self.bandwidths, np.float64), (len(self.centres),)).copy()
+        self.coeffs = np.asarray(self.coeffs, np.float64).reshape(len(self.centres), 3)
+        if self.n_base < 0:
+            self.n_base = len(self.centres)
+
+    @property
+    def n(self) -> int:
+        return len(self.centres)
+
+    @classmethod
+    def uniform(cls, count: int = 162, value=(0.0, 0.0, 0.0), name="") -> "Lighting":
+        c = sphere.icosphere_directions(count)
+        return cls(c, srbf.lighting_bandwidth(count), np.tile(np.asarray(value, float), (count, 1)), name=name)
+
+    def copy(self) -> "Lighting":
+        return Lighting(self.centres.copy(), self.bandwidths.copy(), self.coeffs.copy(), self.name, self.n_base)
+
+    def evaluate(self, directions) -> np.ndarray:
+        """Radiance arriving from ``directions (m, 3)``: ``(m, 3)`` float64."""
+        d = np.asarray(directions, np.float64).reshape(-1, 3)
+        out = np.empty((len(d), 3))
+        for s in range(0, len(d), 65536):
+            out[s:s + 65536] = srbf.evaluate(d[s:s + 65536], self.centres, self.bandwidths) @ self.coeffs
+        return out
+
+    def rotated(self, R) -> "Lighting":
+        """The environment rotated by the (3, 3) matrix ``R`` (centres ``xi -> R xi``)."""
+        return Lighting(self.centres @ np.asarray(R, float).T, self.bandwidths, self.coeffs, self.name, self.n_base)
+
+    def with_lobe(self, centre, bandwidth, coeff=(0.0, 0.0, 0.0)) -> "Lighting":
+        return Lighting(np.vstack([self.centres, centre]), np.append(self.bandwidths, bandwidth),
+                        np.vstack([self.coeffs, coeff]), self.name, self.n_base)
+
+    def to_latlong(self, height: int = 256, width: int | None = None) -> np.ndarray:
+        """The env map as a Mitsuba-convention lat-long image ``(H, W, 3)`` float32."""
+        width = 2 * height if width is None else width
+        d = sphere.latlong_pixel_directions(height, width).reshape(-1, 3)
+        return self.evaluate(d).reshape(height, width, 3).astype(np.float32)
+
+    def total_power(self) -> np.ndarray:
+        """``int L dw`` per channel (radiance x steradian), ``(3,)``."""
+        return srbf.single_integral(self.bandwidths) @ self.coeffs
+
+    def write_exr(self, path, height: int = 256) -> None:
+        from .io.images import write_exr
+
+        write_exr(path, self.to_latlong(height))
+
+    # ------------------------------------------------------------------ files
+    def to_dict(self) -> dict:
+        return {"format": FORMAT, "version": VERSION, "name": self.name, "n_base": self.n_base,
+                "centres": self.centres.tolist(), "bandwidths": self.bandwidths.tolist(),
+                "coeffs": self.coeffs.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict, file=None) -> "Lighting":
+        if not isinstance(d, dict) or d.get("format") != FORMAT:
+            raise IbrushError(f"not an ibrush lighting file (expected format '{FORMAT}')", file=file, field="format")
+        if d.get("version") != VERSION:
+            raise IbrushError(f"unknown lighting version {d.get('version')!r} (this ibrush reads {VERSION})",
+                              file=file, field="version")
+        try:
+            c = np.asarray(d["centres"], float)
+            b = np.asarray(d["bandwidths"], float)
+            k = np.asarray(d["coeffs"], float)
+        except (KeyError, ValueError, TypeError) as exc:
+            raise IbrushError(f"missing or malformed arrays ({exc})", file=file, field="centres") from None
+        if c.ndim != 2 or c.shape[1] != 3 or b.shape != (len(c),) or k.shape != (len(c), 3):
+            raise IbrushError("centres (n,3), bandwidths (n,) and coeffs (n,3) must agree", file=file, field="coeffs")
+        for name, arr in (("centres", c), ("bandwidths", b), ("coeffs", k)):
+            if not np.isfinite(arr).all():
+                raise IbrushError("contains NaN or infinite values", file=file, field=name)
+        if (b <= 0).any():
+            raise IbrushError("bandwidths must be positive", file=file, field="bandwidths")
+        if (k < 0).any():
+            raise IbrushError("coefficients must be non-negative", file=file, field="coeffs")
+        if (np.linalg.norm(c, axis=1) < 1e-9).any():
+            raise IbrushError("centres must be non-zero directions", file=file, field="centres")
+        return cls(c, b, k, str(d.get("name", "")), int(d.get("n_base", len(c))))
+
+    def save(self, path) -> None:
+        atomic_write(path, json.dumps(self.to_dict()))
+
+    @classmethod
+    def load(cls, path) -> "Lighting":
+        path = Path(path)
+        try:
+            d = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise IbrushError("lighting file does not exist", file=path) from None
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise IbrushError(f"malformed JSON ({exc})", file=path) from None
+        return cls.from_dict(d, file=path)
+
+
+# --------------------------------------------------------------------------- presets
+def _from_function(fn, count=162, name="") -> Lighting:
+    """Coefficients such that the lobe sum matches ``fn(directions) -> (m, 3)`` in least squares
+    (non-negative), on a fine lat-long quadrature."""
+    from scipy.optimize import nnls
+
+    L = Lighting.uniform(count, name=name)
+    d = sphere.latlong_pixel_directions(64, 128).reshape(-1, 3)
+    w = np.sqrt(sphere.latlong_pixel_solid_angles(64, 128).ravel())
+    G = srbf.evaluate(d, L.centres, L.bandwidths) * w[:, None]
+    target = fn(d) * w[:, None]
+    L.coeffs = np.stack([nnls(G, target[:, c], maxiter=2000)[0] for c in range(3)], 1)
+    return L
+
+
+def _lobe(d, axis, sharp):
+    a = np.asarray(axis, float)
+    a /= np.linalg.norm(a)
+    return np.exp(sharp * (d @ a - 1.0))
+
+
+def _warm_key_cool_fill(d):
+    key = _lobe(d, (0.6, 0.8, 0.5), 12.0)[:, None] * np.array([4.0, 3.1, 2.0])
+    fill = _lobe(d, (-0.8, 0.3, 0.4), 5.0)[:, None] * np.array([0.35, 0.5, 0.8])
+    rim = _lobe(d, (0.0, 0.4, -1.0), 10.0)[:, None] * np.array([1.2, 1.2, 1.3])
+    amb = np.array([0.05, 0.055, 0.07])
+    return key + fill + rim + amb
+
+
+def _sky(d):
+    up = np.clip(d[:, 1], 0, 1)[:, None]
+    sky = np.array([0.25, 0.45, 0.9]) * (0.4 + 0.6 * up) * (d[:, 1:2] > -0.05)
+    ground = np.array([0.12, 0.1, 0.08]) * (d[:, 1:2] <= -0.05)
+    sun = _lobe(d, (0.5, 0.7, 0.5), 60.0)[:, None] * np.array([8.0, 7.0, 5.5])
+    return sky + ground + sun
+
+
+def _studio(d):
+    top = _lobe(d, (0.0, 1.0, 0.2), 6.0)[:, None] * np.array([2.0, 2.0, 2.0])
+    left = _lobe(d, (-1.0, 0.3, 0.6), 10.0)[:, None] * np.array([1.5, 1.4, 1.3])
+    right = _lobe(d, (1.0, 0.2, 0.3), 10.0)[:, None] * np.array([0.6, 0.65, 0.7])
+    return top + left + right + 0.03
+
+
+def _constant(d):
+    return np.ones((len(d), 3))
+
+
+PRESETS = {
+    "warm_key_cool_fill": _warm_key_cool_fill,
+    "sky": _sky,
+    "studio": _studio,
+}
+
+
+def preset(name: str, count: int = 162) -> Lighting:
+    """A named lighting on ``count`` uniform L-SRBFs. ``"constant"`` is exactly radiance 1.
+
+    Names: ``warm_key_cool_fill`` (warm key light upper right, cool fill left, rim behind),
+    ``sky`` (blue sky, small warm sun, dark ground), ``studio`` (soft top and side boxes),
+    ``constant``.
+    """
+    if name == "constant":
+        L = Lighting.uniform(count, name=name)
+        # exactly constant up to the ripple of the lobe sum: scale by the mean of the sum
+        d = sphere.icosphere_directions(2562)
+        s = srbf.evaluate(d, L.centres, L.bandwidths).sum(1).mean()
+        L.coeffs[:] = 1.0 / s
+        return L
+    if name not in PRESETS:
+        raise IbrushError(f"unknown lighting preset '{name}' (presets: {', '.join(sorted(PRESETS) + ['constant'])})")
+    return _from_function(PRESETS[name], count, name)
+
+
+def preset_names() -> list[str]:
+    return sorted(PRESETS) + ["constant"]
+
+
+def load_lighting(spec, count: int = 162) -> Lighting:
+    """A preset name or a saved lighting JSON path."""
+    spec = str(spec)
+    if spec in PRESETS or spec == "constant":
+        return preset(spec, count)
+    if spec.endswith(".json") or Path(spec).exists():
+        return Lighting.load(spec)
+    raise IbrushError(f"'{spec}' is neither a lighting preset ({', '.join(preset_names())}) nor a lighting file")

@@ -1,0 +1,263 @@
+"""Materials: Mitsuba BSDF dicts, validated, and tabulated once for the PRT engine.
+
+A material is a Mitsuba BSDF dict exactly as Mitsuba takes it (``{"type": "roughplastic",
+"alpha": 0.3, ...}``); the reference renderer loads the same dict, so engine and reference
+agree on the material by construction.
+
+Tabulation (:func:`tabulate`): the isotropic BRDF ``R(w_i, w_o)`` (cosine EXCLUDED; Mitsuba's
+``bsdf.eval`` includes ``cos(theta_o)`` and we divide it out) is sampled through Mitsuba's own
+``bsdf.eval`` on the Rusinkiewicz half/difference parameterisation that MERL measured BRDFs use:
+
+* ``theta_h`` in [0, pi/2], 90 samples, non-uniform: ``theta_h = (x / 90)^2 * pi / 2``,
+* ``theta_d`` in [0, pi/2], 90 uniform samples,
+* ``phi_d``  in [0, pi),   180 uniform samples (reciprocity folds [pi, 2 pi) onto it),
+
+cell-centred (``x = i + 0.5``) for tabulated analytic BSDFs, grid-aligned for MERL files; lookups
+are trilinear. The table is ``(90, 90, 180, 3)`` float32, linear RGB, units 1/sr. Measured lookup
+error against ``bsdf.eval`` is stated in ``docs/`` and asserted in ``tests/test_materials.py``.
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from .backend import drjit, mitsuba
+from .errors import IbrushError
+
+SUPPORTED_TYPES = ("diffuse", "roughconductor", "roughplastic", "principled", "twosided", "merl")
+TABLE_SHAPE = (90, 90, 180)
+
+
+def bsdf_key(bsdf: dict) -> str:
+    return hashlib.sha256(json.dumps(bsdf, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def validate_bsdf(bsdf, *, file=None, field="material") -> None:
+    """Raise :class:`IbrushError` unless ``bsdf`` is a supported Mitsuba BSDF dict that loads."""
+    if not isinstance(bsdf, dict) or "type" not in bsdf:
+        raise IbrushError("a material must be a table with a 'type' (a Mitsuba BSDF)", file=file, field=field)
+    t = bsdf["type"]
+    if t not in SUPPORTED_TYPES:
+        raise IbrushError(f"unknown material type '{t}' (supported: {', '.join(SUPPORTED_TYPES)})", file=file,
+                          field=f"{field}.type")
+    if t == "twosided":
+        inner = {k: v for k, v in bsdf.items() if k != "type"}
+        if len(inner) != 1:
+            raise IbrushError("a twosided material wraps exactly one BSDF", file=file, field=field)
+        validate_bsdf(next(iter(inner.values())), file=file, field=f"{field}.{next(iter(inner))}")
+        return
+    if t == "merl":
+        from .merl import validate_merl_spec
+
+        validate_merl_spec(bsdf, file=file, field=field)
+    try:
+        load_bsdf(bsdf)
+    except IbrushError:
+        raise
+    except Exception as exc:
+        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        raise IbrushError(f"Mitsuba refused the material: {msg}", file=file, field=field) from None
+
+
+def load_bsdf(bsdf: dict):
+    """The Mitsuba BSDF object for a dict (registering ibrush's Python plugins first)."""
+    mi = mitsuba()
+    if _contains_type(bsdf, "merl"):
+        from .merl import register_plugin
+
+        register_plugin()
+    return mi.load_dict(copy.deepcopy(bsdf))
+
+
+def _contains_type(d, t):
+    if isinstance(d, dict):
+        return d.get("type") == t or any(_contains_type(v, t) for v in d.values())
+    return False
+
+
+# --------------------------------------------------------------------------- coordinates
+def half_diff_from_local(wi, wo):
+    """Rusinkiewicz ``(theta_h, theta_d, phi_d)`` of local-frame unit vectors ``(..., 3)`` (z = normal).
+
+    ``phi_d`` is folded into [0, pi) by reciprocity. Angles in radians.
+    """
+    wi = np.asarray(wi)
+    wo = np.asarray(wo)
+    h = wi + wo
+    h = h / np.maximum(np.linalg.norm(h, axis=-1, keepdims=True), 1e-12)
+    hx, hy, hz = h[..., 0], h[..., 1], h[..., 2]
+    st = np.sqrt(hx * hx + hy * hy)
+    safe = st > 1e-9
+    cp = np.where(safe, hx / np.where(safe, st, 1), 1.0)
+    sp = np.where(safe, hy / np.where(safe, st, 1), 0.0)
+    x, y, z = wi[..., 0], wi[..., 1], wi[..., 2]
+    x1 = x * cp + y * sp
+    y1 = -x * sp + y * cp
+    ct = hz
+    dx = x1 * ct - z * st
+    dz = x1 * st + z * ct
+    theta_h = np.arccos(np.clip(hz, -1, 1))
+    theta_d = np.arccos(np.clip(dz, -1, 1))
+    phi_d = np.mod(np.arctan2(y1, dx), np.pi)
+    return theta_h, theta_d, phi_d
+
+
+def local_from_half_diff(theta_h, theta_d, phi_d):
+    """Inverse of :func:`half_diff_from_local` with ``phi_h = 0``: ``(wi, wo)`` each ``(..., 3)``."""
+    sd = np.sin(theta_d)
+    d = np.stack([sd * np.cos(phi_d), sd * np.sin(phi_d), np.cos(theta_d)], -1)
+    ch, sh = np.cos(theta_h), np.sin(theta_h)
+    wi = np.stack([d[..., 0] * ch + d[..., 2] * sh, d[..., 1], -d[..., 0] * sh + d[..., 2] * ch], -1)
+    h = np.stack([sh, np.zeros_like(sh), ch], -1)
+    wo = 2 * np.sum(wi * h, -1, keepdims=True) * h - wi
+    return wi, wo
+
+
+# --------------------------------------------------------------------------- table
+@dataclass
+class BRDFTable:
+    """A tabulated isotropic BRDF (see module docstring). ``data``: (90, 90, 180, 3) float32, 1/sr."""
+
+    data: np.ndarray
+    cell_centred: bool = True
+    lambertian: bool = False  # exactly view independent (constant table)
+
+    def coords(self, theta_h, theta_d, phi_d):
+        nh, nd, npd = self.data.shape[:3]
+        off = 0.5 if self.cell_centred else 0.0
+        xh = np.sqrt(np.clip(theta_h, 0, np.pi / 2) / (np.pi / 2)) * nh - off
+        xd = np.clip(theta_d, 0, np.pi / 2) / (np.pi / 2) * nd - off
+        xp = np.clip(phi_d, 0, np.pi) / np.pi * npd - off
+        return xh, xd, xp
+
+    def lookup(self, theta_h, theta_d, phi_d) -> np.ndarray:
+        """Trilinear lookup, returns ``(..., C)`` float32 values (C = channels of ``data``, cosine excluded)."""
+        shape = self.data.shape
+        xs = self.coords(theta_h, theta_d, phi_d)
+        i0, fr = [], []
+        for x, n in zip(xs, shape[:3]):
+            x = np.clip(x, 0, n - 1)
+            lo = np.minimum(np.floor(x).astype(np.int32), n - 2)
+            i0.append(lo)
+            fr.append((x - lo).astype(np.float32))
+        out = 0
+        flat = self.data.reshape(-1, shape[3])
+        s1, s2 = shape[1] * shape[2], shape[2]
+        for a in (0, 1):
+            wa = fr[0] if a else 1 - fr[0]
+            for b in (0, 1):
+                wb = fr[1] if b else 1 - fr[1]
+                for c in (0, 1):
+                    wc = fr[2] if c else 1 - fr[2]
+                    idx = (i0[0] + a) * s1 + (i0[1] + b) * s2 + (i0[2] + c)
+                    out = out + (wa * wb * wc)[..., None] * flat[idx]
+        return out
+
+    def eval_local(self, wi, wo) -> np.ndarray:
+        """BRDF x cos(theta_o) for local-frame pairs ``(..., 3)`` (compare with ``bsdf.eval``)."""
+        th, td, pd = half_diff_from_local(wi, wo)
+        ok = (np.asarray(wi)[..., 2] > 0) & (np.asarray(wo)[..., 2] > 0)
+        return np.where(ok[..., None], self.lookup(th, td, pd) * np.asarray(wo)[..., 2:3], 0.0)
+
+    def color_components(self, rtol: float = 1e-5):
+        """Split the RGB table into ``k <= 3`` scalar tables times RGB colors (SVD over channels).
+
+        Returns ``(tables (k, 90, 90, 180) float32, colors (k, 3) float64)`` with
+        ``data ~= sum_k tables[k][..., None] * colors[k]`` (exact when all 3 are kept).
+        """
+        flat = self.data.reshape(-1, 3).astype(np.float64)
+        u, s, vt = np.linalg.svd(flat, full_matrices=False)
+        k = max(1, int((s > rtol * s[0]).sum())) if s[0] > 0 else 1
+        tables = (u[:, :k] * s[:k]).T.reshape((k,) + self.data.shape[:3]).astype(np.float32)
+        return tables, vt[:k]
+
+
+def _eval_mitsuba(bsdf_obj, wi, wo) -> np.ndarray:
+    """``bsdf.eval`` (includes cos(theta_o)) on local-frame pairs ``(n, 3)`` -> ``(n, 3)``."""
+    mi = mitsuba()
+    dr = drjit()
+    n = len(wi)
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.wi = mi.Vector3f(np.ascontiguousarray(wi, np.float32).T)
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+    si.n = mi.Normal3f(0, 0, 1)
+    si.uv = mi.Point2f(0.5, 0.5)
+    f = bsdf_obj.eval(mi.BSDFContext(), si, mi.Vector3f(np.ascontiguousarray(wo, np.float32).T))
+    return np.array(f, np.float64).T
+
+
+def eval_bsdf(bsdf: dict, wi, wo) -> np.ndarray:
+    """Mitsuba's ``bsdf.eval`` (BRDF x cos(theta_o)) for local-frame pairs ``(n, 3)``."""
+    return _eval_mitsuba(load_bsdf(bsdf), wi, wo)
+
+
+_tables: dict[str, BRDFTable] = {}
+_tlock = threading.Lock()
+
+
+def tabulate(bsdf: dict) -> BRDFTable:
+    """Tabulate a BSDF through Mitsuba's ``bsdf.eval`` (cached per dict in this process)."""
+    key = bsdf_key(bsdf)
+    with _tlock:
+        if key in _tables:
+            return _tables[key]
+    if bsdf.get("type") == "merl":
+        from .merl import load_merl_table
+
+        table = load_merl_table(bsdf["filename"])
+    else:
+        nh, nd, npd = TABLE_SHAPE
+        th = ((np.arange(nh) + 0.5) / nh) ** 2 * (np.pi / 2)
+        td = (np.arange(nd) + 0.5) / nd * (np.pi / 2)
+        pd = (np.arange(npd) + 0.5) / npd * np.pi
+        TH, TD, PD = np.meshgrid(th, td, pd, indexing="ij")
+        wi, wo = local_from_half_diff(TH.ravel(), TD.ravel(), PD.ravel())
+        f = _eval_mitsuba(load_bsdf(bsdf), wi, wo)
+        cos_o = wo[:, 2]
+        ok = (cos_o > 1e-6) & (wi[:, 2] > 1e-6)
+        brdf = np.where(ok[:, None], f / np.where(ok, cos_o, 1.0)[:, None], 0.0)
+        data = brdf.reshape(nh, nd, npd, 3).astype(np.float32)
+        # fill below-horizon cells (only reachable through interpolation) from the nearest valid theta_d
+        valid = ok.reshape(nh, nd, npd)
+        for i in range(nh):
+            for k in range(npd):
+                col = valid[i, :, k]
+                if not col.all() and col.any():
+                    last = np.nonzero(col)[0].max()
+                    data[i, last + 1:, k] = data[i, last, k]
+        flat = data.reshape(-1, 3)
+        lambertian = bsdf.get("type") == "diffuse" and bool(np.allclose(flat, flat[:1], rtol=1e-5, atol=0))
+        table = BRDFTable(data, cell_centred=True, lambertian=lambertian)
+    with _tlock:
+        _tables[key] = table
+    return table
+
+
+def tabulation_error(bsdf: dict, n: int = 200_000, seed: int = 0, min_cos: float = 0.05) -> dict:
+    """Relative error of the table against ``bsdf.eval`` on random hemisphere pairs.
+
+    Pairs with both cosines above ``min_cos`` (the grazing edge of the table is a known weak
+    spot); the error is ``|table - eval|`` summed over pairs and channels divided by the sum
+    of ``eval`` (an L1 relative error, what matters for integrated radiance), plus the RMS
+    relative error over pairs whose value exceeds 1 % of the maximum.
+    """
+    rng = np.random.default_rng(seed)
+
+    def hemi(k):
+        z = rng.uniform(min_cos, 1.0, k)
+        ph = rng.uniform(0, 2 * np.pi, k)
+        r = np.sqrt(1 - z * z)
+        return np.stack([r * np.cos(ph), r * np.sin(ph), z], 1)
+
+    wi, wo = hemi(n), hemi(n)
+    ref = eval_bsdf(bsdf, wi, wo)
+    tab = tabulate(bsdf).eval_local(wi, wo)
+    l1 = float(np.abs(tab - ref).sum() / max(ref.sum(), 1e-30))
+    big = ref.sum(1) > 0.01 * ref.sum(1).max()
+    rms = float(np.sqrt(np.mean(((tab[big] - ref[big]).sum(1) / ref[big].sum(1)) ** 2)))
+    return {"l1_relative": l1, "rms_relative": rms, "pairs": n}

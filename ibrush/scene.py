@@ -1,0 +1,371 @@
+"""Scenes: a prepared mesh (one or more named parts), their Mitsuba BSDFs, a camera.
+
+A scene comes from a TOML file (see ``scenes/*.toml`` and ``docs/scene-format.md``), from a bare
+mesh file (OBJ, PLY, GLB, STL via trimesh; default material, framing camera, default lighting)
+or from a built-in name (``builtin:teapot``). Everything is converted to the world frame
+(+Y up, scene units after ``scale``) here; nothing downstream knows the file's up axis.
+
+Arrays on :class:`Scene`: ``vertices (n, 3)`` float32, ``faces (m, 3)`` int32, ``normals (n, 3)``
+float32 unit area-weighted vertex normals, ``vertex_part (n,)`` int32 index into ``parts``.
+Parts never share vertices (each is prepared on its own), so every vertex has one material.
+"""
+from __future__ import annotations
+
+import copy
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import mesh as meshmod
+from .camera import Camera
+from .errors import IbrushError
+
+MESH_SUFFIXES = {".obj", ".ply", ".glb", ".gltf", ".stl", ".off"}
+DEFAULT_MATERIAL = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.7, 0.7]}}
+DEFAULT_LIGHTING = "warm_key_cool_fill"
+SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
+
+#: built-in scenes made of several named parts: name -> list of (part name, builtin mesh, params)
+COMPOSITES = {
+    "statue_on_plane": [("statue", "statue", {}), ("plane", "plane", {"size": 4.0, "resolution": 48})],
+    "sphere_above_plane": [("sphere", "sphere", {"subdivisions": 4, "radius": 0.5, "center": (0.0, 1.5, 0.0)}),
+                           ("plane", "plane", {"size": 8.0, "resolution": 64})],
+}
+
+
+@dataclass
+class Part:
+    name: str
+    vertex_start: int
+    vertex_count: int
+    face_start: int
+    face_count: int
+    bsdf: dict
+
+
+@dataclass
+class Scene:
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    vertex_part: np.ndarray
+    parts: list[Part]
+    camera: Camera
+    source: str = ""
+    background: str | None = None
+    default_lighting: str = DEFAULT_LIGHTING
+    settings: dict = field(default_factory=dict)
+    report: list[str] = field(default_factory=list)
+
+    @property
+    def n_vertices(self) -> int:
+        return int(len(self.vertices))
+
+    @property
+    def mesh_hash(self) -> str:
+        """Content hash of positions, faces and part layout (keys caches, stroke and session files)."""
+        return meshmod.mesh_hash(self.vertices, self.faces, [(p.name, p.vertex_count) for p in self.parts])
+
+    def bbox_diagonal(self) -> float:
+        return float(np.linalg.norm(self.vertices.max(0) - self.vertices.min(0)))
+
+    def with_camera(self, camera: Camera) -> "Scene":
+        s = copy.copy(self)
+        s.camera = camera
+        return s
+
+
+# --------------------------------------------------------------------------- loading
+def _load_mesh_file(path: Path, field_name: str):
+    """Mesh file -> list of (part name, vertices, faces) in the file's own frame."""
+    import trimesh
+
+    if not path.exists():
+        raise IbrushError("mesh file does not exist", file=path, field=field_name)
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise IbrushError(f"unsupported mesh format '{path.suffix}' (use one of {sorted(MESH_SUFFIXES)})",
+                          file=path, field=field_name)
+    try:
+        loaded = trimesh.load(str(path), process=False, force=None)
+    except Exception as exc:  # trimesh raises many types on corrupt files
+        raise IbrushError(f"could not read the mesh ({type(exc).__name__}: {exc})", file=path, field=field_name) from None
+    parts = []
+    if isinstance(loaded, trimesh.Scene):
+        for name, geom in loaded.geometry.items():
+            if isinstance(geom, trimesh.Trimesh) and len(geom.faces):
+                parts.append((str(name), np.asarray(geom.vertices, np.float64), np.asarray(geom.faces, np.int64)))
+        # apply the scene graph transforms
+        if parts:
+            dumped = loaded.dump(concatenate=False)
+            parts = [(str(g.metadata.get("name", i)) if hasattr(g, "metadata") else str(i),
+                      np.asarray(g.vertices, np.float64), np.asarray(g.faces, np.int64))
+                     for i, g in enumerate(dumped) if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+    elif isinstance(loaded, trimesh.Trimesh):
+        parts = [("mesh", np.asarray(loaded.vertices, np.float64), np.asarray(loaded.faces, np.int64))]
+    if not parts or sum(len(f) for _, _, f in parts) == 0:
+        raise IbrushError("the mesh is empty (no triangles)", file=path, field=field_name)
+    return parts
+
+
+def _builtin_parts(name: str, params: dict, field_name: str, file):
+    from . import builtin
+
+    try:
+        if name in COMPOSITES and not params:
+            return [(pn, *builtin.make_builtin(bn, **bp)) for pn, bn, bp in COMPOSITES[name]]
+        return [(name, *builtin.make_builtin(name, **params))]
+    except (ValueError, TypeError) as exc:
+        raise IbrushError(str(exc), file=file, field=field_name) from None
+
+
+_UP = {
+    "y": np.eye(3),
+    "z": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),   # (x, y, z) -> (x, z, -y)
+    "x": np.array([[0.0, 1, 0], [-1, 0, 0], [0, 0, 1]]),   # (x, y, z) -> (y, -x, z)
+}
+
+
+def _as_vec(value, n, file, field_name):
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise IbrushError(f"must be a list of {n} numbers, got {value!r}", file=file, field=field_name) from None
+    if arr.shape != (n,) or not np.isfinite(arr).all():
+        raise IbrushError(f"must be a list of {n} finite numbers, got {value!r}", file=file, field=field_name)
+    return arr
+
+
+def _parse_camera(d: dict, file, vertices) -> Camera:
+    known = {"origin", "target", "up", "fov", "fov_axis", "resolution"}
+    for k in d:
+        if k not in known:
+            raise IbrushError(f"unknown camera field (known: {sorted(known)})", file=file, field=f"camera.{k}")
+    auto = Camera.framing(vertices, resolution=tuple(d.get("resolution", (512, 512))) if "resolution" in d else (512, 512))
+    kw = {}
+    for k in ("origin", "target", "up"):
+        if k in d:
+            kw[k] = tuple(_as_vec(d[k], 3, file, f"camera.{k}"))
+    if "fov" in d:
+        fov = d["fov"]
+        if not isinstance(fov, (int, float)) or not 1.0 <= float(fov) <= 170.0:
+            raise IbrushError(f"must be a number of degrees in [1, 170], got {fov!r}", file=file, field="camera.fov")
+        kw["fov"] = float(fov)
+    if "fov_axis" in d:
+        if d["fov_axis"] not in ("x", "y"):
+            raise IbrushError("must be 'x' or 'y'", file=file, field="camera.fov_axis")
+        kw["fov_axis"] = d["fov_axis"]
+    if "resolution" in d:
+        r = d["resolution"]
+        if (not isinstance(r, (list, tuple)) or len(r) != 2 or not all(isinstance(x, int) for x in r)
+                or not all(8 <= x <= 8192 for x in r)):
+            raise IbrushError(f"must be [width, height], integers in [8, 8192], got {r!r}", file=file,
+                              field="camera.resolution")
+        kw["resolution"] = tuple(r)
+    if "origin" in kw or "target" in kw:
+        kw.setdefault("origin", auto.origin)
+        kw.setdefault("target", auto.target)
+    cam = Camera(**{**auto.__dict__, **kw})
+    o, t, u = np.array(cam.origin), np.array(cam.target), np.array(cam.up)
+    if np.linalg.norm(t - o) < 1e-9:
+        raise IbrushError("camera origin and target coincide", file=file, field="camera.target")
+    if np.linalg.norm(np.cross(t - o, u)) < 1e-9 * np.linalg.norm(t - o) * max(np.linalg.norm(u), 1e-30):
+        raise IbrushError("camera up is parallel to the viewing direction (or zero)", file=file, field="camera.up")
+    return cam
+
+
+def check_camera(scene: Scene, file=None) -> None:
+    """Raise :class:`IbrushError` if the camera looks away from the mesh or sits inside it."""
+    cam = scene.camera
+    col, row, z = cam.project(scene.vertices)
+    visible = (z > 0) & (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
+    if not visible.any():
+        raise IbrushError("the camera looks away from the mesh: no vertex is in its field of view",
+                          file=file, field="camera")
+    # inside test: rays from the origin in 26 directions; inside if (nearly) all hit back faces
+    from .raycast import first_hits
+
+    dirs = np.array([(x, y, z_) for x in (-1, 0, 1) for y in (-1, 0, 1) for z_ in (-1, 0, 1) if (x, y, z_) != (0, 0, 0)],
+                    np.float64)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    origins = np.repeat(np.array(cam.origin)[None], len(dirs), 0)
+    t, prim = first_hits(scene, origins, dirs)
+    hit = np.isfinite(t)
+    if hit.sum() >= 24:
+        f = scene.faces[prim[hit]]
+        v = scene.vertices
+        fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+        back = np.einsum("ij,ij->i", fn, dirs[hit]) > 0
+        if back.mean() > 0.9:
+            raise IbrushError("the camera is inside the mesh (rays from it hit back faces)", file=file,
+                              field="camera.origin")
+
+
+def _validate_settings(d: dict, file) -> dict:
+    known = {"visibility_resolution": int, "transfer_resolution": int, "t_srbfs": int, "l_srbfs": int,
+             "projection": str}
+    out = {}
+    for k, v in d.items():
+        if k not in known:
+            raise IbrushError(f"unknown setting (known: {sorted(known)})", file=file, field=f"precompute.{k}")
+        if not isinstance(v, known[k]) or isinstance(v, bool):
+            raise IbrushError(f"must be of type {known[k].__name__}", file=file, field=f"precompute.{k}")
+        out[k] = v
+    return out
+
+
+def build_scene(*, name, raw_parts, up="y", scale=1.0, materials=None, camera=None, source="", background=None,
+                default_lighting=DEFAULT_LIGHTING, target_vertices=None, settings=None, file=None) -> Scene:
+    """Assemble a :class:`Scene` from raw ``(part name, vertices, faces)`` triples."""
+    from .materials import validate_bsdf
+
+    if up not in _UP:
+        raise IbrushError(f"must be 'x', 'y' or 'z', got {up!r}", file=file, field="mesh.up")
+    if not isinstance(scale, (int, float)) or not np.isfinite(scale) or scale <= 0:
+        raise IbrushError(f"must be a positive number, got {scale!r}", file=file, field="mesh.scale")
+    materials = materials or {}
+    R = _UP[up] * float(scale)
+    verts, faces, vpart, parts, report = [], [], [], [], []
+    nv = nf = 0
+    total_in = sum(len(v) for _, v, _ in raw_parts)
+    for idx, (pname, v, f) in enumerate(raw_parts):
+        v = np.asarray(v, np.float64)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+            raise IbrushError("the mesh has no vertices", file=file, field="mesh")
+        if not np.isfinite(v).all():
+            bad = int((~np.isfinite(v)).any(axis=1).sum())
+            raise IbrushError(f"{bad} vertex positions are NaN or infinite (part '{pname}')", file=file, field="mesh")
+        tv = None
+        if target_vertices:
+            tv = max(4, int(round(target_vertices * len(v) / total_in)))
+        try:
+            v2, f2, rep = meshmod.prepare(v @ R.T, f, target_vertices=tv)
+        except ValueError as exc:
+            raise IbrushError(f"{exc} (part '{pname}')", file=file, field="mesh") from None
+        report.append(f"part '{pname}': " + "; ".join(rep.lines()))
+        bsdf = materials.get(pname, materials.get("default", DEFAULT_MATERIAL))
+        field_name = f"materials.{pname}" if pname in materials else "materials.default"
+        validate_bsdf(bsdf, file=file, field=field_name)
+        parts.append(Part(pname, nv, len(v2), nf, len(f2), copy.deepcopy(bsdf)))
+        verts.append(v2)
+        faces.append(f2 + nv)
+        vpart.append(np.full(len(v2), idx, np.int32))
+        nv += len(v2)
+        nf += len(f2)
+    unknown = set(materials) - {p.name for p in parts} - {"default"}
+    if unknown:
+        raise IbrushError(f"no mesh part named {sorted(unknown)} (parts: {[p.name for p in parts]})", file=file,
+                          field=f"materials.{sorted(unknown)[0]}")
+    V = np.concatenate(verts)
+    F = np.concatenate(faces)
+    N = meshmod.vertex_normals(V, F)
+    cam_dict = camera if isinstance(camera, dict) else {}
+    cam = camera if isinstance(camera, Camera) else _parse_camera(cam_dict, file, V)
+    scene = Scene(name=name, vertices=V.astype(np.float32), faces=F.astype(np.int32), normals=N.astype(np.float32),
+                  vertex_part=np.concatenate(vpart), parts=parts, camera=cam, source=source, background=background,
+                  default_lighting=default_lighting, settings=dict(settings or {}), report=report)
+    check_camera(scene, file=file)
+    return scene
+
+
+def load_scene_file(path) -> Scene:
+    """Load a TOML scene file. Raises :class:`IbrushError` naming the file and field."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise IbrushError("scene file does not exist", file=path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise IbrushError(f"could not read the scene file ({exc})", file=path) from None
+    try:
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise IbrushError(f"malformed TOML ({exc})", file=path) from None
+    known = {"name", "mesh", "materials", "camera", "background", "lighting", "precompute"}
+    for k in d:
+        if k not in known:
+            raise IbrushError(f"unknown top-level field (known: {sorted(known)})", file=path, field=k)
+    m = d.get("mesh")
+    if not isinstance(m, dict):
+        raise IbrushError("a [mesh] table with 'file' or 'builtin' is required", file=path, field="mesh")
+    mesh_known = {"file", "builtin", "params", "up", "scale", "target_vertices"}
+    for k in m:
+        if k not in mesh_known:
+            raise IbrushError(f"unknown mesh field (known: {sorted(mesh_known)})", file=path, field=f"mesh.{k}")
+    if ("file" in m) == ("builtin" in m):
+        raise IbrushError("give exactly one of 'file' and 'builtin'", file=path, field="mesh")
+    if "file" in m:
+        mesh_path = (path.parent / str(m["file"])).resolve()
+        raw = _load_mesh_file(mesh_path, "mesh.file")
+        source = str(mesh_path)
+    else:
+        params = m.get("params", {})
+        if not isinstance(params, dict):
+            raise IbrushError("must be a table", file=path, field="mesh.params")
+        raw = _builtin_parts(str(m["builtin"]), params, "mesh.builtin", path)
+        source = f"builtin:{m['builtin']}"
+    tv = m.get("target_vertices")
+    if tv is not None and (not isinstance(tv, int) or tv < 4):
+        raise IbrushError("must be an integer >= 4", file=path, field="mesh.target_vertices")
+    mats = d.get("materials", {})
+    if not isinstance(mats, dict) or not all(isinstance(v, dict) for v in mats.values()):
+        raise IbrushError("must be a table of Mitsuba BSDF tables, e.g. [materials.default]", file=path,
+                          field="materials")
+    cam = d.get("camera", {})
+    if not isinstance(cam, dict):
+        raise IbrushError("must be a table", file=path, field="camera")
+    bg = d.get("background")
+    if bg is not None:
+        bgp = (path.parent / str(bg)).resolve()
+        if not bgp.exists():
+            raise IbrushError("background image does not exist", file=path, field="background")
+        bg = str(bgp)
+    lighting = d.get("lighting", {})
+    preset = lighting.get("preset", DEFAULT_LIGHTING) if isinstance(lighting, dict) else DEFAULT_LIGHTING
+    settings = _validate_settings(d.get("precompute", {}), path)
+    return build_scene(name=str(d.get("name", path.stem)), raw_parts=raw, up=m.get("up", "y"),
+                       scale=m.get("scale", 1.0), materials=mats, camera=cam, source=source, background=bg,
+                       default_lighting=preset, target_vertices=tv, settings=settings, file=path)
+
+
+def load_mesh_as_scene(path, *, target_vertices=None) -> Scene:
+    """A bare mesh file as a scene: default material, a camera framing the mesh."""
+    path = Path(path)
+    raw = _load_mesh_file(path, "mesh")
+    return build_scene(name=path.stem, raw_parts=raw, source=str(path.resolve()), target_vertices=target_vertices,
+                       file=path)
+
+
+def builtin_scene_names() -> list[str]:
+    return sorted(p.stem for p in SCENES_DIR.glob("*.toml")) if SCENES_DIR.exists() else []
+
+
+def load_scene(spec) -> Scene:
+    """A scene from a TOML path, a mesh path, ``builtin:NAME`` or the name of a file in ``scenes/``."""
+    spec = str(spec)
+    if spec.startswith("builtin:"):
+        name = spec.split(":", 1)[1]
+        raw = _builtin_parts(name, {}, "mesh.builtin", spec)
+        return build_scene(name=name, raw_parts=raw, source=spec, file=spec)
+    p = Path(spec)
+    if p.suffix.lower() == ".toml":
+        return load_scene_file(p)
+    if p.suffix.lower() in MESH_SUFFIXES:
+        return load_mesh_as_scene(p)
+    if not p.suffix and (SCENES_DIR / f"{spec}.toml").exists():
+        return load_scene_file(SCENES_DIR / f"{spec}.toml")
+    if not p.exists():
+        raise IbrushError(f"no such scene file, mesh file or built-in scene (built-ins: {builtin_scene_names()})",
+                          file=spec)
+    raise IbrushError(f"unsupported file type '{p.suffix}' (a .toml scene or a mesh: {sorted(MESH_SUFFIXES)})",
+                      file=spec)
+
+
+DEFAULT_SCENE = "statue"
+
+
+def default_scene_path() -> Path:
+    return SCENES_DIR / f"{DEFAULT_SCENE}.toml"

@@ -1,0 +1,291 @@
+"""Per-view light transfer: ``T`` on the T-SRBFs, ``A``, and ``T' = T A`` (paper §4.1).
+
+For a vertex ``x`` seen from ``w_o``, the transfer function (paper eq. 3) is
+``T_x(w_i) = R(x, w_i, w_o) V(x, w_i) max(0, w_i . n)``, sampled here on the ``6 r^2``
+directions of a cube map at the *transfer resolution* ``r`` (default 8, i.e. 384 directions),
+with fractional visibility averaged from the 6 x 32 x 32 visibility bits (a box filter, the
+paper's 128 -> 32 downsampling carried one level further) and exact texel solid angles.
+
+Projection onto the ``n_t`` T-SRBFs (``b_i = int T_x G_i dw`` by that quadrature):
+
+* ``"independent"`` (the paper's fast estimate): each coefficient on its own,
+  ``t_i = b_i / sum_k A_TT[i, k]`` -- the normalisation that reproduces a constant exactly;
+* ``"least_squares"`` (default): ``t = A_TT^+ b``, the L2-orthogonal projection onto the
+  span of the T-SRBFs (``A_TT`` = their Gram matrix, pseudo-inverse with ``rcond`` 1e-9).
+
+Then ``T'_x = t_x^T A`` with ``A[i, j] = int G_Ti G_Lj dw`` (closed form, :mod:`ibrush.srbf`).
+All three steps are linear, so ``T' = T_samples @ K`` with ``K = G_T(dirs) P A`` of shape
+``(D, n_l)``; :meth:`TransferEngine.view` uses that folded kernel, and
+:meth:`TransferEngine.transfer_coefficients` returns ``T`` itself (tests check both agree).
+
+Colour: each material's RGB BRDF table is split into ``k <= 3`` scalar tables times RGB
+colours (:meth:`ibrush.materials.BRDFTable.color_components`); ``T'`` is kept per component,
+``I_c = sum_k colour[k, c] T'_k L_c``. Lambertian parts are view independent and computed once.
+
+Shapes: ``T'`` components are ``(n_vertices, n_l)`` float32 (rows of back-facing vertices are 0),
+radiance ``(n_vertices, 3)`` float32 linear RGB toward the camera.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import sphere, srbf
+from .materials import tabulate
+from .visibility import Visibility, compute_visibility
+
+PROJECTIONS = ("least_squares", "independent")
+
+
+def t_srbf_basis(count: int = 642):
+    """T-SRBF centres ``(count, 3)`` and bandwidth: variance pi/40 at 642 (paper), scaled by
+    642 / count for other counts (so 162 are wider and 2562 narrower)."""
+    c = sphere.icosphere_directions(count)
+    lam = srbf.bandwidth_from_variance(srbf.T_SRBF_VARIANCE * 642.0 / count)
+    return c, lam
+
+
+@dataclass
+class ViewTransfer:
+    """T' of one view: ``components[k]`` is ``(n_vertices, n_l)`` float32, ``colors[k]`` its
+    RGB factor ``(3,)`` per vertex part: ``colors`` is ``(k, n_vertices, 3)`` float32."""
+
+    components: list
+    colors: np.ndarray
+    front: np.ndarray  # (n_vertices,) bool: vertex faces the camera
+    eye: np.ndarray
+    seconds: float = 0.0
+    lighting_key: tuple = ()
+
+    def radiance(self, coeffs) -> np.ndarray:
+        """Vertex radiance ``I = T' L``, ``(n_vertices, 3)`` float32 for ``coeffs (n_l, 3)``."""
+        L = np.asarray(coeffs, np.float32)
+        out = np.zeros((self.components[0].shape[0], 3), np.float32)
+        for comp, col in zip(self.components, self.colors):
+            out += col * (comp @ L)
+        return out
+
+    def rows(self, vertex_ids, channel: int) -> np.ndarray:
+        """Rows of T' for the given vertices and RGB channel: ``(len(ids), n_l)`` float64."""
+        ids = np.asarray(vertex_ids)
+        out = np.zeros((len(ids), self.components[0].shape[1]))
+        for comp, col in zip(self.components, self.colors):
+            out += col[ids, channel][:, None] * comp[ids].astype(np.float64)
+        return out
+
+
+@dataclass
+class TransferEngine:
+    """Everything per mesh that the per-view step needs (see module docstring)."""
+
+    scene: object
+    visibility: Visibility | None = None
+    t_count: int = 642
+    transfer_resolution: int = 8
+    projection: str = "least_squares"
+    precompute_seconds: float = 0.0
+    use_jit: bool = True
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self):
+        if self.projection not in PROJECTIONS:
+            raise ValueError(f"projection must be one of {PROJECTIONS}, got {self.projection!r}")
+        t0 = time.perf_counter()
+        if self.visibility is None:
+            res = int(self.scene.settings.get("visibility_resolution", 32))
+            self.visibility = compute_visibility(self.scene, res)
+        r = self.transfer_resolution
+        self.dirs, self.solid_angles = sphere.cubemap_directions(r)
+        frac = self.visibility.fractions(r)
+        n = self.scene.normals.astype(np.float32)
+        cos = np.maximum(n @ self.dirs.T.astype(np.float32), 0.0)
+        #: V_frac * max(0, n.d) * dOmega, (n_vertices, D) float32
+        self.weights = frac * cos * self.solid_angles.astype(np.float32)[None, :]
+        del frac, cos
+        self.t_centres, self.t_bandwidth = t_srbf_basis(self.t_count)
+        self.G_T = srbf.evaluate(self.dirs, self.t_centres, self.t_bandwidth)  # (D, n_t)
+        A_TT = srbf.product_integral(self.t_centres, self.t_bandwidth, self.t_centres, self.t_bandwidth)
+        if self.projection == "independent":
+            self.P = np.diag(1.0 / A_TT.sum(1))
+        else:
+            self.P = np.linalg.pinv(A_TT, rcond=1e-9, hermitian=True)
+        self.tables = [tabulate(p.bsdf) for p in self.scene.parts]
+        self.components_per_part = [t.color_components() for t in self.tables]
+        self.k = max(len(c[1]) for c in self.components_per_part)
+        self.precompute_seconds = time.perf_counter() - t0 + self.visibility.seconds
+
+    # ------------------------------------------------------------------ kernels
+    def A(self, centres, bandwidths) -> np.ndarray:
+        """Product-integral matrix ``(n_t, n_l)`` between the T-SRBFs and the given L-SRBFs."""
+        return srbf.product_integral(self.t_centres, self.t_bandwidth, centres, bandwidths)
+
+    def kernel(self, centres, bandwidths) -> np.ndarray:
+        """Folded ``K = G_T P A``, ``(D, n_l)`` float32, cached per lighting basis."""
+        key = ("K", np.asarray(centres).tobytes(), np.asarray(bandwidths).tobytes())
+        if key not in self._cache:
+            for old in [k for k in self._cache if k[0] != "jit"][8:]:
+                del self._cache[old]
+            self._cache[key] = (self.G_T @ (self.P @ self.A(centres, bandwidths))).astype(np.float32)
+        return self._cache[key]
+
+    # ------------------------------------------------------------------ samples
+    def transfer_samples(self, eye, rows=None):
+        """``T_x(w_i) dOmega`` on the transfer directions for each colour component.
+
+        Returns ``(samples (k, n_front, D) float32, colors (k, len(rows), 3), front (len(rows),) bool)``:
+        samples only for the rows that face the camera (``n . w_o > 0``), in row order.
+        """
+        sc = self.scene
+        rows = np.arange(sc.n_vertices) if rows is None else np.asarray(rows)
+        P = sc.vertices[rows].astype(np.float64)
+        N = sc.normals[rows].astype(np.float64)
+        wo = np.asarray(eye, float)[None, :] - P
+        wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+        front = np.einsum("ij,ij->i", wo, N) > 1e-6
+        k = self.k
+        fidx = np.nonzero(front)[0]
+        out = np.empty((k, len(fidx), len(self.dirs)), np.float32)
+        colors = np.zeros((k, len(rows), 3), np.float32)
+        parts = sc.vertex_part[rows]
+        fparts = parts[fidx]
+        for pi, (table, (tabs, cols)) in enumerate(zip(self.tables, self.components_per_part)):
+            colors[: len(cols), parts == pi] = cols.astype(np.float32)[:, None, :]
+            sel = np.nonzero(fparts == pi)[0]  # positions in the front list
+            if len(sel) == 0:
+                continue
+            out[len(tabs):, sel] = 0.0
+            vid = rows[fidx[sel]]
+            if table.lambertian:
+                out[0, sel] = self.weights[vid] * tabs[0].flat[0]
+                continue
+            if self.use_jit:
+                key = ("jit", pi)
+                if key not in self._cache:
+                    self._cache[key] = _JitLookup(tabs, table.cell_centred)
+                    self._cache[key].set_weights(self.weights)
+                for s in range(0, len(sel), 16384):
+                    ss = sel[s:s + 16384]
+                    out[: len(tabs), ss] = self._cache[key](vid[s:s + 16384], N[fidx[ss]], wo[fidx[ss]], self.dirs)
+                continue
+            for s in range(0, len(sel), 2048):
+                ss = sel[s:s + 2048]
+                vals = brdf_components(tabs, table, N[fidx[ss]], wo[fidx[ss]], self.dirs)  # (k_p, m, D)
+                out[: len(tabs), ss] = vals * self.weights[vid[s:s + 2048]][None]
+        return out, colors, front
+
+    def transfer_coefficients(self, eye, rows=None) -> np.ndarray:
+        """``T`` on the T-SRBFs: ``(k, len(rows), n_t)`` float64 (paper eq. 4 coefficients)."""
+        samples, _, front = self.transfer_samples(eye, rows)
+        out = np.zeros((self.k, len(front), self.t_count))
+        out[:, front] = (samples.astype(np.float64) @ self.G_T) @ self.P.T
+        return out
+
+    def view(self, eye, centres, bandwidths) -> ViewTransfer:
+        """``T'`` for every vertex seen from ``eye`` (world position, ``(3,)``)."""
+        t0 = time.perf_counter()
+        K = self.kernel(centres, bandwidths)
+        samples, colors, front = self.transfer_samples(eye)
+        comps = []
+        for k in range(self.k):
+            c = np.zeros((len(front), K.shape[1]), np.float32)
+            c[front] = samples[k] @ K
+            comps.append(c)
+        return ViewTransfer(comps, colors, front, np.asarray(eye, float), time.perf_counter() - t0)
+
+
+def brdf_components(tabs, table, normals, wo, dirs) -> np.ndarray:
+    """Scalar BRDF component tables looked up for ``m`` vertices x ``D`` light directions.
+
+    ``normals, wo``: ``(m, 3)`` world; ``dirs``: ``(D, 3)`` world. Returns ``(k, m, D)`` float32,
+    cosine excluded, 0 where the light is below the horizon.
+    """
+    s, t = sphere.tangent_frame(normals)
+    frame = np.stack([s, t, normals], 1).astype(np.float32)  # (m, 3, 3) rows = local axes
+    wi_l = frame @ dirs.T.astype(np.float32)  # (m, 3, D): light direction in local frame
+    wo_l = np.einsum("mij,mj->mi", frame, wo.astype(np.float32))  # (m, 3)
+    wi = np.moveaxis(wi_l, 1, 2)  # (m, D, 3)
+    wov = np.broadcast_to(wo_l[:, None, :], wi.shape)
+    from .materials import BRDFTable, half_diff_from_local
+
+    th, td, pd = half_diff_from_local(wi, wov)
+    below = wi[..., 2] <= 0
+    stacked = BRDFTable(np.ascontiguousarray(np.moveaxis(tabs, 0, -1)), table.cell_centred)
+    v = stacked.lookup(th, td, pd)  # (m, D, k)
+    v[below] = 0
+    return np.moveaxis(v, -1, 0)
+
+
+class _JitLookup:
+    """Dr.Jit (LLVM) version of :func:`brdf_components` times the visibility weights, fused in
+    one kernel: Rusinkiewicz coordinates, trilinear ``Texture3f`` lookup of the ``k`` component
+    tables, horizon mask. No Mitsuba BSDF is called; the tables are ibrush's own."""
+
+    def __init__(self, tabs, cell_centred: bool):
+        from .backend import drjit, mitsuba
+
+        self.mi, self.dr = mitsuba(), drjit()
+        mi, dr = self.mi, self.dr
+        data = np.ascontiguousarray(np.moveaxis(np.asarray(tabs, np.float32), 0, -1))  # (nh, nd, np, k)
+        self.k = data.shape[-1]
+        pad = (-self.k) % 4 if self.k > 2 else (1 if self.k == 2 else 0)
+        if self.k == 3:
+            pad = 1
+        if pad:
+            data = np.concatenate([data, np.zeros(data.shape[:3] + (pad,), np.float32)], -1)
+        self.shape = data.shape[:3]
+        self.cell_centred = cell_centred
+        self.tex = mi.Texture3f(mi.TensorXf(data), filter_mode=dr.FilterMode.Linear,
+                                wrap_mode=dr.WrapMode.Clamp, use_accel=False)
+
+    def set_weights(self, weights) -> None:
+        """Keep the ``(n_vertices, D)`` visibility weights on the Dr.Jit side (once per mesh)."""
+        self.D = weights.shape[1]
+        self.Wt = self.mi.Float(np.ascontiguousarray(weights, np.float32).ravel())
+
+    def __call__(self, rows, normals, wo, dirs) -> np.ndarray:
+        mi, dr = self.mi, self.dr
+        m, D = len(normals), len(dirs)
+        assert D == self.D
+        s, t = sphere.tangent_frame(normals)
+        wl = np.stack([np.einsum("ij,ij->i", wo, s), np.einsum("ij,ij->i", wo, t), np.einsum("ij,ij->i", wo, normals)], 1)
+        S = mi.Vector3f(np.ascontiguousarray(s, np.float32).T)
+        T = mi.Vector3f(np.ascontiguousarray(t, np.float32).T)
+        N = mi.Vector3f(np.ascontiguousarray(normals, np.float32).T)
+        WO = mi.Vector3f(np.ascontiguousarray(wl, np.float32).T)
+        DD = mi.Vector3f(np.ascontiguousarray(dirs, np.float32).T)
+        R = mi.UInt32(np.ascontiguousarray(rows, np.uint32))
+        i = dr.arange(mi.UInt32, m * D)
+        vi = i // D
+        di = i % D
+        d = dr.gather(mi.Vector3f, DD, di)
+        wi = mi.Vector3f(dr.dot(d, dr.gather(mi.Vector3f, S, vi)), dr.dot(d, dr.gather(mi.Vector3f, T, vi)),
+                         dr.dot(d, dr.gather(mi.Vector3f, N, vi)))
+        wo_ = dr.gather(mi.Vector3f, WO, vi)
+        h = dr.normalize(wi + wo_)
+        st = dr.sqrt(dr.maximum(h.x * h.x + h.y * h.y, 0.0))
+        safe = st > 1e-9
+        inv = dr.select(safe, dr.rcp(dr.select(safe, st, 1.0)), 0.0)
+        cp = dr.select(safe, h.x * inv, 1.0)
+        sp = dr.select(safe, h.y * inv, 0.0)
+        x1 = wi.x * cp + wi.y * sp
+        y1 = -wi.x * sp + wi.y * cp
+        dx = x1 * h.z - wi.z * st
+        dz = x1 * st + wi.z * h.z
+        theta_h = dr.acos(dr.clip(h.z, -1.0, 1.0))
+        theta_d = dr.acos(dr.clip(dz, -1.0, 1.0))
+        phi = dr.atan2(y1, dx)
+        phi = dr.select(phi < 0, phi + dr.pi, phi)
+        phi = dr.select(phi >= dr.pi, phi - dr.pi, phi)
+        nh, nd, npd = self.shape
+        uh = dr.sqrt(dr.clip(theta_h * (2.0 / dr.pi), 0.0, 1.0))
+        ud = dr.clip(theta_d * (2.0 / dr.pi), 0.0, 1.0)
+        up = dr.clip(phi / dr.pi, 0.0, 1.0)
+        if not self.cell_centred:  # grid-aligned samples (MERL): sample i sits at u = i / n
+            uh, ud, up = uh + 0.5 / nh, ud + 0.5 / nd, up + 0.5 / npd
+        vals = self.tex.eval(mi.Point3f(up, ud, uh))
+        w = dr.gather(mi.Float, self.Wt, dr.gather(mi.UInt32, R, vi) * D + di) * dr.select(wi.z > 0, 1.0, 0.0)
+        res = [vals[c] * w for c in range(self.k)]
+        dr.eval(*res)
+        return np.stack([np.array(r, np.float32).reshape(m, D) for r in res])
