@@ -1,0 +1,83 @@
+"""The forward pipeline in one call: scene -> engine -> vertex radiance -> image files.
+
+Used by the CLI (``render``, ``demo``), the validation package and the web app, so they all
+produce the same PRT image for the same inputs.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import IbrushError
+from .lighting import Lighting
+from .tonemap import ToneMap
+
+_engines: dict = {}
+
+
+def engine_for(scene, *, t_count=None, transfer_resolution=None, projection=None, visibility_resolution=None,
+               progress=True):
+    """The (process-cached) :class:`~ibrush.transfer.TransferEngine` of a scene and settings."""
+    from .transfer import TransferEngine
+    from .visibility import compute_visibility
+
+    s = scene.settings
+    t_count = t_count or s.get("t_srbfs", 642)
+    transfer_resolution = transfer_resolution or s.get("transfer_resolution", 8)
+    projection = projection or s.get("projection", "least_squares")
+    visibility_resolution = visibility_resolution or s.get("visibility_resolution", 32)
+    key = (scene.mesh_hash, tuple(sorted(map(str, (p.bsdf for p in scene.parts)))), t_count, transfer_resolution,
+           projection, visibility_resolution)
+    if key not in _engines:
+        if len(_engines) > 4:
+            _engines.pop(next(iter(_engines)))
+        vis = compute_visibility(scene, visibility_resolution, progress=progress)
+        _engines[key] = TransferEngine(scene, vis, t_count=t_count, transfer_resolution=transfer_resolution,
+                                       projection=projection)
+    return _engines[key]
+
+
+@dataclass
+class Rendered:
+    radiance: np.ndarray  # (n_vertices, 3) float32 linear RGB toward the camera
+    front: np.ndarray  # (n_vertices,) bool
+    rgb: np.ndarray  # (H, W, 3) float32 linear RGB
+    alpha: np.ndarray  # (H, W) float32 coverage
+    background: np.ndarray | None  # (H, W, 3) env-map radiance behind the object (HDR)
+
+
+def render_prt(scene, lighting: Lighting, camera=None, *, engine=None, spp=4) -> Rendered:
+    """PRT vertex radiance and its image for ``scene`` under ``lighting`` from ``camera``."""
+    from .render import environment_background, render_vertex_colors
+
+    cam = camera or scene.camera
+    eng = engine or engine_for(scene)
+    view = eng.view(np.array(cam.origin), lighting.centres, lighting.bandwidths)
+    I = view.radiance(lighting.coeffs)
+    rgb, alpha = render_vertex_colors(scene, I, cam, spp=spp)
+    bg = environment_background(lighting, cam)
+    return Rendered(I, view.front, rgb, alpha, bg)
+
+
+def write_image(path, r: Rendered, scene, tm: ToneMap | None = None) -> Path:
+    """Write ``.png`` (tone-mapped, composited over the scene's background image or the env
+    map) or ``.exr`` (linear HDR, object over the env map). Atomic."""
+    from .io.images import write_exr, write_png
+    from .render import load_background, to_display
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".exr":
+        a = r.alpha[..., None]
+        img = a * r.rgb + (1 - a) * (r.background if r.background is not None else 0)
+        write_exr(path, img)
+    elif suffix == ".png":
+        bg_ldr = None
+        if scene.background:
+            bg_ldr = load_background(scene.background, scene.camera)
+        write_png(path, to_display(r.rgb, r.alpha, tm or ToneMap(), r.background, bg_ldr))
+    else:
+        raise IbrushError(f"unsupported output type '{path.suffix}' (use .png or .exr)", field="--out")
+    return path
