@@ -80,19 +80,23 @@ class Scene:
 
 
 # --------------------------------------------------------------------------- loading
-def _load_mesh_file(path: Path, field_name: str):
-    """Mesh file -> list of (part name, vertices, faces) in the file's own frame."""
+def _load_mesh_file(path: Path, field_name: str, scene_file=None):
+    """Mesh file -> list of (part name, vertices, faces) in the file's own frame.
+
+    Errors name the scene file (when the mesh comes from one), the field, and the mesh path."""
     import trimesh
 
+    where = scene_file or path
     if not path.exists():
-        raise IbrushError("mesh file does not exist", file=path, field=field_name)
+        raise IbrushError(f"mesh file {path} does not exist", file=where, field=field_name)
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise IbrushError(f"unsupported mesh format '{path.suffix}' (use one of {sorted(MESH_SUFFIXES)})",
-                          file=path, field=field_name)
+                          file=where, field=field_name)
     try:
         loaded = trimesh.load(str(path), process=False, force=None)
     except Exception as exc:  # trimesh raises many types on corrupt files
-        raise IbrushError(f"could not read the mesh ({type(exc).__name__}: {exc})", file=path, field=field_name) from None
+        raise IbrushError(f"could not read the mesh {path} ({type(exc).__name__}: {exc})", file=where,
+                          field=field_name) from None
     parts = []
     if isinstance(loaded, trimesh.Scene):
         for name, geom in loaded.geometry.items():
@@ -107,7 +111,7 @@ def _load_mesh_file(path: Path, field_name: str):
     elif isinstance(loaded, trimesh.Trimesh):
         parts = [("mesh", np.asarray(loaded.vertices, np.float64), np.asarray(loaded.faces, np.int64))]
     if not parts or sum(len(f) for _, _, f in parts) == 0:
-        raise IbrushError("the mesh is empty (no triangles)", file=path, field=field_name)
+        raise IbrushError(f"the mesh {path} is empty (no triangles)", file=where, field=field_name)
     return parts
 
 
@@ -144,8 +148,15 @@ def _parse_camera(d: dict, file, vertices) -> Camera:
     for k in d:
         if k not in known:
             raise IbrushError(f"unknown camera field (known: {sorted(known)})", file=file, field=f"camera.{k}")
-    auto = Camera.framing(vertices, resolution=tuple(d.get("resolution", (512, 512))) if "resolution" in d else (512, 512))
     kw = {}
+    if "resolution" in d:
+        r = d["resolution"]
+        if (not isinstance(r, (list, tuple)) or len(r) != 2 or not all(isinstance(x, int) for x in r)
+                or not all(8 <= x <= 8192 for x in r)):
+            raise IbrushError(f"must be [width, height], integers in [8, 8192], got {r!r}", file=file,
+                              field="camera.resolution")
+        kw["resolution"] = tuple(r)
+    auto = Camera.framing(vertices, resolution=kw.get("resolution", (512, 512)))
     for k in ("origin", "target", "up"):
         if k in d:
             kw[k] = tuple(_as_vec(d[k], 3, file, f"camera.{k}"))
@@ -158,13 +169,6 @@ def _parse_camera(d: dict, file, vertices) -> Camera:
         if d["fov_axis"] not in ("x", "y"):
             raise IbrushError("must be 'x' or 'y'", file=file, field="camera.fov_axis")
         kw["fov_axis"] = d["fov_axis"]
-    if "resolution" in d:
-        r = d["resolution"]
-        if (not isinstance(r, (list, tuple)) or len(r) != 2 or not all(isinstance(x, int) for x in r)
-                or not all(8 <= x <= 8192 for x in r)):
-            raise IbrushError(f"must be [width, height], integers in [8, 8192], got {r!r}", file=file,
-                              field="camera.resolution")
-        kw["resolution"] = tuple(r)
     if "origin" in kw or "target" in kw:
         kw.setdefault("origin", auto.origin)
         kw.setdefault("target", auto.target)
@@ -180,11 +184,6 @@ def _parse_camera(d: dict, file, vertices) -> Camera:
 def check_camera(scene: Scene, file=None) -> None:
     """Raise :class:`IbrushError` if the camera looks away from the mesh or sits inside it."""
     cam = scene.camera
-    col, row, z = cam.project(scene.vertices)
-    visible = (z > 0) & (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
-    if not visible.any():
-        raise IbrushError("the camera looks away from the mesh: no vertex is in its field of view",
-                          file=file, field="camera")
     # inside test: rays from the origin in 26 directions; inside if (nearly) all hit back faces
     from .raycast import first_hits
 
@@ -202,6 +201,11 @@ def check_camera(scene: Scene, file=None) -> None:
         if back.mean() > 0.9:
             raise IbrushError("the camera is inside the mesh (rays from it hit back faces)", file=file,
                               field="camera.origin")
+    col, row, z = cam.project(scene.vertices)
+    visible = (z > 0) & (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
+    if not visible.any():
+        raise IbrushError("the camera looks away from the mesh: no vertex is in its field of view",
+                          file=file, field="camera")
 
 
 def _validate_settings(d: dict, file) -> dict:
@@ -299,7 +303,7 @@ def load_scene_file(path) -> Scene:
         raise IbrushError("give exactly one of 'file' and 'builtin'", file=path, field="mesh")
     if "file" in m:
         mesh_path = (path.parent / str(m["file"])).resolve()
-        raw = _load_mesh_file(mesh_path, "mesh.file")
+        raw = _load_mesh_file(mesh_path, "mesh.file", scene_file=path)
         source = str(mesh_path)
     else:
         params = m.get("params", {})
