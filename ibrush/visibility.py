@@ -91,8 +91,12 @@ def _load_cached(path, key, n, D):
         return None
 
 
-def cast(vertices, normals, scene_mi, directions, eps, *, chunk_rays=1 << 24, progress=True, desc="visibility"):
-    """Cast ``n x D`` visibility rays; returns packed bits ``(n, ceil(D/8))`` uint8."""
+def cast(vertices, normals, scene_mi, directions, eps, *, chunk_rays=1 << 24, progress=True, desc="visibility",
+         callback=None):
+    """Cast ``n x D`` visibility rays; returns packed bits ``(n, ceil(D/8))`` uint8.
+
+    ``callback(done, total)``, if given, is called with vertex counts after each chunk (the web
+    app's progress bar)."""
     mi = mitsuba()
     dr = drjit()
     V = np.ascontiguousarray(vertices, np.float32)
@@ -101,6 +105,8 @@ def cast(vertices, normals, scene_mi, directions, eps, *, chunk_rays=1 << 24, pr
     n, nd = len(V), len(D)
     Vd, Nd, Dd = mi.Point3f(V.T), mi.Vector3f(N.T), mi.Vector3f(D.T)
     per = max(1, chunk_rays // nd)
+    if callback is not None:  # at least ~20 progress steps
+        per = max(1, min(per, -(-n // 20)))
     out = np.empty((n, (nd + 7) // 8), np.uint8)
     bar = tqdm(total=n, desc=desc, unit="vtx", disable=not progress, leave=False, mininterval=0.5)
     for s in range(0, n, per):
@@ -114,13 +120,16 @@ def cast(vertices, normals, scene_mi, directions, eps, *, chunk_rays=1 << 24, pr
         hit = scene_mi.ray_test(mi.Ray3f(o + dr.opaque(mi.Float, eps) * nn, d))
         out[s:e] = np.packbits(np.array(hit, bool).reshape(e - s, nd), axis=1)
         bar.update(e - s)
+        if callback is not None:
+            callback(e, n)
     bar.close()
     return out
 
 
 def compute_visibility(scene, resolution: int = 32, eps: float | None = None, *, use_cache=True,
-                       progress=True) -> Visibility:
-    """Visibility of every vertex of ``scene`` (cached on disk; see module docstring)."""
+                       progress=True, callback=None) -> Visibility:
+    """Visibility of every vertex of ``scene`` (cached on disk; see module docstring).
+    ``callback(done, total)``: optional progress in vertices, passed to :func:`cast`."""
     from .raycast import scene_for
 
     eps = 1e-4 * scene.bbox_diagonal() if eps is None else float(eps)
@@ -133,7 +142,7 @@ def compute_visibility(scene, resolution: int = 32, eps: float | None = None, *,
             return Visibility(bits, resolution, eps, key, 0.0, True)
     t0 = time.perf_counter()
     dirs, _ = cubemap_directions(resolution)
-    bits = cast(scene.vertices, scene.normals, scene_for(scene), dirs, eps, progress=progress)
+    bits = cast(scene.vertices, scene.normals, scene_for(scene), dirs, eps, progress=progress, callback=callback)
     seconds = time.perf_counter() - t0
     if use_cache:
         with atomic_path(path, suffix=".npz") as tmp:
