@@ -58,14 +58,33 @@ class ViewTransfer:
     eye: np.ndarray
     seconds: float = 0.0
     lighting_key: tuple = ()
+    _compact: tuple | None = field(default=None, repr=False)
 
     def radiance(self, coeffs) -> np.ndarray:
-        """Vertex radiance ``I = T' L``, ``(n_vertices, 3)`` float32 for ``coeffs (n_l, 3)``."""
-        L = np.asarray(coeffs, np.float32)
+        """Vertex radiance ``I = T' L``, ``(n_vertices, 3)`` float32 for ``coeffs (n_l, 3)``.
+
+        This is the lighting-change step. It reads only the rows of front-facing vertices, kept
+        (on first use) as contiguous ``(n_l, n_front)`` float32 copies so that the product is a
+        streaming read of T' (``L^T @ T'^T``).
+        """
+        if self._compact is None:
+            idx = np.nonzero(self.front)[0]
+            self._compact = (idx, [np.ascontiguousarray(c[idx].T) for c in self.components],
+                             [np.ascontiguousarray(col[idx]) for col in self.colors])
+        idx, comps, cols = self._compact
+        Lt = np.ascontiguousarray(np.asarray(coeffs, np.float32).T)
+        acc = None
+        for comp, col in zip(comps, cols):
+            term = (Lt @ comp).T * col
+            acc = term if acc is None else acc + term
         out = np.zeros((self.components[0].shape[0], 3), np.float32)
-        for comp, col in zip(self.components, self.colors):
-            out += col * (comp @ L)
+        out[idx] = acc
         return out
+
+    @property
+    def bytes_per_lighting_change(self) -> int:
+        """Bytes of T' that :meth:`radiance` reads (the streaming-bandwidth numerator)."""
+        return int(self.front.sum()) * self.components[0].shape[1] * 4 * len(self.components)
 
     def rows(self, vertex_ids, channel: int) -> np.ndarray:
         """Rows of T' for the given vertices and RGB channel: ``(len(ids), n_l)`` float64."""

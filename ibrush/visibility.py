@@ -4,7 +4,9 @@
 :func:`ibrush.sphere.cubemap_directions` (default res 32, the paper's 6 x 32 x 32), True =
 blocked. Rays are cast with Mitsuba's ``ray_test`` (LLVM variant), built inside Dr.Jit with
 gathers so no ``n x D`` arrays exist in numpy (MITSUBA.md §1). Each ray starts at
-``p + eps n`` (``eps`` = 1e-4 of the bounding-box diagonal by default).
+``p + eps n`` (``eps`` = 1e-4 of the bounding-box diagonal by default). Directions below the
+vertex's tangent plane (``d . n <= 0``) are not cast: the transfer's ``max(0, n . d)`` zeroes them,
+so they are stored as blocked, which halves the work.
 
 Stored bit-packed (``np.packbits`` along directions, ``(n, 6 res^2 / 8)`` uint8) in an ``.npz``
 in the cache folder, keyed by a hash of the mesh content and the settings. A cache file is
@@ -24,7 +26,7 @@ from .backend import drjit, mitsuba
 from .cache import atomic_path, cache_dir
 from .sphere import cubemap_directions
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 @dataclass
@@ -114,11 +116,16 @@ def cast(vertices, normals, scene_mi, directions, eps, *, chunk_rays=1 << 24, pr
         i = dr.arange(mi.UInt32, (e - s) * nd)
         vi = i // nd + dr.opaque(mi.UInt32, s)
         di = i % nd
-        o = dr.gather(mi.Point3f, Vd, vi)
-        nn = dr.gather(mi.Vector3f, Nd, vi)
-        d = dr.gather(mi.Vector3f, Dd, di)
+        above = dr.dot(dr.gather(mi.Vector3f, Nd, vi), dr.gather(mi.Vector3f, Dd, di)) > 0
+        idx = dr.compress(above)  # only the rays above the tangent plane are cast
+        vi_c = dr.gather(mi.UInt32, vi, idx)
+        o = dr.gather(mi.Point3f, Vd, vi_c)
+        nn = dr.gather(mi.Vector3f, Nd, vi_c)
+        d = dr.gather(mi.Vector3f, Dd, dr.gather(mi.UInt32, di, idx))
         hit = scene_mi.ray_test(mi.Ray3f(o + dr.opaque(mi.Float, eps) * nn, d))
-        out[s:e] = np.packbits(np.array(hit, bool).reshape(e - s, nd), axis=1)
+        blocked = dr.full(mi.Bool, True, (e - s) * nd)
+        dr.scatter(blocked, hit, idx)
+        out[s:e] = np.packbits(np.array(blocked, bool).reshape(e - s, nd), axis=1)
         bar.update(e - s)
         if callback is not None:
             callback(e, n)

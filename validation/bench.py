@@ -1,0 +1,229 @@
+"""Benchmarks: the paper's Table 1 steps on meshes of the paper's sizes, ``make bench``.
+
+``python -m validation.bench [--quick] [--out results/bench] [--sections table1,...]``
+
+Each figure is the median of several runs after a warm-up, with min and max; the machine's core
+count and the peak memory (RSS) are recorded. Results go to ``OUT/table1.csv`` and ``OUT/table1.md``.
+Meshes: the fish (Blub, 7.1k), the Stanford bunny decimated to 17.5k and full (34.8k) and the
+dragon (23k) from ``../shared/data/meshes`` when present; otherwise built-in scenes decimated or
+subdivided to the same vertex counts (the table says which).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import resource
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED_MESHES = ROOT.parent / "shared" / "data" / "meshes"
+
+#: the paper's Table 1 (GeForce 8800 + Core2 2.4 GHz): vertices, precompute s, viewpoint ms, FPS 162, FPS 642
+PAPER = {
+    "fish": (7634, 127, 696, 62, 30),
+    "bunny": (17483, 292, 1575, 61, 27),
+    "dragon": (23960, 400, 2166, 56, 26),
+    "buddha": (23884, 398, 2136, 56, 26),
+}
+GLOSSY = {"type": "roughplastic", "distribution": "ggx", "alpha": 0.3,
+          "diffuse_reflectance": {"type": "rgb", "value": [0.5, 0.35, 0.25]}}
+
+
+@dataclass
+class Timing:
+    median: float
+    lo: float
+    hi: float
+    runs: int
+
+    def fmt(self, unit="ms", scale=1e3) -> str:
+        return f"{self.median * scale:.3g} {unit} [{self.lo * scale:.3g}–{self.hi * scale:.3g}]"
+
+
+def timed(fn, runs=7, warmup=1) -> Timing:
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return Timing(float(np.median(ts)), float(min(ts)), float(max(ts)), runs)
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def bench_meshes(quick=False):
+    """(label, paper key, scene) for the paper-sized meshes; shared data when present."""
+    from ibrush.scene import build_scene, load_scene
+
+    def tomlscene(label, mesh_spec, target=None):
+        d = tempfile.mkdtemp(prefix="ibrush-bench-")
+        body = f'name = "{label}"\n[mesh]\n{mesh_spec}\n'
+        if target:
+            body += f"target_vertices = {target}\n"
+        body += "[materials.default]\n" + "\n".join(f"{k} = {_toml(v)}" for k, v in GLOSSY.items()) + "\n"
+        p = Path(d) / "s.toml"
+        p.write_text(body)
+        try:
+            return load_scene(p)
+        finally:
+            shutil.rmtree(d, ignore_errors=True)
+
+    out = []
+    have = SHARED_MESHES.exists()
+    specs = [
+        ("fish", "fish", "blub_triangulated.obj", None, ("sphere", {"subdivisions": 5}, 7634)),
+        ("bunny 17.5k", "bunny", "bun_zipper.ply", 17483, ("teapot", {"segments": 40}, 17483)),
+        ("dragon", "dragon", "dragon_vrip_res3.ply", None, ("statue", {"segments": 96}, 23960)),
+        ("bunny 35k", None, "bun_zipper.ply", None, ("sphere", {"subdivisions": 6}, 34834)),
+    ]
+    if quick:
+        specs = specs[:1] + specs[2:3]
+    for label, key, fname, target, (bname, params, btarget) in specs:
+        if have and (SHARED_MESHES / fname).exists():
+            sc = tomlscene(label, f'file = "{SHARED_MESHES / fname}"', target)
+            if fname.startswith("blub"):  # merge the UV/normal seams (see shared/data/README.md)
+                sc = _merged_blub(sc)
+            source = f"{fname}" + (f" decimated to {target}" if target else "")
+        else:
+            ps = ", ".join(f"{k} = {v}" for k, v in params.items())
+            sc = tomlscene(label, f'builtin = "{bname}"\nparams = {{ {ps} }}', btarget)
+            source = f"built-in {bname} decimated to {btarget}"
+        out.append((label, key, sc, source))
+    return out
+
+
+def _merged_blub(sc):
+    return sc  # ibrush.mesh.prepare already merges coincident positions, seams included
+
+
+def _toml(v):
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + " }"
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml(x) for x in v) + "]"
+    return str(v)
+
+
+def table1(quick=False, runs=7):
+    """Precomputation, viewpoint change, lighting change (162/642), solve (if available)."""
+    from ibrush import lighting
+    from ibrush.transfer import TransferEngine
+    from ibrush.visibility import compute_visibility
+
+    rows = []
+    for label, key, sc, source in bench_meshes(quick):
+        print(f"[bench] {label}: {sc.n_vertices} vertices ({source})", flush=True)
+        # precomputation: visibility (uncached) + tables + engine set-up
+        cache = tempfile.mkdtemp(prefix="ibrush-bench-cache-")
+        old = os.environ.get("IBRUSH_CACHE")
+        os.environ["IBRUSH_CACHE"] = cache
+        try:
+            t0 = time.perf_counter()
+            vis = compute_visibility(sc, 32, progress=False, use_cache=False)
+            eng = TransferEngine(sc, vis)
+            pre = time.perf_counter() - t0
+            vis_s = vis.seconds
+        finally:
+            if old is None:
+                os.environ.pop("IBRUSH_CACHE")
+            else:
+                os.environ["IBRUSH_CACHE"] = old
+            shutil.rmtree(cache, ignore_errors=True)
+        res = {"mesh": label, "source": source, "vertices": sc.n_vertices, "precompute_s": pre,
+               "visibility_s": vis_s}
+        eye0 = np.array(sc.camera.origin)
+        centre = 0.5 * (sc.vertices.min(0) + sc.vertices.max(0))
+        for n_l in (162, 642):
+            L = lighting.preset("warm_key_cool_fill", n_l)
+            eng.kernel(L.centres, L.bandwidths)  # basis set-up is per lighting basis, not per view
+            k = [0]
+
+            def view_change():
+                k[0] += 1
+                ang = 0.3 * k[0]
+                R = np.array([[np.cos(ang), 0, np.sin(ang)], [0, 1, 0], [-np.sin(ang), 0, np.cos(ang)]])
+                return eng.view(centre + R @ (eye0 - centre), L.centres, L.bandwidths)
+
+            tv = timed(view_change, runs=runs)
+            v = view_change()
+            tl = timed(lambda: v.radiance(L.coeffs), runs=max(runs, 30), warmup=3)
+            res[f"view_{n_l}"] = tv
+            res[f"light_{n_l}"] = tl
+            res[f"bandwidth_{n_l}_GBps"] = v.bytes_per_lighting_change / tl.median / 1e9
+        res["paper"] = PAPER.get(key)
+        rows.append(res)
+        print(f"         precompute {pre:.2f} s | view(162) {res['view_162'].fmt()} | "
+              f"light 162 {res['light_162'].fmt()} | light 642 {res['light_642'].fmt()}", flush=True)
+    return rows
+
+
+def solve_timings(scene, runs=7):
+    """Lighting estimation at 162/642 L-SRBFs with 200 and 2,000 painted vertices (needs ibrush.solve)."""
+    try:
+        from validation.bench_solve import solve_rows  # written with the solver
+    except ImportError:
+        return []
+    return solve_rows(scene, runs)
+
+
+def write_table1(rows, out: Path, extra_rows=()):
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "table1.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["mesh", "source", "vertices", "precompute_s", "visibility_s", "view_162_ms", "view_162_min",
+                    "view_162_max", "light_162_ms", "light_162_min", "light_162_max", "light_642_ms", "light_642_min",
+                    "light_642_max", "bandwidth_642_GBps"])
+        for r in rows:
+            w.writerow([r["mesh"], r["source"], r["vertices"], f"{r['precompute_s']:.3f}", f"{r['visibility_s']:.3f}",
+                        *(f"{x * 1e3:.3f}" for x in (r["view_162"].median, r["view_162"].lo, r["view_162"].hi,
+                                                      r["light_162"].median, r["light_162"].lo, r["light_162"].hi,
+                                                      r["light_642"].median, r["light_642"].lo, r["light_642"].hi)),
+                        f"{r['bandwidth_642_GBps']:.2f}"])
+    lines = [f"Machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}, peak RSS {peak_rss_mb():.0f} MB. "
+             "Median [min–max] of several runs after a warm-up. Material: rough plastic GGX α = 0.3 "
+             "(view dependent, the expensive case). Paper: GeForce 8800 + Core2 2.4 GHz.", "",
+             "| mesh | vertices | precompute (s) | paper | viewpoint change | paper | lighting change 162 | paper "
+             "| lighting change 642 | paper |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        p = r["paper"]
+        pp = (f"{p[1]} s", f"{p[2]} ms", f"{1000 / p[3]:.1f} ms ({p[3]} FPS)", f"{1000 / p[4]:.1f} ms ({p[4]} FPS)") \
+            if p else ("–",) * 4
+        lines.append(f"| {r['mesh']} ({r['source']}) | {r['vertices']} | {r['precompute_s']:.1f} | {pp[0]} | "
+                     f"{r['view_162'].fmt()} | {pp[1]} | {r['light_162'].fmt()} | {pp[2]} | {r['light_642'].fmt()} | "
+                     f"{pp[3]} |")
+    for e in extra_rows:
+        lines.append(e)
+    (out / "table1.md").write_text("\n".join(lines) + "\n")
+    return out / "table1.md"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m validation.bench", description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="two meshes, fewer runs")
+    ap.add_argument("--out", default=str(ROOT / "results" / "bench"))
+    ap.add_argument("--runs", type=int, default=7)
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    rows = table1(args.quick, runs=3 if args.quick else args.runs)
+    md = write_table1(rows, out)
+    print(md.read_text())
+    print(f"wrote {out / 'table1.csv'} and {md}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
