@@ -129,9 +129,10 @@ class Lighting:
 
 
 # --------------------------------------------------------------------------- presets
-def _from_function(fn, count=162, name="") -> Lighting:
+def _from_function(fn, count=162, name="", lobes=()) -> Lighting:
     """Coefficients such that the lobe sum matches ``fn(directions) -> (m, 3)`` in least squares
-    (non-negative), on a fine lat-long quadrature."""
+    (non-negative), on a fine lat-long quadrature; ``lobes`` are extra ``(direction, bandwidth,
+    rgb)`` L-SRBFs added on top of the uniform grid (key lights sharper than the grid can hold)."""
     from scipy.optimize import nnls
 
     L = Lighting.uniform(count, name=name)
@@ -140,6 +141,9 @@ def _from_function(fn, count=162, name="") -> Lighting:
     G = srbf.evaluate(d, L.centres, L.bandwidths) * w[:, None]
     target = fn(d) * w[:, None]
     L.coeffs = np.stack([nnls(G, target[:, c], maxiter=2000)[0] for c in range(3)], 1)
+    for axis, lam, rgb in lobes:
+        a = np.asarray(axis, float)
+        L = L.with_lobe(a / np.linalg.norm(a), lam, rgb)
     return L
 
 
@@ -150,19 +154,23 @@ def _lobe(d, axis, sharp):
 
 
 def _warm_key_cool_fill(d):
-    key = _lobe(d, (0.6, 0.8, 0.5), 12.0)[:, None] * np.array([4.0, 3.1, 2.0])
-    fill = _lobe(d, (-0.8, 0.3, 0.4), 5.0)[:, None] * np.array([0.35, 0.5, 0.8])
-    rim = _lobe(d, (0.0, 0.4, -1.0), 10.0)[:, None] * np.array([1.2, 1.2, 1.3])
-    amb = np.array([0.05, 0.055, 0.07])
-    return key + fill + rim + amb
+    fill = _lobe(d, (-0.85, 0.25, 0.45), 6.0)[:, None] * np.array([0.25, 0.4, 0.75])
+    rim = _lobe(d, (-0.2, 0.5, -1.0), 20.0)[:, None] * np.array([0.8, 0.8, 0.9])
+    amb = np.array([0.02, 0.025, 0.035])
+    return fill + rim + amb
+
+
+_WARM_KEY = [((0.75, 0.6, 0.35), 30.0, (16.0, 11.5, 6.5))]
 
 
 def _sky(d):
     up = np.clip(d[:, 1], 0, 1)[:, None]
     sky = np.array([0.25, 0.45, 0.9]) * (0.4 + 0.6 * up) * (d[:, 1:2] > -0.05)
     ground = np.array([0.12, 0.1, 0.08]) * (d[:, 1:2] <= -0.05)
-    sun = _lobe(d, (0.5, 0.7, 0.5), 60.0)[:, None] * np.array([8.0, 7.0, 5.5])
-    return sky + ground + sun
+    return sky + ground
+
+
+_SUN = [((0.5, 0.7, 0.5), 60.0, (12.0, 10.5, 8.0))]
 
 
 def _studio(d):
@@ -177,9 +185,9 @@ def _constant(d):
 
 
 PRESETS = {
-    "warm_key_cool_fill": _warm_key_cool_fill,
-    "sky": _sky,
-    "studio": _studio,
+    "warm_key_cool_fill": (_warm_key_cool_fill, _WARM_KEY),
+    "sky": (_sky, _SUN),
+    "studio": (_studio, ()),
 }
 
 
@@ -199,7 +207,8 @@ def preset(name: str, count: int = 162) -> Lighting:
         return L
     if name not in PRESETS:
         raise IbrushError(f"unknown lighting preset '{name}' (presets: {', '.join(sorted(PRESETS) + ['constant'])})")
-    return _from_function(PRESETS[name], count, name)
+    fn, lobes = PRESETS[name]
+    return _from_function(fn, count, name, lobes)
 
 
 def preset_names() -> list[str]:

@@ -13,6 +13,10 @@ Projection onto the ``n_t`` T-SRBFs (``b_i = int T_x G_i dw`` by that quadrature
 * ``"least_squares"`` (default): ``t = A_TT^+ b``, the L2-orthogonal projection onto the
   span of the T-SRBFs (``A_TT`` = their Gram matrix, pseudo-inverse with ``rcond`` 1e-9).
 
+* ``"direct"``: no T-SRBFs at all, ``T'_xj = sum_d T_x(d) G_Lj(d) dOmega_d`` by the same
+  quadrature (exact up to the quadrature; offered because narrow L-SRBFs, e.g. from specular
+  strokes, are narrower than the T-SRBFs and lose energy in either projection).
+
 Then ``T'_x = t_x^T A`` with ``A[i, j] = int G_Ti G_Lj dw`` (closed form, :mod:`ibrush.srbf`).
 All three steps are linear, so ``T' = T_samples @ K`` with ``K = G_T(dirs) P A`` of shape
 ``(D, n_l)``; :meth:`TransferEngine.view` uses that folded kernel, and
@@ -36,7 +40,7 @@ from . import sphere, srbf
 from .materials import tabulate
 from .visibility import Visibility, compute_visibility
 
-PROJECTIONS = ("least_squares", "independent")
+PROJECTIONS = ("least_squares", "independent", "direct")
 
 
 def t_srbf_basis(count: int = 642):
@@ -126,7 +130,7 @@ class TransferEngine:
         self.t_centres, self.t_bandwidth = t_srbf_basis(self.t_count)
         self.G_T = srbf.evaluate(self.dirs, self.t_centres, self.t_bandwidth)  # (D, n_t)
         A_TT = srbf.product_integral(self.t_centres, self.t_bandwidth, self.t_centres, self.t_bandwidth)
-        if self.projection == "independent":
+        if self.projection in ("independent", "direct"):
             self.P = np.diag(1.0 / A_TT.sum(1))
         else:
             self.P = np.linalg.pinv(A_TT, rcond=1e-9, hermitian=True)
@@ -146,7 +150,11 @@ class TransferEngine:
         if key not in self._cache:
             for old in [k for k in self._cache if k[0] != "jit"][8:]:
                 del self._cache[old]
-            self._cache[key] = (self.G_T @ (self.P @ self.A(centres, bandwidths))).astype(np.float32)
+            if self.projection == "direct":
+                K = srbf.evaluate(self.dirs, centres, bandwidths)
+            else:
+                K = self.G_T @ (self.P @ self.A(centres, bandwidths))
+            self._cache[key] = K.astype(np.float32)
         return self._cache[key]
 
     # ------------------------------------------------------------------ samples
