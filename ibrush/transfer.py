@@ -283,7 +283,12 @@ class _JitLookup:
         WO = mi.Vector3f(np.ascontiguousarray(wl, np.float32).T)
         DD = mi.Vector3f(np.ascontiguousarray(dirs, np.float32).T)
         R = mi.UInt32(np.ascontiguousarray(rows, np.uint32))
-        i = dr.arange(mi.UInt32, m * D)
+        # phase 1: keep only the (vertex, direction) pairs with a non-zero visibility weight
+        # (visible and above the tangent plane: about a third of them)
+        i_all = dr.arange(mi.UInt32, m * D)
+        w_all = dr.gather(mi.Float, self.Wt, dr.gather(mi.UInt32, R, i_all // D) * D + i_all % D)
+        i = dr.compress(w_all > 0)
+        w = dr.gather(mi.Float, w_all, i)
         vi = i // D
         di = i % D
         d = dr.gather(mi.Vector3f, DD, di)
@@ -312,7 +317,11 @@ class _JitLookup:
         if not self.cell_centred:  # grid-aligned samples (MERL): sample i sits at u = i / n
             uh, ud, up = uh + 0.5 / nh, ud + 0.5 / nd, up + 0.5 / npd
         vals = self.tex.eval(mi.Point3f(up, ud, uh))
-        w = dr.gather(mi.Float, self.Wt, dr.gather(mi.UInt32, R, vi) * D + di) * dr.select(wi.z > 0, 1.0, 0.0)
-        res = [vals[c] * w for c in range(self.k)]
+        w = w * dr.select(wi.z > 0, 1.0, 0.0)
+        res = []
+        for c in range(self.k):
+            full = dr.zeros(mi.Float, m * D)
+            dr.scatter(full, vals[c] * w, i)
+            res.append(full)
         dr.eval(*res)
         return np.stack([np.array(r, np.float32).reshape(m, D) for r in res])

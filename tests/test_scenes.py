@@ -72,3 +72,26 @@ def test_llvm_missing_is_one_clear_sentence(tmp_path):
     assert r.returncode == 2, r.stderr
     assert "apt-get install libllvm19" in r.stderr and r.stderr.count("\n") == 1
     assert not (tmp_path / "x.png").exists()
+
+
+def test_glb_parts_get_their_own_materials(tmp_path):
+    import trimesh
+
+    a = trimesh.creation.box(extents=(1, 1, 1))
+    b = trimesh.creation.icosphere(2)
+    b.apply_translation((0, 1.2, 0))
+    s = trimesh.Scene()
+    s.add_geometry(a, geom_name="base")
+    s.add_geometry(b, geom_name="ball")
+    s.export(tmp_path / "two.glb")
+    (tmp_path / "s.toml").write_text('[mesh]\nfile = "two.glb"\n[materials.ball]\ntype = "roughconductor"\n'
+                                     '[materials.base]\ntype = "diffuse"\n')
+    sc = load_scene(tmp_path / "s.toml")
+    parts = {p.name: p for p in sc.parts}
+    assert parts["ball"].bsdf["type"] == "roughconductor" and parts["base"].bsdf["type"] == "diffuse"
+    assert parts["ball"].vertex_count == 162 and abs(sc.vertices[:, 1].max() - 2.2) < 1e-5
+    (tmp_path / "bad.toml").write_text('[mesh]\nfile = "two.glb"\n[materials.wheel]\ntype = "diffuse"\n')
+    from ibrush.errors import IbrushError
+
+    with pytest.raises(IbrushError, match="materials.wheel"):
+        load_scene(tmp_path / "bad.toml")
