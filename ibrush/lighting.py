@@ -7,6 +7,7 @@ radiance *arriving from* direction ``w`` (the ``envmap`` convention).
 from __future__ import annotations
 
 import json
+from functools import lru_cache
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -129,18 +130,57 @@ class Lighting:
 
 
 # --------------------------------------------------------------------------- presets
-def _from_function(fn, count=162, name="", lobes=()) -> Lighting:
-    """Coefficients such that the lobe sum matches ``fn(directions) -> (m, 3)`` in least squares
-    (non-negative), on a fine lat-long quadrature; ``lobes`` are extra ``(direction, bandwidth,
-    rgb)`` L-SRBFs added on top of the uniform grid (key lights sharper than the grid can hold)."""
+def fit_latlong(img, count: int = 162, name: str = "", blur: float = 4.0) -> "Lighting":
+    """Non-negative fit of ``count`` uniform L-SRBFs to a lat-long image ``(h, 2h, 3)``.
+
+    A plain L2 fit of small bright sources (a studio's light panels) by wider non-negative lobes
+    matches their peak and so over-estimates their power (a single lobe fitted to a point light
+    carries twice its power; 1.7x on the Poly Haven studio map), and every rendering under the
+    fit comes out too bright. So the fit is L2 between the *band-limited* map and lobe sum: both
+    convolved with a normalised Gaussian kernel of bandwidth ``lam_b = blur * lam_L``. With the
+    small-angle rule ``G(lam) * K(lam_b) = (lam'/lam) G(lam')``, ``lam' = lam lam_b / (lam + lam_b)``,
+    the normal equations keep closed forms: ``M = a'^2 A(lam', lam')`` and
+    ``b_j = a'' int env G(xi_j, lam'') dw`` (``lam''`` for the kernel applied twice), solved per
+    channel with scipy's active-set NNLS on the Cholesky factor of ``M`` (+1e-9 relative ridge:
+    the Gram matrix is nearly singular). The result is finally scaled per channel to the map's
+    total power ``int env dw``. Measured on the studio map at 642 lobes: the cosine-weighted
+    irradiance over 42 normals is within 7.4 % of the map's for every blur from 0.5 to none, while
+    a smooth preset map is fitted to 0.5 % at blur 4 (5 % at 1, 20 % at 0.5): blur 4 is the default.
+    """
+    from scipy.linalg import cholesky, solve_triangular
     from scipy.optimize import nnls
 
-    L = Lighting.uniform(count, name=name)
+    img = np.asarray(img, np.float64)
+    h, w = img.shape[:2]
+    d = sphere.latlong_pixel_directions(h, w).reshape(-1, 3)
+    wts = sphere.latlong_pixel_solid_angles(h, w).ravel()
+    c = sphere.icosphere_directions(count)
+    lam = srbf.lighting_bandwidth(count)
+    lb = blur * lam
+    l1 = lam * lb / (lam + lb)
+    l2 = lam * (lb / 2) / (lam + lb / 2)
+    b = np.zeros((count, 3))
+    flat = img.reshape(-1, 3)
+    for s in range(0, len(d), 8192):
+        b += srbf.evaluate(d[s:s + 8192], c, l2).T @ (flat[s:s + 8192] * wts[s:s + 8192, None])
+    b *= l2 / lam
+    M = (l1 / lam) ** 2 * srbf.product_integral(c, l1, c, l1)
+    M += 1e-9 * np.trace(M) / count * np.eye(count)
+    C = cholesky(M)
+    coeffs = np.stack([nnls(C, solve_triangular(C, b[:, k], trans="T"), maxiter=100 * count)[0]
+                       for k in range(3)], 1)
+    power = flat.T @ wts
+    have = srbf.single_integral(lam) * coeffs.sum(0)
+    coeffs *= np.where(have > 0, power / np.maximum(have, 1e-300), 0.0)
+    return Lighting(c, lam, coeffs, name=name)
+
+
+def _from_function(fn, count=162, name="", lobes=()) -> Lighting:
+    """The lobe sum that best matches ``fn(directions) -> (m, 3)`` (:func:`fit_latlong` on a
+    64 x 128 grid); ``lobes`` are extra ``(direction, bandwidth, rgb)`` L-SRBFs added on top of the
+    uniform grid (key lights sharper than the grid can hold)."""
     d = sphere.latlong_pixel_directions(64, 128).reshape(-1, 3)
-    w = np.sqrt(sphere.latlong_pixel_solid_angles(64, 128).ravel())
-    G = srbf.evaluate(d, L.centres, L.bandwidths) * w[:, None]
-    target = fn(d) * w[:, None]
-    L.coeffs = np.stack([nnls(G, target[:, c], maxiter=2000)[0] for c in range(3)], 1)
+    L = fit_latlong(fn(d).reshape(64, 128, 3), count, name)
     for axis, lam, rgb in lobes:
         a = np.asarray(axis, float)
         L = L.with_lobe(a / np.linalg.norm(a), lam, rgb)
@@ -192,6 +232,12 @@ PRESETS = {
 
 
 def preset(name: str, count: int = 162) -> Lighting:
+    """A named lighting (a fresh copy; the fit is cached per name and count)."""
+    return _preset(name, int(count)).copy()
+
+
+@lru_cache(maxsize=32)
+def _preset(name: str, count: int) -> Lighting:
     """A named lighting on ``count`` uniform L-SRBFs. ``"constant"`` is exactly radiance 1.
 
     Names: ``warm_key_cool_fill`` (warm key light upper right, cool fill left, rim behind),
