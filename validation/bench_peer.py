@@ -1,0 +1,187 @@
+"""The peer a user would pick instead: Mitsuba 3 differentiable rendering fitting an env map.
+
+Same scene, same painted targets, two methods, one judge:
+
+* **targets**: ``n`` visible vertices of the scene, painted with the colors Mitsuba renders there
+  under a known lighting (per-vertex ``direct`` reference, MITSUBA.md §6);
+* **ibrush**: one diffuse stroke per painted vertex, :class:`ibrush.solve.Solver` (162 L-SRBFs);
+  timed: the solve alone, and with the one-time view transfer;
+* **Mitsuba**: the tutorial recipe of inverse rendering on an envmap: ``prb`` (``max_depth`` 2,
+  direct light only, the same transport as the targets) renders the camera image, the loss is the
+  squared error at the painted vertices' pixels, Adam (lr 0.05) on the texels of a 32 x 64
+  envmap, clamped to >= 0 after each step;
+* **judge**: Mitsuba's per-vertex ``direct`` radiance at the painted vertices under each method's
+  env map (fixed seed, 256 spp), relative RMSE against the targets. Judging is not timed.
+
+Reports: time for each method to reach ibrush's error (or the best error the peer reaches), and the
+error each reaches within 1 s, 10 s and 60 s of its own compute.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ibrush.backend import drjit, mitsuba
+
+ENV_H, ENV_W = 32, 64
+
+
+def visible_vertices(scene, camera, n, seed=0):
+    """``n`` random front-facing vertices that the camera sees unoccluded and inside its image."""
+    from ibrush.raycast import first_hits
+
+    rng = np.random.default_rng(seed)
+    P = scene.vertices.astype(np.float64)
+    eye = np.array(camera.origin)
+    wo = eye - P
+    dist = np.linalg.norm(wo, axis=1)
+    wo /= dist[:, None]
+    front = np.einsum("ij,ij->i", wo, scene.normals) > 0.2
+    col, row, z = camera.project(P)
+    inside = (z > 0) & (col > 2) & (col < camera.width - 2) & (row > 2) & (row < camera.height - 2)
+    cand = np.nonzero(front & inside)[0]
+    t, _ = first_hits(scene, np.repeat(eye[None], len(cand), 0), -wo[cand])
+    seen = cand[np.abs(t - dist[cand]) < 1e-3 * scene.bbox_diagonal()]
+    return np.sort(rng.choice(seen, size=min(n, len(seen)), replace=False))
+
+
+def vertex_radiance(scene, env_image, vertex_ids, camera, spp=256, seed=7):
+    """Mitsuba ``direct`` radiance toward the camera at the given (visible) vertices, ``(n, 3)``."""
+    from ibrush.io.mitsuba_scene import reference_dict
+
+    mi, dr = mitsuba(), drjit()
+    ms = mi.load_dict(reference_dict(scene, env_image, camera, spp=spp), optimize=False)
+    P = scene.vertices[vertex_ids].astype(np.float64)
+    # aim a hair inside an adjacent face, not exactly at the vertex (MITSUBA.md §6 pitfall)
+    f = np.array([np.nonzero((scene.faces == v).any(1))[0][0] for v in vertex_ids])
+    cen = scene.vertices[scene.faces[f]].mean(1)
+    target = P + 1e-3 * (cen - P)
+    eye = np.array(camera.origin)
+    d = target - eye
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    n = len(P)
+    idx = dr.arange(mi.UInt32, n * spp) // spp
+    o = mi.Point3f(np.repeat(eye[None], n, 0).astype(np.float32).T)
+    dd = mi.Vector3f(d.astype(np.float32).T)
+    ray = mi.RayDifferential3f(dr.gather(mi.Point3f, o, idx), dr.gather(mi.Vector3f, dd, idx))
+    sampler = mi.load_dict({"type": "independent"})
+    sampler.seed(seed, n * spp)
+    L, _, _ = ms.integrator().sample(ms, sampler, ray)
+    return np.array(L).T.reshape(n, spp, 3).mean(1)
+
+
+def judge(scene, env_image, ids, camera, targets):
+    got = vertex_radiance(scene, env_image, ids, camera)
+    return float(np.linalg.norm(got - targets) / np.linalg.norm(targets))
+
+
+def run_ibrush(scene, ids, targets, count=162):
+    from ibrush import strokes as S
+    from ibrush.solve import Solver
+
+    strokes = [S.from_vertices(scene, [int(v)], targets[k], "diffuse", id=f"v{k}") for k, v in enumerate(ids)]
+    t0 = time.perf_counter()
+    solver = Solver(scene, count=count)
+    solver.view(np.array(scene.camera.origin))
+    t_view = time.perf_counter() - t0
+    sol = solver.solve(strokes, warm=False)
+    ts = []
+    for _ in range(5):
+        t1 = time.perf_counter()
+        solver.solve(strokes, warm=False)
+        ts.append(time.perf_counter() - t1)
+    return sol.lighting, float(np.median(ts)), t_view
+
+
+def run_mitsuba(scene, ids, targets, camera, budget_s=60.0, spp=8, lr=0.05, snapshot_every=0.25):
+    """Adam on env texels through ``prb``; returns snapshots ``[(seconds, env image)]``."""
+    from ibrush.io.mitsuba_scene import part_meshes
+
+    mi, dr = mitsuba(), drjit()
+    init = np.full((ENV_H, ENV_W, 3), 0.5, np.float32)
+    d = {"type": "scene", "integrator": {"type": "prb", "max_depth": 2},
+         "sensor": camera.mitsuba_dict(spp=spp, pixel_format="rgb"),
+         "env": {"type": "envmap", "bitmap": mi.Bitmap(init)}}
+    d.update(part_meshes(scene))
+    ms = mi.load_dict(d, optimize=False)
+    params = mi.traverse(ms)
+    key = "env.data"
+    opt = mi.ad.Adam(lr=lr)
+    opt[key] = params[key]
+    params.update(opt)
+    col, row, _ = camera.project(scene.vertices[ids])
+    pix = (np.clip(row.astype(int), 0, camera.height - 1) * camera.width
+           + np.clip(col.astype(int), 0, camera.width - 1)).astype(np.uint32)
+    pix_dr = mi.UInt32(pix)
+    tgt = mi.Vector3f(targets.astype(np.float32).T)
+    snaps = []
+    t0 = time.perf_counter()
+    last = -1e9
+    it = 0
+    while True:
+        img = mi.render(ms, params, spp=spp, seed=it)
+        flat = dr.unravel(mi.Color3f, img.array)
+        got = dr.gather(mi.Color3f, flat, pix_dr)
+        loss = dr.mean(dr.squared_norm(got - tgt))
+        dr.backward(loss)
+        opt.step()
+        opt[key] = dr.maximum(opt[key], 0.0)
+        params.update(opt)
+        it += 1
+        now = time.perf_counter() - t0
+        if now - last >= snapshot_every:
+            data = np.array(params[key])  # (H, W+2, 3) with wrap columns
+            snaps.append((now, np.ascontiguousarray(data[:, 1:-1, :3])))
+            last = now
+            snapshot_every = min(snapshot_every * 1.3, 5.0)
+        if now > budget_s:
+            break
+    return snaps, it
+
+
+def compare(scene_spec="statue", n=200, budget_s=60.0, count=162, resolution=(128, 128), seed=0, log=print):
+    """Run both methods on one scene; returns a dict of the figures."""
+    from ibrush import lighting
+    from ibrush.camera import Camera
+    from ibrush.scene import load_scene
+
+    sc = load_scene(scene_spec)
+    cam = Camera(**{**sc.camera.__dict__, "resolution": tuple(resolution)})
+    sc = sc.with_camera(cam)
+    truth = lighting.preset(sc.default_lighting).to_latlong(64)
+    ids = visible_vertices(sc, cam, n, seed)
+    log(f"[peer] {sc.name}: {len(ids)} painted vertices, targets from Mitsuba direct")
+    targets = vertex_radiance(sc, truth, ids, cam, spp=1024, seed=1)
+    noise = judge(sc, truth, ids, cam, targets)  # the judge's own noise (true lighting)
+    L, t_solve, t_view = run_ibrush(sc, ids, targets, count)
+    e_ib = judge(sc, L.to_latlong(64), ids, cam, targets)
+    log(f"[peer] ibrush: error {e_ib:.4f} (judge noise {noise:.4f}) in {t_solve * 1e3:.1f} ms "
+        f"(+ {t_view:.2f} s one-time view transfer)")
+    snaps, iters = run_mitsuba(sc, ids, targets, cam, budget_s)
+    errs = [(t, judge(sc, img, ids, cam, targets)) for t, img in snaps]
+    log(f"[peer] mitsuba: {iters} Adam iterations in {budget_s:.0f} s, best error {min(e for _, e in errs):.4f}")
+
+    def at(t):
+        ok = [e for s, e in errs if s <= t]
+        return min(ok) if ok else None
+
+    reach = next((s for s, e in errs if e <= e_ib), None)
+    return {
+        "scene": sc.name, "painted": int(len(ids)), "judge_noise": noise,
+        "ibrush_error": e_ib, "ibrush_solve_s": t_solve, "ibrush_view_s": t_view,
+        "mitsuba_iterations": iters, "mitsuba_error_1s": at(1.0), "mitsuba_error_10s": at(10.0),
+        "mitsuba_error_60s": at(60.0), "mitsuba_best": min(e for _, e in errs),
+        "mitsuba_time_to_ibrush_error_s": reach,
+        "speedup_to_same_error": (reach / t_solve) if reach else None,
+        "curve": errs,
+    }
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    r = compare(budget_s=float(sys.argv[1]) if len(sys.argv) > 1 else 60.0)
+    r.pop("curve")
+    print(json.dumps(r, indent=2))
