@@ -1,0 +1,432 @@
+// The 3-D view: the mesh with per-vertex HDR radiance, tone-mapped in the fragment shader
+// (GLSL_TONEMAP from ibrush/tonemap.py), orbit / pan / zoom, ray casting for the tools,
+// stroke overlays and the environment backdrop.
+import * as THREE from "three";
+import { OrbitControls } from "three/addons/controls/OrbitControls.js";
+import { Line2 } from "three/addons/lines/Line2.js";
+import { LineGeometry } from "three/addons/lines/LineGeometry.js";
+import { LineMaterial } from "three/addons/lines/LineMaterial.js";
+import { acceleratedRaycast, computeBoundsTree } from "three-mesh-bvh";
+import { GLSL_TONEMAP, toCss, toneMap } from "./tonemap.js";
+
+THREE.BufferGeometry.prototype.computeBoundsTree = computeBoundsTree;
+
+const VERTEX = /* glsl */ `
+attribute vec3 radiance;
+varying vec3 vRadiance;
+void main() {
+  vRadiance = radiance;
+  gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0);
+}`;
+
+const FRAGMENT = /* glsl */ `
+uniform float uKey;
+uniform float uLogAvg;
+uniform float uSat;
+varying vec3 vRadiance;
+${GLSL_TONEMAP}
+void main() {
+  gl_FragColor = vec4(ibrushToneMap(vRadiance, uKey, uLogAvg, uSat), 1.0);
+}`;
+
+// environment backdrop: Mitsuba lat-long convention (row 0 = +Y, u = 0 looks down -Z)
+const ENV_VERTEX = /* glsl */ `
+varying vec3 vDir;
+void main() {
+  vDir = (modelMatrix * vec4(position, 0.0)).xyz;
+  vec4 p = projectionMatrix * viewMatrix * vec4((modelMatrix * vec4(position, 1.0)).xyz, 1.0);
+  gl_Position = p.xyww;
+}`;
+const ENV_FRAGMENT = /* glsl */ `
+uniform sampler2D uEnv;
+uniform float uRows;
+uniform float uKey;
+uniform float uLogAvg;
+uniform float uSat;
+varying vec3 vDir;
+${GLSL_TONEMAP}
+void main() {
+  vec3 d = normalize(vDir);
+  float u = fract(atan(d.x, -d.z) / 6.28318530718);
+  float v = acos(clamp(d.y, -1.0, 1.0)) / 3.14159265359;
+  vec3 hdr = texture2D(uEnv, vec2(u, (v * (uRows - 1.0) + 0.5) / uRows)).rgb;
+  gl_FragColor = vec4(ibrushToneMap(hdr, uKey, uLogAvg, uSat), 1.0);
+}`;
+
+/** True when WebGL runs on a CPU rasteriser (SwiftShader, llvmpipe). */
+function softwareRenderer() {
+  try {
+    const gl = document.createElement("canvas").getContext("webgl2");
+    const ext = gl && gl.getExtension("WEBGL_debug_renderer_info");
+    const name = ext ? gl.getParameter(ext.UNMASKED_RENDERER_WEBGL) : "";
+    gl?.getExtension("WEBGL_lose_context")?.loseContext();
+    return /swiftshader|llvmpipe|software/i.test(name);
+  } catch { return false; }
+}
+
+export class Viewer extends EventTarget {
+  constructor(canvas) {
+    super();
+    this.canvas = canvas;
+    this.software = softwareRenderer();
+    // multisampling is costly on a software rasteriser (headless Chromium, VMs): off there
+    this.renderer = new THREE.WebGLRenderer({ canvas, antialias: !this.software, alpha: true, preserveDrawingBuffer: true });
+    this.renderer.setPixelRatio(1);
+    this.renderer.setClearColor(0x000000, 0);
+    this.scene = new THREE.Scene();
+    this.camera = new THREE.PerspectiveCamera(40, 1, 0.01, 100);
+    this.controls = new OrbitControls(this.camera, canvas);
+    this.controls.enableDamping = false;
+    this.controls.zoomSpeed = 1.2;
+    this.controls.screenSpacePanning = true;
+    this.tm = { key: 2, log_average: 1, saturation: 0.6, delta: 1e-4 };
+    this.uniforms = { uKey: { value: 2 }, uLogAvg: { value: 1 }, uSat: { value: 0.6 } };
+    this.material = new THREE.ShaderMaterial({ vertexShader: VERTEX, fragmentShader: FRAGMENT, uniforms: this.uniforms });
+    this.mesh = null;
+    this.radiance = null;
+    this.raycaster = new THREE.Raycaster();
+    this.raycaster.firstHitOnly = true;
+    this.strokeGroup = new THREE.Group();
+    this.scene.add(this.strokeGroup);
+    this.liveGroup = new THREE.Group();
+    this.scene.add(this.liveGroup);
+    this.strokesVisible = true;
+    this._needsRender = true;
+    this._frameListeners = [];
+    this.moving = false;
+    this.envMesh = null;
+    this.envTexture = null;
+    this._anim = null;
+    this.controls.addEventListener("change", () => { this.requestRender(); this.dispatchEvent(new Event("camerachange")); });
+    this.controls.addEventListener("start", () => this.dispatchEvent(new Event("camerastart")));
+    this.controls.addEventListener("end", () => this.dispatchEvent(new Event("cameraend")));
+    new ResizeObserver(() => this.resize()).observe(canvas.parentElement);
+    this.resize();
+    const loop = () => {
+      requestAnimationFrame(loop);
+      if (this._anim) this._stepAnimation();
+      if (this._needsRender) {
+        this._needsRender = false;
+        this.renderer.render(this.scene, this.camera);
+        const cbs = this._frameListeners; this._frameListeners = [];
+        for (const cb of cbs) cb(performance.now());
+      }
+    };
+    requestAnimationFrame(loop);
+  }
+
+  requestRender() { this._needsRender = true; }
+  /** Resolves after the next frame has been drawn (with whatever was set before). */
+  nextFrame() { this.requestRender(); return new Promise((r) => this._frameListeners.push(r)); }
+
+  resize() {
+    const el = this.canvas.parentElement;
+    const w = Math.max(8, el.clientWidth), h = Math.max(8, el.clientHeight);
+    this.renderer.setSize(w, h, false);
+    this.camera.aspect = w / h;
+    this.camera.updateProjectionMatrix();
+    for (const l of this._lineMaterials()) l.resolution.set(w, h);
+    this.requestRender();
+    this.dispatchEvent(new Event("resize"));
+  }
+
+  get width() { return this.renderer.domElement.width; }
+  get height() { return this.renderer.domElement.height; }
+
+  // ------------------------------------------------------------------ mesh and radiance
+  setMesh(buffer) {
+    const head = new DataView(buffer, 0, 12);
+    const magic = String.fromCharCode(...new Uint8Array(buffer, 0, 4));
+    if (magic !== "IBM1") throw new Error("not an ibrush mesh payload");
+    const n = head.getUint32(4, true), m = head.getUint32(8, true);
+    let off = 12;
+    const pos = new Float32Array(buffer, off, n * 3); off += n * 12;
+    const nor = new Float32Array(buffer, off, n * 3); off += n * 12;
+    const idx = new Uint32Array(buffer, off, m * 3); off += m * 12;
+    const geom = new THREE.BufferGeometry();
+    geom.setAttribute("position", new THREE.BufferAttribute(pos, 3));
+    geom.setAttribute("normal", new THREE.BufferAttribute(nor, 3));
+    this.radiance = new Float32Array(n * 3);
+    const rad = new THREE.BufferAttribute(this.radiance, 3);
+    rad.setUsage(THREE.DynamicDrawUsage);
+    geom.setAttribute("radiance", rad);
+    geom.setIndex(new THREE.BufferAttribute(idx, 1));
+    geom.computeBoundingSphere();
+    geom.computeBoundingBox();
+    geom.computeBoundsTree();
+    if (this.mesh) { this.scene.remove(this.mesh); this.mesh.geometry.disposeBoundsTree?.(); this.mesh.geometry.dispose(); }
+    this.mesh = new THREE.Mesh(geom, this.material);
+    this.mesh.raycast = acceleratedRaycast;
+    this.scene.add(this.mesh);
+    this.nVertices = n;
+    this.positions = pos;
+    this.normals = nor;
+    this.faces = idx;
+    const bs = geom.boundingSphere;
+    this.radius = bs.radius;
+    this.center = bs.center.clone();
+    this.camera.near = Math.max(1e-4, bs.radius * 0.01);
+    this.camera.far = bs.radius * 200;
+    this.controls.minDistance = bs.radius * 0.05;
+    this.controls.maxDistance = bs.radius * 60;
+    this.camera.updateProjectionMatrix();
+    this._ensureEnvMesh();
+    this.requestRender();
+  }
+
+  setRadiance(values) {
+    if (!this.mesh || values.length !== this.radiance.length) return false;
+    this.radiance.set(values);
+    this.mesh.geometry.getAttribute("radiance").needsUpdate = true;
+    this.requestRender();
+    return true;
+  }
+
+  setToneMap(tm) {
+    this.tm = { ...tm };
+    this.uniforms.uKey.value = tm.key;
+    this.uniforms.uLogAvg.value = tm.log_average;
+    this.uniforms.uSat.value = tm.saturation;
+    if (this.envMesh) {
+      const u = this.envMesh.material.uniforms;
+      u.uKey.value = tm.key; u.uLogAvg.value = tm.log_average; u.uSat.value = tm.saturation;
+    }
+    this.refreshStrokeColors?.();
+    this.requestRender();
+  }
+
+  /** HDR radiance at a ray hit (interpolated like the rasteriser does). */
+  radianceAt(hit) {
+    const out = [0, 0, 0];
+    const ids = [hit.face.a, hit.face.b, hit.face.c];
+    const w = [hit.bary.x, hit.bary.y, hit.bary.z];
+    for (let k = 0; k < 3; k++) for (let c = 0; c < 3; c++) out[c] += w[k] * this.radiance[ids[k] * 3 + c];
+    return out;
+  }
+
+  // ------------------------------------------------------------------ environment backdrop
+  _ensureEnvMesh() {
+    if (this.envMesh) return;
+    const mat = new THREE.ShaderMaterial({
+      vertexShader: ENV_VERTEX, fragmentShader: ENV_FRAGMENT, side: THREE.BackSide, depthWrite: false,
+      uniforms: { uEnv: { value: null }, uRows: { value: 64 }, uKey: { value: 2 }, uLogAvg: { value: 1 }, uSat: { value: 0.6 } },
+    });
+    this.envMesh = new THREE.Mesh(new THREE.SphereGeometry(1, 48, 24), mat);
+    this.envMesh.renderOrder = -1;
+    this.envMesh.frustumCulled = false;
+    this.envMesh.visible = false;
+    this.envMesh.onBeforeRender = (r, s, cam) => { this.envMesh.position.copy(cam.position); this.envMesh.scale.setScalar(cam.far * 0.5); this.envMesh.updateMatrixWorld(); };
+    this.scene.add(this.envMesh);
+  }
+
+  /** Env map preview (H x W x 3 float16 bits, Mitsuba lat-long) for the backdrop. */
+  setEnvPreview(h, w, half) {
+    const data = new Uint16Array(h * w * 4);
+    for (let i = 0; i < h * w; i++) {
+      data[4 * i] = half[3 * i]; data[4 * i + 1] = half[3 * i + 1]; data[4 * i + 2] = half[3 * i + 2]; data[4 * i + 3] = 0x3c00;
+    }
+    if (!this.envTexture || this.envTexture.image.width !== w || this.envTexture.image.height !== h) {
+      this.envTexture?.dispose();
+      this.envTexture = new THREE.DataTexture(data, w, h, THREE.RGBAFormat, THREE.HalfFloatType);
+      this.envTexture.wrapS = THREE.RepeatWrapping;
+      this.envTexture.wrapT = THREE.ClampToEdgeWrapping;
+      this.envTexture.magFilter = THREE.LinearFilter;
+      this.envTexture.minFilter = THREE.LinearFilter;
+      this.envTexture.flipY = false;
+    } else {
+      this.envTexture.image.data = data;
+    }
+    this.envTexture.needsUpdate = true;
+    if (this.envMesh) { this.envMesh.material.uniforms.uEnv.value = this.envTexture; this.envMesh.material.uniforms.uRows.value = h; }
+    this.requestRender();
+  }
+
+  setEnvBackdrop(on) { if (this.envMesh) this.envMesh.visible = !!on; this.requestRender(); }
+
+  // ------------------------------------------------------------------ camera
+  /** The camera in the server's format (vertical fov in degrees, canvas pixels). */
+  getCamera() {
+    const c = this.camera;
+    return {
+      origin: c.position.toArray(), target: this.controls.target.toArray(), up: c.up.toArray(),
+      fov: c.fov, width: this.width, height: this.height,
+    };
+  }
+
+  setCamera(cam) {
+    this._anim = null;
+    this.camera.up.fromArray(cam.up);
+    this.camera.position.fromArray(cam.origin);
+    this.controls.target.fromArray(cam.target);
+    this.camera.fov = cam.fov;
+    this.camera.updateProjectionMatrix();
+    this.controls.update();
+    this.requestRender();
+  }
+
+  /** Fly to ``cam`` in ``ms`` milliseconds; resolves when there. */
+  animateTo(cam, ms = 450) {
+    return new Promise((resolve) => {
+      const from = { o: this.camera.position.clone(), t: this.controls.target.clone(), u: this.camera.up.clone(), fov: this.camera.fov };
+      const to = { o: new THREE.Vector3().fromArray(cam.origin), t: new THREE.Vector3().fromArray(cam.target),
+        u: new THREE.Vector3().fromArray(cam.up).normalize(), fov: cam.fov };
+      this._anim = { from, to, t0: performance.now(), ms, resolve };
+    });
+  }
+
+  _stepAnimation() {
+    const a = this._anim;
+    let k = Math.min(1, (performance.now() - a.t0) / a.ms);
+    const e = k < 0.5 ? 2 * k * k : 1 - Math.pow(-2 * k + 2, 2) / 2;
+    // orbit-like interpolation: lerp the target, slerp the offset direction, lerp the distance
+    const t = a.from.t.clone().lerp(a.to.t, e);
+    const d0 = a.from.o.clone().sub(a.from.t), d1 = a.to.o.clone().sub(a.to.t);
+    const r = THREE.MathUtils.lerp(d0.length(), d1.length(), e);
+    const q = new THREE.Quaternion().setFromUnitVectors(d0.clone().normalize(), d1.clone().normalize());
+    const qi = new THREE.Quaternion().slerp(q, e);
+    const dir = d0.clone().normalize().applyQuaternion(qi);
+    this.camera.position.copy(t).addScaledVector(dir, r);
+    this.camera.up.copy(a.from.u).lerp(a.to.u, e).normalize();
+    this.controls.target.copy(t);
+    this.camera.fov = THREE.MathUtils.lerp(a.from.fov, a.to.fov, e);
+    this.camera.updateProjectionMatrix();
+    this.camera.lookAt(t);
+    this.requestRender();
+    if (k >= 1) {
+      this._anim = null;
+      this.controls.update();
+      a.resolve();
+    }
+  }
+
+  /** World-space camera basis: right, up, back (view space x, y, z). */
+  basis() {
+    const m = this.camera.matrixWorld.elements;
+    return [new THREE.Vector3(m[0], m[1], m[2]), new THREE.Vector3(m[4], m[5], m[6]), new THREE.Vector3(m[8], m[9], m[10])];
+  }
+
+  // ------------------------------------------------------------------ picking
+  _ndc(clientX, clientY) {
+    const r = this.canvas.getBoundingClientRect();
+    return new THREE.Vector2(((clientX - r.left) / r.width) * 2 - 1, -((clientY - r.top) / r.height) * 2 + 1);
+  }
+
+  /** Canvas pixel coordinates (top-left origin) of a client point. */
+  canvasXY(clientX, clientY) {
+    const r = this.canvas.getBoundingClientRect();
+    return [(clientX - r.left) * this.width / r.width, (clientY - r.top) * this.height / r.height];
+  }
+
+  /** Ray cast against the mesh: {point, normal, face {a,b,c}, bary, faceIndex, distance} or null. */
+  pick(clientX, clientY) {
+    if (!this.mesh) return null;
+    this.camera.updateMatrixWorld();
+    this.raycaster.setFromCamera(this._ndc(clientX, clientY), this.camera);
+    const hits = this.raycaster.intersectObject(this.mesh, false);
+    if (!hits.length) return null;
+    const h = hits[0];
+    const p = this.positions;
+    const A = new THREE.Vector3().fromArray(p, h.face.a * 3), B = new THREE.Vector3().fromArray(p, h.face.b * 3),
+      C = new THREE.Vector3().fromArray(p, h.face.c * 3);
+    const bary = new THREE.Triangle(A, B, C).getBarycoord(h.point, new THREE.Vector3());
+    const nrm = new THREE.Vector3();
+    const nn = this.normals;
+    for (const [id, w] of [[h.face.a, bary.x], [h.face.b, bary.y], [h.face.c, bary.z]]) {
+      nrm.x += w * nn[id * 3]; nrm.y += w * nn[id * 3 + 1]; nrm.z += w * nn[id * 3 + 2];
+    }
+    nrm.normalize();
+    const ids = [h.face.a, h.face.b, h.face.c];
+    const ws = [bary.x, bary.y, bary.z];
+    const nearest = ids[ws.indexOf(Math.max(...ws))];
+    return { point: h.point.clone(), normal: nrm, face: h.face, bary, faceIndex: h.faceIndex, distance: h.distance, vertex: nearest };
+  }
+
+  /** World units per canvas pixel at a world point (for brush radii). */
+  worldPerPixel(point) {
+    const depth = point.clone().applyMatrix4(this.camera.matrixWorldInverse).z * -1;
+    return 2 * depth * Math.tan(THREE.MathUtils.degToRad(this.camera.fov) / 2) / this.height;
+  }
+
+  /** Client (CSS px) position of a world point. */
+  toClient(point) {
+    const v = point.clone().project(this.camera);
+    const r = this.canvas.getBoundingClientRect();
+    return [r.left + (v.x + 1) / 2 * r.width, r.top + (1 - v.y) / 2 * r.height, v.z];
+  }
+
+  // ------------------------------------------------------------------ stroke overlays
+  *_lineMaterials() {
+    for (const g of [this.strokeGroup, this.liveGroup]) for (const o of g.children) if (o.material?.isLineMaterial) yield o.material;
+  }
+
+  _line(points, normals, color, width, opacity, dashed = false) {
+    const flat = [];
+    const lift = (this.radius || 1) * 0.004;
+    for (let i = 0; i < points.length; i++) {
+      const p = points[i], n = normals?.[i] || [0, 0, 0];
+      flat.push(p[0] + n[0] * lift, p[1] + n[1] * lift, p[2] + n[2] * lift);
+    }
+    if (flat.length === 3) flat.push(flat[0] + 1e-6, flat[1], flat[2]);
+    const g = new LineGeometry();
+    g.setPositions(flat);
+    const m = new LineMaterial({ color, linewidth: width, transparent: opacity < 1, opacity, dashed, dashSize: 0.02 * (this.radius || 1), gapSize: 0.015 * (this.radius || 1) });
+    m.resolution.set(this.width, this.height);
+    const line = new Line2(g, m);
+    if (dashed) line.computeLineDistances();
+    line.renderOrder = 2;
+    return line;
+  }
+
+  _clearGroup(g) {
+    for (const o of [...g.children]) { o.geometry.dispose(); o.material.dispose(); g.remove(o); }
+  }
+
+  /** strokes: [{id, points [[x,y,z]...], normals, display (css color), enabled}], selectedId */
+  setStrokes(strokes, selectedId) {
+    this._clearGroup(this.strokeGroup);
+    this._strokes = strokes;
+    this._selectedId = selectedId;
+    for (const s of strokes) {
+      if (!s.points?.length) continue;
+      const sel = s.id === selectedId;
+      this.strokeGroup.add(this._line(s.points, s.normals, sel ? 0xffffff : 0x101114, sel ? 6 : 4.5, sel ? 0.95 : 0.55));
+      this.strokeGroup.add(this._line(s.points, s.normals, new THREE.Color(s.enabled ? s.display : "#777777").getHex(), sel ? 3.2 : 2.4, 1.0, !s.enabled));
+      s.uid = s.id;
+    }
+    this.strokeGroup.visible = this.strokesVisible;
+    this.requestRender();
+  }
+
+  setStrokesVisible(on) { this.strokesVisible = on; this.strokeGroup.visible = on; this.requestRender(); }
+
+  /** The in-progress stroke drawn locally while painting. */
+  setLiveStroke(points, normals, css) {
+    this._clearGroup(this.liveGroup);
+    if (points && points.length) {
+      this.liveGroup.add(this._line(points, normals, 0x101114, 4.5, 0.55));
+      this.liveGroup.add(this._line(points, normals, new THREE.Color(css).getHex(), 2.4, 1.0));
+    }
+    this.requestRender();
+  }
+
+  /** The stroke (id) nearest to a world point, within ``tol`` world units, or null. */
+  strokeNear(point, tol) {
+    let best = null, bestD = tol;
+    for (const s of this._strokes || []) {
+      const pts = s.points || [];
+      for (let i = 0; i < pts.length; i++) {
+        const a = new THREE.Vector3().fromArray(pts[i]);
+        const b = new THREE.Vector3().fromArray(pts[Math.min(i + 1, pts.length - 1)]);
+        const d = new THREE.Line3(a, b).closestPointToPoint(point, true, new THREE.Vector3()).distanceTo(point);
+        const r = Math.max(tol, s.radius_world || 0);
+        if (d < r && d < (best ? bestD : r + 1e9)) { best = s; bestD = d; }
+      }
+    }
+    return best;
+  }
+
+  /** Display (css) color of an HDR color under the current tone map. */
+  displayCss(hdr) {
+    return toCss(toneMap(this.tm, hdr[0], hdr[1], hdr[2]));
+  }
+}
