@@ -1,0 +1,80 @@
+"""``ibrush validate SCENE [--lighting FILE|PRESET|SESSION] --out DIR``: the PRT engine against
+Mitsuba 3 (``validation/``): ``compare.png``, ``report.json``, ``report.md``."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+
+def _resolution(cam, args):
+    if args.resolution:
+        return tuple(args.resolution)
+    w, h = cam.width, cam.height
+    s = min(1.0, args.max_side / max(w, h))
+    return max(8, int(round(w * s))), max(8, int(round(h * s)))
+
+
+def cmd_validate(args):
+    from ibrush.camera import Camera
+    from ibrush.errors import IbrushError
+    from ibrush.pipeline import engine_for
+    from ibrush.scene import load_scene
+    from validation.inputs import resolve
+    from validation.report import evaluate, write_report
+
+    if args.spp < 1 or (args.vertex_spp is not None and args.vertex_spp < 0) or args.path_spp < 0:
+        raise IbrushError("sample counts must be positive", field="--spp")
+    if args.seeds[0] == args.seeds[1]:
+        raise IbrushError("give two different seeds", field="--seeds")
+    t0 = time.perf_counter()
+    sc = load_scene(args.scene)
+    inp = resolve(sc, args.lighting, args.l_srbfs)
+    cam = inp.camera or sc.camera
+    cam = Camera(**{**cam.__dict__, "resolution": _resolution(cam, args)})
+    eng = engine_for(sc, t_count=args.t_srbfs, transfer_resolution=args.transfer_resolution,
+                     projection=args.projection, visibility_resolution=args.visibility_resolution)
+    ev = evaluate(sc, inp.lighting, camera=cam, engine=eng, spp=args.spp, seeds=tuple(args.seeds),
+                  vertex_spp=args.vertex_spp, path_spp=args.path_spp, tonemap=inp.tonemap, strokes=inp.strokes,
+                  env_image=inp.env_image, env_spp=(args.spp // 4 if inp.env_image is not None else 0),
+                  source=inp.source)
+    ev.summary["input"] = {"kind": inp.kind, "source": inp.source}
+    if inp.env_fit_error is not None:
+        ev.summary["input"]["srbf_fit"] = inp.env_fit_error
+    paths = write_report(ev, Path(args.out))
+    im = ev.summary["image"]
+    print(f"{sc.name}: object-pixel relRMSE {im['rel_rmse']:.2%} (reference noise {ev.summary['reference']['noise']:.2%})"
+          + (f", vertex relRMSE {ev.summary['vertices']['rel_rmse']:.2%}" if "vertices" in ev.summary else "")
+          + f"; {time.perf_counter() - t0:.1f} s")
+    if "strokes" in ev.summary:
+        st = ev.summary["strokes"]
+        print(f"  strokes: {st['within_bound']} of {st['n_measured']} consistent strokes within CIEDE2000 "
+              f"{st['bound']} (max {st['max_delta_e']:.2f})")
+    for c in ev.summary.get("checks", []):
+        print(f"  {c['check']}: {'pass' if c['passed'] else 'FAIL'}")
+    for k, p in paths.items():
+        print(f"  {k:>8}: {p}")
+    return 0
+
+
+def register(sub):
+    p = sub.add_parser("validate", help="compare the PRT image with a Mitsuba reference (error report)")
+    p.add_argument("scene", help="scene .toml, mesh file, or built-in scene name")
+    p.add_argument("--lighting", help="preset name, lighting .json, env map .exr/.hdr (lat-long, 2:1) or a "
+                                      "session (default: the scene's preset)")
+    p.add_argument("--out", required=True, help="output folder (compare.png, report.json, report.md)")
+    p.add_argument("--spp", type=int, default=1024, help="samples per pixel of each of the two reference renders")
+    p.add_argument("--seeds", type=int, nargs=2, default=(1, 2), metavar=("A", "B"),
+                   help="sampler seeds of the two reference renders (their difference is the noise)")
+    p.add_argument("--vertex-spp", type=int, default=None, help="samples per vertex of the per-vertex reference "
+                                                                "(default: --spp; 0 skips it)")
+    p.add_argument("--path-spp", type=int, default=0, help="also render full path tracing at this spp "
+                                                           "(interreflection, reported, not bounded)")
+    p.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"), help="image size (default: the "
+                                                                               "camera's, at most --max-side)")
+    p.add_argument("--max-side", type=int, default=256, help="longest image side when --resolution is not given")
+    p.add_argument("--l-srbfs", type=int, default=162, choices=(162, 642, 2562), help="L-SRBFs of a preset or env map")
+    p.add_argument("--t-srbfs", type=int, default=None, choices=(162, 642, 2562))
+    p.add_argument("--projection", default=None, help="T-SRBF projection (default: the scene's / engine's)")
+    p.add_argument("--transfer-resolution", type=int, default=None, choices=(4, 8, 16, 32))
+    p.add_argument("--visibility-resolution", type=int, default=None, choices=(8, 16, 32))
+    p.set_defaults(func=cmd_validate)
