@@ -209,7 +209,7 @@ def tabulate(bsdf: dict) -> BRDFTable:
     if bsdf.get("type") == "merl":
         from .merl import load_merl_table
 
-        table = load_merl_table(bsdf["filename"])
+        table = load_merl_table(bsdf["filename"], bool(bsdf.get("clamp_negative", False)))
     else:
         nh, nd, npd = TABLE_SHAPE
         th = ((np.arange(nh) + 0.5) / nh) ** 2 * (np.pi / 2)
