@@ -130,6 +130,10 @@ def export_folder(scene, lighting, out_dir, *, env_height: int = 512, spp: int =
         os.chdir(tmp)
         try:
             state = mi.parser.parse_dict(mi.parser.ParserConfig(mi.variant()), d)
+            if any(p.bsdf.get("type") == "merl" for p in scene.parts):
+                from ..merl import mark_parser_nodes  # Mitsuba's XML writer does not know Python plugins
+
+                mark_parser_nodes(state)
             mi.parser.write_file(state, str(tmp / "scene.xml"))
         finally:
             os.chdir(cwd)
