@@ -171,13 +171,126 @@ def table1(quick=False, runs=7):
     return rows
 
 
+def painted_strokes(scene, n_vertices, n_strokes=10, seed=0):
+    """``n_strokes`` diffuse strokes covering ``n_vertices`` front-facing vertices in total
+    (contiguous patches grown on the mesh around random seeds), colored like a smooth lighting."""
+    from ibrush import strokes as S
+
+    rng = np.random.default_rng(seed)
+    eye = np.array(scene.camera.origin)
+    wo = eye - scene.vertices
+    front = np.einsum("ij,ij->i", wo, scene.normals) > 0
+    cand = np.nonzero(front)[0]
+    per = max(1, n_vertices // n_strokes)
+    used = np.zeros(scene.n_vertices, bool)
+    out = []
+    for k in range(n_strokes):
+        c = scene.vertices[rng.choice(cand)]
+        d = np.linalg.norm(scene.vertices - c, axis=1)
+        d[~front | used] = np.inf
+        ids = np.argsort(d)[:per]
+        used[ids] = True
+        color = rng.uniform(0.05, 0.6, 3)
+        out.append(S.from_vertices(scene, ids, color, "diffuse", id=f"b{k}"))
+    return out
+
+
 def solve_timings(scene, runs=7):
-    """Lighting estimation at 162/642 L-SRBFs with 200 and 2,000 painted vertices (needs ibrush.solve)."""
-    try:
-        from validation.bench_solve import solve_rows  # written with the solver
-    except ImportError:
-        return []
-    return solve_rows(scene, runs)
+    """Lighting estimation (one full solve, cold and warm) at 162/642 L-SRBFs with 200 and 2,000
+    painted vertices; the one-time view transfer is excluded (reported separately)."""
+    from ibrush.solve import Solver
+
+    rows = []
+    for n_l in (162, 642):
+        solver = Solver(scene, count=n_l)
+        t0 = time.perf_counter()
+        solver.view(np.array(scene.camera.origin))
+        t_view = time.perf_counter() - t0
+        for n_p in (200, 2000):
+            st = painted_strokes(scene, n_p)
+            cold = timed(lambda: solver.solve(st, warm=False), runs=runs)
+            # an interactive edit: recolour one stroke and re-solve (warm start, cached sums)
+            k = [0]
+
+            def edit():
+                k[0] += 1
+                st[0] = st[0].recolored(np.array([0.1, 0.2, 0.3]) * (1 + 0.1 * (k[0] % 5)))
+                return solver.solve(st)
+
+            warm = timed(edit, runs=runs)
+            rows.append({"n_l": n_l, "painted": n_p, "cold": cold, "edit": warm, "view_s": t_view})
+            print(f"         solve n_l={n_l} painted={n_p}: full {cold.fmt()} | edit {warm.fmt()}", flush=True)
+    return rows
+
+
+def stream_bandwidth(nbytes=256 << 20, runs=7) -> float:
+    """This machine's streaming memory bandwidth (GB/s): numpy copy of ``nbytes``, read + write."""
+    a = np.ones(nbytes // 4, np.float32)
+    b = np.empty_like(a)
+    t = timed(lambda: np.copyto(b, a), runs=runs)
+    return 2 * a.nbytes / t.median / 1e9
+
+
+def scaling(runs=5, out: Path | None = None, include_150k=True):
+    """View and lighting-change times against the vertex count (built-in subdivided spheres and
+    statue, 7.6k -> 35k -> 150k) and against the L-SRBF count (162 -> 642 -> 2562)."""
+    from ibrush import lighting
+    from ibrush.scene import build_scene
+    from ibrush.builtin import make_builtin
+    from ibrush.transfer import TransferEngine
+    from ibrush.visibility import compute_visibility
+
+    targets = [7634, 17483, 23960, 34834] + ([150000] if include_150k else [])
+    rows = []
+    for nv in targets:
+        v, f = make_builtin("teapot", segments=int(np.sqrt(nv / 32.0)) + 2)
+        sc = build_scene(name=f"teapot{nv}", raw_parts=[("teapot", v, f)], materials={"default": GLOSSY},
+                         target_vertices=nv if len(v) > nv else None)
+        t0 = time.perf_counter()
+        vis = compute_visibility(sc, 32, progress=False)
+        eng = TransferEngine(sc, vis)
+        pre = time.perf_counter() - t0
+        for n_l in (162, 642, 2562):
+            if nv >= 150000 and n_l == 2562:
+                continue
+            L = lighting.preset("warm_key_cool_fill", n_l)
+            eng.kernel(L.centres, L.bandwidths)
+            eye = np.array(sc.camera.origin)
+            tv = timed(lambda: eng.view(eye, L.centres, L.bandwidths), runs=max(2, runs // 2))
+            vt = eng.view(eye, L.centres, L.bandwidths)
+            tl = timed(lambda: vt.radiance(L.coeffs), runs=max(runs, 20), warmup=2)
+            rows.append({"vertices": sc.n_vertices, "n_l": n_l, "precompute_s": pre, "view": tv, "light": tl})
+            print(f"[scaling] {sc.n_vertices} vertices, {n_l} L-SRBFs: view {tv.fmt()}, light {tl.fmt()}", flush=True)
+        del eng, vis
+    if out is not None:
+        plot_scaling(rows, out)
+    return rows
+
+
+def plot_scaling(rows, out: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    for n_l, m in (("162", "o"), ("642", "s"), ("2562", "^")):
+        rr = [r for r in rows if str(r["n_l"]) == n_l]
+        if not rr:
+            continue
+        x = [r["vertices"] for r in rr]
+        ax[0].loglog(x, [r["view"].median * 1e3 for r in rr], marker=m, label=f"viewpoint change, {n_l} L-SRBFs")
+        ax[1].loglog(x, [r["light"].median * 1e3 for r in rr], marker=m, label=f"lighting change, {n_l} L-SRBFs")
+    for a, t in zip(ax, ("viewpoint change (ms)", "lighting change (ms)")):
+        a.set_xlabel("vertices")
+        a.set_ylabel(t)
+        a.grid(True, which="both", alpha=0.3)
+        a.legend(fontsize=8)
+    fig.suptitle("ibrush scaling (median of several runs; rough plastic, 2-core machine)")
+    fig.tight_layout()
+    fig.savefig(out / "scaling.png", dpi=110)
+    plt.close(fig)
 
 
 def write_table1(rows, out: Path, extra_rows=()):
