@@ -110,6 +110,9 @@ class TransferEngine:
     projection: str = "least_squares"
     precompute_seconds: float = 0.0
     use_jit: bool = True
+    #: give buried vertices (no transfer direction reaches them) the mean T' of their nearest
+    #: unburied mesh neighbours in :meth:`view` (see :func:`buried_fill_operator`)
+    fill_buried: bool = True
     _cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
@@ -127,6 +130,9 @@ class TransferEngine:
         #: V_frac * max(0, n.d) * dOmega, (n_vertices, D) float32
         self.weights = frac * cos * self.solid_angles.astype(np.float32)[None, :]
         del frac, cos
+        #: (n_vertices,) bool: no light reaches the vertex from any transfer direction
+        self.buried = ~(self.weights > 0).any(axis=1)
+        self._fill = buried_fill_operator(self.scene.faces, self.buried) if self.buried.any() else None
         self.t_centres, self.t_bandwidth = t_srbf_basis(self.t_count)
         self.G_T = srbf.evaluate(self.dirs, self.t_centres, self.t_bandwidth)  # (D, n_t)
         A_TT = srbf.product_integral(self.t_centres, self.t_bandwidth, self.t_centres, self.t_bandwidth)
@@ -218,8 +224,47 @@ class TransferEngine:
         for k in range(self.k):
             c = np.zeros((len(front), K.shape[1]), np.float32)
             c[front] = samples[k] @ K
+            if self.fill_buried and self._fill is not None and len(self._fill[0]):
+                c[self._fill[0]] = self._fill[1] @ c  # the operator reads unburied rows only
             comps.append(c)
         return ViewTransfer(comps, colors, front, np.asarray(eye, float), time.perf_counter() - t0)
+
+
+def buried_fill_operator(faces, buried, max_rings: int = 64):
+    """``(rows, F)``: buried vertices that can be filled and the sparse ``(len(rows), n)`` float32
+    operator giving each the mean of its nearest unburied mesh neighbours (ring by ring: first
+    the buried vertices next to unburied ones, then their buried neighbours, and so on).
+
+    A *buried* vertex receives no light from any direction -- it lies inside another part, as
+    where overlapping closed parts meet (the statue's feet in the robe, the robe in the pedestal,
+    the plane under the pedestal). It is never seen, but its zero radiance would be interpolated
+    over the visible parts of its triangles as dark smudges along every contact line; filling it
+    from its neighbours removes them (the Mitsuba comparison in ``docs/accuracy.md``). ``F`` has
+    non-zeros only in unburied columns. Buried vertices with no unburied vertex in their
+    connected component are left out.
+    """
+    import scipy.sparse as sp
+
+    F = np.asarray(faces, np.int64)
+    buried = np.asarray(buried, bool)
+    n = len(buried)
+    i = np.concatenate([F[:, 0], F[:, 1], F[:, 2], F[:, 1], F[:, 2], F[:, 0]])
+    j = np.concatenate([F[:, 1], F[:, 2], F[:, 0], F[:, 0], F[:, 1], F[:, 2]])
+    adj = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    adj.data[:] = 1.0
+    known = ~buried
+    M = sp.diags(known.astype(np.float64)).tocsr()  # row v: v's value as a mix of unburied vertices
+    for _ in range(max_rings):
+        cnt = adj @ known.astype(np.float64)
+        new = np.nonzero(~known & (cnt > 0))[0]
+        if len(new) == 0:
+            break
+        step = sp.diags(1.0 / cnt[new]) @ adj[new].multiply(known[None, :].astype(np.float64)).tocsr()
+        put = sp.csr_matrix((np.ones(len(new)), (new, np.arange(len(new)))), shape=(n, len(new)))
+        M = (M + put @ (step @ M)).tocsr()
+        known[new] = True
+    rows = np.nonzero(buried & known)[0]
+    return rows, M[rows].astype(np.float32).tocsr()
 
 
 def brdf_components(tabs, table, normals, wo, dirs) -> np.ndarray:

@@ -101,3 +101,24 @@ def test_paint_solve_mitsuba_strokes_within_ciede2000_3():
     print(n)
     assert n["n_consistent"] >= 0.8 * len(strokes)
     assert n["stroke_max_delta_e"] <= 3.0, n
+
+
+def test_buried_fill_reduces_error():
+    """ibrush.transfer.buried_fill_operator: pixels on triangles with a buried vertex get closer
+    to Mitsuba, and the whole image too (measured: statue 26 % -> 20 % on those pixels)."""
+    from ibrush.pipeline import render_prt
+    from ibrush.transfer import TransferEngine
+    from ibrush.visibility import compute_visibility
+
+    sc, L, prt, ref, obj, e_on = _measure("statue", 512)
+    eng = TransferEngine(sc, compute_visibility(sc, 32, progress=False), fill_buried=False)
+    off = render_prt(sc, L, sc.camera, engine=eng, spp=16)
+    geo = metrics.pixel_geometry(sc, sc.camera)
+    aff = np.zeros_like(obj)
+    aff[geo.hit] = eng.buried[sc.faces[geo.face[geo.hit]]].any(1)
+    aff &= obj
+    e_off = metrics.rel_rmse(off.rgb, ref.rgb, obj)
+    a_on, a_off = metrics.rel_rmse(prt.rgb, ref.rgb, aff), metrics.rel_rmse(off.rgb, ref.rgb, aff)
+    print(f"statue relRMSE {e_off:.4f} -> {e_on:.4f}; on {aff.sum()} affected pixels {a_off:.4f} -> {a_on:.4f}")
+    assert aff.sum() > 50
+    assert a_on < 0.9 * a_off and e_on < e_off

@@ -77,17 +77,17 @@ def paint_from_target(scene, camera, target, pixels, *, radius_px: float = RADIU
 
     from .report import stroke_colors
 
-    out = []
+    from ibrush.errors import IbrushError
+
+    dabs = []
     for k, (c, r) in enumerate(pixels):
         try:
-            s = from_screen(scene, camera, [[c, r]], (0.0, 0.0, 0.0), "diffuse", radius=radius_px, id=f"{prefix}{k}")
-        except Exception:  # noqa: BLE001 - a dab that covers no visible vertex is skipped
+            dabs.append(from_screen(scene, camera, [[c, r]], (0.0, 0.0, 0.0), "diffuse", radius=radius_px,
+                                    id=f"{prefix}{k}"))
+        except IbrushError:  # a dab that covers no visible vertex is skipped
             continue
-        mit, _ = stroke_colors(scene, target, s, spp=spp, seeds=seeds)
-        if mit is None:
-            continue
-        out.append(s.recolored(np.maximum(mit, 0.0)))
-    return out
+    colors = stroke_colors(scene, target, dabs, spp=spp, seeds=seeds)
+    return [s.recolored(np.maximum(mit, 0.0)) for s, (mit, _) in zip(dabs, colors) if mit is not None]
 
 
 # --------------------------------------------------------------------------- one recovery

@@ -193,29 +193,47 @@ def ciede2000_display(a_hdr, b_hdr, tm) -> np.ndarray:
     return deltaE_ciede2000(lab(a_hdr), lab(b_hdr))
 
 
-def stroke_colors(scene, lighting, stroke, *, spp: int = 1024, seeds=(1, 2), engine=None):
-    """``(mitsuba, prt)`` HDR colors ``(3,)`` of one stroke: the weighted mean, over the stroke's
-    painted vertices that face its camera, of the radiance leaving each vertex toward the
-    stroke's eye -- Mitsuba's (:func:`validation.reference.vertex_radiance`, two seeds averaged)
-    and the PRT engine's (``None`` without ``engine``). The solver weights the vertices alike.
-    ``(None, None)`` if no painted vertex faces the stroke's camera."""
+def stroke_colors(scene, lighting, strokes, *, spp: int = 1024, seeds=(1, 2), engine=None) -> list:
+    """``[(mitsuba, prt), ...]``: the HDR colors ``(3,)`` of each stroke -- the weighted mean, over
+    the stroke's painted vertices that face its camera, of the radiance leaving each vertex
+    toward the stroke's eye; Mitsuba's (:func:`validation.reference.vertex_radiance`, two seeds
+    averaged) and the PRT engine's (``None`` without ``engine``). The solver weights the vertices
+    alike. ``(None, None)`` for a stroke none of whose vertices faces its camera.
+
+    Strokes painted from the same eye share one Mitsuba call per seed and one PRT view.
+    """
     from .reference import vertex_radiance
 
-    ids = np.asarray(stroke.vertex_ids)
-    w = np.asarray(stroke.weights, np.float64)
-    wo = stroke.camera.view_directions(scene.vertices[ids])
-    front = np.einsum("ij,ij->i", wo, scene.normals[ids].astype(np.float64)) > 1e-6
-    if not front.any():
-        return None, None
-    ids, w = ids[front], w[front]
-    runs = [vertex_radiance(scene, lighting, stroke.camera, spp=spp, seed=s, vertices=ids) for s in seeds]
-    mit = (w[:, None] * 0.5 * (runs[0] + runs[1])).sum(0) / w.sum()
-    prt = None
-    if engine is not None:
-        view = engine.view(stroke.eye, lighting.centres, lighting.bandwidths)
-        rows = view.radiance(lighting.coeffs)[ids].astype(np.float64)
-        prt = (w[:, None] * rows).sum(0) / w.sum()
-    return mit, prt
+    out = [(None, None)] * len(strokes)
+    groups: dict = {}
+    for k, s in enumerate(strokes):
+        groups.setdefault(tuple(np.round(s.eye, 9)), []).append(k)
+    for eye, members in groups.items():
+        cam = strokes[members[0]].camera
+        sel = []
+        for k in members:
+            s = strokes[k]
+            ids = np.asarray(s.vertex_ids)
+            wo = s.camera.view_directions(scene.vertices[ids])
+            front = np.einsum("ij,ij->i", wo, scene.normals[ids].astype(np.float64)) > 1e-6
+            sel.append((ids[front], np.asarray(s.weights, np.float64)[front]))
+        allv = np.unique(np.concatenate([i for i, _ in sel])) if sel else np.zeros(0, int)
+        if len(allv) == 0:
+            continue
+        runs = [vertex_radiance(scene, lighting, cam, spp=spp, seed=sd, vertices=allv) for sd in seeds]
+        mit_v = 0.5 * (runs[0] + runs[1])
+        prt_v = None
+        if engine is not None:
+            view = engine.view(np.asarray(eye), lighting.centres, lighting.bandwidths)
+            prt_v = view.radiance(lighting.coeffs)[allv].astype(np.float64)
+        for k, (ids, w) in zip(members, sel):
+            if len(ids) == 0 or w.sum() <= 0:
+                continue
+            pos = np.searchsorted(allv, ids)
+            mit = (w[:, None] * mit_v[pos]).sum(0) / w.sum()
+            prt = None if prt_v is None else (w[:, None] * prt_v[pos]).sum(0) / w.sum()
+            out[k] = (mit, prt)
+    return out
 
 
 def stroke_fidelity(strokes, scene, lighting, tm, *, engine=None, spp: int = 1024, seeds=(1, 2),
@@ -229,10 +247,9 @@ def stroke_fidelity(strokes, scene, lighting, tm, *, engine=None, spp: int = 102
     can give are reported, but the bound is on the consistent ones.
     """
     out = []
-    for s in strokes:
-        if not getattr(s, "enabled", True):
-            continue
-        mit, prt = stroke_colors(scene, lighting, s, spp=spp, seeds=seeds, engine=engine)
+    strokes = [s for s in strokes if getattr(s, "enabled", True)]
+    colors = stroke_colors(scene, lighting, strokes, spp=spp, seeds=seeds, engine=engine)
+    for s, (mit, prt) in zip(strokes, colors):
         rec = {"id": s.id, "brush": s.brush, "n_vertices": int(len(s.vertex_ids)),
                "painted": [float(x) for x in s.color]}
         if mit is None:
