@@ -191,6 +191,59 @@ class Painter:
         return self.solver_for(lighting).view_transfer(np.asarray(eye, np.float64), lighting)
 
 
+class Result:
+    """How well the lighting renders one stroke (what the stroke list shows): ``rendered``
+    (brush-weighted mean radiance over the reachable vertices), ``relative`` (RMS error over
+    them / |target|), ``status`` ("ok", "partial", "unreachable", "disabled")."""
+
+    def __init__(self, rendered, relative, status):
+        self.rendered, self.relative, self.status = rendered, relative, status
+
+
+def stroke_results(painter: Painter, strokes, lighting) -> dict:
+    """Per-stroke results computed from the display's view transfers (a vertex is reachable
+    when its row of T' from the stroke's view is not all zero). Used instead of the solver's own
+    per-stroke report, whose incremental reachability is wrong for materials whose colour
+    components come out with a negative sign (``Solver._reach`` multiplies by the signed colour
+    sum; reported to the lead)."""
+    out = {}
+    for s in strokes:
+        if not s.enabled or not s.n_vertices:
+            out[s.id] = Result(np.zeros(3), float("nan"), "disabled" if not s.enabled else "empty")
+            continue
+        vt = painter.view_transfer(s.eye, lighting)
+        ids = s.vertex_ids
+        reach = np.zeros(len(ids), bool)
+        for comp in vt.components:
+            reach |= np.abs(comp[ids]).max(1) > 0
+        if not reach.any():
+            out[s.id] = Result(np.zeros(3), 1.0, "unreachable")
+            continue
+        I = vt.radiance(lighting.coeffs)[ids[reach]].astype(np.float64)
+        w = s.weights[reach]
+        rendered = (w[:, None] * I).sum(0) / w.sum()
+        rms = np.sqrt((w[:, None] * (I - s.color) ** 2).sum(0) / w.sum())
+        nb = np.linalg.norm(s.color)
+        rel = float(np.linalg.norm(rms) / nb) if nb > 0 else float(np.linalg.norm(rms))
+        out[s.id] = Result(rendered, rel, "ok" if reach.all() else "partial")
+    return out
+
+
+def retarget(painter: Painter, strokes, lighting) -> list:
+    """Every enabled stroke recoloured to the brush-weighted mean radiance it shows under
+    ``lighting`` from its own view (what :meth:`ibrush.session.Session.end_rotation` does), so
+    that the next solve keeps a rotation instead of undoing it."""
+    out = []
+    for s in strokes:
+        if s.enabled and s.n_vertices:
+            I = painter.view_transfer(s.eye, lighting).radiance(lighting.coeffs)[s.vertex_ids].astype(np.float64)
+            c = (s.weights[:, None] * I).sum(0) / s.weights.sum()
+            out.append(s.recolored(np.maximum(c, 0.0)))
+        else:
+            out.append(s)
+    return out
+
+
 def rotation_drag(loaded, eye, lighting, face: int, bary):
     """A rotation-tool drag grabbed at the surface point (face, bary) (§4.4)."""
     from ..rotation import RotationDrag

@@ -122,6 +122,7 @@ class RotateIn(Strict):
     matrix: Annotated[list[Annotated[list[Annotated[float, Field(allow_inf_nan=False, ge=-1.01, le=1.01)]],
                                      Field(min_length=3, max_length=3)]], Field(min_length=3, max_length=3)]
     gesture: Gesture | None = None
+    final: bool = Field(True, description="the last step of the drag: re-target the strokes")
 
 
 class PointIn(Strict):
@@ -177,6 +178,7 @@ class RotateToolIn(Strict):
     grab: SurfacePointIn
     to: SurfacePointIn
     gesture: Gesture
+    final: bool = Field(False, description="the last step of the drag: re-target the strokes")
 
 
 MAX_STROKE_POINTS = 20000
@@ -620,6 +622,8 @@ def create_app(catalog: SceneCatalog | None = None, session_root=None, default_s
                 doc.lighting = base.lighting.rotated(R)
                 if base.base_lighting is not None:
                     doc.base_lighting = base.base_lighting.rotated(R)
+                if body.final:
+                    _retarget(s, doc)
             s.apply("rotate lighting", edit, body.gesture)
 
         return await state.run(sid, fn, throttle=True)
@@ -789,6 +793,9 @@ def create_app(catalog: SceneCatalog | None = None, session_root=None, default_s
                 doc.lighting = res.lighting
                 if base.base_lighting is not None:
                     doc.base_lighting = base.base_lighting.rotated(res.R)
+                if body.final:
+                    _retarget(s, doc)
+                    s.drag = None
             s.apply("rotate lighting", edit, body.gesture)
             return {"angles": res.J.tolist(), "error": float(res.error), "iterations": int(res.iterations)}
 
@@ -857,6 +864,16 @@ def create_app(catalog: SceneCatalog | None = None, session_root=None, default_s
         data = await anyio.to_thread.run_sync(lambda: mitsuba_zip_bytes(s))
         return Response(data, media_type="application/zip", headers=_attachment(f"{_stem(s)}_mitsuba.zip"))
 
+    @api.get("/api/sessions/{sid}/export/strokes.json", summary="The strokes as an ibrush stroke file")
+    async def export_strokes(sid: str):
+        s = _ready(state, sid)
+        _need_brushes()
+        from ..strokes import strokes_to_dict
+
+        d = strokes_to_dict(s.doc.strokes, s.loaded.scene, tonemap=s.doc.tonemap)
+        return Response(json.dumps(d, indent=1), media_type="application/json",
+                        headers=_attachment(f"{_stem(s)}.strokes.json"))
+
     @api.get("/api/sessions/{sid}/export/session.json", summary="The session file (document and history)")
     async def export_session(sid: str):
         s = state.get(sid)
@@ -924,6 +941,12 @@ def handle_ws_message(ws, msg) -> dict | None:
 
 
 # ----------------------------------------------------------------------------- worker functions
+def _retarget(s: WebSession, doc: Document) -> None:
+    """After a rotation: strokes take the colours they show now, so the next solve keeps it."""
+    if doc.strokes and s.display is not None and s.display.painter is not None:
+        doc.strokes = brushes.retarget(s.display.painter, doc.strokes, doc.lighting)
+
+
 def _ready(state: App, sid: str) -> WebSession:
     s = state.get(sid)
     if not s.ready:

@@ -77,7 +77,7 @@ class Document:
     def from_dict(cls, d: dict, scene=None) -> "Document":
         base = d.get("base_lighting")
         bg = d.get("background")
-        if bg is not None and (not isinstance(bg, str) or not re.fullmatch(r"background\.(png|jpg)", bg)):
+        if bg is not None and (not isinstance(bg, str) or not re.fullmatch(r"background-[0-9a-f]{12}\.png", bg)):
             raise IbrushError("bad background file name", field="background")
         return cls(Lighting.from_dict(d["lighting"]), ToneMap.from_dict(d.get("tonemap", {})),
                    [brushes.stroke_from_dict(s, scene) for s in d.get("strokes", [])], bg,
@@ -228,11 +228,18 @@ class WebSession:
         self.solution = sol
         if sol is not None:
             self.last_solve = {"seconds": round(float(sol.seconds), 5), "painted": int(sol.n_painted),
-                               "lights": int(sol.n_lights), "warnings": list(sol.warnings)[:5]}
+                               "lights": int(sol.n_lights)}
         return doc
 
     def results(self) -> dict:
-        return {r.id: r for r in self.solution.results} if self.solution is not None else {}
+        """Per-stroke results under the current lighting (cached per document state)."""
+        if self.doc is None or self.display is None or self.display.painter is None or not self.doc.strokes:
+            return {}
+        L = self.doc.lighting
+        key = (tuple(id(s) for s in self.doc.strokes), L.centres.tobytes(), L.coeffs.tobytes())
+        if getattr(self, "_results", (None,))[0] != key:
+            self._results = (key, brushes.stroke_results(self.display.painter, self.doc.strokes, L))
+        return self._results[1]
 
     @property
     def ready(self) -> bool:
@@ -418,7 +425,13 @@ class WebSession:
                 self.doc = Document.from_dict(d["document"], scene)
             except (IbrushError, KeyError, TypeError, ValueError) as exc:
                 self.doc = None
-                self.warnings.append(f"the saved session could not be restored ({exc}); started afresh")
+                keep = self.folder / f"session.unreadable-{int(time.time())}.json"
+                try:  # never overwrite what could not be read
+                    keep.write_text(json.dumps(d))
+                except OSError:
+                    pass
+                self.warnings.append(f"the saved session could not be restored ({exc}); started afresh "
+                                     f"(the old file is kept as {keep.name})")
                 return
         try:
             self.undo_stack = [(str(label), Document.from_dict(doc, scene)) for label, doc in d.get("undo", [])]

@@ -51,6 +51,10 @@ async function api(method, path, body, { raw = false, quiet = false } = {}) {
 const sapi = (method, path, body, opt) => api(method, `/api/sessions/${app.sid}${path}`, body, opt);
 const gid = () => Math.random().toString(36).slice(2, 12) + Date.now().toString(36);
 
+const throttles = [];
+/** Resolves when no throttled request is pending (undo / redo wait for the edits before them). */
+const allIdle = () => Promise.all(throttles.map((t) => t.idle()));
+
 /** Run ``fn`` for the latest value only, one call in flight (the throttle of every drag). */
 function latest(fn) {
   let inflight = false, queued = null;
@@ -62,6 +66,7 @@ function latest(fn) {
   };
   const call = (v) => { if (inflight) queued = v; else run(v); };
   call.idle = () => new Promise((resolve) => { const t = () => (inflight || queued !== null ? setTimeout(t, 10) : resolve()); t(); });
+  throttles.push(call);
   return call;
 }
 
@@ -289,7 +294,7 @@ $("viewport").addEventListener("pointerleave", () => cursor.setAttribute("visibi
 
 // every tool decides in the capture phase whether the press is its own or the orbit's
 $("viewport").addEventListener("pointerdown", (e) => {
-  if (e.target.closest("#view-corner") || !app.st?.ready) return;
+  if (e.target.closest("#view-corner, #sphere-box") || !app.st?.ready) return;
   viewer.controls.enabled = true;
   if (e.button !== 0 || e.altKey) return;
   const hit = viewer.pick(e.clientX, e.clientY);
@@ -383,10 +388,11 @@ function rotateGesture(e, hit) {
   const gesture = gid();
   const sp = (h) => ({ face: h.faceIndex, bary: [h.bary.x, h.bary.y, h.bary.z] });
   const grab = sp(hit);
-  const step = latest(async (h) => { await sapi("POST", "/rotate", { grab, to: sp(h), gesture }); });
+  let last = hit;
+  const step = latest(async ([h, final]) => { await sapi("POST", "/rotate", { grab, to: sp(h), gesture, final }); });
   return {
-    move(ev) { const h = viewer.pick(ev.clientX, ev.clientY); if (h) step(h); },
-    async up() { await step.idle(); },
+    move(ev) { const h = viewer.pick(ev.clientX, ev.clientY); if (h) { last = h; step([h, false]); } },
+    async up() { await step.idle(); step([last, true]); await step.idle(); },
   };
 }
 
@@ -465,6 +471,7 @@ function updateReadout() {
   $("hdr-readout").textContent = `HDR  ${h.map((v) => v.toPrecision(3)).join("  ")}`;
   $("intensity-out").textContent = `${app.intensity >= 0 ? "+" : ""}${app.intensity.toFixed(1)} EV`;
 }
+$("hex").addEventListener("keydown", (e) => { if (e.key === "Enter" || e.key === "Escape") $("hex").blur(); });
 $("hex").addEventListener("change", () => { const rgb = hexToRgb($("hex").value); if (rgb) { picker.set(rgb); onColorChange(rgb, true); } else $("hex").value = rgbToHex(picker.rgb); });
 $("intensity").addEventListener("input", () => { app.intensity = parseFloat($("intensity").value); onColorChange(picker.rgb, false); });
 $("intensity").addEventListener("change", () => { onColorChange(picker.rgb, true); });
@@ -598,7 +605,7 @@ $("envmap-file").addEventListener("change", async () => {
 
 // light sphere: drag to rotate the whole environment (trackball in view space)
 let sphereDrag = null;
-const sendRotation = latest(async ({ matrix, gesture }) => { await sapi("POST", "/lighting/rotate", { matrix, gesture }); });
+const sendRotation = latest(async ({ matrix, gesture, final }) => { await sapi("POST", "/lighting/rotate", { matrix, gesture, final }); });
 function spherePoint(ev) {
   const r = $("lightsphere").getBoundingClientRect();
   const R = r.width / 2 - 3;
@@ -625,6 +632,7 @@ $("lightsphere").addEventListener("pointerdown", (ev) => {
   $("lightsphere").setPointerCapture(ev.pointerId);
   $("lightsphere").classList.add("dragging");
   sphereDrag = { p0: spherePoint(ev), basis: viewer.basis(), gesture: gid() };
+  env.freeze();
 });
 $("lightsphere").addEventListener("pointermove", (ev) => {
   if (!sphereDrag) return;
@@ -638,9 +646,20 @@ $("lightsphere").addEventListener("pointermove", (ev) => {
     W[i][j] = s;
   }
   sphereDrag.matrix = W;
-  sendRotation({ matrix: W, gesture: sphereDrag.gesture });
+  env.rot = W.flat();
+  env.drawSphere(tm(), viewer.basis());
+  sendRotation({ matrix: W, gesture: sphereDrag.gesture, final: false });
 });
-const endSphere = () => { if (!sphereDrag) return; sphereDrag = null; $("lightsphere").classList.remove("dragging"); };
+const endSphere = async () => {
+  if (!sphereDrag) return;
+  const d = sphereDrag; sphereDrag = null;
+  $("lightsphere").classList.remove("dragging");
+  await sendRotation.idle();
+  if (d.matrix) sendRotation({ matrix: d.matrix, gesture: d.gesture, final: true });
+  await sendRotation.idle();
+  env.thaw();
+  redrawEnv();
+};
 $("lightsphere").addEventListener("pointerup", endSphere);
 $("lightsphere").addEventListener("pointercancel", endSphere);
 
@@ -728,6 +747,7 @@ $("export-button").onclick = () => menu($("export-button"), [
   { label: "Mitsuba scene (zip)", note: "XML + PLY + EXR", run: () => download("/export/mitsuba.zip") },
   "-",
   { label: "View as image (PNG)", note: "over the backdrop", run: () => saveViewImage() },
+  { label: "Strokes (JSON)", note: "for ibrush solve", run: () => download("/export/strokes.json") },
   { label: "Session file (JSON)", note: "strokes, lighting, history", run: () => download("/export/session.json") },
 ]);
 async function saveViewImage() {
@@ -750,8 +770,8 @@ async function saveViewImage() {
 }
 
 // ------------------------------------------------------------------ history and keys
-$("undo").onclick = () => sapi("POST", "/undo").catch(() => {});
-$("redo").onclick = () => sapi("POST", "/redo").catch(() => {});
+$("undo").onclick = async () => { await allIdle(); sapi("POST", "/undo").catch(() => {}); };
+$("redo").onclick = async () => { await allIdle(); sapi("POST", "/redo").catch(() => {}); };
 $("help-button").onclick = () => $("help").showModal();
 
 document.addEventListener("keydown", (e) => {

@@ -101,9 +101,13 @@ export class EnvPreview {
 
   set(h, w, img, lobes, nBase) { this.h = h; this.w = w; this.img = img; this.lobes = lobes; this.nBase = nBase; }
 
+  /** Keep the current image for the light sphere while it is dragged (see ``rot``). */
+  freeze() { this.frozen = { h: this.h, w: this.w, img: this.img }; }
+  thaw() { this.frozen = null; this.rot = null; }
+
   /** Bilinear lookup of the lat-long image along world direction d (Mitsuba convention). */
-  lookup(dx, dy, dz, out) {
-    const H = this.h, W = this.w, img = this.img;
+  lookup(dx, dy, dz, out, src = this) {
+    const H = src.h, W = src.w, img = src.img;
     let u = Math.atan2(dx, -dz) / (2 * Math.PI); u -= Math.floor(u);
     const v = Math.acos(Math.max(-1, Math.min(1, dy))) / Math.PI;
     const x = u * W - 0.5, y = v * (H - 1);
@@ -163,7 +167,7 @@ export class EnvPreview {
           const ex = M[0] * dx + M[3] * dy + M[6] * dz, ey = M[1] * dx + M[4] * dy + M[7] * dz, ez = M[2] * dx + M[5] * dy + M[8] * dz;
           dx = ex; dy = ey; dz = ez;
         }
-        this.lookup(dx, dy, dz, rgb);
+        this.lookup(dx, dy, dz, rgb, M && this.frozen ? this.frozen : this);
         toneMap(tm, rgb[0], rgb[1], rgb[2], t);
         const edge = Math.min(1, (1 - Math.sqrt(q)) * R); // antialiased rim
         const k = 4 * (y * W + x);

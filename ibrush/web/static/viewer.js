@@ -153,7 +153,7 @@ export class Viewer extends EventTarget {
     geom.setIndex(new THREE.BufferAttribute(idx, 1));
     geom.computeBoundingSphere();
     geom.computeBoundingBox();
-    geom.computeBoundsTree();
+    geom.computeBoundsTree({ indirect: true }); // keep the index order: faceIndex = the scene's triangle id
     if (this.mesh) { this.scene.remove(this.mesh); this.mesh.geometry.disposeBoundsTree?.(); this.mesh.geometry.dispose(); }
     this.mesh = new THREE.Mesh(geom, this.material);
     this.mesh.raycast = acceleratedRaycast;
@@ -346,6 +346,9 @@ export class Viewer extends EventTarget {
     const depth = point.clone().applyMatrix4(this.camera.matrixWorldInverse).z * -1;
     return 2 * depth * Math.tan(THREE.MathUtils.degToRad(this.camera.fov) / 2) / this.height;
   }
+
+  /** Client (CSS px) position of a world point given as [x, y, z] (tests, overlays). */
+  clientOf(xyz) { return this.toClient(new THREE.Vector3(xyz[0], xyz[1], xyz[2])); }
 
   /** Client (CSS px) position of a world point. */
   toClient(point) {

@@ -1,0 +1,508 @@
+"""The web app in a real browser: Debian's Chromium, headless, driven by Playwright, against an
+``ibrush serve`` process the tests start (and kill, and restart). Real mouse events throughout.
+
+The tests run in file order on one page and build on each other (paint, then recolor and drag
+that stroke, ...). Screenshots of each state go to ``results/web/``.
+"""
+from __future__ import annotations
+
+import io
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run"]
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "results" / "web"
+SCENE = "sphere"  # scenes/sphere.toml: 2,562 vertices, diffuse, sky lighting
+
+pytestmark = pytest.mark.browser
+
+if not Path(CHROMIUM).exists():
+    pytest.skip(f"{CHROMIUM} is not installed (make setup installs Debian's chromium)", allow_module_level=True)
+playwright_api = pytest.importorskip("playwright.sync_api", reason="the PyPI 'playwright' package is not installed")
+if not (ROOT / "ibrush" / "web" / "node_modules" / "three" / "build" / "three.module.js").exists():
+    pytest.skip("three.js is not installed in ibrush/web/node_modules (make setup runs npm ci)", allow_module_level=True)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """``ibrush serve`` in a subprocess on a fixed port, so that it can be killed and restarted."""
+
+    def __init__(self, sessions: Path, port: int):
+        self.sessions, self.port = sessions, port
+        self.url = f"http://127.0.0.1:{port}"
+        self.proc = None
+        self.log = sessions.parent / "serve.log"
+
+    def start(self):
+        env = dict(os.environ)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "ibrush", "serve", SCENE, "--port", str(self.port), "--no-browser",
+             "--sessions", str(self.sessions)], cwd=ROOT, env=env, stdout=open(self.log, "ab"),
+            stderr=subprocess.STDOUT)
+        import urllib.request
+
+        t0 = time.time()
+        while time.time() - t0 < 60:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"ibrush serve exited: {self.log.read_text()[-2000:]}")
+            try:
+                with urllib.request.urlopen(self.url + "/api/info", timeout=2) as r:
+                    if r.status == 200:
+                        return
+            except OSError:
+                time.sleep(0.2)
+        raise RuntimeError("ibrush serve did not start")
+
+    def kill(self):
+        if self.proc and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait(10)
+
+    def api(self, method, path, body=None):
+        import urllib.request
+
+        data = None if body is None else json.dumps(body).encode()
+        req = urllib.request.Request(self.url + path, data=data, method=method,
+                                     headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(req, timeout=60) as r:
+            raw = r.read()
+            return json.loads(raw) if r.headers.get("content-type", "").startswith("application/json") else raw
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    d = tmp_path_factory.mktemp("web")
+    srv = Server(d / "sessions", free_port())
+    srv.start()
+    yield srv
+    srv.kill()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    pw = playwright_api.sync_playwright().start()
+    b = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+    yield b
+    b.close()
+    pw.stop()
+
+
+@pytest.fixture(scope="module")
+def context(browser):
+    ctx = browser.new_context(viewport={"width": 1280, "height": 800}, accept_downloads=True)
+    yield ctx
+    ctx.close()
+
+
+@pytest.fixture(scope="module")
+def page(context, server):
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    pg = context.new_page()
+    pg.errors = []
+    pg.on("pageerror", lambda e: pg.errors.append(str(e)))
+    pg.goto(server.url + "/")
+    wait_ready(pg)
+    yield pg
+
+
+def wait_ready(pg, timeout=180_000):
+    pg.wait_for_function("window.ibrushStats && window.ibrushStats.ready", timeout=timeout)
+    pg.wait_for_timeout(300)
+
+
+def shot(pg, name) -> np.ndarray:
+    """Screenshot to results/web/<name>.png; returns the pixels (H, W, 3) uint8."""
+    from PIL import Image
+
+    png = pg.screenshot(path=str(RESULTS / f"{name}.png"))
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int32)
+
+
+def state(pg) -> dict:
+    return pg.evaluate("JSON.parse(JSON.stringify(window.ibrushApp.st))")
+
+
+def sid(pg) -> str:
+    return pg.evaluate("window.ibrushApp.sid")
+
+
+def client_xy(pg, xyz):
+    return pg.evaluate(f"window.ibrushViewer.clientOf({list(map(float, xyz))})")[:2]
+
+
+def frames(pg) -> int:
+    return pg.evaluate("window.ibrushStats.frames")
+
+
+def wait_frames(pg, n0, timeout=20_000):
+    pg.wait_for_function(f"window.ibrushStats.frames > {n0}", timeout=timeout)
+
+
+def settle(pg, ms=700):
+    """Wait until no radiance frame has arrived for ``ms`` (the server has caught up)."""
+    pg.wait_for_function(f"performance.now() - window.ibrushStats.lastFrame > {ms}", timeout=30_000)
+    pg.wait_for_timeout(150)
+
+
+def patch(img, x, y, r=3):
+    x, y = int(round(x)), int(round(y))
+    return img[y - r:y + r + 1, x - r:x + r + 1].reshape(-1, 3).mean(0)
+
+
+def front_point(st):
+    """The sphere's surface point facing the camera (the model's centre on screen)."""
+    o = np.array(st["camera"]["origin"])
+    return o / np.linalg.norm(o) * 1.0
+
+
+def lighting(server, session_id):
+    from ibrush.lighting import Lighting
+
+    return Lighting.from_dict(server.api("GET", f"/api/sessions/{session_id}/lighting"))
+
+
+def set_color(pg, hexcolor):
+    pg.fill("#hex", hexcolor)
+    pg.press("#hex", "Enter")
+
+
+def drag(pg, points, steps=2, pause=30):
+    points = [(float(x), float(y)) for x, y in points]
+    pg.mouse.move(*points[0])
+    pg.mouse.down()
+    for p in points[1:]:
+        pg.mouse.move(*p, steps=steps)
+        pg.wait_for_timeout(pause)
+    pg.mouse.up()
+
+
+# ----------------------------------------------------------------------------- the tests
+def test_01_page_loads_and_draws_the_model(page):
+    st = state(page)
+    assert st["ready"] and st["scene"]["name"] == "sphere"
+    img = shot(page, "01_loaded")
+    cx, cy = client_xy(page, front_point(st))
+    box = page.locator("#view3d").bounding_box()
+    model = patch(img, cx, cy)
+    background = patch(img, box["x"] + 30, box["y"] + box["height"] - 60)
+    assert np.abs(model - background).sum() > 60, (model, background)
+    assert page.errors == []
+    # the lighting preview and the light sphere are drawn
+    assert page.evaluate("window.ibrushEnv.img !== null")
+    assert "L-SRBFs" in page.inner_text("#lobe-count")
+
+
+def test_02_paint_a_diffuse_stroke(page, server):
+    st = state(page)
+    c = front_point(st)
+    cx, cy = client_xy(page, c)
+    page.click("#show-strokes")  # hide the stroke overlay: measure the lit surface itself
+    img0 = shot(page, "02a_before_paint")
+    before = patch(img0, cx, cy)
+    red = np.array([230, 40, 30])
+    set_color(page, "#e62818")
+    page.keyboard.press("b")
+    n0 = frames(page)
+    pts = [(cx - 90 + 6 * i, cy - 10 + i) for i in range(31)]
+    drag(page, pts)
+    wait_frames(page, n0 + 3)
+    settle(page)
+    page.wait_for_function("window.ibrushApp.st.strokes.length === 1")
+    img1 = shot(page, "02_painted_diffuse")
+    after = patch(img1, cx, cy)
+    assert np.linalg.norm(after - red) < np.linalg.norm(before - red) - 40, (before, after)
+    assert after[0] - after[2] > before[0] - before[2] + 60
+    s = state(page)["strokes"][0]
+    assert s["brush"] == "diffuse" and s["n_vertices"] >= 5
+    rate = page.evaluate("window.ibrushStats.paintRate")
+    assert rate and rate > 0
+    page.click("#show-strokes")
+    shot(page, "02b_painted_with_overlay")
+
+
+def test_03_select_stroke_returns_camera_and_recolor(page, server):
+    st = state(page)
+    stroke = st["strokes"][0]
+    box = page.locator("#view3d").bounding_box()
+    # orbit away by dragging on empty space with the navigate tool
+    page.keyboard.press("n")
+    x0, y0 = box["x"] + 60, box["y"] + box["height"] / 2
+    drag(page, [(x0, y0), (x0 + 120, y0 - 40), (x0 + 200, y0 - 60)])
+    page.wait_for_timeout(400)
+    moved = page.evaluate("window.ibrushViewer.getCamera().origin")
+    assert np.linalg.norm(np.array(moved) - np.array(stroke["camera"]["origin"])) > 0.2
+    # select it in the list: the camera returns to the viewpoint it was painted from (§3.2)
+    page.click("#stroke-list li")
+    page.wait_for_timeout(900)
+    back = page.evaluate("window.ibrushViewer.getCamera().origin")
+    np.testing.assert_allclose(back, stroke["camera"]["origin"], atol=1e-3)
+    assert page.evaluate("window.ibrushApp.selected") == stroke["id"]
+    settle(page)
+    L0 = lighting(server, sid(page))
+    cx, cy = client_xy(page, front_point(st))
+    page.click("#show-strokes")
+    before = patch(shot(page, "03a_selected"), cx, cy)
+    n0 = frames(page)
+    set_color(page, "#2050f0")  # recolor the selected stroke
+    wait_frames(page, n0)
+    settle(page)
+    after = patch(shot(page, "03_recolored"), cx, cy)
+    page.click("#show-strokes")
+    L1 = lighting(server, sid(page))
+    assert not np.allclose(L0.coeffs, L1.coeffs)
+    assert L1.coeffs[:, 2].sum() > L1.coeffs[:, 0].sum()
+    assert after[2] - after[0] > before[2] - before[0] + 60, (before, after)
+    assert state(page)["strokes"][0]["hdr"][2] > state(page)["strokes"][0]["hdr"][0]
+
+
+def test_04_drag_the_stroke_along_the_surface(page, server):
+    st = state(page)
+    stroke = st["strokes"][0]
+    L0 = lighting(server, sid(page))
+    pts = stroke["points"]
+    mid = pts[len(pts) // 2]
+    x, y = client_xy(page, mid)
+    page.keyboard.press("v")
+    assert page.evaluate("window.ibrushApp.tool") == "select"
+    assert page.evaluate("window.ibrushApp.selected") == stroke["id"]
+    n0 = frames(page)
+    drag(page, [(x, y)] + [(x - 12 * i, y + 8 * i) for i in range(1, 11)], pause=60)
+    wait_frames(page, n0)
+    settle(page)
+    page.wait_for_timeout(400)
+    new = state(page)["strokes"][0]
+    assert np.linalg.norm(np.array(new["points"][len(pts) // 2]) - np.array(mid)) > 0.1
+    L1 = lighting(server, sid(page))
+    assert not np.allclose(L0.coeffs, L1.coeffs)
+    shot(page, "04_dragged")
+
+
+def test_05_rotate_the_lighting(page, server):
+    def preview():
+        return np.array(page.evaluate(
+            "Array.from(document.getElementById('latlong').getContext('2d').getImageData(0, 0, 256, 128).data)"),
+            float)
+
+    p0 = preview()
+    L0 = lighting(server, sid(page))
+    box = page.locator("#lightsphere").bounding_box()
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    n0 = frames(page)
+    drag(page, [(cx - 35, cy)] + [(cx - 35 + 7 * i, cy - 2 * i) for i in range(1, 11)], pause=60)
+    wait_frames(page, n0)
+    settle(page)
+    p1 = preview()
+    L1 = lighting(server, sid(page))
+    assert not np.allclose(L0.centres, L1.centres)
+    assert np.abs(p1 - p0).mean() > 1.0  # the env-map preview changed
+    shot(page, "05_rotated_light_sphere")
+
+
+def test_06_roi_tone_mapping_changes_the_exposure(page):
+    st = state(page)
+    tm0 = st["tonemap"]
+    cx, cy = client_xy(page, front_point(st))
+    page.click("#show-strokes")
+    img0 = shot(page, "06a_before_roi")
+    page.keyboard.press("t")
+    # a small rubber band over the brightest part of the model
+    x0, y0 = int(cx - 200), int(cy - 200)  # the model's part of the screen
+    lum = img0[y0:y0 + 400, x0:x0 + 400].sum(2)
+    yy, xx = np.unravel_index(np.argmax(lum), lum.shape)
+    x, y = x0 + xx, y0 + yy
+    drag(page, [(x - 25, y - 25), (x, y), (x + 25, y + 25)])
+    page.wait_for_function(f"window.ibrushApp.st.tonemap.log_average !== {tm0['log_average']}", timeout=20_000)
+    settle(page)
+    img1 = shot(page, "06_roi_exposure")
+    page.click("#show-strokes")
+    tm1 = state(page)["tonemap"]
+    assert abs(np.log(tm1["log_average"] / tm0["log_average"])) > 0.2
+    # a region darker than the old exposure brightens the image, a brighter one darkens it
+    change = patch(img1, cx, cy).sum() - patch(img0, cx, cy).sum()
+    assert change * np.sign(tm0["log_average"] - tm1["log_average"]) > 15, change
+    # the key slider: brighter
+    page.evaluate("(() => { const k = document.getElementById('key'); k.value = Math.log(6); "
+                  "k.dispatchEvent(new Event('input')); k.dispatchEvent(new Event('change')); })()")
+    page.wait_for_function("Math.abs(window.ibrushApp.st.tonemap.key - 6) < 0.05", timeout=10_000)
+    page.keyboard.press("Control+z")  # undo the key change
+    page.wait_for_function("Math.abs(window.ibrushApp.st.tonemap.key - 6) > 0.5", timeout=10_000)
+
+
+def test_07_export_exr_matches_the_session_lighting(page, server, tmp_path):
+    from ibrush.io.images import read_hdr_image
+
+    page.click("#export-button")
+    with page.expect_download() as dl:
+        page.click("#menu .item:has-text('Environment map (EXR)')")
+    path = tmp_path / "env.exr"
+    dl.value.save_as(path)
+    img = read_hdr_image(path)
+    L = lighting(server, sid(page))
+    assert img.shape == (512, 1024, 3)
+    np.testing.assert_allclose(img, L.to_latlong(512), rtol=1e-5, atol=1e-6)
+    page.click("#export-button")
+    with page.expect_download() as dl:
+        page.click("#menu .item:has-text('Mitsuba scene')")
+    import zipfile
+
+    dl.value.save_as(tmp_path / "scene.zip")
+    assert any(n.endswith("scene.xml") for n in zipfile.ZipFile(tmp_path / "scene.zip").namelist())
+
+
+def test_08_background_photograph(page, tmp_path):
+    from PIL import Image
+
+    Image.new("RGB", (320, 200), (40, 160, 90)).save(tmp_path / "photo.jpg")
+    page.set_input_files("#bg-file", str(tmp_path / "photo.jpg"))
+    page.wait_for_function("window.ibrushApp.backdrop === 'photo'", timeout=20_000)
+    page.wait_for_timeout(500)
+    img = shot(page, "08_photo_backdrop")
+    box = page.locator("#view3d").bounding_box()
+    corner = patch(img, box["x"] + box["width"] - 40, box["y"] + box["height"] / 2)
+    assert np.abs(corner - np.array([40, 160, 90])).max() < 25, corner
+    st = state(page)
+    cx, cy = client_xy(page, front_point(st))
+    assert np.abs(patch(img, cx, cy) - np.array([40, 160, 90])).sum() > 60  # the model is drawn over it
+
+
+def test_09_undo_redo_with_the_keyboard(page, server):
+    """History so far ends with: ..., light-sphere rotation, ROI exposure, photo."""
+    L0 = lighting(server, sid(page))
+    la0 = state(page)["tonemap"]["log_average"]
+    page.keyboard.press("Escape")
+    page.keyboard.press("Control+z")  # the photo
+    page.wait_for_function("!window.ibrushApp.st.background", timeout=10_000)
+    page.keyboard.press("Control+z")  # the ROI exposure
+    page.wait_for_function(f"window.ibrushApp.st.tonemap.log_average !== {la0}", timeout=10_000)
+    page.keyboard.press("Control+z")  # the light-sphere rotation
+    page.wait_for_timeout(600)
+    settle(page)
+    L1 = lighting(server, sid(page))
+    assert not np.allclose(L0.centres, L1.centres)
+    page.keyboard.press("Control+Shift+z")
+    page.wait_for_timeout(600)
+    np.testing.assert_allclose(lighting(server, sid(page)).centres, L0.centres)
+    page.keyboard.press("Control+y")
+    page.wait_for_function(f"window.ibrushApp.st.tonemap.log_average === {la0}", timeout=10_000)
+    page.keyboard.press("Control+y")
+    page.wait_for_function("window.ibrushApp.st.background === true", timeout=10_000)
+
+
+def test_10_killed_server_loses_nothing(page, server):
+    before = state(page)
+    L0 = lighting(server, sid(page))
+    url = page.url
+    assert re.search(r"[?&]s=", url)
+    server.kill()
+    page.wait_for_function("document.getElementById('status-conn').textContent.includes('reconnect')",
+                           timeout=15_000)
+    server.start()
+    page.evaluate("window.ibrushStats.ready = false")
+    page.reload()
+    wait_ready(page)
+    page.wait_for_function("window.ibrushApp.st && window.ibrushApp.st.strokes.length === 1", timeout=30_000)
+    after = state(page)
+    assert after["id"] == before["id"]
+    assert [s["id"] for s in after["strokes"]] == [s["id"] for s in before["strokes"]]
+    np.testing.assert_allclose(after["strokes"][0]["hdr"], before["strokes"][0]["hdr"])
+    np.testing.assert_allclose(lighting(server, sid(page)).coeffs, L0.coeffs)
+    assert after["can_undo"]
+    shot(page, "10_restored_after_restart")
+
+
+def test_11_tabs_have_separate_sessions(context, page, server):
+    other = context.new_page()
+    other.goto(server.url + "/")  # no session in the address, and the last one is open in a tab
+    wait_ready(other)
+    other_sid = other.evaluate("window.ibrushApp.sid")
+    assert other_sid != sid(page)
+    assert other.evaluate("window.ibrushApp.st.strokes.length") == 0
+    other.evaluate("(() => { const k = document.getElementById('key'); k.value = Math.log(3); "
+                   "k.dispatchEvent(new Event('input')); k.dispatchEvent(new Event('change')); })()")
+    other.wait_for_timeout(500)
+    assert state(page)["tonemap"]["key"] != other.evaluate("window.ibrushApp.st.tonemap.key")
+    other.close()
+    # a closed tab loses nothing: opening the address again restores its session
+    third = context.new_page()
+    third.goto(server.url + "/")
+    wait_ready(third)
+    assert third.evaluate("window.ibrushApp.sid") == other_sid
+    assert abs(third.evaluate("window.ibrushApp.st.tonemap.key") - 3) < 0.05
+    third.close()
+
+
+def test_12_specular_brush_on_a_glossy_sphere(page, server):
+    page.goto(server.url + "/?scene=builtin:glossy_sphere")
+    wait_ready(page)
+    st = state(page)
+    assert st["scene"]["name"] == "glossy_sphere"
+    c = front_point(st)
+    x, y = client_xy(page, c)
+    page.keyboard.press("s")
+    set_color(page, "#ffffff")
+    page.evaluate("(() => { const e = document.getElementById('intensity'); e.value = 3; "
+                  "e.dispatchEvent(new Event('input')); })()")
+    n0 = frames(page)
+    drag(page, [(x - 20, y - 30), (x - 10, y - 28), (x, y - 27)])
+    wait_frames(page, n0)
+    settle(page)
+    s = state(page)
+    assert s["lighting"]["n"] == s["lighting"]["n_base"] + 1  # one L-SRBF in the mirror direction
+    assert s["strokes"][0]["brush"] == "specular"
+    shot(page, "12_specular_glossy")
+    assert page.errors == []
+
+
+def luminance_at(pg, xy):
+    """Luminance of the HDR radiance the page shows at a client point (Rec.709 weights)."""
+    return pg.evaluate(f"""(() => {{ const v = window.ibrushViewer; const h = v.pick({float(xy[0])}, {float(xy[1])});
+        if (!h) return null; const c = v.radianceAt(h); return 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]; }})()""")
+
+
+def test_13_rotation_tool_keeps_the_grabbed_radiance(page, server):
+    """§3.4 / §4.4: grab the brightest spot of the model and drag it toward a dark one; the
+    lighting rotates so that the radiance under the cursor stays the grabbed radiance."""
+    page.goto(server.url + "/?scene=builtin:sphere")
+    wait_ready(page)
+    st = state(page)
+    cx, cy = client_xy(page, front_point(st))
+    img = shot(page, "13a_before_rotation_tool")
+    x0, y0 = int(cx - 150), int(cy - 150)
+    lum = img[y0:y0 + 300, x0:x0 + 300].sum(2)
+    by, bx = np.unravel_index(np.argmax(lum), lum.shape)
+    dy, dx = np.unravel_index(np.argmin(lum), lum.shape)
+    a, b = np.array([x0 + bx, y0 + by], float), np.array([x0 + dx, y0 + dy], float)
+    grabbed, before_b = luminance_at(page, a), luminance_at(page, b)
+    assert grabbed > 1.2 * before_b
+    L0 = lighting(server, sid(page))
+    page.keyboard.press("r")
+    assert page.evaluate("window.ibrushApp.tool") == "rotate"
+    n0 = frames(page)
+    drag(page, [a + (b - a) * k / 10 for k in range(11)], pause=80)
+    wait_frames(page, n0)
+    settle(page)
+    L1 = lighting(server, sid(page))
+    angle = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", L0.centres, L1.centres).min(), -1, 1)))
+    assert angle > 5.0, (angle, page.evaluate("window.ibrushStats.errors"))
+    np.testing.assert_allclose(L1.coeffs, L0.coeffs)
+    shot(page, "13_rotation_tool")
+    after_b = luminance_at(page, b)
+    assert abs(after_b - grabbed) < 0.1 * grabbed, (grabbed, before_b, after_b)
