@@ -275,3 +275,43 @@ def test_study_resumes(tmp_path):
     assert len(list((tmp_path / "refs").glob("*.npz"))) == 1  # the reference was reused
     for f in ("results.md", "error_vs_parameter.png", "time_vs_error.png", "compare_sphere.png"):
         assert (tmp_path / f).exists(), f
+
+
+# --------------------------------------------------------------------------- sessions
+def _session(tmp_path, scene_spec="builtin:sphere"):
+    from ibrush.scene import load_scene
+    from ibrush.session import Session
+    from ibrush.strokes import from_screen
+
+    sc = load_scene(scene_spec)
+    s = Session(sc, scene_ref=scene_spec)
+    cam = sc.camera
+    for k, (c, r, col) in enumerate([(0.45, 0.4, (0.5, 0.3, 0.2)), (0.6, 0.6, (0.1, 0.2, 0.4))]):
+        s.add_stroke(from_screen(sc, cam, [[c * cam.width, r * cam.height]], col, radius=12, id=f"dab{k}"))
+    return s, s.save(tmp_path / "sess")
+
+
+def test_validate_session_reports_stroke_fidelity(tmp_path, capsys):
+    pytest.importorskip("ibrush.session")
+    sess, path = _session(tmp_path)
+    out = tmp_path / "v"
+    rc = main(["validate", "builtin:sphere", "--lighting", str(path.parent), "--out", str(out), "--resolution", "32",
+               "32", "--spp", "256", "--vertex-spp", "64"])
+    assert rc == 0, capsys.readouterr().err
+    s = json.loads((out / "report.json").read_text())
+    assert s["input"]["kind"] == "session"
+    st = s["strokes"]
+    assert st["n_strokes"] == 2 and [p["id"] for p in st["per_stroke"]] == ["dab0", "dab1"]
+    for p in st["per_stroke"]:
+        assert p["visible"] and p["delta_e"] >= 0 and "delta_e_prt" in p
+        assert p["delta_e_prt_vs_mitsuba"] < 3.0  # PRT and Mitsuba agree at the strokes
+    assert "CIEDE2000" in (out / "report.md").read_text()
+
+
+def test_validate_session_of_another_mesh_exit_2(tmp_path, capsys):
+    pytest.importorskip("ibrush.session")
+    _, path = _session(tmp_path)
+    rc = main(["validate", "builtin:teapot", "--lighting", str(path), "--out", str(tmp_path / "v")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "mesh" in err, err
+    assert not (tmp_path / "v").exists()

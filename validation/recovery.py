@@ -18,6 +18,9 @@ For each scene and each known target environment:
    (linear HDR), the mean and 95th percentile of the per-pixel CIEDE2000 after the display tone
    map (the target's ROI exposure), and the stroke fidelity (CIEDE2000 at the strokes).
 
+Each N is repeated (``--repeats``, default 3) with new random stroke sites; the table gives the
+mean and range over the repeats, the pictures show the first.
+
 Written into ``--out``: ``recovery.csv``, ``recovery.md`` and one picture per scene and target,
 ``recovery_<scene>_<target>.png``: the target (with the N = max strokes marked) and its env map,
 then for each N the solved rendering with its strokes, the solved env map and the CIEDE2000 map.
@@ -194,13 +197,14 @@ def figure(path, scene, camera, target_name, target_env, target_ref, recs, tm) -
     plt.close(fig)
 
 
-COLUMNS = ["scene", "target", "n", "n_strokes", "n_consistent", "rel_rmse", "mean_delta_e", "p95_delta_e",
+COLUMNS = ["scene", "target", "n", "repeat", "n_strokes", "n_consistent", "rel_rmse", "mean_delta_e", "p95_delta_e",
            "stroke_max_delta_e", "stroke_mean_delta_e", "n_lights", "solve_s", "target_noise"]
 
 
 def run(out, *, scenes=("statue", "teapot"), ns=NS, spp: int = 1024, solved_spp: int = 256, stroke_spp: int = 512,
-        seed: int = 0, hdr: Path | None = HDR_MAP, progress: bool = True) -> list[dict]:
-    """Run the study into ``out`` (see the module docstring); returns the rows."""
+        seed: int = 0, repeats: int = 3, hdr: Path | None = HDR_MAP, progress: bool = True) -> list[dict]:
+    """Run the study into ``out`` (see the module docstring); returns the rows (one per scene,
+    target, N and repeat; repeat ``r`` draws its stroke sites with seed ``seed + r``)."""
     from tqdm import tqdm
 
     from ibrush.cache import atomic_write
@@ -220,7 +224,7 @@ def run(out, *, scenes=("statue", "teapot"), ns=NS, spp: int = 1024, solved_spp:
         tg.update(targets(hdr=hdr))
         for tname, env in tg.items():
             jobs.append((name, tname, env))
-    bar = tqdm(total=len(jobs) * len(ns), desc="recovery study", unit="solve", disable=not progress, file=sys.stderr)
+    bar = tqdm(total=len(jobs) * len(ns) * repeats, desc="recovery study", unit="solve", disable=not progress, file=sys.stderr)
     for name, tname, env in jobs:
         sc = small_scene(name)
         cam = sc.camera
@@ -229,18 +233,22 @@ def run(out, *, scenes=("statue", "teapot"), ns=NS, spp: int = 1024, solved_spp:
         obj = metrics.object_mask(tref.alpha)
         tref.measure_noise(obj)
         tm = auto_tonemap(tref.rgb, obj.astype(np.float32))
-        rng = np.random.default_rng(seed)
-        pix = sample_pixels(obj, max(ns), rng)
-        all_strokes = paint_from_target(sc, cam, env, pix, spp=stroke_spp)
-        recs = []
-        for n in ns:
-            bar.set_postfix_str(f"{name} / {tname} / N={n}")
-            rec = recover(sc, cam, tref, obj, all_strokes[:n], tm, engine=eng, spp=solved_spp, stroke_spp=stroke_spp)
-            recs.append(rec)
-            rows.append({"scene": name, "target": tname, "n": n, **rec.numbers, "target_noise": tref.noise})
-            bar.update(1)
-        safe = "".join(ch if ch.isalnum() else "_" for ch in tname)
-        figure(out / f"recovery_{name}_{safe}.png", sc, cam, tname, env, tref, recs, tm)
+        for rep in range(repeats):
+            rng = np.random.default_rng(seed + rep)
+            pix = sample_pixels(obj, max(ns), rng)
+            all_strokes = paint_from_target(sc, cam, env, pix, spp=stroke_spp, prefix=f"r{rep}s")
+            recs = []
+            for n in ns:
+                bar.set_postfix_str(f"{name} / {tname} / N={n} / repeat {rep}")
+                rec = recover(sc, cam, tref, obj, all_strokes[:n], tm, engine=eng, spp=solved_spp,
+                              stroke_spp=stroke_spp, seeds=(2 * rep + 1, 2 * rep + 2))
+                recs.append(rec)
+                rows.append({"scene": name, "target": tname, "n": n, "repeat": rep, **rec.numbers,
+                             "target_noise": tref.noise})
+                bar.update(1)
+            if rep == 0:
+                safe = "".join(ch if ch.isalnum() else "_" for ch in tname)
+                figure(out / f"recovery_{name}_{safe}.png", sc, cam, tname, env, tref, recs, tm)
     bar.close()
     with open(out / "recovery.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=COLUMNS)
@@ -252,13 +260,22 @@ def run(out, *, scenes=("statue", "teapot"), ns=NS, spp: int = 1024, solved_spp:
 
 
 def markdown(rows) -> str:
-    lines = ["| scene | target | N | relRMSE (linear) | mean / p95 CIEDE2000 | strokes: max / mean CIEDE2000 "
-             "(consistent) | solve |", "|---|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['scene']} | {r['target']} | {r['n']} | {r['rel_rmse']:.1%} | "
-                     f"{r['mean_delta_e']:.2f} / {r['p95_delta_e']:.1f} | {r['stroke_max_delta_e']:.2f} / "
-                     f"{r['stroke_mean_delta_e']:.2f} ({r['n_consistent']} of {r['n_strokes']}) | "
-                     f"{r['solve_s'] * 1e3:.0f} ms |")
+    """One line per scene, target and N: mean (and spread, min-max) over the repeats."""
+    lines = ["| scene | target | N | repeats | relRMSE (linear), mean (min-max) | mean CIEDE2000 | p95 CIEDE2000 | "
+             "strokes: worst CIEDE2000 (consistent) | consistent strokes | solve |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    keys = list(dict.fromkeys((r["scene"], r["target"], r["n"]) for r in rows))
+    for key in keys:
+        g = [r for r in rows if (r["scene"], r["target"], r["n"]) == key]
+
+        def col(k):
+            return np.array([float(r[k]) for r in g])
+
+        rel = col("rel_rmse")
+        cons = col("n_consistent").sum() / max(col("n_strokes").sum(), 1)
+        lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {len(g)} | {rel.mean():.1%} ({rel.min():.1%}-{rel.max():.1%}) | "
+                     f"{col('mean_delta_e').mean():.2f} | {col('p95_delta_e').mean():.1f} | "
+                     f"{np.nanmax(col('stroke_max_delta_e')):.2f} | {cons:.0%} | {col('solve_s').mean() * 1e3:.0f} ms |")
     return "\n".join(lines) + "\n"
 
 
@@ -270,11 +287,12 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, default=1024, help="spp of each of the two target renders")
     ap.add_argument("--solved-spp", type=int, default=256)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeats", type=int, default=3, help="stroke-site draws per N (seeds seed, seed+1, ...)")
     ap.add_argument("--no-hdr", action="store_true", help="skip the real HDR map target")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     rows = run(args.out, scenes=args.scenes, ns=tuple(sorted(args.n)), spp=args.spp, solved_spp=args.solved_spp,
-               seed=args.seed, hdr=None if args.no_hdr else HDR_MAP)
+               seed=args.seed, repeats=args.repeats, hdr=None if args.no_hdr else HDR_MAP)
     print(markdown(rows))
     print(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s)")
     return 0
