@@ -300,15 +300,14 @@ class Session:
 
     def end_rotation(self, *, retarget: bool = True, commit: bool = True) -> None:
         """Finish the drag. With ``retarget``, every enabled stroke is recoloured to the mean
-        colour it renders under the rotated lighting, so that later solves keep the rotation."""
+        colour it renders under the rotated lighting (:meth:`ibrush.solve.Solver.rendered`), so
+        that later solves keep the rotation."""
         self._rotation = None
         if retarget and self._strokes:
             new = []
             for s in self._strokes:
                 if s.enabled and s.n_vertices:
-                    I = self.solver.radiance(s.eye, self._lighting)[s.vertex_ids].astype(np.float64)
-                    c = (s.weights[:, None] * I).sum(0) / s.weights.sum()
-                    new.append(s.recolored(np.maximum(c, 0.0)))
+                    new.append(s.recolored(np.maximum(self.solver.rendered(s, self._lighting), 0.0)))
                 else:
                     new.append(s)
             self._strokes = tuple(new)

@@ -40,8 +40,8 @@ power; for the uniform base grid this is exactly the paper's ``t'_xj / max_i t'_
 Adaptive control (§4.2): every enabled specular stroke adds one L-SRBF at its mirror-reflection
 direction (:meth:`ibrush.strokes.Stroke.weighted_reflection`: the view direction reflected about
 each vertex normal, averaged with the brush weights), with bandwidth :func:`specular_bandwidth`:
-the bandwidth of the next-finer icosphere level (variance / 4: lambda ~ 12.8 on the 162 grid,
-~ 50.8 on the 642 grid). The basis is ``base grid + one lobe per specular stroke`` in stroke
+the bandwidth of the next-finer icosphere level (about variance / 4: lambda ~ 12.6 on the 162 grid,
+~ 50.3 on the 642 grid). The basis is ``base grid + one lobe per specular stroke`` in stroke
 order; ``T'`` grows column-wise (the new column is ``samples @ (G_T P A(lobe))``), never recomputed.
 
 Solving: the system is assembled in normal-equation form, ``H_c = sum w_v t_v t_v^T + kappa
@@ -89,9 +89,10 @@ UNREACHABLE = 1e-9
 
 
 def specular_bandwidth(n_base: int) -> float:
-    """Bandwidth of the L-SRBF a specular stroke adds: that of ``4 n_base`` uniform lobes (the
-    next icosphere level, a quarter of the variance of the base lobes)."""
-    return srbf.lighting_bandwidth(4 * int(n_base))
+    """Bandwidth of the L-SRBF a specular stroke adds: that of the next icosphere level's
+    ``4 n_base - 6`` uniform lobes (162 -> 642, 642 -> 2562: about a quarter of the variance of
+    the base lobes; lambda 12.6 on the 162 grid, 50.3 on the 642 grid)."""
+    return srbf.lighting_bandwidth(4 * int(n_base) - 6)
 
 
 # --------------------------------------------------------------------------- NNLS
@@ -266,12 +267,17 @@ class _View:
             self.comps.append(c)
         self.samples = samples if keep_samples else None
         self.extra: dict[bytes, np.ndarray] = {}  # lobe key -> (k, n) float32
-        csum = self.colors.sum(2)  # (k, n)
-        tm = 0.0
-        for k, c in enumerate(self.comps):
-            tm = max(tm, float((np.abs(c).max(1) * csum[k]).max()) if n else 0.0)
-        self.tmax = tm
+        self.tmax = float(self.row_scale(np.arange(n)).max()) if n else 0.0
         self.seconds = time.perf_counter() - t0
+
+    def row_scale(self, ids) -> np.ndarray:
+        """An upper bound ``(len(ids),)`` of each vertex's largest ``|T'|`` entry (0 exactly for
+        back-facing and fully occluded vertices); colour components may carry either sign."""
+        cabs = np.abs(self.colors[:, ids, :]).max(2)  # (k, m)
+        out = np.zeros(len(ids))
+        for k, c in enumerate(self.comps):
+            out += np.abs(c[ids]).max(1) * cabs[k]
+        return out
 
     def column(self, centre, bw) -> np.ndarray:
         key = _lobe_key(centre, bw)
@@ -411,7 +417,11 @@ class Solver:
     def view_transfer(self, eye, lighting: Lighting):
         """A full :class:`~ibrush.transfer.ViewTransfer` for ``lighting``'s lobes from ``eye``,
         built from the cached view when the lighting's base lobes are this solver's (its extra
-        lobes become extra columns), else by :meth:`TransferEngine.view`. Cached per lighting basis."""
+        lobes become extra columns), else from the cached transfer samples with the engine's
+        kernel for the lighting's lobes (a rotated lighting), else by :meth:`TransferEngine.view`.
+        Cached per lighting basis. This is for display: where the engine fills buried vertices
+        from their neighbours (``TransferEngine.fill_buried``) so does this; the solver's own rows
+        are never filled (a buried vertex receives no light, so it is unreachable)."""
         from .transfer import ViewTransfer
 
         eye = np.asarray(getattr(eye, "origin", eye), np.float64)
@@ -424,14 +434,31 @@ class Solver:
             v = self.view(eye)
             lobes = list(zip(lighting.centres[nb:], lighting.bandwidths[nb:]))
             comps = []
+            fill = getattr(self.engine, "_fill", None) if getattr(self.engine, "fill_buried", False) else None
             for k, c in enumerate(v.comps):
                 if lobes:
                     extra = np.stack([v.column(ce, bw)[k] for ce, bw in lobes], 1)
                     c = np.concatenate([c, extra], 1)
+                if fill is not None and len(fill[0]):  # display only: as TransferEngine.view does
+                    c = c.copy() if not lobes else c
+                    c[fill[0]] = fill[1] @ c
                 comps.append(c)
             vt = ViewTransfer(comps, v.colors, v.front, eye, v.seconds)
         else:
-            vt = self.engine.view(eye, lighting.centres, lighting.bandwidths)
+            v = self.view(eye)
+            if v.samples is not None:
+                K = self.engine.kernel(lighting.centres, lighting.bandwidths)
+                fill = getattr(self.engine, "_fill", None) if getattr(self.engine, "fill_buried", False) else None
+                comps = []
+                for k in range(len(v.comps)):
+                    c = np.zeros((len(v.front), K.shape[1]), np.float32)
+                    c[v.front] = v.samples[k] @ K
+                    if fill is not None and len(fill[0]):
+                        c[fill[0]] = fill[1] @ c
+                    comps.append(c)
+                vt = ViewTransfer(comps, v.colors, v.front, eye, v.seconds)
+            else:
+                vt = self.engine.view(eye, lighting.centres, lighting.bandwidths)
         if len(self._full) >= 2:
             self._full.pop(next(iter(self._full)))
         self._full[key] = vt
@@ -440,6 +467,20 @@ class Solver:
     def radiance(self, eye, lighting: Lighting) -> np.ndarray:
         """Vertex radiance ``(n_vertices, 3)`` float32 toward ``eye`` under ``lighting``."""
         return self.view_transfer(eye, lighting).radiance(lighting.coeffs)
+
+    def rendered(self, stroke, lighting: Lighting) -> np.ndarray:
+        """What ``lighting`` renders on a stroke from its own camera: the brush-weighted mean
+        radiance ``(3,)`` over its reachable vertices (as :attr:`StrokeResult.rendered`; zeros
+        if none is reachable)."""
+        ids = stroke.vertex_ids
+        if len(ids) == 0:
+            return np.zeros(3)
+        reach = self._reach(self.view(stroke.eye), ids)
+        if not reach.any():
+            return np.zeros(3)
+        I = self.radiance(stroke.eye, lighting)[ids[reach]].astype(np.float64)
+        w = stroke.weights[reach][:, None]
+        return (w * I).sum(0) / w.sum()
 
     # ------------------------------------------------------------------ per-stroke sums
     def _vertex_terms(self, view: _View, ids, lobes):
@@ -454,7 +495,7 @@ class Solver:
         per = tsum / S[None, :]
         nb = self.n_base
         mx = per[:, :nb].max(1) if len(ids) else np.zeros(0)
-        reach = tsum.max(1) > UNREACHABLE * max(view.tmax, 1e-300) if len(ids) else np.zeros(0, bool)
+        reach = self._reach(view, ids) if len(ids) else np.zeros(0, bool)
         rel = np.clip(per / np.where(mx > 0, mx, 1.0)[:, None], 0.0, 1.0)
         vis = (rel > self.invisible) & reach[:, None]
         rows = rows * vis[None]
@@ -515,11 +556,7 @@ class Solver:
         return e
 
     def _reach(self, view, ids) -> np.ndarray:
-        tm = np.zeros(len(ids))
-        csum = view.colors[:, ids, :].sum(2)
-        for k, c in enumerate(view.comps):
-            tm = np.maximum(tm, np.abs(c[ids]).max(1) * csum[k])
-        return tm > UNREACHABLE * max(view.tmax, 1e-300)
+        return view.row_scale(ids) > UNREACHABLE * max(view.tmax, 1e-300)
 
     def _remap_columns(self, e: _Entry, view, lobes, cols) -> None:
         """Carry an entry over to a new basis with the same base grid: keep the blocks of the

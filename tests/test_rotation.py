@@ -1,0 +1,100 @@
+"""Rotation of the environment by dragging on the surface (ibrush.rotation, paper §4.4, eq. 13)."""
+import numpy as np
+import pytest
+
+from ibrush import rotation as RT
+from ibrush.lighting import preset
+from ibrush.pipeline import engine_for
+from ibrush.scene import load_scene
+from ibrush.solve import Solver
+from ibrush.sphere import rotation_matrix
+from ibrush.tonemap import LUMINANCE_WEIGHTS
+
+
+@pytest.fixture(scope="module")
+def setup():
+    sc = load_scene("scenes/glossy_sphere.toml")
+    eng = engine_for(sc, progress=False)
+    L = preset("warm_key_cool_fill")
+    return sc, eng, L, np.array(sc.camera.origin)
+
+
+def _vertex(sc, d):
+    d = np.asarray(d, float)
+    return int(np.argmax(sc.normals @ (d / np.linalg.norm(d))))
+
+
+def test_point_radiance_equals_the_view_transfer_under_rotated_lighting(setup):
+    sc, eng, L, eye = setup
+    sv = Solver(sc, eng)
+    J = np.array([0.3, -0.2, 0.5])
+    Lr = L.rotated(rotation_matrix(*J))
+    I = sv.radiance(eye, Lr)
+    for v in (_vertex(sc, (0, 0.3, 1)), _vertex(sc, (0.7, -0.2, 0.6))):
+        rgb, lum, _ = RT.radiance_and_gradient(eng, RT.point_transfer(eng, eye, v), L, J)
+        np.testing.assert_allclose(rgb, I[v], rtol=2e-4, atol=1e-6)
+        assert lum == pytest.approx(float(LUMINANCE_WEIGHTS @ rgb), rel=1e-9)
+    # a point inside a triangle interpolates its vertices' radiance
+    f = 100
+    bary = np.array([0.2, 0.5, 0.3])
+    rgb, _, _ = RT.radiance_and_gradient(eng, RT.point_transfer(eng, eye, (f, bary)), L, J)
+    np.testing.assert_allclose(rgb, bary @ I[sc.faces[f]], rtol=2e-4, atol=1e-6)
+
+
+def test_gradient_matches_finite_differences(setup):
+    sc, eng, L, eye = setup
+    pt = RT.point_transfer(eng, eye, _vertex(sc, (0.2, 0.4, 1)))
+    J = np.array([0.1, -0.25, 0.4])
+    _, _, g = RT.radiance_and_gradient(eng, pt, L, J)
+    h = 1e-5
+    fd = [(RT.radiance_and_gradient(eng, pt, L, J + h * e)[1] - RT.radiance_and_gradient(eng, pt, L, J - h * e)[1])
+          / (2 * h) for e in np.eye(3)]
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-9)
+
+
+def test_each_update_is_the_smallest_change_along_the_gradient_at_most_the_step(setup):
+    sc, eng, L, eye = setup
+    v0, v1 = _vertex(sc, (0.1, 0.5, 1)), _vertex(sc, (0.5, 0.2, 1))
+    target = RT.radiance_and_gradient(eng, RT.point_transfer(eng, eye, v0), L, np.zeros(3))[1]
+    pt1 = RT.point_transfer(eng, eye, v1)
+    _, lum1, g = RT.radiance_and_gradient(eng, pt1, L, np.zeros(3))
+    st = RT.rotation_step(eng, L, np.zeros(3), target, pt1, iterations=1)
+    dJ = st.J
+    assert np.linalg.norm(dJ) <= RT.STEP + 1e-12
+    # Lagrange solution of eq. 13: parallel to the gradient, in the direction that closes the gap
+    assert abs(np.dot(dJ, g)) == pytest.approx(np.linalg.norm(dJ) * np.linalg.norm(g), rel=1e-9)
+    assert np.sign(np.dot(dJ, g)) == np.sign(target - lum1)
+    # any other change satisfying the linearised constraint is longer
+    full = g * (target - lum1) / (g @ g)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        n = rng.normal(size=3)
+        n -= n @ g / (g @ g) * g
+        assert np.linalg.norm(full + n) > np.linalg.norm(full)
+
+
+def test_drag_keeps_the_radiance_under_the_cursor(setup):
+    sc, eng, L, eye = setup
+    v0 = _vertex(sc, (0.4, 0.6, 1))
+    drag = RT.RotationDrag(eng, eye, L, v0)
+    # not moving: nothing rotates
+    st = drag.drag(v0)
+    assert np.allclose(st.J, 0) and st.iterations == 0
+    # move the cursor step by step across the surface, as the mouse does
+    path = [_vertex(sc, (0.4 - 0.1 * k, 0.6 - 0.08 * k, 1)) for k in range(1, 6)]
+    for v in path:
+        st = drag.drag(v, iterations=30)
+        assert st.error <= 1e-3 * drag.target, (st.radiance, drag.target)
+    assert np.linalg.norm(st.J) > 0.05  # it did rotate
+    # the rotated lighting really renders the grabbed radiance at the cursor
+    I = Solver(sc, eng).radiance(eye, st.lighting)[path[-1]]
+    assert float(LUMINANCE_WEIGHTS @ I) == pytest.approx(drag.target, rel=2e-3)
+    np.testing.assert_allclose(st.lighting.centres, L.centres @ st.R.T)
+    np.testing.assert_allclose(st.lighting.coeffs, L.coeffs)
+
+
+def test_back_facing_cursor_does_nothing(setup):
+    sc, eng, L, eye = setup
+    drag = RT.RotationDrag(eng, eye, L, _vertex(sc, (0, 0.3, 1)))
+    st = drag.drag(_vertex(sc, (0, 0, -1)))
+    assert np.allclose(st.J, 0)

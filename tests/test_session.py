@@ -1,0 +1,196 @@
+"""Design sessions (ibrush.session): edits, undo / redo, save / load, rotation."""
+import json
+
+import numpy as np
+import pytest
+
+from ibrush import strokes as S
+from ibrush.errors import IbrushError
+from ibrush.scene import load_scene
+from ibrush.session import Session
+from ibrush.tonemap import ToneMap
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene("builtin:sphere")
+
+
+def _patch(scene, d, r):
+    d = np.asarray(d, float) / np.linalg.norm(d)
+    return np.nonzero(np.linalg.norm(scene.normals - d, axis=1) < r)[0]
+
+
+def _stroke(scene, sid, d, color, brush="diffuse"):
+    return S.from_vertices(scene, _patch(scene, d, 0.25), color, brush, id=sid)
+
+
+def test_edits_undo_redo(scene):
+    s = Session(scene)
+    L0 = s.lighting
+    assert not s.can_undo and not s.can_redo
+    sol = s.add_stroke(_stroke(scene, "a", (0.5, 0.7, 1), (0.8, 0.5, 0.3)))
+    assert sol.result("a").status == "ok" and s.lighting is sol.lighting
+    La = s.lighting
+    s.add_stroke(_stroke(scene, "b", (-1, 0, 0.5), (0.05, 0.05, 0.1)))
+    Lb = s.lighting
+    s.recolor("a", (0.2, 0.6, 0.9))
+    assert list(s.stroke("a").color) == [0.2, 0.6, 0.9]
+    s.set_enabled("b", False)
+    s.remove_stroke("a")
+    assert [x.id for x in s.strokes] == ["b"]
+    labels = s.history_labels()
+    assert labels[0] == "start" and labels[1:] == ["paint a", "paint b", "recolor a", "disable b", "delete a"]
+    s.undo()  # un-delete
+    s.undo()  # re-enable b
+    s.undo()  # colour back
+    assert [x.id for x in s.strokes] == ["a", "b"] and list(s.stroke("a").color) == [0.8, 0.5, 0.3]
+    assert s.lighting is Lb
+    s.undo()
+    assert s.lighting is La and [x.id for x in s.strokes] == ["a"]
+    s.undo()
+    assert s.lighting is L0 and s.strokes == () and not s.can_undo
+    assert not s.undo()
+    s.redo()
+    s.redo()
+    assert s.lighting is Lb and s.can_redo
+    # a new edit drops the redo branch
+    s.set_brush("a", "specular")
+    assert not s.can_redo and s.history_labels()[-1] == "brush a"
+    assert s.lighting.n == 163  # the specular stroke's lobe
+    with pytest.raises(IbrushError, match="no stroke"):
+        s.recolor("zzz", (1, 1, 1))
+
+
+def test_uncommitted_changes_and_commit(scene):
+    s = Session(scene)
+    base = _stroke(scene, "a", (0, 1, 1), (0.5, 0.5, 0.5))
+    # growing a stroke on every mouse move, one history entry at mouse-up
+    ids = base.vertex_ids
+    for k in (3, 6, len(ids)):
+        s.add_stroke(base.replace(vertex_ids=ids[:k], weights=np.ones(k)), commit=False)
+    assert s.dirty and len(s.history_labels()) == 1
+    assert s.commit("paint a")
+    assert not s.commit("again")  # nothing changed
+    assert s.history_labels() == ["start", "paint a"]
+    s.recolor("a", (1, 0, 0), commit=False)
+    assert s.can_undo and not s.can_redo
+    s.undo()  # discards the uncommitted recolour only
+    assert list(s.stroke("a").color) == [0.5, 0.5, 0.5] and s.history_labels() == ["start", "paint a"]
+
+
+def test_paint_and_move_through_the_session(scene):
+    s = Session(scene)
+    s.paint([[230, 230], [260, 250]], (0.6, 0.4, 0.3), radius=20, stroke_id="p")
+    st = s.stroke("p")
+    assert st.n_vertices > 0 and st.camera is s.camera
+    target = st.points[0] + np.array([0.1, -0.1, 0.0])
+    s.move_stroke("p", 0, target)
+    assert not np.allclose(s.stroke("p").points, st.points)
+    assert s.history_labels()[-1] == "move p"
+
+
+def test_save_load_round_trip(scene, tmp_path):
+    s = Session(scene, tonemap=ToneMap(key=1.5, log_average=0.3))
+    s.add_stroke(_stroke(scene, "a", (0.5, 0.7, 1), (0.8, 0.5, 0.3)))
+    s.add_stroke(_stroke(scene, "b", (-1, 0.2, 0.5), (0.9, 0.9, 0.9), "specular"))
+    s.recolor("a", (0.1, 0.2, 0.3))
+    s.undo()
+    p = s.save(tmp_path / "sess")
+    assert p == tmp_path / "sess" / "session.json"
+    t = Session.load(tmp_path / "sess")  # scene loaded from the saved reference
+    assert t.scene.mesh_hash == scene.mesh_hash
+    assert t.history_labels() == s.history_labels() and t.history_position == s.history_position
+    assert t.can_redo and not t.dirty
+    assert [x.key() for x in t.strokes] == [x.key() for x in s.strokes]
+    np.testing.assert_allclose(t.lighting.coeffs, s.lighting.coeffs)
+    np.testing.assert_allclose(t.lighting.centres, s.lighting.centres)
+    assert t.tonemap == s.tonemap and t.camera.to_dict() == s.camera.to_dict()
+    t.redo()
+    assert list(t.stroke("a").color) == [0.1, 0.2, 0.3]
+    t.undo()
+    t.undo()
+    assert [x.id for x in t.strokes] == ["a"]
+    # a .json path works too; saving again replaces the arrays file, leaving one
+    s.save(tmp_path / "x.json")
+    s.save(tmp_path / "x.json")
+    npz = sorted(f.name for f in tmp_path.iterdir() if f.suffix == ".npz")
+    assert len(npz) == 1 and npz[0].startswith("x.")
+    assert len(list((tmp_path / "sess").glob("*.npz"))) == 1
+    Session.load(tmp_path / "x.json", scene)
+
+
+def test_autosave_after_every_change(scene, tmp_path):
+    s = Session(scene, autosave=tmp_path / "auto")
+    s.add_stroke(_stroke(scene, "a", (0, 1, 1), (0.5, 0.5, 0.5)))
+    assert len(Session.load(tmp_path / "auto", scene).strokes) == 1
+    s.undo()
+    assert len(Session.load(tmp_path / "auto", scene).strokes) == 0
+
+
+def test_corrupt_and_foreign_sessions_are_clear_errors(scene, tmp_path):
+    s = Session(scene)
+    s.add_stroke(_stroke(scene, "a", (0, 1, 1), (0.5, 0.5, 0.5)))
+    d = tmp_path / "s"
+    jp = s.save(d)
+    good = jp.read_text()
+    with pytest.raises(IbrushError, match="does not exist"):
+        Session.load(tmp_path / "nowhere", scene)
+    jp.write_text(good[: len(good) // 2])
+    with pytest.raises(IbrushError, match="corrupt"):
+        Session.load(d, scene)
+    j = json.loads(good)
+    j["version"] = 7
+    jp.write_text(json.dumps(j))
+    with pytest.raises(IbrushError, match="unknown session version 7"):
+        Session.load(d, scene)
+    jp.write_text(good)
+    npz = d / json.loads(good)["arrays"]
+    data = npz.read_bytes()
+    npz.write_bytes(data[:-10] + b"0123456789")
+    with pytest.raises(IbrushError, match="checksum"):
+        Session.load(d, scene)
+    npz.unlink()
+    with pytest.raises(IbrushError, match="missing"):
+        Session.load(d, scene)
+    npz.write_bytes(data)
+    other = load_scene("scenes/glossy_sphere.toml")
+    with pytest.raises(IbrushError, match="another mesh"):
+        Session.load(d, other)
+    j = json.loads(good)
+    del j["history"]
+    jp.write_text(json.dumps(j))
+    with pytest.raises(IbrushError, match="corrupt"):
+        Session.load(d, scene)
+
+
+def test_rotation_tool_and_retargeting(scene):
+    s = Session(scene)
+    a = _stroke(scene, "a", (0.5, 0.7, 1), (0.9, 0.6, 0.3))
+    b = _stroke(scene, "b", (-1, 0, 0.6), (0.05, 0.07, 0.15))
+    s.add_stroke(a)
+    s.add_stroke(b)
+    grab = int(a.vertex_ids[0])
+    s.begin_rotation(grab)
+    cursor = int(np.argmax(scene.normals @ np.array([0.1, 0.6, 1.0]) / np.linalg.norm([0.1, 0.6, 1.0])))
+    st = s.rotate(cursor, iterations=40)
+    assert np.linalg.norm(st.J) > 0.01 and st.error < 1e-2 * st.target
+    L_rot = s.lighting
+    assert s.dirty
+    s.end_rotation()
+    assert s.history_labels()[-1] == "rotate" and s.lighting is L_rot
+    # strokes now carry the colours they show under the rotated lighting, so re-solving keeps it
+    I = s.radiance()
+    for x in s.strokes:
+        front = s.solver.view(x.eye).front[x.vertex_ids]  # b is partly back-facing
+        assert front.any()
+        c = (x.weights[front, None] * I[x.vertex_ids[front]]).sum(0) / x.weights[front].sum()
+        np.testing.assert_allclose(x.color, c, rtol=1e-5, atol=1e-7)
+    sol = s.solve()
+    for r in sol.results:
+        assert np.linalg.norm(r.rendered - r.target) < 0.1 * np.linalg.norm(r.target) + 1e-3
+    s.undo()
+    s.undo()
+    assert [list(x.color) for x in s.strokes] == [[0.9, 0.6, 0.3], [0.05, 0.07, 0.15]]
+    with pytest.raises(IbrushError, match="no rotation"):
+        s.rotate(cursor)
