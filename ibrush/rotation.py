@@ -53,11 +53,14 @@ def _rotation_derivatives(J):
 @dataclass
 class PointTransfer:
     """The transfer of one surface point seen from ``eye``: ``T (3, n_t)`` float64 per RGB
-    channel on the engine's T-SRBFs (colour components folded in), ``front`` whether it faces
-    the camera. ``I_c = T[c] @ A @ L[:, c]``."""
+    channel on the engine's T-SRBFs (colour components folded in), so ``I_c = T[c] @ A @ L[:, c]``;
+    ``samples (3, D)`` the same transfer on the engine's quadrature directions (``T_x(d) dOmega``),
+    used instead when the engine projects directly (``projection="direct"``); ``front`` whether
+    it faces the camera."""
 
     T: np.ndarray
     front: bool
+    samples: np.ndarray | None = None
 
 
 def point_transfer(engine, eye, point) -> PointTransfer:
@@ -72,12 +75,16 @@ def point_transfer(engine, eye, point) -> PointTransfer:
         wts = np.asarray(bary, np.float64)
     samples, colors, front = engine.transfer_samples(np.asarray(eye, np.float64), rows=verts)
     T = np.zeros((3, engine.t_count))
+    Sd = np.zeros((3, samples.shape[2]))
     fi = np.nonzero(front)[0]
     if len(fi):
-        coef = (samples.astype(np.float64) @ engine.G_T) @ engine.P.T  # (k, n_front, n_t)
+        s64 = samples.astype(np.float64)
+        coef = (s64 @ engine.G_T) @ engine.P.T  # (k, n_front, n_t)
         for j, r in enumerate(fi):
-            T += wts[r] * np.einsum("kc,ki->ci", colors[:, r, :].astype(np.float64), coef[:, j, :])
-    return PointTransfer(T, bool(front.any()))
+            col = colors[:, r, :].astype(np.float64)
+            T += wts[r] * np.einsum("kc,ki->ci", col, coef[:, j, :])
+            Sd += wts[r] * np.einsum("kc,kd->cd", col, s64[:, j, :])
+    return PointTransfer(T, bool(front.any()), Sd)
 
 
 def radiance_and_gradient(engine, pt: PointTransfer, lighting: Lighting, J) -> tuple[np.ndarray, float, np.ndarray]:
@@ -85,10 +92,20 @@ def radiance_and_gradient(engine, pt: PointTransfer, lighting: Lighting, J) -> t
     d luminance / dJ (3,))``, the gradient in closed form (chain rule through the SRBF
     product integral ``A`` of the rotated centres)."""
     R, dR = _rotation_derivatives(J)
-    lamT = float(engine.t_bandwidth)
-    xiT = engine.t_centres  # (n_t, 3)
+    lw = LUMINANCE_WEIGHTS
     lam = lighting.bandwidths  # (n_l,)
     y = lighting.centres @ R.T  # rotated centres (n_l, 3)
+    if getattr(engine, "projection", "") == "direct":  # quadrature straight against the L-SRBFs
+        G = np.exp(lam[None, :] * (engine.dirs @ y.T - 1.0))  # (D, n_l)
+        rgb = np.einsum("cd,dj,jc->c", pt.samples, G, lighting.coeffs)
+        M = pt.samples.T @ (lw[:, None] * lighting.coeffs.T)  # (D, n_l)
+        Q = M * G
+        lum = float(Q.sum())
+        dIdy = lam[:, None] * (Q.T @ engine.dirs)  # (n_l, 3)
+        grad = np.array([float(np.sum(dIdy * (lighting.centres @ d.T))) for d in dR])
+        return rgb, lum, grad
+    lamT = float(engine.t_bandwidth)
+    xiT = engine.t_centres  # (n_t, 3)
     cos = np.clip(xiT @ y.T, -1.0, 1.0)  # (n_t, n_l)
     r = np.sqrt(np.maximum(lamT * lamT + lam * lam + 2.0 * lamT * lam * cos, 1e-24))  # |lamT xiT + lam y|
     e = np.exp(r - lamT - lam[None, :])
@@ -96,7 +113,6 @@ def radiance_and_gradient(engine, pt: PointTransfer, lighting: Lighting, J) -> t
     A = 2.0 * np.pi * e * em / r
     dAdr = 2.0 * np.pi * e * ((2.0 - em) / r - em / (r * r))
     rgb = np.einsum("ci,ij,jc->c", pt.T, A, lighting.coeffs)
-    lw = LUMINANCE_WEIGHTS
     M = pt.T.T @ (lw[:, None] * lighting.coeffs.T)  # (n_t, n_l): sum_c lw_c T_ci l_jc
     lum = float(np.sum(M * A))
     Q = M * dAdr / r  # (n_t, n_l)

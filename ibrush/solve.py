@@ -2,16 +2,26 @@
 
 For each RGB channel ``c`` the solver minimises (paper eqs. 11 and 12)
 
-    sum_s sum_{v in s} w_v (I'_{s,c} - T'_{v,c}(view_s) . L_c)^2  +  kappa |diag(W) L_c|^2,
-    subject to L_c >= 0,
+    sum_s a_s sum_{v in s} w_v (I'_{s,c} - T'_{v,c}(view_s) . L_c)^2  +  kappa |diag(W) L_c|^2,
+    W = epsilon + sum_s a_s sum_{v in s} w_v W_v,              subject to L_c >= 0,
 
 where ``s`` runs over the enabled strokes, ``v`` over a stroke's painted vertices with brush
 weights ``w_v`` (:class:`ibrush.strokes.Stroke`), ``I'_s`` is the stroke's HDR colour and
 ``T'_v(view_s)`` the vertex's row of ``T'`` seen from the camera the stroke was painted from
 (specular appearance is view dependent, so strokes from different views each keep their own
-rows). ``kappa = 1e-4`` (:data:`KAPPA`).
+rows). ``kappa = 1e-4`` (:data:`KAPPA`), ``epsilon = 2e-4`` (:data:`EPSILON`).
 
-Weights ``W`` (§4.2): per painted vertex ``x`` and light ``j``, with the relative transfer
+Stroke factors ``a_s`` (``normalize``): the paper sums over all painted vertices, ``a_s = 1``
+(``normalize="sum"``). Then the regulariser grows with the square of the number of painted
+vertices and the data term only linearly, so what a stroke renders depends on its size: a
+2,000-vertex stroke comes out 20-35 % darker than painted, and a small highlight stroke next to
+large diffuse ones is regularised away (``tests/test_solve.py`` measures both). The default
+``normalize="mean"`` uses ``a_s = 1 / (S * sum_{v in s} w_v)`` over the ``S`` strokes that reach
+any vertex: each stroke's mean squared error and mean weights, averaged over the strokes, so
+every stroke counts the same whatever its size and ``kappa`` keeps the meaning it has for one
+painted vertex (for single-vertex strokes the two agree up to the number of strokes).
+
+Weights ``W_v`` (§4.2): per painted vertex ``x`` and light ``j``, with the relative transfer
 ``r_xj = (t'_xj / S_j) / max_{i in base} (t'_xi / S_i)`` clipped to [0, 1] (``t'`` summed over
 RGB, ``S_j = int G_j`` the lobe's integral, so lobes of different bandwidths compare per unit of
 power; for the uniform base grid this is exactly the paper's ``t'_xj / max_i t'_xi``):
@@ -23,29 +33,29 @@ power; for the uniform base grid this is exactly the paper's ``t'_xj / max_i t'_
   ``(w_xj / t'_xj)^2 ∝ t'^(2p - 2)``, so the minimiser sets coefficients ``l_j ∝ t'_xj^(1 - 2p)``.
   With the paper's ``p = 1`` every visible light gets an equal share of the radiance and
   coefficients ``∝ 1 / t'``: the lights ``x`` barely sees (grazing, mostly occluded) get the
-  largest coefficients and flood the rest of the object (measured on the glossy sphere at 642
-  L-SRBFs: the unpainted side renders 138 times the painted colour). ``p = 1/4`` keeps the
-  paper's ordering (the lights off the specular axis have the smaller weights and change most;
-  ``l ∝ sqrt(t')`` is broader than the plain ridge's ``l ∝ t'`` and far broader than the specular
-  brush) without that blow-up (spill 1.2 times). ``tests/test_solve.py`` measures both rules.
+  largest coefficients and light the rest of the object. Measured on the glossy sphere at 642
+  L-SRBFs for one grey dab, the brightest unpainted vertex renders 3.0 times the painted colour
+  (138 times with the paper's sums) against 1.5 (1.2) times with ``p = 1/4``. ``p = 1/4`` keeps
+  the paper's ordering (the lights off the specular axis have the smaller weights and change
+  most; ``l ∝ sqrt(t')`` is broader than the plain ridge's ``l ∝ t'`` and far broader than the
+  specular brush). ``tests/test_solve.py`` measures both rules.
 * **invisible lights**: light ``j`` is invisible from ``x`` when ``r_xj <= tau`` (:data:`INVISIBLE`,
   1e-3: the lobe delivers less than 0.1 % of the strongest base lobe's transfer per unit power;
   that is a lobe below the horizon, behind an occluder, or the T-SRBF projection's leakage).
   Its weight from ``x`` is 0 as in the paper, *and* its entry of ``x``'s row is treated as 0 in
   the fit: otherwise the zero weight makes the leaked, nearly-zero transfer the cheapest way to
   produce radiance and the solve puts huge coefficients on lights that ``x`` does not see.
-* ``W = sum_x w_x W_x + epsilon`` with ``epsilon = 2e-4`` (:data:`EPSILON`), summed over all painted
-  vertices with their brush weights.
 
 Adaptive control (§4.2): every enabled specular stroke adds one L-SRBF at its mirror-reflection
 direction (:meth:`ibrush.strokes.Stroke.weighted_reflection`: the view direction reflected about
 each vertex normal, averaged with the brush weights), with bandwidth :func:`specular_bandwidth`:
 the bandwidth of the next-finer icosphere level (about variance / 4: lambda ~ 12.6 on the 162 grid,
 ~ 50.3 on the 642 grid). The basis is ``base grid + one lobe per specular stroke`` in stroke
-order; ``T'`` grows column-wise (the new column is ``samples @ (G_T P A(lobe))``), never recomputed.
+order; ``T'`` grows column-wise (the new column is ``samples @ kernel(lobe)``, with the engine's
+folded kernel ``G_T P A`` for that one lobe), never recomputed.
 
-Solving: the system is assembled in normal-equation form, ``H_c = sum w_v t_v t_v^T + kappa
-diag(W)^2`` (``n_l x n_l``) and ``g_c = sum w_v I'_c t_v``, so the cost depends on the number of
+Solving: the system is assembled in normal-equation form, ``H_c = sum a_s w_v t_v t_v^T + kappa
+diag(W)^2`` (``n_l x n_l``) and ``g_c = sum a_s w_v I'_c t_v``, so the cost depends on the number of
 lights and painted vertices, not on the mesh. Each stroke's contribution is cached (per stroke
 id and view) and updated incrementally: a recolour touches only ``g``, a growing stroke adds the
 outer products of its new or re-weighted vertices, a moved specular lobe recomputes one column.
@@ -175,6 +185,22 @@ def nnls_gram(H, g, passive=None, *, max_iter: int | None = None) -> tuple[np.nd
     return x, info
 
 
+def _weighted_gram(R, w) -> np.ndarray:
+    """``R^T diag(w) R`` for rows ``R (m, n)`` and weights ``w (m,)`` of either sign, through the
+    symmetric rank-k BLAS update (half the work of a general product)."""
+    from scipy.linalg.blas import dsyrk
+
+    n = R.shape[1]
+    out = np.zeros((n, n))
+    for sel, sign in ((w > 0, 1.0), (w < 0, -1.0)):
+        if sel.any():
+            A = np.asarray(R[sel] * np.sqrt(np.abs(w[sel]))[:, None], order="F")
+            out += sign * dsyrk(1.0, A, trans=1)  # upper triangle of A^T A
+    iu = np.triu_indices(n, 1)
+    out[(iu[1], iu[0])] = out[iu]
+    return out
+
+
 # --------------------------------------------------------------------------- results
 @dataclass
 class StrokeResult:
@@ -283,7 +309,7 @@ class _View:
         key = _lobe_key(centre, bw)
         if key not in self.extra:
             eng = self.engine
-            kvec = (eng.G_T @ (eng.P @ eng.A(np.asarray(centre)[None], np.array([bw])))).astype(np.float32)[:, 0]
+            kvec = eng.kernel(np.asarray(centre, np.float64)[None], np.array([float(bw)]))[:, 0]
             samples = self.samples
             if samples is None:
                 samples, _, _ = eng.transfer_samples(self.eye)
@@ -539,9 +565,8 @@ class Solver:
                 vids, dws = union[ch], dw[ch]
             rows, Wv, reach = self._vertex_terms(view, vids, lobes)
             for c in range(3):
-                rw = rows[c] * dws[:, None]
-                e.H[c] += rw.T @ rows[c]
-                e.m[c] += rw.sum(0)
+                e.H[c] += _weighted_gram(rows[c], dws)
+                e.m[c] += dws @ rows[c]
             e.Wd += dws @ Wv[0]
             e.Ws += dws @ Wv[1]
             e.sum_w += float(dws.sum())
@@ -666,8 +691,16 @@ class Solver:
         X = np.zeros((3, nl))
         iters, methods = [], []
         for c in range(3):
+            # lights no painted vertex sees in this channel have no data term (zero row and
+            # column, g = 0): x = 0 is optimal for them, so they leave the NNLS
+            live = np.nonzero(H[c][idx, idx] > reg * (1.0 + 1e-9))[0]
+            if len(live) == 0:
+                iters.append(0)
+                methods.append("none")
+                continue
             p0 = passive[c] if passive is not None else (X[c - 1] > 0 if c else None)
-            X[c], info = nnls_gram(H[c], g[c], p0)
+            Hc = H[c][np.ix_(live, live)]
+            X[c, live], info = nnls_gram(Hc, g[c, live], None if p0 is None else p0[live])
             iters.append(info.iterations)
             methods.append(info.method)
         timings["nnls"] = time.perf_counter() - tn

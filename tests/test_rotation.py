@@ -98,3 +98,25 @@ def test_back_facing_cursor_does_nothing(setup):
     drag = RT.RotationDrag(eng, eye, L, _vertex(sc, (0, 0.3, 1)))
     st = drag.drag(_vertex(sc, (0, 0, -1)))
     assert np.allclose(st.J, 0)
+
+
+def test_direct_projection_engine(setup):
+    """With ``projection="direct"`` (no T-SRBFs) the point radiance and its gradient use the
+    quadrature directly and still agree with the engine's view."""
+    from ibrush.transfer import TransferEngine
+
+    sc = load_scene("builtin:sphere")
+    base = engine_for(sc, progress=False)
+    eng = TransferEngine(sc, base.visibility, projection="direct")
+    L = preset("sky")
+    eye = np.array(sc.camera.origin)
+    v = _vertex(sc, eye)
+    J = np.array([0.2, 0.1, -0.3])
+    pt = RT.point_transfer(eng, eye, v)
+    rgb, _, g = RT.radiance_and_gradient(eng, pt, L, J)
+    Lr = L.rotated(rotation_matrix(*J))
+    np.testing.assert_allclose(rgb, eng.view(eye, Lr.centres, Lr.bandwidths).radiance(Lr.coeffs)[v], rtol=1e-4)
+    h = 1e-5
+    fd = [(RT.radiance_and_gradient(eng, pt, L, J + h * e)[1] - RT.radiance_and_gradient(eng, pt, L, J - h * e)[1])
+          / (2 * h) for e in np.eye(3)]
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-9)
