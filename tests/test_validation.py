@@ -315,3 +315,19 @@ def test_validate_session_of_another_mesh_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "mesh" in err, err
     assert not (tmp_path / "v").exists()
+
+
+def test_validate_lighting_json_input(tmp_path, capsys):
+    from ibrush.lighting import preset
+
+    p = tmp_path / "light.json"
+    preset("sky").save(p)
+    out = tmp_path / "v"
+    rc = main(["validate", "builtin:sphere", "--lighting", str(p), "--out", str(out), "--resolution", "24", "24",
+               "--spp", "8", "--vertex-spp", "0"])
+    assert rc == 0, capsys.readouterr().err
+    s = json.loads((out / "report.json").read_text())
+    assert s["input"]["kind"] == "lighting" and "vertices" not in s
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert main(["validate", "builtin:sphere", "--lighting", str(bad), "--out", str(out)]) == 2

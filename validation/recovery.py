@@ -132,7 +132,8 @@ def recover(scene, camera, target_ref, obj, strokes, tm, *, engine=None, count: 
     numbers = {"n_strokes": len(strokes), "rel_rmse": metrics.rel_rmse(ref.rgb, target_ref.rgb, obj),
                "mean_delta_e": float(np.nanmean(dE)), "p95_delta_e": float(np.nanpercentile(dE, 95)),
                "stroke_max_delta_e": fid["max_delta_e"], "stroke_mean_delta_e": fid["mean_delta_e"],
-               "n_consistent": fid["n_measured"], "solve_s": t_solve, "n_lights": L.n}
+               "n_consistent": fid["n_measured"], "n_over_bound": fid["n_measured"] - fid["within_bound"],
+               "solve_s": t_solve, "n_lights": L.n}
     return Recovery(len(strokes), strokes, L, ref.rgb, numbers, dE)
 
 
@@ -198,7 +199,7 @@ def figure(path, scene, camera, target_name, target_env, target_ref, recs, tm) -
 
 
 COLUMNS = ["scene", "target", "n", "repeat", "n_strokes", "n_consistent", "rel_rmse", "mean_delta_e", "p95_delta_e",
-           "stroke_max_delta_e", "stroke_mean_delta_e", "n_lights", "solve_s", "target_noise"]
+           "stroke_max_delta_e", "stroke_mean_delta_e", "n_over_bound", "n_lights", "solve_s", "target_noise"]
 
 
 def run(out, *, scenes=("statue", "teapot"), ns=NS, spp: int = 1024, solved_spp: int = 256, stroke_spp: int = 512,
@@ -262,8 +263,8 @@ def run(out, *, scenes=("statue", "teapot"), ns=NS, spp: int = 1024, solved_spp:
 def markdown(rows) -> str:
     """One line per scene, target and N: mean (and spread, min-max) over the repeats."""
     lines = ["| scene | target | N | repeats | relRMSE (linear), mean (min-max) | mean CIEDE2000 | p95 CIEDE2000 | "
-             "strokes: worst CIEDE2000 (consistent) | consistent strokes | solve |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "strokes: worst CIEDE2000 (consistent) | consistent strokes | consistent strokes over 3 | solve |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     keys = list(dict.fromkeys((r["scene"], r["target"], r["n"]) for r in rows))
     for key in keys:
         g = [r for r in rows if (r["scene"], r["target"], r["n"]) == key]
@@ -275,7 +276,9 @@ def markdown(rows) -> str:
         cons = col("n_consistent").sum() / max(col("n_strokes").sum(), 1)
         lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {len(g)} | {rel.mean():.1%} ({rel.min():.1%}-{rel.max():.1%}) | "
                      f"{col('mean_delta_e').mean():.2f} | {col('p95_delta_e').mean():.1f} | "
-                     f"{np.nanmax(col('stroke_max_delta_e')):.2f} | {cons:.0%} | {col('solve_s').mean() * 1e3:.0f} ms |")
+                     f"{np.nanmax(col('stroke_max_delta_e')):.2f} | {cons:.0%} | "
+                     f"{int(col('n_over_bound').sum())} of {int(col('n_consistent').sum())} | "
+                     f"{col('solve_s').mean() * 1e3:.0f} ms |")
     return "\n".join(lines) + "\n"
 
 
