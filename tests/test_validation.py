@@ -89,6 +89,8 @@ def test_shadow_ratio_check_on_synthetic_images():
     prt[15:25, 15:25] = 0.3  # PRT shadow too dark
     bad = checks.shadow_ratio_check(prt, ref, Geo, blocked, obj, 1)
     assert not bad["passed"] and bad["relative_difference"] == pytest.approx(-0.4)
+    none = checks.shadow_ratio_check(prt, ref, Geo, np.zeros((H, W)), obj, 1)  # no shadow at all
+    assert none["passed"] is None and not none["applicable"]
 
 
 def test_ciede2000_display_zero_for_equal_colors():

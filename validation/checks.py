@@ -7,7 +7,8 @@ Used by the CI tests (``tests/test_validation_bounds.py``) and by the error repo
   surface point has more than 30 % of its light blocked (:func:`validation.metrics.blocked_light`);
   surround: ground pixels within ``ring_px`` pixels of the shadow with less than ``lit_max`` of
   their light blocked. ``ratio = mean luminance(shadow) / mean luminance(surround)``; the check
-  passes when ``|ratio_prt / ratio_ref - 1| <= tolerance`` (default 10 %).
+  passes when ``|ratio_prt / ratio_ref - 1| <= tolerance`` (default 10 %); it does not apply
+  (``passed = None``) when either region has fewer than 20 pixels.
 * :func:`highlight_check` -- on a glossy object the highlight sits at the same place and is as
   bright. Both images' luminance is smoothed (Gaussian, ``sigma_px``) over object pixels;
   position = luminance-weighted centroid of the pixels above 90 % of the smoothed maximum, peak =
@@ -45,14 +46,18 @@ def shadow_ratio(rgb, shadow, surround) -> float:
 
 
 def shadow_ratio_check(prt_rgb, ref_rgb, geometry, blocked, obj, part_index: int, *,
-                       tolerance: float = SHADOW_RATIO_TOLERANCE, ring_px: int = 8) -> dict:
-    """Compare the shadow / surround luminance ratio of the two images (module docstring)."""
+                       tolerance: float = SHADOW_RATIO_TOLERANCE, ring_px: int = 8, min_pixels: int = 20) -> dict:
+    """Compare the shadow / surround luminance ratio of the two images (module docstring).
+
+    ``passed`` is ``None`` (and ``applicable`` False) when the lighting casts no clear shadow on
+    the ground: fewer than ``min_pixels`` shadow or surround pixels."""
     shadow, surround = shadow_regions(geometry, blocked, obj, part_index, ring_px=ring_px)
     rp, rr = shadow_ratio(prt_rgb, shadow, surround), shadow_ratio(ref_rgb, shadow, surround)
     rel = rp / rr - 1 if np.isfinite(rp) and np.isfinite(rr) and rr > 0 else float("nan")
+    applicable = bool(shadow.sum() >= min_pixels and surround.sum() >= min_pixels and np.isfinite(rel))
     return {"check": "shadow_ratio", "ratio_prt": rp, "ratio_ref": rr, "relative_difference": rel,
             "tolerance": tolerance, "shadow_pixels": int(shadow.sum()), "surround_pixels": int(surround.sum()),
-            "passed": bool(np.isfinite(rel) and abs(rel) <= tolerance)}
+            "applicable": applicable, "passed": bool(abs(rel) <= tolerance) if applicable else None}
 
 
 def highlight(rgb, obj, sigma_px: float = 1.0, top: float = 0.9):

@@ -378,7 +378,10 @@ def markdown(summary: dict) -> str:
         o = s["original_envmap"]
         lines.append(f"| reference under the SRBF fit vs under the original env map | {_pct(o['rel_rmse_fit_vs_original'])} |")
     for c in s.get("checks", []):
-        if c["check"] == "shadow_ratio":
+        if c["check"] == "shadow_ratio" and not c.get("applicable", True):
+            lines.append(f"| shadow / surround luminance ratio | n/a: no clear cast shadow on the ground "
+                         f"({c['shadow_pixels']} shadow, {c['surround_pixels']} surround pixels) |")
+        elif c["check"] == "shadow_ratio":
             lines.append(f"| shadow / surround luminance ratio, PRT vs Mitsuba | {c['ratio_prt']:.3f} vs "
                          f"{c['ratio_ref']:.3f} ({c['relative_difference']:+.1%}, tolerance ±{c['tolerance']:.0%}): "
                          f"{'pass' if c['passed'] else 'FAIL'} |")

@@ -50,7 +50,7 @@ def cmd_validate(args):
         print(f"  strokes: {st['within_bound']} of {st['n_measured']} consistent strokes within CIEDE2000 "
               f"{st['bound']} (max {st['max_delta_e']:.2f})")
     for c in ev.summary.get("checks", []):
-        print(f"  {c['check']}: {'pass' if c['passed'] else 'FAIL'}")
+        print(f"  {c['check']}: {'n/a' if c['passed'] is None else 'pass' if c['passed'] else 'FAIL'}")
     for k, p in paths.items():
         print(f"  {k:>8}: {p}")
     return 0
