@@ -138,7 +138,7 @@ def recover(scene, camera, target_ref, obj, strokes, tm, *, engine=None, count: 
 
 
 # --------------------------------------------------------------------------- targets
-def targets(count: int = 162, hdr: Path | None = HDR_MAP) -> dict:
+def targets(hdr: Path | None = HDR_MAP) -> dict:
     """``name -> (environment, env image for pictures)``: the scene's preset lighting is added per
     scene in :func:`run`; here the real HDR map when present."""
     out = {}
