@@ -185,20 +185,22 @@ def nnls_gram(H, g, passive=None, *, max_iter: int | None = None) -> tuple[np.nd
     return x, info
 
 
-def _weighted_gram(R, w) -> np.ndarray:
-    """``R^T diag(w) R`` for rows ``R (m, n)`` and weights ``w (m,)`` of either sign, through the
-    symmetric rank-k BLAS update (half the work of a general product)."""
-    from scipy.linalg.blas import dsyrk
+_controller = None
 
-    n = R.shape[1]
-    out = np.zeros((n, n))
-    for sel, sign in ((w > 0, 1.0), (w < 0, -1.0)):
-        if sel.any():
-            A = np.asarray(R[sel] * np.sqrt(np.abs(w[sel]))[:, None], order="F")
-            out += sign * dsyrk(1.0, A, trans=1)  # upper triangle of A^T A
-    iu = np.triu_indices(n, 1)
-    out[(iu[1], iu[0])] = out[iu]
-    return out
+
+def _blas_controller():
+    """The process's :class:`threadpoolctl.ThreadpoolController` (created once: cheap limits)."""
+    global _controller
+    if _controller is None:
+        from threadpoolctl import ThreadpoolController
+
+        _controller = ThreadpoolController()
+    return _controller
+
+
+def _weighted_gram(R, w, R2=None) -> np.ndarray:
+    """``R^T diag(w) R2`` (``R2`` defaults to ``R``) for rows ``(m, n)``, weights ``(m,)`` of either sign."""
+    return (R * w[:, None]).T @ (R if R2 is None else R2)
 
 
 # --------------------------------------------------------------------------- results
@@ -233,7 +235,9 @@ class StrokeResult:
 
 @dataclass
 class Solution:
-    """The result of :meth:`Solver.solve`."""
+    """The result of :meth:`Solver.solve`. ``seconds``: the solve, excluding the one-time
+    construction of views (camera positions seen for the first time, ``timings["views"]``);
+    ``timings`` also has ``assemble`` (per-stroke sums), ``nnls`` and ``total``."""
 
     lighting: Lighting
     results: list
@@ -372,14 +376,18 @@ class Solver:
         (module docstring).
     max_views : int
         Views (camera positions) kept in memory, least recently used dropped.
+    blas_threads : int or None
+        BLAS threads while solving (see :meth:`solve`); ``None`` leaves the process setting.
 
     The UI calls :meth:`solve` on every change of the stroke list; per-view transfer is
     computed once per camera position (:meth:`view`), per-stroke sums once per stroke version.
+    A solver is not thread-safe: use one per session (or a lock).
     """
 
     def __init__(self, scene, engine=None, *, count: int = 162, base: Lighting | None = None, kappa: float = KAPPA,
                  epsilon: float = EPSILON, diffuse_exponent: float = DIFFUSE_EXPONENT, invisible: float = INVISIBLE,
-                 specular_lobes: bool = True, normalize: str = "mean", max_views: int = 4, keep_samples: bool = True):
+                 specular_lobes: bool = True, normalize: str = "mean", max_views: int = 4, keep_samples: bool = True,
+                 blas_threads: int | None = 1):
         if normalize not in NORMALIZE:
             raise ValueError(f"normalize must be one of {NORMALIZE}")
         if not np.isfinite(diffuse_exponent) or diffuse_exponent < 0:
@@ -400,6 +408,7 @@ class Solver:
         self.epsilon = float(epsilon)
         self.diffuse_exponent = float(diffuse_exponent)
         self.normalize = normalize
+        self.blas_threads = blas_threads
         self.invisible = float(invisible)
         self.specular_lobes = bool(specular_lobes)
         self.spec_bandwidth = specular_bandwidth(nb)
@@ -526,7 +535,28 @@ class Solver:
         vis = (rel > self.invisible) & reach[:, None]
         rows = rows * vis[None]
         Wv = np.stack([np.where(vis, rel ** self.diffuse_exponent, 0.0), np.where(vis, 1.0 - rel, 0.0)])
-        return rows, Wv, reach
+        # when every vertex has the same colour factors (one part), the three channel Grams are
+        # combinations of the k(k+1)/2 component Grams: keep the masked component rows for that
+        uniform = len(ids) > 0 and bool(np.all(col == col[:, :1, :]))
+        comp = (cr * vis[None], col[:, 0, :]) if uniform else None
+        return rows, Wv, reach, comp
+
+    @staticmethod
+    def _add_grams(H, rows, comp, w) -> None:
+        """``H[c] += rows[c]^T diag(w) rows[c]``, through the component Grams when the colour
+        factors are uniform (1 product instead of 3 for a Lambertian part)."""
+        if comp is not None and comp[0].shape[0] * (comp[0].shape[0] + 1) // 2 < 3:
+            cr, col = comp
+            k = cr.shape[0]
+            for a in range(k):
+                for b in range(a, k):
+                    G = _weighted_gram(cr[a], w, cr[b])
+                    if b != a:
+                        G = G + G.T
+                    H += (col[a] * col[b])[:, None, None] * G[None]
+            return
+        for c in range(3):
+            H[c] += _weighted_gram(rows[c], w)
 
     def _entry(self, stroke, lobes, cols) -> _Entry:
         view = self.view(stroke.eye)
@@ -563,9 +593,9 @@ class Solver:
                 e.sum_w = e.reach_w = 0.0
             else:
                 vids, dws = union[ch], dw[ch]
-            rows, Wv, reach = self._vertex_terms(view, vids, lobes)
+            rows, Wv, reach, comp = self._vertex_terms(view, vids, lobes)
+            self._add_grams(e.H, rows, comp, dws)
             for c in range(3):
-                e.H[c] += _weighted_gram(rows[c], dws)
                 e.m[c] += dws @ rows[c]
             e.Wd += dws @ Wv[0]
             e.Ws += dws @ Wv[1]
@@ -602,7 +632,7 @@ class Solver:
         for a, b in ((Wd, e.Wd), (Ws, e.Ws)):
             a[keep_new] = b[keep_old]
         if new and len(e.ids):
-            rows, Wv, _ = self._vertex_terms(view, e.ids, lobes)
+            rows, Wv, _, _ = self._vertex_terms(view, e.ids, lobes)
             for c in range(3):
                 rw = rows[c] * e.w[:, None]
                 Hn = rw.T @ rows[c][:, new]  # (nl, len(new))
@@ -625,8 +655,16 @@ class Solver:
 
         Disabled strokes and strokes without vertices are skipped (and reported). With no
         stroke to fit, returns the scene's default lighting and a warning. ``warm`` starts
-        the NNLS from the previous solve's passive set.
+        the NNLS from the previous solve's passive set. The small dense algebra runs with
+        ``blas_threads`` BLAS threads (1 by default: on a busy 2-core machine multi-threaded
+        BLAS made these n_l-sized products and factorisations 10-30 times slower).
         """
+        if self.blas_threads is None:
+            return self._solve(strokes, warm)
+        with _blas_controller().limit(limits=self.blas_threads, user_api="blas"):
+            return self._solve(strokes, warm)
+
+    def _solve(self, strokes, warm: bool) -> Solution:
         t0 = time.perf_counter()
         timings = {}
         strokes = list(strokes)
@@ -660,6 +698,10 @@ class Solver:
         live = {s.id for s in active}
         for k in [k for k in self._entries if k[0] not in live]:
             del self._entries[k]
+        tv = time.perf_counter()
+        for eye in {_eye_key(s.eye): s.eye for s in active}.values():  # one-time per camera position
+            self.view(eye)
+        timings["views"] = time.perf_counter() - tv
         ta = time.perf_counter()
         entries = [self._entry(s, lobes, cols) for s in active]
         timings["assemble"] = time.perf_counter() - ta
@@ -728,8 +770,8 @@ class Solver:
             elif r.status == "partial":
                 warnings.append(f"stroke '{s.id}': {s.n_vertices - r.n_reachable} of {s.n_vertices} vertices are "
                                 "back-facing or fully occluded from its view and cannot be lit")
-        sec = time.perf_counter() - t0
-        timings["total"] = sec
+        timings["total"] = time.perf_counter() - t0
+        sec = timings["total"] - timings["views"]
         return Solution(L, results, sec, warnings, tuple(iters), tuple(methods), n_painted, timings)
 
     def _result(self, s, e: _Entry, X, lobe) -> StrokeResult:

@@ -291,7 +291,7 @@ def test_paper_constants_and_weights(glossy):
     st = S.from_vertices(glossy, v, (1, 1, 1), "specular", id="x")
     basis = sv.basis([st])
     lobes = [(c, b) for c, b in zip(basis[0][642:], basis[1][642:])]
-    rows, Wv, reach = sv._vertex_terms(sv.view(st.eye), v, lobes)
+    rows, Wv, reach, _ = sv._vertex_terms(sv.view(st.eye), v, lobes)
     t = sum(sv.view(st.eye).component_rows(v, lobes)[k][0] * sv.view(st.eye).colors[k, v[0]].sum()
             for k in range(sv.engine.k))
     per = t / single_integral(basis[1])
@@ -348,7 +348,8 @@ def test_residuals_after_every_solve_and_disabled_strokes(sphere):
     I = sv.radiance(a.eye, sol.lighting)[a.vertex_ids].astype(float)
     w = a.weights[:, None]
     np.testing.assert_allclose(ra.rendered, (w * I).sum(0) / w.sum(), rtol=1e-4)
-    np.testing.assert_allclose(ra.rms, np.sqrt((w * (I - a.color) ** 2).sum(0) / w.sum()), rtol=1e-3, atol=1e-6)
+    # the residual is that of the fitted model (invisible lights zeroed in the rows): ~1e-5 apart
+    np.testing.assert_allclose(ra.rms, np.sqrt((w * (I - a.color) ** 2).sum(0) / w.sum()), rtol=1e-3, atol=2e-5)
     assert ra.relative == pytest.approx(np.linalg.norm(ra.rms) / np.linalg.norm(a.color))
     d = sol.to_dict()
     assert d["n_lights"] == 162 and len(d["strokes"]) == 2 and d["solve_seconds"] > 0
