@@ -545,18 +545,24 @@ class Solver:
     def _add_grams(H, rows, comp, w) -> None:
         """``H[c] += rows[c]^T diag(w) rows[c]``, through the component Grams when the colour
         factors are uniform (1 product instead of 3 for a Lambertian part)."""
+        # only the lights some of these vertices see (invisible ones are zero columns)
+        nz = np.flatnonzero(np.any(rows != 0, axis=(0, 1)))
+        if len(nz) == 0:
+            return
+        sub = np.ix_(nz, nz)
         if comp is not None and comp[0].shape[0] * (comp[0].shape[0] + 1) // 2 < 3:
             cr, col = comp
             k = cr.shape[0]
             for a in range(k):
                 for b in range(a, k):
-                    G = _weighted_gram(cr[a], w, cr[b])
+                    G = _weighted_gram(cr[a][:, nz], w, cr[b][:, nz])
                     if b != a:
                         G = G + G.T
-                    H += (col[a] * col[b])[:, None, None] * G[None]
+                    for c in range(3):
+                        H[c][sub] += (col[a, c] * col[b, c]) * G
             return
         for c in range(3):
-            H[c] += _weighted_gram(rows[c], w)
+            H[c][sub] += _weighted_gram(rows[c][:, nz], w)
 
     def _entry(self, stroke, lobes, cols) -> _Entry:
         view = self.view(stroke.eye)
