@@ -696,9 +696,7 @@ class Solver:
             return Solution(L, results, time.perf_counter() - t0, warnings)
         lobes = [(l[1], l[2]) for l in self._lobes(active)]
         owners = [l[0] for l in self._lobes(active)] if lobes else []
-        base_key = (self.base_centres.tobytes(), self.base_bandwidths.tobytes())
         cols = [("base", j) for j in range(self.n_base)] + [_lobe_key(c, b) for c, b in lobes]
-        del base_key
         nl = len(cols)
         # drop cached entries of strokes no longer present
         live = {s.id for s in active}
