@@ -77,6 +77,15 @@ def surface_points(client, sid, st, fracs):
     return p, prim, bary
 
 
+def next_frame(ws, limit=20):
+    """The next binary radiance frame (state / progress text messages may come first)."""
+    for _ in range(limit):
+        m = ws.receive()
+        if m.get("bytes"):
+            return parse_frame(m["bytes"])
+    raise AssertionError("no radiance frame")
+
+
 def parse_frame(buf: bytes):
     assert buf[:4] == b"IBR1"
     seq, n, code, nl, ph, pw, flags, tag, nbase, _, _ = struct.unpack("<11I", buf[4:48])
@@ -160,12 +169,14 @@ def test_websocket_streams_radiance_and_validates_messages(client, session):
     with client.websocket_connect(f"/api/sessions/{sid}/ws?dtype=f16") as ws:
         first = json.loads(ws.receive_text())
         assert first["type"] == "state" and first["state"]["ready"]
-        f = parse_frame(ws.receive_bytes())
+        f = next_frame(ws)
         assert f["n"] == st["scene"]["vertices"]
         assert f["radiance"].dtype == np.float16 and np.isfinite(f["radiance"].astype(float)).all()
         assert f["radiance"].max() > 0 and f["preview"].shape == (64, 128, 3)
         ws.send_text(json.dumps({"type": "ping", "t": 5}))
-        assert json.loads(ws.receive_text()) == {"type": "pong", "t": 5}
+        while (m := json.loads(ws.receive_text()))["type"] == "state":
+            pass
+        assert m == {"type": "pong", "t": 5}
         ws.send_text("not json")
         assert json.loads(ws.receive_text())["type"] == "error"
         ws.send_text(json.dumps({"type": "x" * 10}))
@@ -201,8 +212,7 @@ def test_radiance_matches_the_engine(client, session):
 
     sid, st = session
     with client.websocket_connect(f"/api/sessions/{sid}/ws") as ws:
-        ws.receive_text()
-        f = parse_frame(ws.receive_bytes())
+        f = next_frame(ws)
     L = Lighting.from_dict(client.get(f"/api/sessions/{sid}/lighting").json())
     sc = load_scene(SCENE)
     view = engine_for(sc, progress=False).view(np.array(st["camera"]["origin"]), L.centres, L.bandwidths)

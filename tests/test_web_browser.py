@@ -457,17 +457,27 @@ def test_12_specular_brush_on_a_glossy_sphere(page, server):
     c = front_point(st)
     x, y = client_xy(page, c)
     page.keyboard.press("s")
-    set_color(page, "#ffffff")
-    page.evaluate("(() => { const e = document.getElementById('intensity'); e.value = 3; "
+    page.click("#show-strokes")
+    before = shot(page, "12a_glossy_before")
+    hx, hy = x - 60, y - 70
+    # an artist's highlight: the surface's own color (eyedropper), two stops brighter
+    page.keyboard.press("i")
+    page.mouse.click(hx, hy)
+    page.evaluate("(() => { const e = document.getElementById('intensity'); e.value = 2; "
                   "e.dispatchEvent(new Event('input')); })()")
     n0 = frames(page)
-    drag(page, [(x - 20, y - 30), (x - 10, y - 28), (x, y - 27)])
+    drag(page, [(hx - 6, hy), (hx, hy + 1), (hx + 6, hy + 2)])
     wait_frames(page, n0)
     settle(page)
     s = state(page)
+    after = shot(page, "12_specular_glossy")
+    page.click("#show-strokes")
+    # a highlight where it was painted, more than elsewhere on the sphere
+    gain_here = patch(after, hx, hy).sum() - patch(before, hx, hy).sum()
+    gain_far = patch(after, x + 90, y + 90).sum() - patch(before, x + 90, y + 90).sum()
+    assert gain_here > gain_far + 20, (gain_here, gain_far)
     assert s["lighting"]["n"] == s["lighting"]["n_base"] + 1  # one L-SRBF in the mirror direction
     assert s["strokes"][0]["brush"] == "specular"
-    shot(page, "12_specular_glossy")
     assert page.errors == []
 
 
@@ -506,3 +516,34 @@ def test_13_rotation_tool_keeps_the_grabbed_radiance(page, server):
     shot(page, "13_rotation_tool")
     after_b = luminance_at(page, b)
     assert abs(after_b - grabbed) < 0.1 * grabbed, (grabbed, before_b, after_b)
+
+
+def test_14_painting_a_scene_with_a_shadow(page, server):
+    """The default statue-on-a-plane scene (two parts): a warm key stroke on the statue and a cool
+    one on the ground; both regions move toward their colours (a representative screenshot)."""
+    page.goto(server.url + "/?scene=builtin:statue")
+    wait_ready(page)
+    st = state(page)
+    assert [p["name"] for p in st["scene"]["parts"]] == ["statue", "plane"]
+    shot(page, "14a_statue_loaded")
+    page.click("#show-strokes")
+    before = shot(page, "14b_statue_before")
+    page.keyboard.press("b")
+    targets = []
+    for color, world, rgb in (("#ffb070", [0.05, 1.25, 0.25], (255, 176, 112)),
+                              ("#7fa8ff", [0.9, 0.0, 0.9], (127, 168, 255))):
+        x, y = client_xy(page, world)
+        set_color(page, color)
+        n0 = frames(page)
+        drag(page, [(x - 24 + 8 * i, y + 2 * i) for i in range(7)])
+        wait_frames(page, n0)
+        settle(page)
+        targets.append(((x, y), np.array(rgb)))
+    after = shot(page, "14_statue_painted")
+    page.click("#show-strokes")
+    shot(page, "14c_statue_painted_strokes")
+    for (x, y), rgb in targets:
+        b, a = patch(before, x, y), patch(after, x, y)
+        assert np.linalg.norm(a - rgb) < np.linalg.norm(b - rgb), (b, a, rgb)
+    assert len(state(page)["strokes"]) == 2
+    assert page.errors == []

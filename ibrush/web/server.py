@@ -355,7 +355,7 @@ class App:
             await asyncio.sleep(0.1)
         loaded = self.loader.get(s.scene_id)
         async with self.lock(s.id):
-            if s.loaded is None:
+            if not s.attached:
                 def attach():
                     s.loaded = loaded
                     s.restore_documents()
@@ -364,6 +364,7 @@ class App:
                     await anyio.to_thread.run_sync(attach)
                 except IbrushError as exc:
                     s.loaded = None
+                    s.attached = False
                     s.warnings.append(str(exc))
                     await self.broadcast_json(s.id, {"type": "error", "error": str(exc)})
                     return

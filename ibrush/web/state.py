@@ -183,6 +183,7 @@ class WebSession:
         self.created = time.time()
         self.updated = time.time()
         self.loaded = None  # runtime.LoadedScene once ready
+        self.attached = False  # set last by attach(): the session is complete
         self.display: Display | None = None
         self.solution = None  # the last ibrush.solve.Solution
         self.stroke_counter = 0
@@ -218,6 +219,7 @@ class WebSession:
             except IbrushError as exc:
                 self.warnings.append(str(exc))
         self.save()
+        self.attached = True
 
     def solve(self, doc: "Document") -> "Document":
         """Re-solve ``doc``'s lighting from its strokes (in place; returns it)."""
@@ -243,7 +245,7 @@ class WebSession:
 
     @property
     def ready(self) -> bool:
-        return self.loaded is not None and self.doc is not None
+        return self.attached and self.loaded is not None and self.doc is not None
 
     def require_ready(self):
         if not self.ready:
@@ -340,6 +342,11 @@ class WebSession:
         out = {"id": self.id, "scene_id": self.scene_id, "ready": self.ready, "camera": self.camera,
                "brushes": brushes.available(),
                "warnings": list(self.warnings), "created": self.created, "updated": self.updated}
+        if catalog is not None:
+            try:
+                out["scene_name"] = catalog.get(self.scene_id).name
+            except IbrushError:
+                out["scene_name"] = self.scene_id
         if loader is not None and not self.ready:
             p = loader.progress(self.scene_id)
             out["progress"] = p.public() if p else None

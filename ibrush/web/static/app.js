@@ -160,16 +160,18 @@ function setConn(ok) {
 async function applyState(st) {
   const prev = app.st;
   app.st = st;
-  $("scene-name").textContent = st.scene?.name || st.scene_id;
+  $("scene-name").textContent = st.scene?.name || st.scene_name || st.scene_id;
   document.title = `ibrush · ${st.scene?.name || "loading"}`;
   if (!st.ready) { showProgress(st.progress || { phase: "queued", fraction: 0, message: "waiting" }); return; }
-  $("loading").hidden = true;
   if (st.scene && app.meshHash !== st.scene.mesh_hash) {
     app.meshHash = st.scene.mesh_hash;
+    app.awaitingFirstFrame = true;
+    showProgress({ fraction: 0.97, message: "rendering the first view" }, true);
     const res = await sapi("GET", "/mesh", undefined, { raw: true });
     viewer.setMesh(await res.arrayBuffer());
     if (app.pendingRadiance) {
       viewer.setRadiance(app.pendingRadiance); app.pendingRadiance = null;
+      app.awaitingFirstFrame = false; $("loading").hidden = true;
       viewer.nextFrame().then(() => { stats.ready = true; document.body.dataset.ready = "1"; });
     }
   }
@@ -195,10 +197,10 @@ async function applyState(st) {
   redrawEnv();
 }
 
-function showProgress(p) {
-  if (app.st?.ready) return;
+function showProgress(p, force = false) {
+  if (app.st?.ready && !force) return;
   $("loading").hidden = false;
-  $("loading-scene").textContent = app.st?.scene_id?.replace(/^builtin:/, "") || "";
+  $("loading-scene").textContent = app.st?.scene?.name || app.st?.scene_name || "";
   $("loading-bar").style.width = `${Math.round((p.fraction || 0) * 100)}%`;
   $("loading-text").textContent = p.error ? `error: ${p.error}` : `${p.message || p.phase} · ${Math.round((p.fraction || 0) * 100)}%`;
   if (p.error) toast(p.error, "error", 10000);
@@ -219,7 +221,10 @@ function onFrame(buf) {
   env.set(ph, pw, prevImg, lobes, nBase);
   viewer.setEnvPreview(ph, pw, half);
   if (!viewer.setRadiance(rad)) app.pendingRadiance = new Float32Array(rad);
-  else if (!stats.ready) viewer.nextFrame().then(() => { stats.ready = true; document.body.dataset.ready = "1"; });
+  else {
+    if (app.awaitingFirstFrame) { app.awaitingFirstFrame = false; $("loading").hidden = true; }
+    if (!stats.ready) viewer.nextFrame().then(() => { stats.ready = true; document.body.dataset.ready = "1"; });
+  }
   stats.frames++; stats.lastFrame = performance.now(); stats.seq = seq;
   if (app.painting) app.painting.frames.push(performance.now());
   redrawEnv();

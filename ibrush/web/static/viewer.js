@@ -156,6 +156,7 @@ export class Viewer extends EventTarget {
     geom.computeBoundsTree({ indirect: true }); // keep the index order: faceIndex = the scene's triangle id
     if (this.mesh) { this.scene.remove(this.mesh); this.mesh.geometry.disposeBoundsTree?.(); this.mesh.geometry.dispose(); }
     this.mesh = new THREE.Mesh(geom, this.material);
+    this.mesh.visible = false; // until its first radiance arrives
     this.mesh.raycast = acceleratedRaycast;
     this.scene.add(this.mesh);
     this.nVertices = n;
@@ -177,6 +178,7 @@ export class Viewer extends EventTarget {
   setRadiance(values) {
     if (!this.mesh || values.length !== this.radiance.length) return false;
     this.radiance.set(values);
+    this.mesh.visible = true;
     this.mesh.geometry.getAttribute("radiance").needsUpdate = true;
     this.requestRender();
     return true;
@@ -362,7 +364,7 @@ export class Viewer extends EventTarget {
     for (const g of [this.strokeGroup, this.liveGroup]) for (const o of g.children) if (o.material?.isLineMaterial) yield o.material;
   }
 
-  _line(points, normals, color, width, opacity, dashed = false) {
+  _line(points, normals, color, width, opacity, dashed = false, order = 2) {
     const flat = [];
     const lift = (this.radius || 1) * 0.004;
     for (let i = 0; i < points.length; i++) {
@@ -372,11 +374,12 @@ export class Viewer extends EventTarget {
     if (flat.length === 3) flat.push(flat[0] + 1e-6, flat[1], flat[2]);
     const g = new LineGeometry();
     g.setPositions(flat);
-    const m = new LineMaterial({ color, linewidth: width, transparent: opacity < 1, opacity, dashed, dashSize: 0.02 * (this.radius || 1), gapSize: 0.015 * (this.radius || 1) });
+    const m = new LineMaterial({ color, linewidth: width, transparent: true, opacity, dashed, dashSize: 0.02 * (this.radius || 1), gapSize: 0.015 * (this.radius || 1) });
     m.resolution.set(this.width, this.height);
+    m.depthWrite = false; // the halo and the line never hide each other
     const line = new Line2(g, m);
     if (dashed) line.computeLineDistances();
-    line.renderOrder = 2;
+    line.renderOrder = order;
     return line;
   }
 
@@ -392,8 +395,10 @@ export class Viewer extends EventTarget {
     for (const s of strokes) {
       if (!s.points?.length) continue;
       const sel = s.id === selectedId;
-      this.strokeGroup.add(this._line(s.points, s.normals, sel ? 0xffffff : 0x101114, sel ? 6 : 4.5, sel ? 0.95 : 0.55));
-      this.strokeGroup.add(this._line(s.points, s.normals, new THREE.Color(s.enabled ? s.display : "#777777").getHex(), sel ? 3.2 : 2.4, 1.0, !s.enabled));
+      // dark halo, light rim, the stroke's colour inside: readable on any surface colour
+      this.strokeGroup.add(this._line(s.points, s.normals, 0x0b0c0e, sel ? 9 : 7, 0.55, false, 2));
+      this.strokeGroup.add(this._line(s.points, s.normals, sel ? 0x58a6ff : 0xf2f2f2, sel ? 6 : 4.5, 0.95, !s.enabled, 3));
+      this.strokeGroup.add(this._line(s.points, s.normals, new THREE.Color(s.enabled ? s.display : "#777777").getHex(), sel ? 2.6 : 2, 1.0, false, 4));
       s.uid = s.id;
     }
     this.strokeGroup.visible = this.strokesVisible;
@@ -406,8 +411,9 @@ export class Viewer extends EventTarget {
   setLiveStroke(points, normals, css) {
     this._clearGroup(this.liveGroup);
     if (points && points.length) {
-      this.liveGroup.add(this._line(points, normals, 0x101114, 4.5, 0.55));
-      this.liveGroup.add(this._line(points, normals, new THREE.Color(css).getHex(), 2.4, 1.0));
+      this.liveGroup.add(this._line(points, normals, 0x0b0c0e, 7, 0.55, false, 2));
+      this.liveGroup.add(this._line(points, normals, 0xf2f2f2, 4.5, 0.95, false, 3));
+      this.liveGroup.add(this._line(points, normals, new THREE.Color(css).getHex(), 2, 1.0, false, 4));
     }
     this.requestRender();
   }
