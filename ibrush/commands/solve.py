@@ -33,6 +33,10 @@ def cmd_solve(args):
     from ..solve import Solver
     from ..strokes import load_strokes
 
+    if Path(args.scene).is_dir() and (Path(args.scene) / "session.json").exists():
+        from .import_env import solve_session  # a session made by 'ibrush import-env': edit its map
+
+        return solve_session(args, Path(args.scene))
     if not (args.diffuse_exponent >= 0 and args.diffuse_exponent < 1e3):
         raise IbrushError("must be a finite number >= 0", field="--diffuse-exponent")
     sc = load_scene(args.scene)
@@ -95,7 +99,8 @@ def register(sub):
     from ..solve import DIFFUSE_EXPONENT
 
     p = sub.add_parser("solve", help="solve the lighting from a stroke file and write env map, render, Mitsuba scene")
-    p.add_argument("scene", help="scene .toml, mesh file, or built-in scene name")
+    p.add_argument("scene", help="scene .toml, mesh file, built-in scene name, or a session folder made by "
+                                 "'ibrush import-env' (then the strokes edit the imported map's groups)")
     p.add_argument("strokes", help="stroke file (.json, format 'ibrush-strokes')")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--l-srbfs", type=int, default=162, choices=(162, 642, 2562), help="base L-SRBFs (default 162)")

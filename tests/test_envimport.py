@@ -1,0 +1,143 @@
+"""Importing an env map: fit, mask groups, grouped editing from strokes, CLI and bad input."""
+import numpy as np
+import pytest
+from PIL import Image
+
+from ibrush import lighting, sphere
+from ibrush.cli import main
+from ibrush.envimport import (GroupedEnvironment, fit_lighting, import_environment, load_environment, load_mask,
+                              map_error, solve_groups, srbf_groups)
+from ibrush.errors import IbrushError
+from ibrush.io.images import read_hdr_image, write_exr
+
+
+@pytest.fixture(scope="module")
+def envfile(tmp_path_factory):
+    d = tmp_path_factory.mktemp("env")
+    img = lighting.preset("studio", 642).to_latlong(64)
+    write_exr(d / "env.exr", img)
+    mask = np.zeros((32, 64, 3), np.uint8)
+    mask[:16] = (255, 0, 0)  # upper hemisphere: group of red pixels
+    mask[16:] = (0, 0, 255)
+    Image.fromarray(mask).save(d / "mask.png")
+    return d, img
+
+
+def test_fit_of_an_srbf_map_is_close_and_keeps_power(envfile):
+    _, img = envfile
+    L, info = fit_lighting(img, 642, fit_height=64)
+    assert info["map_rel_rmse_resampled"] < 0.01
+    w = sphere.latlong_pixel_solid_angles(*img.shape[:2])[..., None]
+    assert np.allclose(L.total_power(), (img * w).sum((0, 1)), rtol=1e-6)
+    assert map_error(L, img, 64) < 0.01  # same grid as the map: no resampling difference
+
+
+def test_point_light_power_is_preserved():
+    img = np.full((64, 128, 3), 0.2, np.float32)
+    img[20:22, 40:42] = 2000.0
+    L, _ = fit_lighting(img, 642, fit_height=64)
+    w = sphere.latlong_pixel_solid_angles(64, 128)[..., None]
+    assert np.allclose(L.total_power(), (img * w).sum((0, 1)), rtol=1e-6)
+
+
+def test_mask_groups_follow_the_lobe_centres(envfile):
+    d, img = envfile
+    labels = load_mask(d / "mask.png", img.shape[:2])
+    assert labels.shape == img.shape[:2] and set(np.unique(labels)) == {0, 1}
+    L = lighting.Lighting.uniform(642)
+    g = srbf_groups(L, labels)
+    top = labels[0, 0]
+    assert (g[L.centres[:, 1] > 0.1] == top).all() and (g[L.centres[:, 1] < -0.1] != top).all()
+
+
+def test_grouped_solve_scales_only_the_painted_side(envfile):
+    from ibrush import strokes as S
+    from ibrush.scene import load_scene
+
+    d, img = envfile
+    env, info = import_environment(d / "env.exr", d / "mask.png", count=162, fit_height=32)
+    sc = load_scene("sphere")
+    v = int(np.argmax(sc.vertices[:, 1] + 0.3 * sc.vertices[:, 2]))  # near the top, facing the camera
+    from ibrush.pipeline import engine_for
+
+    L = env.lighting()  # all scales 1: the imported map as it is
+    shown = engine_for(sc).view(np.array(sc.camera.origin), L.centres, L.bandwidths).radiance(L.coeffs)[v]
+    target = shown * np.array([2.0, 1.0, 0.5])
+    sol = solve_groups(sc, env, [S.from_vertices(sc, [v], target, id="warm")])
+    assert sol.residuals[0]["relative"] < 0.02
+    top = int(env.labels[0, 0])
+    assert sol.scales[top, 0] > 1.3 and sol.scales[top, 2] < 0.8
+    assert (sol.scales >= 0).all()
+    # the edited original is the original times the group scale, pixel by pixel
+    env.scales = sol.scales
+    ed = env.edited_original()
+    assert np.allclose(ed, env.original * sol.scales[env.labels], rtol=1e-6)
+    assert np.allclose(ed[env.labels == top], env.original[env.labels == top] * sol.scales[top], rtol=1e-6)
+
+
+def test_cli_import_then_solve(envfile, tmp_path, capsys):
+    from ibrush import strokes as S
+    from ibrush.scene import load_scene
+
+    d, img = envfile
+    ses = tmp_path / "ses"
+    assert main(["import-env", str(d / "env.exr"), "--mask", str(d / "mask.png"), "--scene", "sphere",
+                 "--out", str(ses), "--count", "162", "--fit-height", "32"]) == 0
+    env = load_environment(ses)
+    assert env.n_groups == 2 and env.original.shape == img.shape
+    sc = load_scene("sphere")
+    v = int(np.argmax(sc.vertices[:, 2]))
+    S.save_strokes(tmp_path / "s.json", [S.from_vertices(sc, [v], [0.3, 0.2, 0.1], id="a")], sc)
+    out = tmp_path / "out"
+    assert main(["solve", str(ses), str(tmp_path / "s.json"), "--out", str(out), "--quiet"]) == 0
+    edited = read_hdr_image(out / "env.exr")
+    assert edited.shape == img.shape  # the original resolution
+    import json
+
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["groups"] == 2 and rep["strokes"][0]["relative"] < 0.05
+    assert (out / "mitsuba" / "scene.xml").exists()
+
+
+@pytest.mark.parametrize("kind", ["not 2:1", "nan", "negative", "unreadable", "mask aspect", "mask labels"])
+def test_bad_input_exits_2_and_writes_nothing(kind, envfile, tmp_path, capsys):
+    d, img = envfile
+    m, mask = d / "env.exr", None
+    if kind == "not 2:1":
+        m = tmp_path / "sq.exr"
+        write_exr(m, np.ones((32, 32, 3), np.float32))
+    elif kind in ("nan", "negative"):
+        bad = img.copy()
+        bad[3, 4] = np.nan if kind == "nan" else -1.0
+        m = tmp_path / "bad.exr"
+        write_exr(m, bad)
+    elif kind == "unreadable":
+        m = tmp_path / "x.exr"
+        m.write_bytes(b"not an exr")
+    elif kind == "mask aspect":
+        mask = tmp_path / "m.png"
+        Image.fromarray(np.zeros((32, 32, 3), np.uint8)).save(mask)
+    else:
+        mask = tmp_path / "m.png"
+        Image.fromarray(np.random.default_rng(0).integers(0, 255, (32, 64, 3), dtype=np.uint8)).save(mask)
+    out = tmp_path / "ses"
+    args = ["import-env", str(m), "--scene", "sphere", "--out", str(out), "--count", "162"]
+    if mask:
+        args += ["--mask", str(mask)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and not out.exists()
+    words = {"not 2:1": "2:1", "nan": "NaN", "negative": "negative", "unreadable": "readable",
+             "mask aspect": "2:1", "mask labels": "distinct"}[kind]
+    assert words in err
+
+
+def test_solve_on_a_session_without_environment_is_an_error(tmp_path, capsys):
+    from ibrush.scene import load_scene
+    from ibrush.session import Session
+
+    sc = load_scene("sphere")
+    Session(sc, scene_ref="sphere").save(tmp_path / "ses")
+    (tmp_path / "s.json").write_text("{}")
+    assert main(["solve", str(tmp_path / "ses"), str(tmp_path / "s.json"), "--out", str(tmp_path / "o")]) == 2
+    assert "import-env" in capsys.readouterr().err and not (tmp_path / "o").exists()
