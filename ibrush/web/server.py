@@ -625,6 +625,7 @@ def create_app(catalog: SceneCatalog | None = None, session_root=None, default_s
                     doc.base_lighting = base.base_lighting.rotated(R)
                 if body.final:
                     _retarget(s, doc)
+            s.rotating = not body.final
             s.apply("rotate lighting", edit, body.gesture)
 
         return await state.run(sid, fn, throttle=True)
@@ -797,6 +798,7 @@ def create_app(catalog: SceneCatalog | None = None, session_root=None, default_s
                 if body.final:
                     _retarget(s, doc)
                     s.drag = None
+            s.rotating = not body.final
             s.apply("rotate lighting", edit, body.gesture)
             return {"angles": res.J.tolist(), "error": float(res.error), "iterations": int(res.iterations)}
 

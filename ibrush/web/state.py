@@ -115,6 +115,7 @@ class Display:
         self.loaded = loaded
         self.painter = brushes.Painter(loaded) if brushes.available() else None
         self._fill: dict = {}
+        self._last_fill = None
         self.last_view_seconds = 0.0
 
     def view_transfer(self, eye, L):
@@ -126,43 +127,51 @@ class Display:
         self.last_view_seconds = time.perf_counter() - t0
         return vt
 
-    def _fill_columns(self, eye, back, L) -> np.ndarray:
-        """``V cos dOmega @ K`` for the back-facing rows, ``(n_back, n_l)`` float32; the base
-        grid's block is cached per eye, added lobes per lobe."""
+    def _fill_matrix(self, L, stale_ok: bool = False):
+        """``V cos dOmega @ K`` for every vertex, ``(n_vertices, n_l)`` float32: the diffuse
+        transfer, independent of the view. The base grid's block is cached per grid, each added
+        lobe's column per lobe. With ``stale_ok`` (the steps of a rotation drag, when only the
+        camera's back-facing vertices use it) a missing base block returns ``None``."""
         eng = self.loaded.engine
-        ek = np.round(np.asarray(eye, float), 9).tobytes()
         nb = L.n_base if 0 < L.n_base <= L.n else L.n
-        bkey = ("base", ek, L.centres[:nb].tobytes(), L.bandwidths[:nb].tobytes())
+        bkey = ("base", L.centres[:nb].tobytes(), L.bandwidths[:nb].tobytes())
         if bkey not in self._fill:
-            for k in [k for k in self._fill if k[0] == "base"]:
+            if stale_ok:
+                return None
+            for k in [k for k in self._fill if k[0] == "base"][2:]:
                 del self._fill[k]
-            self._fill[bkey] = eng.weights[back] @ eng.kernel(L.centres[:nb], L.bandwidths[:nb])
-        fkey = ("full", ek, L.centres.tobytes(), L.bandwidths.tobytes())
-        if fkey in self._fill:
-            return self._fill[fkey]
-        for k in [k for k in self._fill if k[0] == "full"][3:]:
-            del self._fill[k]
+            self._fill[bkey] = eng.weights @ eng.kernel(L.centres[:nb], L.bandwidths[:nb])
         cols = [self._fill[bkey]]
         for j in range(nb, L.n):
-            lk = ("lobe", ek, L.centres[j].tobytes(), float(L.bandwidths[j]))
+            lk = ("lobe", L.centres[j].tobytes(), float(L.bandwidths[j]))
             if lk not in self._fill:
-                if len(self._fill) > 96:
-                    for k in [k for k in self._fill if k[0] == "lobe"][:32]:
+                if len(self._fill) > 64:
+                    for k in [k for k in self._fill if k[0] == "lobe"][:16]:
                         del self._fill[k]
                 kv = (eng.G_T @ (eng.P @ eng.A(L.centres[j:j + 1], L.bandwidths[j:j + 1]))).astype(np.float32)
-                self._fill[lk] = eng.weights[back] @ kv
+                self._fill[lk] = eng.weights @ kv
             cols.append(self._fill[lk])
-        F = np.ascontiguousarray(np.concatenate(cols, 1) if len(cols) > 1 else cols[0], np.float32)
-        self._fill[fkey] = F
-        return F
+        return cols
 
-    def radiance(self, eye, L) -> np.ndarray:
+    def radiance(self, eye, L, stale_ok: bool = False) -> np.ndarray:
         vt = self.view_transfer(eye, L)
         I = vt.radiance(L.coeffs)
-        back = np.nonzero(~vt.front)[0]
-        if len(back):
-            F = self._fill_columns(eye, back, L)
-            I[back] = self.loaded.diffuse_rgb[back] * (F @ np.asarray(L.coeffs, np.float32))
+        back = ~vt.front
+        if back.any():
+            cols = self._fill_matrix(L, stale_ok)
+            if cols is None and self._last_fill is not None and len(self._last_fill) == len(I):
+                fill = self._last_fill  # the previous lighting's, for vertices the camera cannot see
+            else:
+                cols = cols if cols is not None else self._fill_matrix(L)
+                c = np.asarray(L.coeffs, np.float32)
+                fill = cols[0] @ c[:cols[0].shape[1]]
+                off = cols[0].shape[1]
+                for col in cols[1:]:
+                    fill += col.reshape(-1, 1) * c[off][None, :]
+                    off += 1
+                fill = self.loaded.diffuse_rgb * fill
+            self._last_fill = fill
+            I[back] = fill[back]
         return I
 
 
@@ -188,6 +197,7 @@ class WebSession:
         self.solution = None  # the last ibrush.solve.Solution
         self.stroke_counter = 0
         self.drag = None  # (gesture, RotationDrag) of the rotation tool
+        self.rotating = False  # a rotation drag is in progress (see Display.radiance)
         self.seq = 0
         self.warnings: list[str] = []
         self._save_lock = threading.Lock()
@@ -265,7 +275,7 @@ class WebSession:
         key = (self.eye().tobytes(), L.centres.tobytes(), L.bandwidths.tobytes(), L.coeffs.tobytes())
         if self.radiance_cache is not None and self.radiance_cache[0] == key:
             return self.radiance_cache[1]
-        I = self.display.radiance(self.eye(), L)
+        I = self.display.radiance(self.eye(), L, stale_ok=self.last_gesture is not None and self.rotating)
         self.radiance_cache = (key, I)
         return I
 

@@ -55,16 +55,18 @@ const throttles = [];
 /** Resolves when no throttled request is pending (undo / redo wait for the edits before them). */
 const allIdle = () => Promise.all(throttles.map((t) => t.idle()));
 
-/** Run ``fn`` for the latest value only, one call in flight (the throttle of every drag). */
-function latest(fn) {
-  let inflight = false, queued = null;
+/** Run ``fn`` for the latest value only, at most ``depth`` calls in flight (the throttle of
+ * every drag: the server is never flooded, and with depth 2 it works on the next update while
+ * the page draws the last one). */
+function latest(fn, depth = 1) {
+  let inflight = 0, queued = null;
   const run = async (v) => {
-    inflight = true;
+    inflight++;
     try { await fn(v); } catch { /* reported by api() */ }
-    inflight = false;
-    if (queued !== null) { const q = queued; queued = null; run(q); }
+    inflight--;
+    if (queued !== null && inflight < depth) { const q = queued; queued = null; run(q); }
   };
-  const call = (v) => { if (inflight) queued = v; else run(v); };
+  const call = (v) => { if (inflight >= depth) queued = v; else run(v); };
   call.idle = () => new Promise((resolve) => { const t = () => (inflight || queued !== null ? setTimeout(t, 10) : resolve()); t(); });
   throttles.push(call);
   return call;
@@ -79,15 +81,19 @@ picker.set(hexToRgb($("hex").value));
 
 function tm() { return app.st?.tonemap || { key: 2, log_average: 1, saturation: 0.6, delta: 1e-4 }; }
 
-let envQueued = false;
-function redrawEnv() { // at most once per animation frame
+let envQueued = false, envDrawn = 0;
+/** Redraw the lat-long preview and the light sphere: at most once per animation frame, and
+ * while a stroke is painted at most every 200 ms (the 3-D view has priority). */
+function redrawEnv() {
   if (envQueued) return;
   envQueued = true;
-  requestAnimationFrame(() => {
+  const wait = app.painting ? Math.max(0, 200 - (performance.now() - envDrawn)) : 0;
+  setTimeout(() => requestAnimationFrame(() => {
     envQueued = false;
+    envDrawn = performance.now();
     env.drawLatLong(tm());
     env.drawSphere(tm(), viewer.basis());
-  });
+  }), wait);
 }
 viewer.addEventListener("camerachange", () => { if (env.img && !sphereDrag) redrawEnv(); });
 
@@ -219,7 +225,8 @@ function onFrame(buf) {
   const half = new Uint16Array(buf.slice(off, off + ph * pw * 6));
   const prevImg = halfToFloat(half);
   env.set(ph, pw, prevImg, lobes, nBase);
-  viewer.setEnvPreview(ph, pw, half);
+  env.half = half;
+  if (app.backdrop === "envmap" || !app.painting) viewer.setEnvPreview(ph, pw, half);
   if (!viewer.setRadiance(rad)) app.pendingRadiance = new Float32Array(rad);
   else {
     if (app.awaitingFirstFrame) { app.awaitingFirstFrame = false; $("loading").hidden = true; }
@@ -251,7 +258,8 @@ function cameraStopped(delay = 30) {
     sendCamera(tag);
   }, delay);
 }
-viewer.addEventListener("cameraend", () => cameraStopped());
+viewer.addEventListener("camerastart", () => viewer.setInteractive(true));
+viewer.addEventListener("cameraend", () => { viewer.setInteractive(false); cameraStopped(); });
 viewer.addEventListener("resize", () => { if (app.st?.ready) cameraStopped(200); });
 $("reset-view").onclick = () => resetView();
 async function resetView() {
@@ -311,6 +319,7 @@ $("viewport").addEventListener("pointerdown", (e) => {
   else if (app.tool === "select" && hit) handler = selectGesture(e, hit);
   if (!handler) return; // the orbit controls take it
   viewer.controls.enabled = false;
+  viewer.setInteractive(true);
   e.preventDefault();
   $("view3d").setPointerCapture(e.pointerId);
   const move = (ev) => handler.move?.(ev);
@@ -318,7 +327,7 @@ $("viewport").addEventListener("pointerdown", (e) => {
     $("view3d").removeEventListener("pointermove", move);
     $("view3d").removeEventListener("pointerup", up);
     $("view3d").removeEventListener("pointercancel", up);
-    handler.up?.(ev);
+    Promise.resolve(handler.up?.(ev)).finally(() => viewer.setInteractive(false));
     viewer.controls.enabled = true;
   };
   $("view3d").addEventListener("pointermove", move);
@@ -339,13 +348,21 @@ function paintGesture(e, hit) {
   let failed = false;
   const pts = [hit];
   let sent = 0, strokeId = null;
-  const live = () => viewer.setLiveStroke(pts.map((h) => h.point.toArray()), pts.map((h) => h.normal.toArray()), rgbToHex(picker.rgb));
+  let liveQueued = false;
+  const live = () => { // the local preview of the stroke, once per animation frame
+    if (liveQueued) return;
+    liveQueued = true;
+    requestAnimationFrame(() => {
+      liveQueued = false;
+      if (app.painting) viewer.setLiveStroke(pts.map((h) => h.point.toArray()), pts.map((h) => h.normal.toArray()), rgbToHex(picker.rgb));
+    });
+  };
   const camera = viewer.getCamera();
   const pt = (h) => ({ p: h.point.toArray(), n: h.normal.toArray(), xy: viewer.canvasXY(h.clientX, h.clientY) });
   hit.clientX = e.clientX; hit.clientY = e.clientY;
   app.painting = { frames: [], t0: performance.now() };
   live();
-  const flush = latest(async () => {
+  const flush = latest(async () => { // one request in flight: the points arrive in order
     if (sent >= pts.length || failed) return;
     const batch = pts.slice(sent).map(pt);
     const upto = pts.length;
@@ -376,6 +393,8 @@ function paintGesture(e, hit) {
       flush();
       await flush.idle();
       const p = app.painting; app.painting = null;
+      viewer.setEnvPreview(env.h, env.w, env.half);
+      redrawEnv();
       if (p && p.frames.length > 1) {
         const span = (p.frames[p.frames.length - 1] - p.t0) / 1000;
         stats.paintRate = p.frames.length / Math.max(span, 1e-3);

@@ -116,22 +116,33 @@ export class Viewer extends EventTarget {
   }
 
   requestRender() { this._needsRender = true; }
+
+  /** During a drag on a software rasteriser, draw at a lower resolution (full again at the end). */
+  setInteractive(on) {
+    if (!this.software) return;
+    const pr = on ? 0.5 : 1;
+    if (this.renderer.getPixelRatio() === pr) return;
+    this.renderer.setPixelRatio(pr);
+    this.resize(true);
+  }
   /** Resolves after the next frame has been drawn (with whatever was set before). */
   nextFrame() { this.requestRender(); return new Promise((r) => this._frameListeners.push(r)); }
 
-  resize() {
+  resize(quiet = false) {
     const el = this.canvas.parentElement;
     const w = Math.max(8, el.clientWidth), h = Math.max(8, el.clientHeight);
     this.renderer.setSize(w, h, false);
+    this._cssSize = [w, h];
     this.camera.aspect = w / h;
     this.camera.updateProjectionMatrix();
-    for (const l of this._lineMaterials()) l.resolution.set(w, h);
+    for (const l of this._lineMaterials()) l.resolution.set(this.renderer.domElement.width, this.renderer.domElement.height);
     this.requestRender();
-    this.dispatchEvent(new Event("resize"));
+    if (!quiet) this.dispatchEvent(new Event("resize"));
   }
 
-  get width() { return this.renderer.domElement.width; }
-  get height() { return this.renderer.domElement.height; }
+  /** Canvas size in CSS pixels (the page's camera and all tool coordinates use these). */
+  get width() { return this._cssSize ? this._cssSize[0] : this.renderer.domElement.width; }
+  get height() { return this._cssSize ? this._cssSize[1] : this.renderer.domElement.height; }
 
   // ------------------------------------------------------------------ mesh and radiance
   setMesh(buffer) {
@@ -375,7 +386,7 @@ export class Viewer extends EventTarget {
     const g = new LineGeometry();
     g.setPositions(flat);
     const m = new LineMaterial({ color, linewidth: width, transparent: true, opacity, dashed, dashSize: 0.02 * (this.radius || 1), gapSize: 0.015 * (this.radius || 1) });
-    m.resolution.set(this.width, this.height);
+    m.resolution.set(this.renderer.domElement.width, this.renderer.domElement.height);
     m.depthWrite = false; // the halo and the line never hide each other
     const line = new Line2(g, m);
     if (dashed) line.computeLineDistances();
