@@ -549,7 +549,12 @@ class Solver:
         nz = np.flatnonzero(np.any(rows != 0, axis=(0, 1)))
         if len(nz) == 0:
             return
-        sub = np.ix_(nz, nz)
+        n = H.shape[-1]
+        if len(nz) > 0.75 * n:  # nearly all lights: dense products beat fancy-indexed updates
+            nz = np.arange(n)
+            sub = (slice(None), slice(None))
+        else:
+            sub = np.ix_(nz, nz)
         if comp is not None and comp[0].shape[0] * (comp[0].shape[0] + 1) // 2 < 3:
             cr, col = comp
             k = cr.shape[0]

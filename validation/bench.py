@@ -208,7 +208,13 @@ def solve_timings(scene, runs=7):
         t_view = time.perf_counter() - t0
         for n_p in (200, 2000):
             st = painted_strokes(scene, n_p)
-            cold = timed(lambda: solver.solve(st, warm=False), runs=runs)
+
+            def from_scratch():  # new strokes: rows gathered, normal equations assembled, NNLS cold
+                solver._entries.clear()
+                solver._prev = None
+                return solver.solve(st, warm=False)
+
+            cold = timed(from_scratch, runs=runs)
             # an interactive edit: recolour one stroke and re-solve (warm start, cached sums)
             k = [0]
 
@@ -324,18 +330,113 @@ def write_table1(rows, out: Path, extra_rows=()):
     return out / "table1.md"
 
 
+def _solve_md(rows):
+    lines = ["| L-SRBFs | painted vertices | solve from scratch | paper | interactive edit (recolour + re-solve) |",
+             "|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        paper = "1–5 s" if r["n_l"] == 162 else "–"
+        lines.append(f"| {r['n_l']} | {r['painted']} | {r['cold'].fmt()} | {paper} | {r['edit'].fmt()} |")
+    return lines
+
+
+def _scaling_md(rows):
+    lines = ["| vertices | L-SRBFs | viewpoint change | lighting change |", "|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['vertices']} | {r['n_l']} | {r['view'].fmt()} | {r['light'].fmt()} |")
+    return lines
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m validation.bench", description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="two meshes, fewer runs")
+    ap.add_argument("--quick", action="store_true", help="two meshes, fewer runs, no 150k mesh, 10 s peer")
     ap.add_argument("--out", default=str(ROOT / "results" / "bench"))
     ap.add_argument("--runs", type=int, default=7)
+    ap.add_argument("--sections", default="table1,solve,bandwidth,scaling,peer",
+                    help="comma-separated subset of table1,solve,bandwidth,scaling,peer")
+    ap.add_argument("--peer-budget", type=float, default=60.0, help="seconds of Mitsuba optimisation")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    rows = table1(args.quick, runs=3 if args.quick else args.runs)
-    md = write_table1(rows, out)
-    print(md.read_text())
-    print(f"wrote {out / 'table1.csv'} and {md}")
+    out.mkdir(parents=True, exist_ok=True)
+    sections = set(args.sections.split(","))
+    runs = 3 if args.quick else args.runs
+    md = [f"# ibrush benchmarks", "", f"`python -m validation.bench` on {os.cpu_count()} cores "
+          f"({time.strftime('%Y-%m-%d')}). Every figure is the median [min–max] of several runs after a warm-up.", ""]
+    rows = []
+    if "table1" in sections:
+        rows = table1(args.quick, runs=runs)
+        write_table1(rows, out)
+        md += ["## The paper's Table 1", "", (out / "table1.md").read_text(), ""]
+    if "solve" in sections:
+        from ibrush.scene import load_scene
+
+        sc = next((r for r in bench_meshes(True) if r[0] == "dragon"), None)
+        scene, label = (sc[2], f"{sc[0]} ({sc[3]})") if sc else (load_scene("teapot"), "teapot")
+        print(f"[bench] solve timings on {label}", flush=True)
+        srows = solve_timings(scene, runs=runs)
+        md += ["## Lighting estimation", "", f"On {label}, {scene.n_vertices} vertices; 10 diffuse strokes "
+               "covering the painted vertices; the one-time view transfer (0.1–0.3 s per camera position) "
+               "excluded. Paper: 1–5 s for 162 L-SRBFs.", ""] + _solve_md(srows) + [""]
+    if "bandwidth" in sections and rows:
+        bw = stream_bandwidth()
+        md += ["## The physical limit of the lighting-change step", "",
+               f"Streaming copy (numpy, 256 MiB, read + write): **{bw:.1f} GB/s**.", "",
+               "| mesh | T' bytes per frame (642 L-SRBFs) | achieved GB/s | ratio to the copy |", "|---|---:|---:|---:|"]
+        for r in rows:
+            md.append(f"| {r['mesh']} | {r['bandwidth_642_GBps'] * r['light_642'].median * 1e9 / 1e6:.1f} MB | "
+                      f"{r['bandwidth_642_GBps']:.1f} | {r['bandwidth_642_GBps'] / bw:.2f} |")
+        md += ["", "T' of a few MB partly stays in the CPU caches between frames, which is why the achieved "
+               "figure can exceed a DRAM streaming copy.", ""]
+    if "scaling" in sections:
+        srows = scaling(runs=runs, out=out, include_150k=not args.quick)
+        md += ["## Scaling", "", "Built-in teapot tessellated and decimated to each vertex count, rough plastic. "
+               "![scaling](img/scaling.png)", ""] + _scaling_md(srows) + [""]
+    if "peer" in sections:
+        from validation.bench_peer import compare
+
+        pr = compare(budget_s=10.0 if args.quick else args.peer_budget, log=lambda m: print(m, flush=True))
+        curve = pr.pop("curve")
+        _plot_peer(curve, pr, out)
+        f = lambda x: "–" if x is None else f"{100 * x:.1f} %"
+        md += ["## Against Mitsuba's differentiable rendering", "",
+               f"Scene {pr['scene']}, {pr['painted']} painted vertices (targets: Mitsuba `direct` under the scene's "
+               f"preset), judged by Mitsuba per-vertex `direct` radiance (judge noise {f(pr['judge_noise'])}).", "",
+               "| method | time | painted-target error |", "|---|---:|---:|",
+               f"| ibrush solve (162 L-SRBFs) | {pr['ibrush_solve_s'] * 1e3:.1f} ms (+ {pr['ibrush_view_s']:.2f} s "
+               f"one-time view transfer) | {f(pr['ibrush_error'])} |",
+               f"| Mitsuba prb + Adam, after 1 s | 1 s | {f(pr['mitsuba_error_1s'])} |",
+               f"| Mitsuba prb + Adam, after 10 s | 10 s | {f(pr['mitsuba_error_10s'])} |",
+               f"| Mitsuba prb + Adam, after 60 s | 60 s | {f(pr['mitsuba_error_60s'])} |", "",
+               f"Mitsuba needs **{pr['mitsuba_time_to_ibrush_error_s'] or float('nan'):.1f} s** to reach ibrush's "
+               f"error ({pr['mitsuba_iterations']} Adam iterations in the budget); "
+               + (f"ibrush's solve is **{pr['speedup_to_same_error']:.0f}x** faster to the same error."
+                  if pr["speedup_to_same_error"] else "it never reaches it within the budget."),
+               "![peer](img/peer.png)", ""]
+        import json
+
+        (out / "peer.json").write_text(json.dumps(pr, indent=2))
+    (out / "benchmarks.md").write_text("\n".join(md) + "\n")
+    print((out / "benchmarks.md").read_text())
+    print(f"wrote {out / 'benchmarks.md'}")
     return 0
+
+
+def _plot_peer(curve, pr, out: Path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.semilogx([t for t, _ in curve], [100 * e for _, e in curve], "o-", ms=3, label="Mitsuba prb + Adam (env texels)")
+    ax.semilogx([pr["ibrush_solve_s"]], [100 * pr["ibrush_error"]], "r*", ms=14, label="ibrush solve")
+    ax.axhline(100 * pr["judge_noise"], color="gray", ls=":", label="judge noise")
+    ax.set_xlabel("seconds of compute")
+    ax.set_ylabel("painted-target error (%)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "peer.png", dpi=110)
+    plt.close(fig)
 
 
 if __name__ == "__main__":
