@@ -370,17 +370,32 @@ def test_07_export_exr_matches_the_session_lighting(page, server, tmp_path):
 def test_08_background_photograph(page, tmp_path):
     from PIL import Image
 
-    Image.new("RGB", (320, 200), (40, 160, 90)).save(tmp_path / "photo.jpg")
+    # a synthetic "photograph": sky gradient over a ground plane
+    h, w = 400, 640
+    yy = np.linspace(0, 1, h)[:, None, None]
+    sky = (1 - yy) * np.array([70, 130, 200]) + yy * np.array([225, 232, 240])
+    ground = np.array([96, 84, 66]) + 30 * np.sin(np.linspace(0, 40, w))[None, :, None]
+    img = np.where(yy < 0.62, sky, np.broadcast_to(ground, (h, w, 3))).astype(np.uint8)
+    img = np.broadcast_to(img, (h, w, 3)).copy()
+    Image.fromarray(img).save(tmp_path / "photo.jpg", quality=92)
     page.set_input_files("#bg-file", str(tmp_path / "photo.jpg"))
     page.wait_for_function("window.ibrushApp.backdrop === 'photo'", timeout=20_000)
     page.wait_for_timeout(500)
-    img = shot(page, "08_photo_backdrop")
+    shot_img = shot(page, "08_photo_backdrop")
     box = page.locator("#view3d").bounding_box()
-    corner = patch(img, box["x"] + box["width"] - 40, box["y"] + box["height"] / 2)
-    assert np.abs(corner - np.array([40, 160, 90])).max() < 25, corner
+    # the photo fills the viewport (cover): its top row is the sky's blue
+    top = patch(shot_img, box["x"] + box["width"] - 40, box["y"] + 12)
+    assert top[2] > top[0] + 40, top
     st = state(page)
     cx, cy = client_xy(page, front_point(st))
-    assert np.abs(patch(img, cx, cy) - np.array([40, 160, 90])).sum() > 60  # the model is drawn over it
+    assert np.abs(patch(shot_img, cx, cy) - top).sum() > 60  # the model is drawn over it
+    # "View as image" composites the model over the photograph into a PNG
+    page.click("#export-button")
+    with page.expect_download() as dl:
+        page.click("#menu .item:has-text('View as image')")
+    dl.value.save_as(tmp_path / "view.png")
+    view = np.asarray(Image.open(tmp_path / "view.png").convert("RGB")).astype(int)
+    assert view.shape[0] > 100 and view[5, -5, 2] > view[5, -5, 0] + 40
 
 
 def test_09_undo_redo_with_the_keyboard(page, server):
@@ -546,4 +561,18 @@ def test_14_painting_a_scene_with_a_shadow(page, server):
         b, a = patch(before, x, y), patch(after, x, y)
         assert np.linalg.norm(a - rgb) < np.linalg.norm(b - rgb), (b, a, rgb)
     assert len(state(page)["strokes"]) == 2
+    # composited over a photograph (paper §5, Figure 12)
+    from PIL import Image
+
+    h, w = 400, 640
+    yy = np.linspace(0, 1, h)[:, None, None]
+    sky = (1 - yy) * np.array([92, 120, 170]) + yy * np.array([236, 200, 160])
+    ground = np.array([88, 92, 104]) + 14 * np.sin(np.linspace(0, 60, w))[None, :, None]
+    photo = np.broadcast_to(np.where(yy < 0.45, sky, np.broadcast_to(ground, (h, w, 3))), (h, w, 3)).astype(np.uint8)
+    path = RESULTS / "photo_for_14.jpg"
+    Image.fromarray(photo).save(path, quality=92)
+    page.set_input_files("#bg-file", str(path))
+    page.wait_for_function("window.ibrushApp.backdrop === 'photo'", timeout=20_000)
+    page.wait_for_timeout(500)
+    shot(page, "14d_statue_over_photo")
     assert page.errors == []
