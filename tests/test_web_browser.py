@@ -205,6 +205,24 @@ def test_01_page_loads_and_draws_the_model(page):
     background = patch(img, box["x"] + 30, box["y"] + box["height"] - 60)
     assert np.abs(model - background).sum() > 60, (model, background)
     assert page.errors == []
+    # the shader's tone map is tonemap.py's: the pixel under a surface point is to_uint8 of the
+    # radiance the page holds there (vertex radiance interpolated like the rasteriser does)
+    from ibrush.tonemap import ToneMap, apply, display_to_hdr_color, to_uint8
+
+    tm = ToneMap.from_dict(st["tonemap"])
+    for dx, dy in ((0, 0), (-60, 40), (80, -50)):
+        x, y = int(cx + dx), int(cy + dy)
+        hdr = page.evaluate(f"(() => {{ const v = window.ibrushViewer; return v.radianceAt(v.pick({x + 0.5}, {y + 0.5})); }})()")
+        want = to_uint8(tm, np.array(hdr)).astype(int)
+        assert np.abs(img[y, x] - want).max() <= 3, (img[y, x], want)
+    # and the JavaScript port (previews, readouts) agrees with Python
+    js = page.evaluate("""async () => { const t = await import('/static/tonemap.js'); const tm = window.ibrushApp.st.tonemap;
+        return [[0.2, 0.5, 1.5], [3, 0.1, 0.02], [40, 40, 40]].map((c) => [t.toneMap(tm, ...c), t.displayToHdr(tm, 0.8, 0.4, 0.2)]); }""")
+    for (disp, inv), c in zip(js, ([0.2, 0.5, 1.5], [3, 0.1, 0.02], [40, 40, 40])):
+        from ibrush.tonemap import srgb_encode
+
+        np.testing.assert_allclose(disp, srgb_encode(np.clip(apply(tm, np.array(c)), 0, 1)), atol=1e-6)
+        np.testing.assert_allclose(inv, display_to_hdr_color(tm, [0.8, 0.4, 0.2]), rtol=1e-6)
     # the lighting preview and the light sphere are drawn
     assert page.evaluate("window.ibrushEnv.img !== null")
     assert "L-SRBFs" in page.inner_text("#lobe-count")

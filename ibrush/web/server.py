@@ -432,13 +432,14 @@ class App:
 
 def create_app(catalog: SceneCatalog | None = None, session_root=None, default_scene: str | None = None) -> FastAPI:
     """The FastAPI application (see the module docstring and docs/web-app.md)."""
-    from ..cache import cache_dir
+    from ..commands.serve import default_session_root
 
     catalog = catalog or SceneCatalog()
-    session_root = session_root or (cache_dir().parent / "ibrush-sessions")
+    session_root = session_root or default_session_root()
     state = App(catalog, Path(session_root), default_scene)
     api = FastAPI(title="ibrush", version="1", description="The Illumination Brush web app: paint on a model, "
-                  "get the environment lighting. Binary radiance frames stream over the session WebSocket.")
+                  "get the environment lighting. Binary radiance frames stream over the session WebSocket.",
+                  docs_url=None, redoc_url=None)  # their pages load from a CDN; /openapi.json stays
     api.state.ibrush = state
     api.add_middleware(BodyLimit, default=MAX_JSON_BODY,
                        limits={"/background": MAX_BACKGROUND_BYTES + 65536, "/lighting/envmap": MAX_ENVMAP_BYTES + 65536})

@@ -168,7 +168,11 @@ async function applyState(st) {
   app.st = st;
   $("scene-name").textContent = st.scene?.name || st.scene_name || st.scene_id;
   document.title = `ibrush · ${st.scene?.name || "loading"}`;
-  if (!st.ready) { showProgress(st.progress || { phase: "queued", fraction: 0, message: "waiting" }); return; }
+  if (!st.ready) {
+    const warn = (st.warnings || []).join("; ");
+    showProgress(st.progress || (warn ? { error: warn } : { phase: "queued", fraction: 0, message: "waiting" }));
+    return;
+  }
   if (st.scene && app.meshHash !== st.scene.mesh_hash) {
     app.meshHash = st.scene.mesh_hash;
     app.awaitingFirstFrame = true;
