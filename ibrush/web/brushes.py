@@ -202,10 +202,9 @@ class Result:
 
 def stroke_results(painter: Painter, strokes, lighting) -> dict:
     """Per-stroke results computed from the display's view transfers (a vertex is reachable
-    when its row of T' from the stroke's view is not all zero). Used instead of the solver's own
-    per-stroke report, whose incremental reachability is wrong for materials whose colour
-    components come out with a negative sign (``Solver._reach`` multiplies by the signed colour
-    sum; reported to the lead)."""
+    when its row of T' from the stroke's view is not all zero), so the stroke list reports exactly
+    what the page shows under the current lighting -- also after a rotation or an undo, when the
+    last solve's own report (``Solution.results``) describes another lighting."""
     out = {}
     for s in strokes:
         if not s.enabled or not s.n_vertices:
