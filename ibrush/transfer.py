@@ -300,12 +300,7 @@ class _JitLookup:
         self.mi, self.dr = mitsuba(), drjit()
         mi, dr = self.mi, self.dr
         data = np.ascontiguousarray(np.moveaxis(np.asarray(tabs, np.float32), 0, -1))  # (nh, nd, np, k)
-        self.k = data.shape[-1]
-        pad = (-self.k) % 4 if self.k > 2 else (1 if self.k == 2 else 0)
-        if self.k == 3:
-            pad = 1
-        if pad:
-            data = np.concatenate([data, np.zeros(data.shape[:3] + (pad,), np.float32)], -1)
+        self.k = data.shape[-1]  # the texture holds exactly k channels (no padding: each is 8 gathers)
         self.shape = data.shape[:3]
         self.cell_centred = cell_centred
         self.tex = mi.Texture3f(mi.TensorXf(data), filter_mode=dr.FilterMode.Linear,
