@@ -38,9 +38,9 @@ def check_latlong(img, file=None) -> np.ndarray:
     if H < 4:
         raise IbrushError(f"the map is too small ({W} x {H})", file=file)
     if not np.isfinite(img).all():
-        raise IbrushError("the map has NaN or infinite texels", file=file)
+        raise IbrushError(f"{int((~np.isfinite(img)).any(-1).sum())} texels of the map are NaN or infinite", file=file)
     if (img < 0).any():
-        raise IbrushError("the map has negative texels", file=file)
+        raise IbrushError(f"{int((img < 0).any(-1).sum())} texels of the map are negative", file=file)
     return img
 
 

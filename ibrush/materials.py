@@ -118,6 +118,39 @@ def local_from_half_diff(theta_h, theta_d, phi_d):
     return wi, wo
 
 
+def table_coords_dr(light, view, shape, cell_centred: bool):
+    """Dr.Jit version of :meth:`BRDFTable.coords` for local-frame ``mi.Vector3f`` pairs: the
+    ``Texture3f`` position ``(u_phi_d, u_theta_d, u_theta_h)`` in [0, 1]^3 of the table texel
+    grid (``shape = (n_h, n_d, n_phi)``), light playing ``wi``. ``theta_h`` by ``atan2`` (exact near
+    the mirror direction, where ``acos`` of a float32 loses ~0.02 degrees). Used by the PRT
+    engine's per-view kernel and by the MERL Mitsuba plugin, so both index the table alike."""
+    from .backend import drjit, mitsuba
+
+    dr, mi = drjit(), mitsuba()
+    h = dr.normalize(light + view)
+    st = dr.sqrt(dr.maximum(h.x * h.x + h.y * h.y, 0.0))
+    safe = st > 1e-9
+    inv = dr.select(safe, dr.rcp(dr.select(safe, st, 1.0)), 0.0)
+    cp = dr.select(safe, h.x * inv, 1.0)
+    sp = dr.select(safe, h.y * inv, 0.0)
+    x1 = light.x * cp + light.y * sp
+    y1 = -light.x * sp + light.y * cp
+    dx = x1 * h.z - light.z * st
+    dz = x1 * st + light.z * h.z
+    theta_h = dr.atan2(st, h.z)
+    theta_d = dr.acos(dr.clip(dz, -1.0, 1.0))
+    phi = dr.atan2(y1, dx)
+    phi = dr.select(phi < 0, phi + dr.pi, phi)
+    phi = dr.select(phi >= dr.pi, phi - dr.pi, phi)
+    nh, nd, npd = shape
+    uh = dr.sqrt(dr.clip(theta_h * (2.0 / dr.pi), 0.0, 1.0))
+    ud = dr.clip(theta_d * (2.0 / dr.pi), 0.0, 1.0)
+    up = dr.clip(phi / dr.pi, 0.0, 1.0)
+    if not cell_centred:  # grid-aligned samples (MERL): sample i sits at u = i / n
+        uh, ud, up = uh + 0.5 / nh, ud + 0.5 / nd, up + 0.5 / npd
+    return mi.Point3f(up, ud, uh)
+
+
 # --------------------------------------------------------------------------- table
 @dataclass
 class BRDFTable:
@@ -238,14 +271,9 @@ def tabulate(bsdf: dict) -> BRDFTable:
     return table
 
 
-def tabulation_error(bsdf: dict, n: int = 200_000, seed: int = 0, min_cos: float = 0.05) -> dict:
-    """Relative error of the table against ``bsdf.eval`` on random hemisphere pairs.
-
-    Pairs with both cosines above ``min_cos`` (the grazing edge of the table is a known weak
-    spot); the error is ``|table - eval|`` summed over pairs and channels divided by the sum
-    of ``eval`` (an L1 relative error, what matters for integrated radiance), plus the RMS
-    relative error over pairs whose value exceeds 1 % of the maximum.
-    """
+def random_hemisphere_pairs(n: int, seed: int = 0, min_cos: float = 0.0):
+    """``(wi, wo)``: ``n`` pairs of local-frame unit vectors ``(n, 3)``, each uniform in
+    ``cos(theta)`` over ``[min_cos, 1]`` and in azimuth (for table-versus-reference checks)."""
     rng = np.random.default_rng(seed)
 
     def hemi(k):
@@ -254,7 +282,18 @@ def tabulation_error(bsdf: dict, n: int = 200_000, seed: int = 0, min_cos: float
         r = np.sqrt(1 - z * z)
         return np.stack([r * np.cos(ph), r * np.sin(ph), z], 1)
 
-    wi, wo = hemi(n), hemi(n)
+    return hemi(n), hemi(n)
+
+
+def tabulation_error(bsdf: dict, n: int = 200_000, seed: int = 0, min_cos: float = 0.05) -> dict:
+    """Relative error of the table against ``bsdf.eval`` on random hemisphere pairs.
+
+    Pairs with both cosines above ``min_cos`` (the grazing edge of the table is a known weak
+    spot); the error is ``|table - eval|`` summed over pairs and channels divided by the sum
+    of ``eval`` (an L1 relative error, what matters for integrated radiance), plus the RMS
+    relative error over pairs whose value exceeds 1 % of the maximum.
+    """
+    wi, wo = random_hemisphere_pairs(n, seed, min_cos)
     ref = eval_bsdf(bsdf, wi, wo)
     tab = tabulate(bsdf).eval_local(wi, wo)
     l1 = float(np.abs(tab - ref).sum() / max(ref.sum(), 1e-30))

@@ -340,15 +340,9 @@ def lookup_error(table, brdf, n: int = 200_000, seed: int = 0, min_cos: float = 
     random hemisphere pairs with both cosines above ``min_cos``: L1 relative error (sum over pairs
     and channels of ``|table - f| cos_o`` over the sum of ``f cos_o``, what integrated radiance
     sees), RMS relative error over pairs above 1 % of the maximum, and the max relative error there."""
-    rng = np.random.default_rng(seed)
+    from .materials import random_hemisphere_pairs
 
-    def hemi(k):
-        z = rng.uniform(min_cos, 1.0, k)
-        ph = rng.uniform(0, 2 * np.pi, k)
-        r = np.sqrt(1 - z * z)
-        return np.stack([r * np.cos(ph), r * np.sin(ph), z], 1)
-
-    wi, wo = hemi(n), hemi(n)
+    wi, wo = random_hemisphere_pairs(n, seed, min_cos)
     ref = np.asarray(brdf(wi, wo), np.float64) * wo[:, 2:3]
     tab = table.eval_local(wi, wo).astype(np.float64)
     l1 = float(np.abs(tab - ref).sum() / ref.sum())
@@ -573,26 +567,9 @@ def _plugin_class():
         def _brdf(self, light, view):
             """Table value (no cosine) for local light / view directions: the coordinates of
             ibrush.transfer._JitLookup (light plays 'wi'), theta_h by atan2 (exact near 0)."""
-            h = dr.normalize(light + view)
-            st = dr.sqrt(dr.maximum(h.x * h.x + h.y * h.y, 0.0))
-            safe = st > 1e-9
-            inv = dr.select(safe, dr.rcp(dr.select(safe, st, 1.0)), 0.0)
-            cp = dr.select(safe, h.x * inv, 1.0)
-            sp = dr.select(safe, h.y * inv, 0.0)
-            x1 = light.x * cp + light.y * sp
-            y1 = -light.x * sp + light.y * cp
-            dx = x1 * h.z - light.z * st
-            dz = x1 * st + light.z * h.z
-            theta_h = dr.atan2(st, h.z)
-            theta_d = dr.acos(dr.clip(dz, -1.0, 1.0))
-            phi = dr.atan2(y1, dx)
-            phi = dr.select(phi < 0, phi + dr.pi, phi)
-            phi = dr.select(phi >= dr.pi, phi - dr.pi, phi)
-            nh, nd, npd = self.shape
-            uh = dr.sqrt(dr.clip(theta_h * (2.0 / dr.pi), 0.0, 1.0)) + 0.5 / nh
-            ud = dr.clip(theta_d * (2.0 / dr.pi), 0.0, 1.0) + 0.5 / nd
-            up = dr.clip(phi / dr.pi, 0.0, 1.0) + 0.5 / npd
-            v = self.tex.eval(mi.Point3f(up, ud, uh))
+            from .materials import table_coords_dr
+
+            v = self.tex.eval(table_coords_dr(light, view, self.shape, cell_centred=False))
             return mi.Color3f(v[0], v[1], v[2])
 
         def _p_spec(self, cos_i):

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import sphere, srbf
-from .materials import tabulate
+from .materials import table_coords_dr, tabulate
 from .visibility import Visibility, compute_visibility
 
 PROJECTIONS = ("least_squares", "independent", "direct")
@@ -335,28 +335,7 @@ class _JitLookup:
         wi = mi.Vector3f(dr.dot(d, dr.gather(mi.Vector3f, S, vi)), dr.dot(d, dr.gather(mi.Vector3f, T, vi)),
                          dr.dot(d, dr.gather(mi.Vector3f, N, vi)))
         wo_ = dr.gather(mi.Vector3f, WO, vi)
-        h = dr.normalize(wi + wo_)
-        st = dr.sqrt(dr.maximum(h.x * h.x + h.y * h.y, 0.0))
-        safe = st > 1e-9
-        inv = dr.select(safe, dr.rcp(dr.select(safe, st, 1.0)), 0.0)
-        cp = dr.select(safe, h.x * inv, 1.0)
-        sp = dr.select(safe, h.y * inv, 0.0)
-        x1 = wi.x * cp + wi.y * sp
-        y1 = -wi.x * sp + wi.y * cp
-        dx = x1 * h.z - wi.z * st
-        dz = x1 * st + wi.z * h.z
-        theta_h = dr.acos(dr.clip(h.z, -1.0, 1.0))
-        theta_d = dr.acos(dr.clip(dz, -1.0, 1.0))
-        phi = dr.atan2(y1, dx)
-        phi = dr.select(phi < 0, phi + dr.pi, phi)
-        phi = dr.select(phi >= dr.pi, phi - dr.pi, phi)
-        nh, nd, npd = self.shape
-        uh = dr.sqrt(dr.clip(theta_h * (2.0 / dr.pi), 0.0, 1.0))
-        ud = dr.clip(theta_d * (2.0 / dr.pi), 0.0, 1.0)
-        up = dr.clip(phi / dr.pi, 0.0, 1.0)
-        if not self.cell_centred:  # grid-aligned samples (MERL): sample i sits at u = i / n
-            uh, ud, up = uh + 0.5 / nh, ud + 0.5 / nd, up + 0.5 / npd
-        vals = self.tex.eval(mi.Point3f(up, ud, uh))
+        vals = self.tex.eval(table_coords_dr(wi, wo_, self.shape, self.cell_centred))
         w = w * dr.select(wi.z > 0, 1.0, 0.0)
         res = []
         for c in range(self.k):

@@ -223,20 +223,11 @@ def render_vertex_reference(scene, lighting_or_image, camera=None, *, spp: int =
 
 # --------------------------------------------------------------------------- env-map files
 def check_envmap(img, file=None) -> np.ndarray:
-    """Validate an env-map array: ``(H, 2H, 3)``, finite, non-negative. Raises IbrushError."""
-    img = np.asarray(img)
-    if img.ndim != 3 or img.shape[2] != 3:
-        raise IbrushError(f"an env map must be an RGB image, got shape {img.shape}", file=file)
-    H, W = img.shape[:2]
-    if W != 2 * H:
-        raise IbrushError(f"an env map must be lat-long with aspect 2:1, got {W} x {H}", file=file)
-    if H < 4:
-        raise IbrushError(f"the env map is too small ({W} x {H})", file=file)
-    if not np.isfinite(img).all():
-        raise IbrushError(f"{int((~np.isfinite(img)).any(-1).sum())} texels are NaN or infinite", file=file)
-    if (img < 0).any():
-        raise IbrushError(f"{int((img < 0).any(-1).sum())} texels are negative", file=file)
-    return img.astype(np.float32)
+    """Validate an env-map array: ``(H, 2H, 3)``, finite, non-negative (the library's own check,
+    :func:`ibrush.envimport.check_latlong`). Raises IbrushError."""
+    from ibrush.envimport import check_latlong
+
+    return check_latlong(img, file=file)
 
 
 def read_envmap(path) -> np.ndarray:
