@@ -442,7 +442,8 @@ def create_app(catalog: SceneCatalog | None = None, session_root=None, default_s
                   docs_url=None, redoc_url=None)  # their pages load from a CDN; /openapi.json stays
     api.state.ibrush = state
     api.add_middleware(BodyLimit, default=MAX_JSON_BODY,
-                       limits={"/background": MAX_BACKGROUND_BYTES + 65536, "/lighting/envmap": MAX_ENVMAP_BYTES + 65536})
+                       limits={"/background": MAX_BACKGROUND_BYTES + 65536, "/lighting/envmap": MAX_ENVMAP_BYTES + 65536,
+                               "/lighting/mask": MAX_BACKGROUND_BYTES + 65536})
 
     # ---------------------------------------------------------------- errors
     @api.exception_handler(NotFound)
@@ -641,17 +642,71 @@ def create_app(catalog: SceneCatalog | None = None, session_root=None, default_s
         suffix = Path(name).suffix.lower()
         if suffix not in (".exr", ".hdr"):
             raise IbrushError(f"unsupported environment map type '{suffix}' (use .exr or .hdr)", field="file")
-        n = s.doc.lighting.n_base if s.doc.lighting.n_base in (162, 642) else 162
-        L = await anyio.to_thread.run_sync(lambda: fit_envmap(data, suffix, n, name))
+        from .envedit import import_map
+
+        env, info = await anyio.to_thread.run_sync(lambda: import_map(data, suffix, name, MAX_IMAGE_PIXELS))
 
         def fn(s):
+            key = s.envs.add(env, {"name": Path(name).stem, "masked": False, "colours": ["#ffffff"]})
+
             def edit(doc: Document):
+                from .envedit import EnvRef
+
+                L = env.lighting()
+                L.name = Path(name).stem
                 doc.lighting = L.copy()
                 doc.base_lighting = L.copy()
                 doc.strokes = []
+                doc.env = EnvRef.make(key, env.scales)
             s.apply(f"environment map {name}", edit)
+            return {"fit": {k: info[k] for k in ("count", "fit_height", "seconds", "map_rel_rmse_256") if k in info}}
 
         return await state.run(sid, fn)
+
+    @api.post("/api/sessions/{sid}/lighting/mask", summary="Group the imported map's L-SRBFs by a mask (PNG upload)")
+    async def lighting_mask(sid: str, file: UploadFile = File(...)):
+        from .envedit import EnvRef, apply_mask
+
+        s = state.get(sid)
+        if not s.ready:
+            raise NotReady("the scene is still loading")
+        if s.doc.env is None:
+            raise IbrushError("import an environment map first (Env map…); a mask groups the imported map", field="file")
+        data = await _read_upload(file, MAX_BACKGROUND_BYTES)
+        name = Path(file.filename or "mask.png").name
+        env, _ = s.envs.get(s.doc.env)
+        new, colours, info = await anyio.to_thread.run_sync(lambda: apply_mask(env, data, name, MAX_IMAGE_PIXELS))
+
+        def fn(s):
+            if s.doc.env is None:
+                raise IbrushError("import an environment map first (Env map…)", field="file")
+            old, meta = s.envs.get(s.doc.env)
+            if old.base.centres.tobytes() != new.base.centres.tobytes():
+                raise IbrushError("the imported map changed while the mask was read; upload it again", field="file")
+            key = s.envs.add(new, {"name": meta.get("name"), "masked": True, "colours": colours, "mask_name": name})
+
+            def edit(doc: Document):
+                doc.env = EnvRef.make(key, new.scales)
+                L = new.lighting()
+                L.name = meta.get("name") or "imported"
+                doc.lighting, doc.base_lighting = L.copy(), L.copy()
+                if any(st.enabled and st.n_vertices for st in doc.strokes):
+                    s.solve(doc)
+            s.apply(f"mask {name}", edit)
+            return {"mask": info}
+
+        return await state.run(sid, fn)
+
+    @api.get("/api/sessions/{sid}/lighting/groups.png", summary="The mask groups over the preview (RGBA PNG, 256 x 128)")
+    async def lighting_groups_png(sid: str):
+        from .envedit import overlay_png
+
+        s = _ready(state, sid)
+        if s.doc.env is None:
+            raise NotFound("this session has no imported environment map")
+        env, meta = s.envs.get(s.doc.env)
+        data = await anyio.to_thread.run_sync(lambda: overlay_png(env, meta))
+        return Response(data, media_type="image/png", headers={"Cache-Control": "max-age=3600"})
 
     # ---------------------------------------------------------------- strokes (§3.1, §3.2, §4.3)
     def _hdr(s, c: ColorIn) -> np.ndarray:
@@ -853,7 +908,15 @@ def create_app(catalog: SceneCatalog | None = None, session_root=None, default_s
     @api.get("/api/sessions/{sid}/export/env.exr", summary="The env map as a lat-long EXR (Mitsuba convention)")
     async def export_exr(sid: str, height: Annotated[int, Query(ge=8, le=4096)] = 256):
         s = _ready(state, sid)
-        data = await anyio.to_thread.run_sync(lambda: env_exr_bytes(s.doc.lighting, height))
+        doc = s.doc
+        if doc.env is not None:  # an imported map: the edited original at its own resolution
+            from .envedit import exr_bytes
+
+            env, meta = s.envs.get(doc.env)
+            if meta.get("masked") or not any(st.enabled for st in doc.strokes):
+                data = await anyio.to_thread.run_sync(lambda: exr_bytes(env.edited_original()))
+                return Response(data, media_type="image/x-exr", headers=_attachment(f"{_stem(s)}_env.exr"))
+        data = await anyio.to_thread.run_sync(lambda: env_exr_bytes(doc.lighting, height))
         return Response(data, media_type="image/x-exr", headers=_attachment(f"{_stem(s)}_env.exr"))
 
     @api.get("/api/sessions/{sid}/export/env.png", summary="The env map tone-mapped (current exposure) as PNG")
@@ -1005,59 +1068,6 @@ def sanitize_image(data: bytes, max_side: int = 4096) -> bytes:
         raise
     except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as exc:
         raise IbrushError(f"not a readable image ({exc})", field="file") from None
-
-
-def fit_envmap(data: bytes, suffix: str, count: int, name: str):
-    """Fit ``count`` uniform L-SRBFs (non-negative least squares on a 64 x 128 lat-long grid
-    weighted by solid angle) to an uploaded EXR/HDR environment map (Mitsuba convention)."""
-    from scipy.optimize import nnls
-
-    from .. import sphere, srbf
-    from ..io.images import read_hdr_image
-    from ..lighting import Lighting
-
-    with tempfile.TemporaryDirectory() as d:
-        p = Path(d) / f"upload{suffix}"
-        p.write_bytes(data)
-        try:
-            img = read_hdr_image(p)
-        except IbrushError as exc:
-            raise IbrushError(str(exc).replace(str(p), name), field="file") from None
-    H, W = img.shape[:2]
-    if H < 4 or W < 8 or H * W > MAX_IMAGE_PIXELS:
-        raise IbrushError(f"environment map of {W} x {H} pixels is out of range", field="file")
-    try:
-        from ..envimport import check_latlong, fit_lighting
-    except ImportError:
-        check_latlong = fit_lighting = None
-    if fit_lighting is not None:
-        try:
-            img = check_latlong(img, file=name)
-        except IbrushError as exc:
-            raise IbrushError(str(exc), field="file") from None
-        L, _ = fit_lighting(img, count=count, fit_height=64)
-        L.name = Path(name).stem
-        return L
-    if W != 2 * H:
-        raise IbrushError(f"a lat-long map must be 2:1 (width = 2 x height), this one is {W} x {H}", field="file")
-    h, w = 64, 128
-    # area-average to h x w over the source rows nearest each target row (Mitsuba's v = r / (H - 1))
-    rows = np.clip(np.rint(np.linspace(0, H - 1, h)).astype(int), 0, H - 1)
-    band = max(1, H // h)
-    small = np.empty((h, w, 3))
-    for i, r in enumerate(rows):
-        lo, hi = max(0, r - band // 2), min(H, r + band // 2 + 1)
-        strip = img[lo:hi].mean(0)  # (W, 3)
-        cols = np.arange(W) * w // W
-        small[i] = np.stack([np.bincount(cols, strip[:, c], minlength=w) / np.bincount(cols, minlength=w)
-                             for c in range(3)], 1)
-    L = Lighting.uniform(count, name=Path(name).stem)
-    dirs = sphere.latlong_pixel_directions(h, w).reshape(-1, 3)
-    wt = np.sqrt(sphere.latlong_pixel_solid_angles(h, w).ravel())
-    G = srbf.evaluate(dirs, L.centres, L.bandwidths) * wt[:, None]
-    target = small.reshape(-1, 3) * wt[:, None]
-    L.coeffs = np.stack([nnls(G, target[:, c], maxiter=5000)[0] for c in range(3)], 1)
-    return L
 
 
 def env_exr_bytes(L, height: int) -> bytes:

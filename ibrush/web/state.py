@@ -20,7 +20,7 @@ import secrets
 import struct
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +30,7 @@ from ..errors import IbrushError
 from ..lighting import Lighting
 from ..tonemap import ToneMap
 from . import brushes
+from .envedit import EnvRef, EnvStore
 
 FORMAT = "ibrush-web-session"
 VERSION = 1
@@ -61,17 +62,20 @@ class Document:
     next_stroke_id: int = 1
     #: the lighting the strokes are solved on top of (preset, loaded env map, rotations)
     base_lighting: Lighting | None = None
+    #: the imported env map and its group scales (envedit.EnvRef), when one is active
+    env: object = None
 
     def copy(self) -> "Document":
         return Document(self.lighting.copy(), self.tonemap, [brushes.copy_stroke(s) for s in self.strokes],
                         self.background, self.next_stroke_id,
-                        None if self.base_lighting is None else self.base_lighting.copy())
+                        None if self.base_lighting is None else self.base_lighting.copy(), self.env)
 
     def to_dict(self) -> dict:
         return {"lighting": self.lighting.to_dict(), "tonemap": self.tonemap.to_dict(),
                 "strokes": [brushes.stroke_to_dict(s) for s in self.strokes], "background": self.background,
                 "next_stroke_id": self.next_stroke_id,
-                "base_lighting": None if self.base_lighting is None else self.base_lighting.to_dict()}
+                "base_lighting": None if self.base_lighting is None else self.base_lighting.to_dict(),
+                "env": None if self.env is None else self.env.to_dict()}
 
     @classmethod
     def from_dict(cls, d: dict, scene=None) -> "Document":
@@ -81,7 +85,8 @@ class Document:
             raise IbrushError("bad background file name", field="background")
         return cls(Lighting.from_dict(d["lighting"]), ToneMap.from_dict(d.get("tonemap", {})),
                    [brushes.stroke_from_dict(s, scene) for s in d.get("strokes", [])], bg,
-                   int(d.get("next_stroke_id", 1)), None if base is None else Lighting.from_dict(base))
+                   int(d.get("next_stroke_id", 1)), None if base is None else Lighting.from_dict(base),
+                   None if d.get("env") is None else EnvRef.from_dict(d["env"]))
 
 
 def camera_from_request(c: dict) -> Camera:
@@ -203,6 +208,7 @@ class WebSession:
         self._save_lock = threading.Lock()
         self.last_solve: dict = {}
         self.radiance_cache: tuple | None = None
+        self.envs = EnvStore(self.folder)
 
     # ------------------------------------------------------------------ scene
     def attach(self, loaded) -> None:
@@ -232,7 +238,22 @@ class WebSession:
         self.attached = True
 
     def solve(self, doc: "Document") -> "Document":
-        """Re-solve ``doc``'s lighting from its strokes (in place; returns it)."""
+        """Re-solve ``doc``'s lighting from its strokes (in place; returns it). With an imported
+        map grouped by a mask, the strokes solve the group scales (:func:`envimport.solve_groups`)."""
+        if doc.env is not None:
+            env, meta = self.envs.get(doc.env)
+            if meta.get("masked"):
+                from ..envimport import solve_groups
+
+                sol = solve_groups(self.loaded.scene, replace(env, scales=np.ones_like(env.scales)), doc.strokes,
+                                   engine=self.loaded.engine)
+                doc.env = EnvRef.make(doc.env.key, sol.scales)
+                doc.lighting = replace(env, scales=sol.scales).lighting()
+                doc.lighting.name = meta.get("name") or "imported"
+                self.solution = None
+                self.last_solve = {"seconds": round(float(sol.seconds), 5), "groups": int(env.n_groups),
+                                   "painted": int(sum(s.n_vertices for s in doc.strokes if s.enabled))}
+                return doc
         if self.display.painter is None:
             raise IbrushError("this ibrush has no stroke solver (ibrush.solve)")
         L, sol = self.display.painter.solve(doc)
@@ -304,6 +325,14 @@ class WebSession:
         new = self.doc.copy()
         out = fn(new)
         new = out if out is not None else new
+        if new.env is not None:  # an edit that moved the lobes (rotation) leaves the imported map
+            env, meta = self.envs.get(new.env)
+            nb = env.base.n
+            if new.lighting.n < nb or new.lighting.centres[:nb].tobytes() != env.base.centres.tobytes():
+                if meta.get("masked"):
+                    raise IbrushError("the lighting cannot be rotated while an imported map is edited by mask "
+                                      "groups (undo the mask or start from a preset first)", field="env")
+                new.env = None
         new_entry = gesture is None or gesture != self.last_gesture
         if new_entry:
             self.undo_stack.append((label, self.doc))
@@ -373,8 +402,20 @@ class WebSession:
                 "undo": [label for label, _ in self.undo_stack[-1:]], "redo": [label for label, _ in self.redo_stack[-1:]],
                 "can_undo": bool(self.undo_stack), "can_redo": bool(self.redo_stack),
                 "last_solve": self.last_solve,
+                "env": self.env_public(),
             })
         return out
+
+    def env_public(self):
+        if self.doc is None or self.doc.env is None:
+            return None
+        try:
+            env, meta = self.envs.get(self.doc.env)
+        except IbrushError as exc:
+            return {"error": str(exc)}
+        from .envedit import public
+
+        return public(env, meta, self.doc.env)
 
     # ------------------------------------------------------------------ files
     @property

@@ -197,11 +197,13 @@ async function applyState(st) {
   if (st.last_solve && st.last_solve.seconds !== undefined) {
     stats.solveMs = st.last_solve.seconds * 1000;
     $("solve-info").textContent = `last solve ${(st.last_solve.seconds * 1000).toFixed(0)} ms` +
+      (st.last_solve.groups ? ` · ${st.last_solve.groups} group scales` : "") +
       (st.last_solve.painted ? ` · ${st.last_solve.painted} painted vertices` : "");
   } else $("solve-info").textContent = st.lighting.name ? `from “${st.lighting.name}”` : "";
   if (app.selected !== null && !st.strokes.some((s) => s.id === app.selected)) app.selected = null;
   renderStrokes();
   $("bg-clear").hidden = !st.background;
+  renderEnvGroups(st.env);
   if (st.background !== prev?.background || !prev) loadBackground(st.background);
   for (const w of st.warnings || []) if (!prev || !(prev.warnings || []).includes(w)) toast(w, "error", 7000);
   redrawEnv();
@@ -621,15 +623,68 @@ $("preset").addEventListener("change", async () => {
   if (app.st.strokes.length && !confirm("Starting from a preset removes the strokes (undo brings them back). Continue?")) return;
   await sapi("POST", "/lighting/preset", { name, count: 162 }).catch(() => {});
 });
-$("envmap-button").onclick = () => $("envmap-file").click();
-$("envmap-file").addEventListener("change", async () => {
-  const f = $("envmap-file").files[0];
-  $("envmap-file").value = "";
+// imported env map and mask groups (issue 6): upload, busy indicator, errors shown under the preview
+async function envUpload(input, path, busy, confirmText) {
+  const f = $(input).files[0];
+  $(input).value = "";
   if (!f) return;
+  if (confirmText && app.st.strokes.length && !confirm(confirmText)) return;
   const fd = new FormData(); fd.append("file", f);
-  toast(`Fitting ${f.name}…`);
-  await sapi("POST", "/lighting/envmap", fd).catch(() => {});
-});
+  $("env-msg").hidden = true;
+  $("env-busy-text").textContent = busy(f.name);
+  $("env-busy").hidden = false;
+  $("envmap-button").disabled = $("mask-button").disabled = true;
+  const t0 = performance.now();
+  try {
+    const r = await sapi("POST", path, fd, { quiet: true });
+    if (r?.mask?.warning) { $("env-msg").textContent = r.mask.warning; $("env-msg").hidden = false; }
+    toast(r?.fit ? `Fitted ${r.fit.count} L-SRBFs in ${((performance.now() - t0) / 1000).toFixed(1)} s` : `Mask ${f.name}: ${r?.mask?.groups} groups`);
+  } catch (e) {
+    $("env-msg").textContent = `${f.name}: ${e.message}`; $("env-msg").hidden = false;
+    toast(e.message, "error", 7000);
+  } finally {
+    $("env-busy").hidden = true;
+    $("envmap-button").disabled = false;
+    $("mask-button").disabled = !app.st?.env;
+  }
+}
+$("envmap-button").onclick = () => $("envmap-file").click();
+$("envmap-file").addEventListener("change", () => envUpload("envmap-file", "/lighting/envmap",
+  (n) => `Fitting 642 L-SRBFs to ${n}…`, "Importing an env map removes the strokes (undo brings them back). Continue?"));
+$("mask-button").onclick = () => $("mask-file").click();
+$("mask-file").addEventListener("change", () => envUpload("mask-file", "/lighting/mask", (n) => `Grouping by ${n}…`));
+
+function renderEnvGroups(e) {
+  $("mask-button").disabled = !e || !$("env-busy").hidden;
+  const box = $("env-groups");
+  if (!e || !e.masked) {
+    box.hidden = true; box.textContent = "";
+    if (env.overlay) { env.overlay = null; env.overlayKey = null; }
+    return;
+  }
+  if (env.overlayKey !== e.key) {
+    env.overlayKey = e.key;
+    const img = new Image();
+    img.onload = () => { if (env.overlayKey === e.key) { env.overlay = img; redrawEnv(); } };
+    img.src = `/api/sessions/${app.sid}/lighting/groups.png?k=${e.key}`;
+  }
+  box.hidden = false;
+  box.textContent = "";
+  const head = document.createElement("div"); head.className = "head";
+  const a = document.createElement("span"); a.textContent = `${e.groups.length} groups · ${e.mask_name || "mask"}`;
+  const tog = document.createElement("label"); const cb = document.createElement("input"); cb.type = "checkbox";
+  cb.id = "show-groups"; cb.checked = env.showGroups !== false;
+  cb.onchange = () => { env.showGroups = cb.checked; redrawEnv(); };
+  tog.append(cb, " show"); head.append(a, tog); box.append(head);
+  e.groups.forEach((g, i) => {
+    const sw = document.createElement("span"); sw.className = "sw"; sw.style.background = g.color; sw.title = g.color;
+    const sc = document.createElement("span"); sc.className = "sc";
+    sc.textContent = `× ${g.scale.map((x) => x.toFixed(2)).join("  ")}`;
+    sc.title = `group ${i}: RGB scale of the original map`;
+    const n = document.createElement("span"); n.className = "n"; n.textContent = `${g.lobes} lobes`;
+    box.append(sw, sc, n);
+  });
+}
 
 // light sphere: drag to rotate the whole environment (trackball in view space)
 let sphereDrag = null;
@@ -770,7 +825,8 @@ function download(path) {
   document.body.appendChild(a); a.click(); a.remove();
 }
 $("export-button").onclick = () => menu($("export-button"), [
-  { label: "Environment map (EXR)", note: "lat-long, 1024 × 512", run: () => download("/export/env.exr?height=512") },
+  { label: "Environment map (EXR)", note: app.st?.env && (app.st.env.masked || !app.st.strokes.some((x) => x.enabled))
+    ? `edited original, ${app.st.env.size[0]} × ${app.st.env.size[1]}` : "lat-long, 1024 × 512", run: () => download("/export/env.exr?height=512") },
   { label: "Environment map (PNG)", note: "tone-mapped", run: () => download("/export/env.png?height=512") },
   { label: "Mitsuba scene (zip)", note: "XML + PLY + EXR", run: () => download("/export/mitsuba.zip") },
   "-",

@@ -134,6 +134,8 @@ export class EnvPreview {
     const c = this.latlong.getContext("2d"), CW = this.latlong.width, CH = this.latlong.height;
     c.imageSmoothingEnabled = true; c.imageSmoothingQuality = "high";
     c.drawImage(off, 0, 0, CW, CH);
+    // the mask groups of an imported map (tinted, outlined; see /lighting/groups.png)
+    if (this.overlay && this.showGroups !== false) c.drawImage(this.overlay, 0, 0, CW, CH);
     // horizon and the added (specular) lobes
     c.strokeStyle = "rgba(255,255,255,.18)"; c.lineWidth = 1;
     c.beginPath(); c.moveTo(0, CH / 2 + 0.5); c.lineTo(CW, CH / 2 + 0.5); c.stroke();
