@@ -87,13 +87,21 @@ def test_cli_import_then_solve(envfile, tmp_path, capsys):
     assert env.n_groups == 2 and env.original.shape == img.shape
     sc = load_scene("sphere")
     v = int(np.argmax(sc.vertices[:, 2]))
+    import json
+
     S.save_strokes(tmp_path / "s.json", [S.from_vertices(sc, [v], [0.3, 0.2, 0.1], id="a")], sc)
     out = tmp_path / "out"
     assert main(["solve", str(ses), str(tmp_path / "s.json"), "--out", str(out), "--quiet"]) == 0
     edited = read_hdr_image(out / "env.exr")
     assert edited.shape == img.shape  # the original resolution
-    import json
-
+    env.scales = np.asarray(json.loads((out / "report.json").read_text())["scales"])
+    assert np.allclose(edited, env.edited_original(), rtol=1e-5, atol=1e-6)
+    # the SRBF approximation with the solved scales, as the PRT engine renders it
+    srbf_map = read_hdr_image(out / "env_srbf.exr")
+    assert np.allclose(srbf_map, env.lighting().to_latlong(srbf_map.shape[0]), rtol=1e-4, atol=1e-5)
+    # the Mitsuba export uses the edited original
+    mit = read_hdr_image(out / "mitsuba" / "env.exr")
+    assert np.allclose(mit, edited, rtol=1e-5, atol=1e-6)
     rep = json.loads((out / "report.json").read_text())
     assert rep["groups"] == 2 and rep["strokes"][0]["relative"] < 0.05
     assert (out / "mitsuba" / "scene.xml").exists()

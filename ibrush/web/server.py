@@ -1104,9 +1104,14 @@ def mitsuba_zip_bytes(s: WebSession) -> bytes:
     from ..io.mitsuba_scene import export_folder
 
     scene = s.loaded.scene.with_camera(export_camera(s))
+    env_image = None
+    if s.doc.env is not None:  # an imported map: the same choice as the EXR export (and `ibrush solve`)
+        env, meta = s.envs.get(s.doc.env)
+        if meta.get("masked") or not any(st.enabled for st in s.doc.strokes):
+            env_image = env.edited_original()
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "scene"
-        export_folder(scene, s.doc.lighting, out)
+        export_folder(scene, s.doc.lighting, out, env_image=env_image)
         (out / "lighting.json").write_text(json.dumps(s.doc.lighting.to_dict()))
         (out / "tonemap.json").write_text(json.dumps(s.doc.tonemap.to_dict()))
         buf = io.BytesIO()
