@@ -384,8 +384,8 @@ def main(argv=None):
         for r in rows:
             md.append(f"| {r['mesh']} | {r['bandwidth_642_GBps'] * r['light_642'].median * 1e9 / 1e6:.1f} MB | "
                       f"{r['bandwidth_642_GBps']:.1f} | {r['bandwidth_642_GBps'] / bw:.2f} |")
-        md += ["", "T' of a few MB partly stays in the CPU caches between frames, which is why the achieved "
-               "figure can exceed a DRAM streaming copy.", ""]
+        md += ["", "The lighting-change step is one streaming read of the front-facing rows of T' "
+               "(float32, contiguous); the ratio says how close it runs to this machine's memory bandwidth.", ""]
     if "scaling" in sections:
         srows = scaling(runs=runs, out=out, include_150k=not args.quick)
         md += ["## Scaling", "", "Built-in teapot tessellated and decimated to each vertex count, rough plastic. "
