@@ -9,7 +9,7 @@ import threading
 
 import numpy as np
 
-from .backend import drjit, mitsuba
+from .backend import mitsuba
 
 _cache: dict[str, object] = {}
 _lock = threading.Lock()
@@ -52,7 +52,6 @@ def scene_for(scene) -> object:
 def first_hits(scene, origins, directions):
     """Nearest intersection along each ray: ``(t (n,) float64, inf where missed; prim (n,) int64)``."""
     mi = mitsuba()
-    dr = drjit()
     ms = scene_for(scene)
     o = mi.Point3f(np.ascontiguousarray(origins, np.float32).T)
     d = mi.Vector3f(np.ascontiguousarray(directions, np.float32).T)
@@ -62,7 +61,6 @@ def first_hits(scene, origins, directions):
     prim = np.array(si.prim_index, np.int64)
     t[~valid] = np.inf
     prim[~valid] = -1
-    del dr
     return t, prim
 
 

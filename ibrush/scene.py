@@ -98,16 +98,11 @@ def _load_mesh_file(path: Path, field_name: str, scene_file=None):
         raise IbrushError(f"could not read the mesh {path} ({type(exc).__name__}: {exc})", file=where,
                           field=field_name) from None
     parts = []
-    if isinstance(loaded, trimesh.Scene):
-        for name, geom in loaded.geometry.items():
-            if isinstance(geom, trimesh.Trimesh) and len(geom.faces):
-                parts.append((str(name), np.asarray(geom.vertices, np.float64), np.asarray(geom.faces, np.int64)))
-        # apply the scene graph transforms
-        if parts:
-            dumped = loaded.dump(concatenate=False)
-            parts = [(str(g.metadata.get("name", i)) if hasattr(g, "metadata") else str(i),
-                      np.asarray(g.vertices, np.float64), np.asarray(g.faces, np.int64))
-                     for i, g in enumerate(dumped) if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+    if isinstance(loaded, trimesh.Scene):  # one part per geometry, scene-graph transforms applied
+        for i, g in enumerate(loaded.dump(concatenate=False)):
+            if isinstance(g, trimesh.Trimesh) and len(g.faces):
+                parts.append((str(g.metadata.get("name", i)), np.asarray(g.vertices, np.float64),
+                              np.asarray(g.faces, np.int64)))
     elif isinstance(loaded, trimesh.Trimesh):
         parts = [("mesh", np.asarray(loaded.vertices, np.float64), np.asarray(loaded.faces, np.int64))]
     if not parts or sum(len(f) for _, _, f in parts) == 0:

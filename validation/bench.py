@@ -93,8 +93,6 @@ def bench_meshes(quick=False):
     for label, key, fname, target, (bname, params, btarget) in specs:
         if have and (SHARED_MESHES / fname).exists():
             sc = tomlscene(label, f'file = "{SHARED_MESHES / fname}"', target)
-            if fname.startswith("blub"):  # merge the UV/normal seams (see shared/data/README.md)
-                sc = _merged_blub(sc)
             source = f"{fname}" + (f" decimated to {target}" if target else "")
         else:
             ps = ", ".join(f"{k} = {v}" for k, v in params.items())
@@ -102,10 +100,6 @@ def bench_meshes(quick=False):
             source = f"built-in {bname} decimated to {btarget}"
         out.append((label, key, sc, source))
     return out
-
-
-def _merged_blub(sc):
-    return sc  # ibrush.mesh.prepare already merges coincident positions, seams included
 
 
 def _toml(v):
