@@ -21,3 +21,35 @@ class IbrushError(Exception):
             prefix = f"field '{self.field}': "
         super().__init__(prefix + message)
         self.message = prefix + message
+
+
+def read_user_text(path, kind: str) -> str:
+    """The text of a user-given file (UTF-8); a missing or unreadable file is an
+    :class:`IbrushError` naming it: ``"<kind> file does not exist"`` / ``"could not read the <kind> file"``."""
+    from pathlib import Path
+
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise IbrushError(f"{kind} file does not exist", file=path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise IbrushError(f"could not read the {kind} file ({exc})", file=path) from None
+
+
+def read_user_json(path, kind: str):
+    """:func:`read_user_text` parsed as JSON (malformed JSON is an :class:`IbrushError`)."""
+    import json
+
+    try:
+        return json.loads(read_user_text(path, kind))
+    except json.JSONDecodeError as exc:
+        raise IbrushError(f"malformed JSON ({exc})", file=path) from None
+
+
+def check_format(d, fmt: str, version: int, kind: str, file=None) -> None:
+    """Check the ``format`` / ``version`` header of an ibrush JSON file (lighting, session, ...)."""
+    if not isinstance(d, dict) or d.get("format") != fmt:
+        raise IbrushError(f"not an ibrush {kind} file (expected format '{fmt}')", file=file, field="format")
+    if d.get("version") != version:
+        raise IbrushError(f"unknown {kind} version {d.get('version')!r} (this ibrush reads {version})",
+                          file=file, field="version")

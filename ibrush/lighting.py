@@ -90,11 +90,9 @@ class Lighting:
 
     @classmethod
     def from_dict(cls, d: dict, file=None) -> "Lighting":
-        if not isinstance(d, dict) or d.get("format") != FORMAT:
-            raise IbrushError(f"not an ibrush lighting file (expected format '{FORMAT}')", file=file, field="format")
-        if d.get("version") != VERSION:
-            raise IbrushError(f"unknown lighting version {d.get('version')!r} (this ibrush reads {VERSION})",
-                              file=file, field="version")
+        from .errors import check_format
+
+        check_format(d, FORMAT, VERSION, "lighting", file)
         try:
             c = np.asarray(d["centres"], float)
             b = np.asarray(d["bandwidths"], float)
@@ -119,14 +117,9 @@ class Lighting:
 
     @classmethod
     def load(cls, path) -> "Lighting":
-        path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise IbrushError("lighting file does not exist", file=path) from None
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise IbrushError(f"malformed JSON ({exc})", file=path) from None
-        return cls.from_dict(d, file=path)
+        from .errors import read_user_json
+
+        return cls.from_dict(read_user_json(path, "lighting"), file=path)
 
 
 # --------------------------------------------------------------------------- presets

@@ -21,7 +21,7 @@ import numpy as np
 
 from . import mesh as meshmod
 from .camera import Camera
-from .errors import IbrushError
+from .errors import IbrushError, read_user_text
 
 MESH_SUFFIXES = {".obj", ".ply", ".glb", ".gltf", ".stl", ".off"}
 DEFAULT_MATERIAL = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.7, 0.7]}}
@@ -273,12 +273,7 @@ def build_scene(*, name, raw_parts, up="y", scale=1.0, materials=None, camera=No
 def load_scene_file(path) -> Scene:
     """Load a TOML scene file. Raises :class:`IbrushError` naming the file and field."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise IbrushError("scene file does not exist", file=path) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise IbrushError(f"could not read the scene file ({exc})", file=path) from None
+    text = read_user_text(path, "scene")
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -403,11 +403,9 @@ class Session:
             d = json.loads(text)
         except json.JSONDecodeError as exc:
             raise IbrushError(f"session file is corrupt (malformed JSON: {exc})", file=jpath) from None
-        if not isinstance(d, dict) or d.get("format") != FORMAT:
-            raise IbrushError(f"not an ibrush session file (expected format '{FORMAT}')", file=jpath, field="format")
-        if d.get("version") != VERSION:
-            raise IbrushError(f"unknown session version {d.get('version')!r} (this ibrush reads {VERSION})",
-                              file=jpath, field="version")
+        from .errors import check_format
+
+        check_format(d, FORMAT, VERSION, "session", jpath)
         try:
             npz_path = jpath.parent / str(d["arrays"])
             data = npz_path.read_bytes()

@@ -824,18 +824,10 @@ def strokes_from_dict(d, scene, file=None) -> tuple[list[Stroke], dict]:
 
 def load_strokes(path, scene) -> tuple[list[Stroke], dict]:
     """Read a stroke file for ``scene`` (see :func:`strokes_from_dict`)."""
+    from .errors import read_user_json
+
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise IbrushError("stroke file does not exist", file=path) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise IbrushError(f"could not read the stroke file ({exc})", file=path) from None
-    try:
-        d = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise IbrushError(f"malformed JSON ({exc})", file=path) from None
-    return strokes_from_dict(d, scene, file=path)
+    return strokes_from_dict(read_user_json(path, "stroke"), scene, file=path)
 
 
 def save_strokes(path, strokes, scene, *, tonemap=None) -> None:
