@@ -46,7 +46,10 @@ def test_20_import_env_and_mask_then_paint_group_scales(page, server, tmp_path):
 
     page.set_input_files("#envmap-file", str(sky))
     page.wait_for_function("window.ibrushApp.st.env && window.ibrushApp.st.lighting.n === 642", timeout=60_000)
-    assert page.is_hidden("#env-busy") and page.is_hidden("#env-msg")
+    # the session's new state can reach the page (WebSocket) before the upload's HTTP reply ends the busy
+    # indicator: wait for that reply, then the indicator must be gone and no error shown
+    page.wait_for_function("document.getElementById('env-busy').hidden", timeout=20_000)
+    assert page.is_hidden("#env-msg")
     page.set_input_files("#mask-file", str(mask))
     page.wait_for_function("window.ibrushApp.st.env.masked && window.ibrushEnv.overlay", timeout=30_000)
     settle(page)
