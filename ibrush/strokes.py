@@ -216,7 +216,7 @@ class Stroke:
 # --------------------------------------------------------------------------- surface index
 class SurfaceIndex:
     """Per-mesh look-up structures: a KD-tree of the vertices, vertex -> face adjacency,
-    closest points on the surface, a geodesic tracer (potpourri3d), built lazily."""
+    closest points on the surface, a geodesic tracer (:mod:`ibrush.geodesic`), built lazily."""
 
     def __init__(self, scene):
         from scipy.spatial import cKDTree
@@ -268,20 +268,19 @@ class SurfaceIndex:
         return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
     def tracer(self):
+        """The mesh's :class:`ibrush.geodesic.Tracer` (potpourri3d on an oriented manifold, the
+        straightest-geodesic walk on anything else), built on first use."""
         with self._lock:
             if self._tracer is None:
-                import potpourri3d as pp3d
+                from .geodesic import Tracer
 
-                self._tracer = pp3d.GeodesicTracer(self.V, self.F)
+                self._tracer = Tracer(self.V, self.F)
             return self._tracer
 
     def trace(self, face: int, bary, direction) -> np.ndarray:
         """Endpoint ``(3,)`` of the geodesic from the point (face, bary) along the tangent vector
-        ``direction`` (its length is the geodesic length), potpourri3d / geometry-central."""
-        path = self.tracer().trace_geodesic_from_face(int(face), np.asarray(bary, np.float64),
-                                                      np.asarray(direction, np.float64))
-        path = np.asarray(path, np.float64).reshape(-1, 3)
-        return path[-1]
+        ``direction`` (its length is the geodesic length); works on non-manifold meshes."""
+        return self.tracer().trace(face, bary, direction)[0]
 
 
 _index_cache: dict = {}
@@ -596,7 +595,7 @@ def move_stroke(scene, stroke: Stroke, grab: int, target, *, camera: Camera | No
 
     The rest of the polyline is walked outward from the grabbed edge, one vertex at a time:
     the new ``p_{k}`` keeps the original edge length to ``p_{k-1}`` (measured as a geodesic,
-    traced with potpourri3d's ``GeodesicTracer``) and the turning angle between consecutive
+    traced with :class:`ibrush.geodesic.Tracer`, which also works on non-manifold scans) and the turning angle between consecutive
     edges projected onto the tangent plane at ``p_{k-1}``. Edge lengths are those of the
     stored polyline (chords of a densely sampled stroke, which equal the geodesic lengths to
     second order in the edge length). The moved stroke is re-covered with the same radius.
