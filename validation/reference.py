@@ -26,6 +26,7 @@ returns the radiance leaving ``P'`` toward the camera, averaged over ``spp`` sam
 from __future__ import annotations
 
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,6 +37,10 @@ from ibrush.io.mitsuba_scene import reference_dict, render
 
 #: Height of the env map given to Mitsuba (width is twice that).
 ENV_HEIGHT = 256
+
+#: Mitsuba renders actually made in this process: ``"image"`` counts single-seed image renders,
+#: ``"vertex"`` calls of :func:`vertex_radiance` that traced rays (cache hits count nothing).
+RENDER_COUNTS: Counter = Counter()
 
 
 @dataclass
@@ -85,20 +90,36 @@ def render_reference(scene, lighting_or_image, camera=None, *, integrator: str =
         Samples per pixel of each of the two renders.
     seeds : pair of int
         Sampler seeds of the two renders (explicit, so a report can be reproduced).
+
+    Inside ``validation.refcache.use(cache)`` the result is looked up in / stored into ``cache``.
     """
     if len(seeds) != 2 or seeds[0] == seeds[1]:
         raise ValueError("give two different seeds")
+    from . import refcache
+
+    cache = refcache.active()
+    if cache is not None:
+        desc = refcache.image_description(scene, lighting_or_image, camera, integrator=integrator, spp=spp,
+                                          seeds=seeds, env_height=env_height, max_depth=max_depth)
+        key = refcache.key_of(desc)
+        hit = cache.get_image(key)
+        if hit is not None:
+            return hit
     t0 = time.perf_counter()
     imgs = []
     for s in seeds:
         d = reference_dict(scene, lighting_or_image, camera, integrator=integrator, spp=spp, seed=int(s),
                            env_height=env_height, max_depth=max_depth)
         imgs.append(render(d, spp=spp, seed=int(s)))
+        RENDER_COUNTS["image"] += 1
     mean = 0.5 * (imgs[0] + imgs[1])
     if mean.shape[-1] != 4:
         raise RuntimeError("the reference film must be RGBA (Camera.mitsuba_dict uses rgba)")
-    return ReferenceImage(mean[..., :3].astype(np.float32), np.clip(mean[..., 3], 0, 1).astype(np.float32), imgs,
-                          integrator, int(spp), tuple(int(s) for s in seeds), time.perf_counter() - t0)
+    ref = ReferenceImage(mean[..., :3].astype(np.float32), np.clip(mean[..., 3], 0, 1).astype(np.float32), imgs,
+                         integrator, int(spp), tuple(int(s) for s in seeds), time.perf_counter() - t0)
+    if cache is not None:
+        cache.put_image(key, ref, desc)
+    return ref
 
 
 # --------------------------------------------------------------------------- per vertex
@@ -173,13 +194,35 @@ def vertex_radiance(scene, lighting_or_image, camera=None, *, spp: int = 1024, s
     """Reference radiance leaving each vertex in ``vertices`` (indices) toward the camera, ``(m, 3)``.
 
     ``integrator.sample`` on rays aimed at the vertices' aim points (module docstring). Does not
-    test visibility: pass the visible vertices (:func:`visible_vertices`).
+    test visibility: pass the visible vertices (:func:`visible_vertices`). Inside
+    ``validation.refcache.use(cache)`` the result is looked up in / stored into ``cache``.
     """
-    mi, dr = mitsuba(), drjit()
     cam = camera or scene.camera
     ids = np.arange(scene.n_vertices) if vertices is None else np.asarray(vertices)
     if len(ids) == 0:
         return np.zeros((0, 3))
+    from . import refcache
+
+    cache = refcache.active()
+    if cache is not None:
+        desc = refcache.vertex_description(scene, lighting_or_image, cam, spp=spp, seed=seed, vertices=ids,
+                                           integrator=integrator, env_height=env_height,
+                                           chunk_samples=chunk_samples)
+        key = refcache.key_of(desc)
+        hit = cache.get_array(key)
+        if hit is not None and hit.shape == (len(ids), 3):
+            return hit.astype(np.float64)
+    out = _trace_vertex_radiance(scene, lighting_or_image, cam, spp=spp, seed=seed, ids=ids,
+                                 integrator=integrator, env_height=env_height, chunk_samples=chunk_samples)
+    RENDER_COUNTS["vertex"] += 1
+    if cache is not None:
+        cache.put_array(key, out, {"description": desc})
+    return out
+
+
+def _trace_vertex_radiance(scene, lighting_or_image, cam, *, spp, seed, ids, integrator, env_height,
+                           chunk_samples) -> np.ndarray:
+    mi, dr = mitsuba(), drjit()
     P = vertex_aim_points(scene)[ids]
     wo = cam.view_directions(P)
     eps = 1e-4 * scene.bbox_diagonal()
