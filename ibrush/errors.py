@@ -46,10 +46,15 @@ def read_user_json(path, kind: str):
         raise IbrushError(f"malformed JSON ({exc})", file=path) from None
 
 
-def check_format(d, fmt: str, version: int, kind: str, file=None) -> None:
-    """Check the ``format`` / ``version`` header of an ibrush JSON file (lighting, session, ...)."""
+def check_format(d, fmt: str, version, kind: str, file=None) -> None:
+    """Check the ``format`` / ``version`` header of an ibrush JSON file (lighting, session, ...).
+
+    ``version`` is the one version this ibrush reads, or a tuple of the versions it reads."""
     if not isinstance(d, dict) or d.get("format") != fmt:
         raise IbrushError(f"not an ibrush {kind} file (expected format '{fmt}')", file=file, field="format")
-    if d.get("version") != version:
-        raise IbrushError(f"unknown {kind} version {d.get('version')!r} (this ibrush reads {version})",
+    versions = tuple(version) if isinstance(version, (tuple, list)) else (version,)
+    v = d.get("version")
+    if isinstance(v, bool) or v not in versions:
+        reads = " or ".join(str(x) for x in versions)
+        raise IbrushError(f"unknown {kind} version {v!r} (this ibrush reads {reads})",
                           file=file, field="version")

@@ -1,8 +1,15 @@
-"""Lighting: a set of L-SRBFs ``L(w) = sum_j c_j G(w; xi_j, lam_j)``.
+"""Lighting: a set of L-SRBFs ``L(w) = sum_j c_j G(w; xi_j, lam_j)`` plus sharp lights.
 
 ``centres (n, 3)`` unit world-space directions (+Y up), ``bandwidths (n,)``, ``coeffs (n, 3)``
 linear RGB radiance scale (the env map's radiance at ``xi_j`` from lobe j alone). ``L(w)`` is
 radiance *arriving from* direction ``w`` (the ``envmap`` convention).
+
+``sharp`` is a list of :class:`ibrush.sharplight.SharpLight` (sun discs, lamp regions at the map's
+own resolution) added on top of the smooth lobe sum: ``L(w) = sum_j c_j G(w) + sum_s L_s(w)``.
+The SRBF attributes and methods that only concern lobes (``n``, ``with_lobe``, ``coeffs``) keep
+their meaning; ``copy``, ``rotated``, ``evaluate``, ``to_latlong`` and ``total_power`` include the
+sharp lights. Lighting JSON version 2 adds ``"sharp": [...]``; version 1 files (no sharp lights)
+still load.
 """
 from __future__ import annotations
 
@@ -16,9 +23,12 @@ import numpy as np
 from . import sphere, srbf
 from .cache import atomic_write
 from .errors import IbrushError
+from .sharplight import SUN_RADIUS, SharpLight  # noqa: F401  (re-exported)
 
 FORMAT = "ibrush-lighting"
-VERSION = 1
+VERSION = 2
+#: the lighting file versions this ibrush reads (1: lobes only; 2: lobes + sharp lights)
+READS = (1, 2)
 
 
 @dataclass
@@ -30,6 +40,8 @@ class Lighting:
     #: number of leading lobes that form the uniform base grid (the rest were added, e.g. by
     #: specular strokes); kept so that the base can be re-identified after rotations
     n_base: int = field(default=-1)
+    #: sharp lights on top of the lobe sum (:class:`ibrush.sharplight.SharpLight`)
+    sharp: list = field(default_factory=list)
 
     def __post_init__(self):
         self.centres = np.asarray(self.centres, np.float64).reshape(-1, 3)
@@ -38,6 +50,7 @@ class Lighting:
         self.coeffs = np.asarray(self.coeffs, np.float64).reshape(len(self.centres), 3)
         if self.n_base < 0:
             self.n_base = len(self.centres)
+        self.sharp = list(self.sharp or [])
 
     @property
     def n(self) -> int:
@@ -49,33 +62,79 @@ class Lighting:
         return cls(c, srbf.lighting_bandwidth(count), np.tile(np.asarray(value, float), (count, 1)), name=name)
 
     def copy(self) -> "Lighting":
-        return Lighting(self.centres.copy(), self.bandwidths.copy(), self.coeffs.copy(), self.name, self.n_base)
+        return Lighting(self.centres.copy(), self.bandwidths.copy(), self.coeffs.copy(), self.name, self.n_base,
+                        [s.copy() for s in self.sharp])
 
-    def evaluate(self, directions) -> np.ndarray:
-        """Radiance arriving from ``directions (m, 3)``: ``(m, 3)`` float64."""
+    def evaluate_smooth(self, directions) -> np.ndarray:
+        """Radiance of the lobe sum alone (no sharp lights) from ``directions (m, 3)``: ``(m, 3)``."""
         d = np.asarray(directions, np.float64).reshape(-1, 3)
         out = np.empty((len(d), 3))
         for s in range(0, len(d), 65536):
             out[s:s + 65536] = srbf.evaluate(d[s:s + 65536], self.centres, self.bandwidths) @ self.coeffs
         return out
 
+    def evaluate(self, directions) -> np.ndarray:
+        """Radiance arriving from ``directions (m, 3)``: ``(m, 3)`` float64 (lobes + sharp lights,
+        the sharp lights point-sampled)."""
+        out = self.evaluate_smooth(directions)
+        if self.sharp:
+            d = np.asarray(directions, np.float64).reshape(-1, 3)
+            for s in self.sharp:
+                out += s.evaluate(d)
+        return out
+
     def rotated(self, R) -> "Lighting":
-        """The environment rotated by the (3, 3) matrix ``R`` (centres ``xi -> R xi``)."""
-        return Lighting(self.centres @ np.asarray(R, float).T, self.bandwidths, self.coeffs, self.name, self.n_base)
+        """The environment rotated by the (3, 3) matrix ``R`` (centres ``xi -> R xi``, sharp lights too)."""
+        return Lighting(self.centres @ np.asarray(R, float).T, self.bandwidths, self.coeffs, self.name, self.n_base,
+                        [s.rotated(R) for s in self.sharp])
 
     def with_lobe(self, centre, bandwidth, coeff=(0.0, 0.0, 0.0)) -> "Lighting":
         return Lighting(np.vstack([self.centres, centre]), np.append(self.bandwidths, bandwidth),
-                        np.vstack([self.coeffs, coeff]), self.name, self.n_base)
+                        np.vstack([self.coeffs, coeff]), self.name, self.n_base, [s.copy() for s in self.sharp])
+
+    def with_sharp(self, light: SharpLight) -> "Lighting":
+        """A copy with the sharp ``light`` appended."""
+        L = self.copy()
+        L.sharp.append(light.copy())
+        return L
+
+    def smooth(self) -> "Lighting":
+        """A copy of the lobe sum alone (no sharp lights)."""
+        L = self.copy()
+        L.sharp = []
+        return L
+
+    def sharp_latlong(self, height: int = 256, width: int | None = None) -> np.ndarray:
+        """The sharp lights alone splatted power-preservingly (:meth:`SharpLight.rasterize`) into a
+        lat-long image ``(H, W, 3)`` float64."""
+        width = 2 * height if width is None else width
+        img = np.zeros((height * width, 3))
+        for s in self.sharp:
+            px, rad = s.rasterize(height, width)
+            img[px] += rad
+        return img.reshape(height, width, 3)
 
     def to_latlong(self, height: int = 256, width: int | None = None) -> np.ndarray:
-        """The env map as a Mitsuba-convention lat-long image ``(H, W, 3)`` float32."""
+        """The env map as a Mitsuba-convention lat-long image ``(H, W, 3)`` float32: the lobe sum
+        sampled at the pixel centres plus the sharp lights splatted with their power preserved (a
+        region at its own resolution is copied pixel for pixel)."""
         width = 2 * height if width is None else width
         d = sphere.latlong_pixel_directions(height, width).reshape(-1, 3)
-        return self.evaluate(d).reshape(height, width, 3).astype(np.float32)
+        img = self.evaluate_smooth(d).reshape(height, width, 3)
+        if self.sharp:
+            img = img + self.sharp_latlong(height, width)
+        return img.astype(np.float32)
+
+    def smooth_power(self) -> np.ndarray:
+        """``int L dw`` of the lobe sum alone, ``(3,)``."""
+        return srbf.single_integral(self.bandwidths) @ self.coeffs
 
     def total_power(self) -> np.ndarray:
-        """``int L dw`` per channel (radiance x steradian), ``(3,)``."""
-        return srbf.single_integral(self.bandwidths) @ self.coeffs
+        """``int L dw`` per channel (radiance x steradian), ``(3,)``: lobes plus sharp lights."""
+        p = self.smooth_power()
+        for s in self.sharp:
+            p = p + s.power()
+        return p
 
     def write_exr(self, path, height: int = 256) -> None:
         from .io.images import write_exr
@@ -86,13 +145,13 @@ class Lighting:
     def to_dict(self) -> dict:
         return {"format": FORMAT, "version": VERSION, "name": self.name, "n_base": self.n_base,
                 "centres": self.centres.tolist(), "bandwidths": self.bandwidths.tolist(),
-                "coeffs": self.coeffs.tolist()}
+                "coeffs": self.coeffs.tolist(), "sharp": [s.to_dict() for s in self.sharp]}
 
     @classmethod
     def from_dict(cls, d: dict, file=None) -> "Lighting":
         from .errors import check_format
 
-        check_format(d, FORMAT, VERSION, "lighting", file)
+        check_format(d, FORMAT, READS, "lighting", file)
         try:
             c = np.asarray(d["centres"], float)
             b = np.asarray(d["bandwidths"], float)
@@ -110,7 +169,11 @@ class Lighting:
             raise IbrushError("coefficients must be non-negative", file=file, field="coeffs")
         if (np.linalg.norm(c, axis=1) < 1e-9).any():
             raise IbrushError("centres must be non-zero directions", file=file, field="centres")
-        return cls(c, b, k, str(d.get("name", "")), int(d.get("n_base", len(c))))
+        sharp = d.get("sharp", []) if d.get("version") != 1 else []
+        if not isinstance(sharp, list):
+            raise IbrushError("must be a list of sharp lights", file=file, field="sharp")
+        lights = [SharpLight.from_dict(s, file, f"sharp[{i}]") for i, s in enumerate(sharp)]
+        return cls(c, b, k, str(d.get("name", "")), int(d.get("n_base", len(c))), lights)
 
     def save(self, path) -> None:
         atomic_write(path, json.dumps(self.to_dict()))
