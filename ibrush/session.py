@@ -337,15 +337,38 @@ class Session:
                     arrays[f"{k}.screen"] = s.screen
             return stroke_keys[id(s)]
 
+        region_keys: dict = {}
+        region_arrays: dict = {}
+
         def lkey(L: Lighting) -> str:
             if id(L) not in light_keys:
                 k = f"l{len(light_meta)}"
                 light_keys[id(L)] = k
-                light_meta[k] = {"name": L.name, "n_base": L.n_base}
+                light_meta[k] = {"name": L.name, "n_base": L.n_base, "sharp": [skey_sharp(x) for x in L.sharp]}
                 arrays[f"{k}.centres"] = L.centres
                 arrays[f"{k}.bandwidths"] = L.bandwidths
                 arrays[f"{k}.coeffs"] = L.coeffs
             return light_keys[id(L)]
+
+        def skey_sharp(x) -> dict:
+            """A sharp light's JSON; a region's pixel arrays go to the npz once (shared by rotations)."""
+            m = x.to_dict()
+            if x.kind == "region":
+                if id(x.pixels) not in region_keys:
+                    rk = f"r{len(region_keys)}"
+                    region_keys[id(x.pixels)] = rk
+                    arrays[f"{rk}.pixels"] = x.pixels
+                    arrays[f"{rk}.radiance"] = x.radiance
+                    region_arrays[rk] = x.radiance
+                rk = region_keys[id(x.pixels)]
+                if region_arrays[rk] is not x.radiance:       # same pixels, other radiance (scaled)
+                    rk = f"{rk}s{len(region_arrays)}"
+                    arrays[f"{rk}.pixels"] = x.pixels
+                    arrays[f"{rk}.radiance"] = x.radiance
+                    region_arrays[rk] = x.radiance
+                del m["pixels"], m["radiance"]
+                m["arrays"] = rk
+            return m
 
         history = [{"label": h.label, "strokes": [skey(s) for s in h.strokes], "lighting": lkey(h.lighting)}
                    for h in self._history]
@@ -441,11 +464,14 @@ class Session:
                     raise IbrushError(f"stroke '{m['id']}': vertex ids outside the mesh", file=jpath,
                                       field=f"strokes.{k}")
             lights = {}
+            regions: dict = {}
             for k, m in d["lightings"].items():
                 lights[k] = Lighting.from_dict({"format": "ibrush-lighting", "version": 1, "name": m["name"],
                                                 "n_base": m["n_base"], "centres": arrays[f"{k}.centres"].tolist(),
                                                 "bandwidths": arrays[f"{k}.bandwidths"].tolist(),
                                                 "coeffs": arrays[f"{k}.coeffs"].tolist()}, file=jpath)
+                lights[k].sharp = [_load_sharp(x, arrays, regions, jpath, f"lightings.{k}.sharp[{i}]")
+                                   for i, x in enumerate(m.get("sharp", []))]
             solver = d.get("solver", {})
             s = cls(scene, scene_ref=sd.get("ref"), lighting=lights[d["current"]["lighting"]],
                     camera=Camera.from_dict(d["camera"]), tonemap=ToneMap.from_dict(d["tonemap"]),
@@ -486,6 +512,28 @@ def _default_ref(scene) -> str:
     if cand.exists():
         return str(cand)
     return src or scene.name
+
+
+def _load_sharp(m, arrays, regions, jpath, field):
+    """A sharp light of a saved session; region pixel arrays come from the npz, one frozen copy
+    per region key shared by every history state that holds it."""
+    from .sharplight import SharpLight
+
+    if not isinstance(m, dict):
+        raise IbrushError("each sharp light must be an object", file=jpath, field=field)
+    if m.get("kind") != "region":
+        return SharpLight.from_dict(m, jpath, field)
+    rk = str(m.get("arrays"))
+    if rk not in regions:
+        if f"{rk}.pixels" not in arrays or f"{rk}.radiance" not in arrays:
+            raise IbrushError(f"region arrays '{rk}' missing from the arrays file", file=jpath, field=field)
+        regions[rk] = SharpLight.from_dict({**m, "pixels": arrays[f"{rk}.pixels"],
+                                            "radiance": arrays[f"{rk}.radiance"], "rotation": np.eye(3)},
+                                           jpath, field)
+    base = regions[rk]
+    light = SharpLight.from_dict({**m, "pixels": base.pixels[:1], "radiance": base.radiance[:1]}, jpath, field)
+    return SharpLight("region", radiance=base.radiance, name=light.name, height=base.height, width=base.width,
+                      pixels=base.pixels, rotation=light.rotation)
 
 
 def _json_path(path) -> Path:

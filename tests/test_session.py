@@ -194,3 +194,34 @@ def test_rotation_tool_and_retargeting(scene):
     assert [list(x.color) for x in s.strokes] == [[0.9, 0.6, 0.3], [0.05, 0.07, 0.15]]
     with pytest.raises(IbrushError, match="no rotation"):
         s.rotate(cursor)
+
+
+def test_sharp_lights_in_history_and_saved_sessions(scene, tmp_path):
+    from ibrush import sphere
+    from ibrush.lighting import SharpLight, SUN_RADIUS
+
+    img = np.ones((32, 64, 3)) * [3.0, 2.0, 1.0]
+    mask = np.zeros((32, 64), bool)
+    mask[5:8, 10:20] = True
+    lamp = SharpLight.region_from_mask(img, mask, name="lamp")
+    sun = SharpLight.disc([0.3, 0.8, 0.2], SUN_RADIUS, power=(2.0, 2.0, 1.5), name="sun")
+    s = Session(scene)
+    L1 = s.lighting.with_sharp(sun).with_sharp(lamp)
+    s.set_lighting(L1, "add lights")
+    R = sphere.rotation_matrix(0.0, 0.6, 0.0)
+    s.set_lighting(s.lighting.rotated(R), "rotate")
+    s.set_lighting(s.lighting.copy(), "copy")
+    s.undo()
+    p = s.save(tmp_path / "sess")
+    meta = json.loads(p.read_text())
+    assert len([k for k in np.load(p.parent / meta["arrays"]).files if k.endswith(".pixels")]) == 1
+    t = Session.load(p)
+    assert t.history_labels() == s.history_labels() and t.history_position == s.history_position
+    d = sphere.latlong_pixel_directions(32, 64).reshape(-1, 3)
+    np.testing.assert_allclose(t.lighting.evaluate(d), s.lighting.evaluate(d), atol=1e-12)
+    assert [x.name for x in t.lighting.sharp] == ["sun", "lamp"]
+    np.testing.assert_allclose(t.lighting.sharp[1].direction, R @ lamp.direction, atol=1e-12)
+    t.undo()
+    np.testing.assert_allclose(t.lighting.total_power(), L1.total_power(), rtol=1e-12)
+    t.undo()
+    assert t.lighting.sharp == []
