@@ -144,3 +144,37 @@ class Camera:
         dist = radius / math.sin(half_min) * 1.05
         return cls(origin=tuple(centre + dist * d), target=tuple(centre), up=(0.0, 1.0, 0.0), fov=fov,
                    resolution=tuple(resolution))
+
+    def with_long_side(self, long_side: int) -> "Camera":
+        """The same view at ``long_side`` pixels along the longer image side (the aspect ratio
+        kept, each side at least 8 pixels)."""
+        from dataclasses import replace
+
+        k = long_side / max(self.width, self.height)
+        return replace(self, resolution=(max(8, round(self.width * k)), max(8, round(self.height * k))))
+
+
+# ----------------------------------------------------------------------------- the web page's camera
+def from_request(c: dict) -> Camera:
+    """A :class:`Camera` from the web page's camera (three.js: ``origin``, ``target``, ``up``, a
+    vertical ``fov`` in degrees, ``width`` x ``height`` canvas pixels); an :class:`IbrushError`
+    when origin and target coincide or up is parallel to the view direction."""
+    from .errors import IbrushError
+
+    cam = Camera(origin=tuple(c["origin"]), target=tuple(c["target"]), up=tuple(c["up"]), fov=float(c["fov"]),
+                 resolution=(int(c["width"]), int(c["height"])), fov_axis="y")
+    o, t, u = (np.array(x, float) for x in (cam.origin, cam.target, cam.up))
+    if np.linalg.norm(t - o) < 1e-9:
+        raise IbrushError("camera origin and target coincide", field="camera")
+    if np.linalg.norm(np.cross(t - o, u)) < 1e-9 * np.linalg.norm(t - o) * max(np.linalg.norm(u), 1e-30):
+        raise IbrushError("camera up is parallel to the view direction", field="camera.up")
+    return cam
+
+
+def to_request(cam: Camera) -> dict:
+    """The web page's camera (vertical fov in degrees, pixels) for a :class:`Camera`."""
+    fov_y = cam.fov
+    if cam.fov_axis == "x":
+        fov_y = math.degrees(2 * math.atan(math.tan(math.radians(cam.fov) / 2) * cam.height / cam.width))
+    return {"origin": list(cam.origin), "target": list(cam.target), "up": list(cam.up), "fov": fov_y,
+            "width": cam.width, "height": cam.height}

@@ -1,22 +1,14 @@
 """``ibrush serve [SCENE] [--scenes DIR ...] [--host] [--port]``: the interactive web app."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
-
-
-def default_session_root() -> Path:
-    env = os.environ.get("IBRUSH_SESSIONS")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_DATA_HOME") or (Path.home() / ".local" / "share")
-    return Path(base) / "ibrush" / "sessions"
 
 
 def cmd_serve(args):
     import uvicorn
 
     from ..errors import IbrushError
+    from ..web.app import default_session_root
     from ..web.threads import limit_blas_threads
     from ..web.catalog import SceneCatalog
     from ..web.server import create_app

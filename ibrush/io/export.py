@@ -193,3 +193,42 @@ def mitsuba_dict(scene, lighting, *, camera=None, folder=None, env_height: int =
     d = file_dict(scene, env_file=str(folder / "env.exr"), camera=cam, integrator=integrator, spp=spp,
                   mesh_files={p.name: str(folder / "meshes" / f"{p.name}.ply") for p in scene.parts})
     return d
+
+
+def latlong_exr_bytes(lighting, height: int) -> bytes:
+    """The lighting's ``height x 2 height`` lat-long map (:meth:`Lighting.to_latlong`) as EXR bytes."""
+    from .images import exr_bytes
+
+    return exr_bytes(lighting.to_latlong(height))
+
+
+def latlong_png_bytes(lighting, tonemap, height: int) -> bytes:
+    """The lat-long map tone-mapped with ``tonemap`` (:func:`ibrush.tonemap.to_uint8`) as PNG bytes."""
+    from ..tonemap import to_uint8
+    from .images import png_bytes
+
+    return png_bytes(to_uint8(tonemap, lighting.to_latlong(height)))
+
+
+def mitsuba_zip_bytes(scene, lighting, tonemap, stem: str, env_image=None) -> bytes:
+    """The Mitsuba scene folder of :func:`ibrush.io.mitsuba_scene.export_folder` (with
+    ``lighting.json`` and ``tonemap.json``) as a zip whose entries lie under ``stem/``.
+    ``env_image`` (an imported map's ``(H, W, 3)`` image) replaces the lobe sum as ``env.exr``."""
+    import io
+    import json
+    import tempfile
+    import zipfile
+
+    from .mitsuba_scene import export_folder
+
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "scene"
+        export_folder(scene, lighting, out, env_image=env_image)
+        (out / "lighting.json").write_text(json.dumps(lighting.to_dict()))
+        (out / "tonemap.json").write_text(json.dumps(tonemap.to_dict()))
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+            for f in sorted(out.rglob("*")):
+                if f.is_file():
+                    z.write(f, f"{stem}/{f.relative_to(out).as_posix()}")
+        return buf.getvalue()

@@ -95,3 +95,55 @@ def read_ldr_image(path) -> np.ndarray:
         raise IbrushError("image file does not exist", file=path) from None
     except (UnidentifiedImageError, OSError) as exc:
         raise IbrushError(f"not a readable image ({exc})", file=path) from None
+
+
+#: pixel budget of an uploaded image (decompression bombs are refused before decoding)
+MAX_IMAGE_PIXELS = 40_000_000
+
+
+def exr_bytes(image) -> bytes:
+    """``(H, W, 3)`` linear RGB as the bytes of an EXR file (what :func:`write_exr` writes)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "image.exr"
+        write_exr(p, image)
+        return p.read_bytes()
+
+
+def png_bytes(rgb_uint8) -> bytes:
+    """``(H, W, 3|4)`` uint8 as the bytes of a PNG file."""
+    import io
+
+    from PIL import Image
+
+    out = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(rgb_uint8, np.uint8)).save(out, format="PNG")
+    return out.getvalue()
+
+
+def sanitize_image(data: bytes, max_side: int = 4096, max_pixels: int = MAX_IMAGE_PIXELS) -> bytes:
+    """Decode an uploaded PNG/JPEG/WebP (at most ``max_pixels``) and re-encode it as an RGB PNG
+    whose longer side is at most ``max_side`` pixels. Anything else is an :class:`IbrushError`
+    with ``field="file"``."""
+    import io
+
+    from PIL import Image, UnidentifiedImageError
+
+    Image.MAX_IMAGE_PIXELS = max_pixels
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            if im.format not in ("PNG", "JPEG", "WEBP"):
+                raise IbrushError(f"unsupported image type {im.format} (use PNG or JPEG)", field="file")
+            if im.width * im.height > max_pixels:
+                raise IbrushError(f"image too large ({im.width} x {im.height} pixels)", field="file")
+            im = im.convert("RGB")
+            if max(im.size) > max_side:
+                im.thumbnail((max_side, max_side), Image.LANCZOS)
+            out = io.BytesIO()
+            im.save(out, format="PNG")
+            return out.getvalue()
+    except IbrushError:
+        raise
+    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as exc:
+        raise IbrushError(f"not a readable image ({exc})", field="file") from None

@@ -14,7 +14,6 @@ tab loses nothing; :meth:`WebSession.load` restores a session from its folder.
 from __future__ import annotations
 
 import json
-import math
 import re
 import secrets
 import struct
@@ -25,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import Camera
+from ..camera import from_request as camera_from_request  # noqa: F401  (re-exported)
+from ..camera import to_request as camera_to_request
 from ..errors import IbrushError
 from ..lighting import Lighting
 from ..tonemap import ToneMap
@@ -87,28 +87,6 @@ class Document:
                    [brushes.stroke_from_dict(s, scene) for s in d.get("strokes", [])], bg,
                    int(d.get("next_stroke_id", 1)), None if base is None else Lighting.from_dict(base),
                    None if d.get("env") is None else EnvRef.from_dict(d["env"]))
-
-
-def camera_from_request(c: dict) -> Camera:
-    """An ibrush :class:`Camera` from the page's camera (three.js: vertical ``fov`` in degrees,
-    ``width`` x ``height`` pixels)."""
-    cam = Camera(origin=tuple(c["origin"]), target=tuple(c["target"]), up=tuple(c["up"]), fov=float(c["fov"]),
-                 resolution=(int(c["width"]), int(c["height"])), fov_axis="y")
-    o, t, u = (np.array(x, float) for x in (cam.origin, cam.target, cam.up))
-    if np.linalg.norm(t - o) < 1e-9:
-        raise IbrushError("camera origin and target coincide", field="camera")
-    if np.linalg.norm(np.cross(t - o, u)) < 1e-9 * np.linalg.norm(t - o) * max(np.linalg.norm(u), 1e-30):
-        raise IbrushError("camera up is parallel to the view direction", field="camera.up")
-    return cam
-
-
-def camera_to_request(cam: Camera) -> dict:
-    """The page's camera (vertical fov) for an ibrush :class:`Camera`."""
-    fov_y = cam.fov
-    if cam.fov_axis == "x":
-        fov_y = math.degrees(2 * math.atan(math.tan(math.radians(cam.fov) / 2) * cam.height / cam.width))
-    return {"origin": list(cam.origin), "target": list(cam.target), "up": list(cam.up), "fov": fov_y,
-            "width": cam.width, "height": cam.height}
 
 
 class Display:

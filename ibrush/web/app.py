@@ -1,0 +1,217 @@
+"""The web app's server state: the scene catalog, the scene loader, the open sessions (one per
+tab, at most :data:`MAX_SESSIONS_IN_MEMORY` kept in memory), their locks and their WebSockets.
+
+:meth:`App.run` is how every route changes a session: the action runs in a worker thread under
+the session's asyncio lock, then the radiance frame and the state go to the session's sockets.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import time
+from pathlib import Path
+
+import anyio
+
+from ..errors import IbrushError
+from .catalog import SceneCatalog
+from .runtime import SceneLoader
+from .state import WebSession, check_session_id, new_session_id
+
+MAX_SESSIONS_IN_MEMORY = 64
+
+
+def default_session_root() -> Path:
+    """Where sessions are saved: ``$IBRUSH_SESSIONS``, else ``$XDG_DATA_HOME/ibrush/sessions``
+    (``~/.local/share/ibrush/sessions``)."""
+    env = os.environ.get("IBRUSH_SESSIONS")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_DATA_HOME") or (Path.home() / ".local" / "share")
+    return Path(base) / "ibrush" / "sessions"
+
+
+class NotFound(IbrushError):
+    pass
+
+
+class NotReady(IbrushError):
+    pass
+
+
+class App:
+    """Server state: the catalog, the scene loader, the sessions and their sockets."""
+
+    def __init__(self, catalog: SceneCatalog, session_root: Path, default_scene: str | None = None):
+        self.catalog = catalog
+        self.root = Path(session_root).expanduser()
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.default_scene = default_scene or catalog.default_id()
+        self.loader = SceneLoader()
+        self.sessions: dict[str, WebSession] = {}
+        self.locks: dict[str, asyncio.Lock] = {}
+        self.sockets: dict[str, set] = {}
+        self.waiters: dict[str, asyncio.Task] = {}
+        self.state_sent: dict[str, float] = {}
+        self.state_pending: set = set()
+
+    # ---------------------------------------------------------------- sessions
+    def lock(self, sid: str) -> asyncio.Lock:
+        if sid not in self.locks:
+            self.locks[sid] = asyncio.Lock()
+        return self.locks[sid]
+
+    def create(self, scene_id: str | None) -> WebSession:
+        entry = self.catalog.get(scene_id or self.default_scene)
+        sid = new_session_id()
+        s = WebSession(sid, self.root / sid, entry.id)
+        s.save()
+        self.sessions[sid] = s
+        self._evict()
+        self.start_loading(s)
+        return s
+
+    def get(self, sid: str) -> WebSession:
+        try:
+            check_session_id(sid)
+        except IbrushError:
+            raise NotFound("no such session (malformed id)") from None
+        s = self.sessions.get(sid)
+        if s is None:
+            folder = self.root / sid
+            if not (folder / "session.json").exists():
+                raise NotFound("no such session (it may have been deleted)")
+            s = WebSession.load(folder)
+            self.sessions[sid] = s
+            self._evict()
+            self.start_loading(s)
+        return s
+
+    def _evict(self):
+        while len(self.sessions) > MAX_SESSIONS_IN_MEMORY:
+            for sid in list(self.sessions):
+                if not self.sockets.get(sid):
+                    del self.sessions[sid]
+                    break
+            else:
+                break
+
+    def recent(self, limit: int = 20) -> list[dict]:
+        out = []
+        for f in self.root.glob("*/session.json"):
+            try:
+                d = json.loads(f.read_text())
+                out.append({"id": d["id"], "scene_id": d["scene_id"], "updated": d.get("updated", 0),
+                            "strokes": len((d.get("document") or {}).get("strokes", [])),
+                            "clients": len(self.sockets.get(d["id"], ()))})
+            except (OSError, ValueError, KeyError, TypeError):
+                continue
+        out.sort(key=lambda r: -r["updated"])
+        return out[:limit]
+
+    # ---------------------------------------------------------------- scene loading
+    def start_loading(self, s: WebSession) -> None:
+        try:
+            entry = self.catalog.get(s.scene_id)
+        except IbrushError as exc:
+            s.warnings.append(str(exc))
+            return
+        self.loader.start(entry)
+        if s.id not in self.waiters or self.waiters[s.id].done():
+            try:
+                loop = asyncio.get_running_loop()
+            except RuntimeError:
+                return
+            self.waiters[s.id] = loop.create_task(self._wait_loaded(s))
+
+    async def _wait_loaded(self, s: WebSession) -> None:
+        last = None
+        while True:
+            p = self.loader.progress(s.scene_id)
+            if p is None:
+                return
+            pub = p.public()
+            if pub != last:
+                await self.broadcast_json(s.id, {"type": "progress", **pub})
+                last = pub
+            if p.error:
+                return
+            if p.done:
+                break
+            await asyncio.sleep(0.1)
+        loaded = self.loader.get(s.scene_id)
+        async with self.lock(s.id):
+            if not s.attached:
+                def attach():
+                    s.loaded = loaded
+                    s.restore_documents()
+                    s.attach(loaded)
+                try:
+                    await anyio.to_thread.run_sync(attach)
+                except IbrushError as exc:
+                    s.loaded = None
+                    s.attached = False
+                    s.warnings.append(str(exc))
+                    await self.broadcast_json(s.id, {"type": "error", "error": str(exc)})
+                    return
+        await self.broadcast_state(s)
+        await self.push(s, fresh=True)
+
+    # ---------------------------------------------------------------- sockets
+    async def broadcast_json(self, sid: str, msg: dict) -> None:
+        text = json.dumps(msg)
+        for ws in list(self.sockets.get(sid, ())):
+            try:
+                await ws.send_text(text)
+            except Exception:
+                self.sockets.get(sid, set()).discard(ws)
+
+    async def broadcast_state(self, s: WebSession, throttle: bool = False) -> None:
+        """Send the session's state to its sockets; with ``throttle`` (during a drag) at most
+        every 0.25 s, the last one always sent."""
+        if not self.sockets.get(s.id):
+            return
+        now = time.monotonic()
+        last = self.state_sent.get(s.id, 0.0)
+        if throttle and now - last < 0.25:
+            if s.id not in self.state_pending:
+                async def later():
+                    await asyncio.sleep(0.25 - (time.monotonic() - self.state_sent.get(s.id, 0.0)))
+                    self.state_pending.discard(s.id)
+                    await self.broadcast_state(s)
+                self.state_pending.add(s.id)
+                asyncio.get_running_loop().create_task(later())
+            return
+        self.state_sent[s.id] = now
+        await self.broadcast_json(s.id, {"type": "state", "state": s.public(self.catalog, self.loader)})
+
+    async def push(self, s: WebSession, tag: int = 0, fresh: bool = False) -> None:
+        """Send the current radiance frame to every socket of the session."""
+        socks = list(self.sockets.get(s.id, ()))
+        if not socks or not s.ready:
+            return
+        frames = {}
+        for ws in socks:
+            dt = getattr(ws, "ibrush_dtype", "f32")
+            if dt not in frames:
+                frames[dt] = await anyio.to_thread.run_sync(lambda: s.frame(dt, tag, fresh))
+            try:
+                await ws.send_bytes(frames[dt])
+            except Exception:
+                self.sockets.get(s.id, set()).discard(ws)
+
+    # ---------------------------------------------------------------- running actions
+    async def run(self, sid: str, fn, *, push: bool = True, tag: int = 0, fresh: bool = False, ready=True,
+                  throttle: bool = False):
+        """Run ``fn(session)`` in a worker thread under the session's lock; then broadcast
+        (the radiance frame, then the state; ``throttle`` for the steps of a drag)."""
+        s = self.get(sid)
+        if ready and not s.ready:
+            raise NotReady("the scene is still loading; wait for the progress bar to finish")
+        async with self.lock(sid):
+            result = await anyio.to_thread.run_sync(lambda: fn(s))
+            if push:
+                await self.push(s, tag=tag, fresh=fresh)
+        await self.broadcast_state(s, throttle=throttle)
+        return result

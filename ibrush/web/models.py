@@ -1,0 +1,141 @@
+"""The web API's request bodies (pydantic models: types, sizes, ranges) and the size limits.
+
+Every route of :mod:`ibrush.web.routes` takes one of these; the OpenAPI schema at
+``/openapi.json`` is generated from them. Units: canvas pixels for screen positions and radii,
+world units for surface points, degrees for the page camera's vertical field of view.
+"""
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..io.images import MAX_IMAGE_PIXELS  # noqa: F401  (the upload pixel budget)
+
+MAX_JSON_BODY = 2 * 1024 * 1024
+MAX_BACKGROUND_BYTES = 16 * 1024 * 1024
+MAX_ENVMAP_BYTES = 64 * 1024 * 1024
+MAX_WS_MESSAGE = 4096
+
+# ----------------------------------------------------------------------------- request models
+Finite = Annotated[float, Field(allow_inf_nan=False, ge=-1e6, le=1e6)]
+Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+Gesture = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,48}$")]
+Unit = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0)]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class CameraIn(Strict):
+    """The page's camera: three.js-style vertical field of view in degrees, canvas pixels."""
+
+    origin: Vec3
+    target: Vec3
+    up: Vec3
+    fov: Annotated[float, Field(allow_inf_nan=False, ge=1.0, le=170.0)]
+    width: Annotated[int, Field(ge=8, le=8192)]
+    height: Annotated[int, Field(ge=8, le=8192)]
+
+
+class NewSessionIn(Strict):
+    scene: Annotated[str, Field(min_length=1, max_length=512)] | None = None
+
+
+class ViewIn(Strict):
+    camera: CameraIn
+    tag: Annotated[int, Field(ge=0, lt=2**32)] = 0
+
+
+class ToneIn(Strict):
+    key: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=100.0)] | None = None
+    log_average: Annotated[float, Field(allow_inf_nan=False, ge=1e-9, le=1e9)] | None = None
+    saturation: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1.0)] | None = None
+    gesture: Gesture | None = None
+
+
+class RoiIn(Strict):
+    camera: CameraIn
+    rect: Annotated[list[Annotated[float, Field(allow_inf_nan=False, ge=-1e5, le=1e5)]],
+                    Field(min_length=4, max_length=4)]
+    gesture: Gesture | None = None
+
+
+class ColorIn(Strict):
+    srgb: Annotated[list[Unit], Field(min_length=3, max_length=3)]
+    intensity: Annotated[float, Field(allow_inf_nan=False, ge=-12.0, le=12.0)] = 0.0
+
+
+class PresetIn(Strict):
+    name: Literal["warm_key_cool_fill", "sky", "studio", "constant"]
+    count: Literal[162, 642] = 162
+
+
+class RotateIn(Strict):
+    """A rotation of the lighting, relative to the lighting at the start of the gesture."""
+
+    matrix: Annotated[list[Annotated[list[Annotated[float, Field(allow_inf_nan=False, ge=-1.01, le=1.01)]],
+                                     Field(min_length=3, max_length=3)]], Field(min_length=3, max_length=3)]
+    gesture: Gesture | None = None
+    final: bool = Field(True, description="the last step of the drag: re-target the strokes")
+
+
+class PointIn(Strict):
+    """A surface point the page ray cast: world position, optional normal and canvas pixel."""
+
+    p: Vec3
+    n: Vec3 | None = None
+    xy: Annotated[list[Annotated[float, Field(allow_inf_nan=False, ge=-1e5, le=1e5)]],
+                  Field(min_length=2, max_length=2)] | None = None
+
+
+Points = Annotated[list[PointIn], Field(min_length=1, max_length=2000)]
+StrokeId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,40}$")]
+
+
+class StrokeIn(Strict):
+    brush: Literal["diffuse", "specular"]
+    color: ColorIn
+    radius: Annotated[float, Field(allow_inf_nan=False, ge=0.5, le=1000.0, description="brush radius, canvas pixels")]
+    points: Points
+    camera: CameraIn
+    gesture: Gesture | None = None
+
+
+class StrokePointsIn(Strict):
+    points: Points
+    gesture: Gesture | None = None
+
+
+class StrokePatchIn(Strict):
+    color: ColorIn | None = None
+    enabled: bool | None = None
+    brush: Literal["diffuse", "specular"] | None = None
+    gesture: Gesture | None = None
+
+
+class StrokeMoveIn(Strict):
+    grab: Vec3
+    to: Vec3
+    camera: CameraIn
+    gesture: Gesture | None = None
+
+
+class SurfacePointIn(Strict):
+    """A point inside a triangle: face index and barycentric weights of its three vertices."""
+
+    face: Annotated[int, Field(ge=0, lt=2**31)]
+    bary: Annotated[list[Annotated[float, Field(allow_inf_nan=False, ge=-0.01, le=1.01)]],
+                    Field(min_length=3, max_length=3)]
+
+
+class RotateToolIn(Strict):
+    grab: SurfacePointIn
+    to: SurfacePointIn
+    gesture: Gesture
+    final: bool = Field(False, description="the last step of the drag: re-target the strokes")
+
+
+MAX_STROKE_POINTS = 20000
+MAX_STROKES = 500
