@@ -5,6 +5,11 @@ mesh file (OBJ, PLY, GLB, STL via trimesh; default material, framing camera, def
 or from a built-in name (``builtin:teapot``). Everything is converted to the world frame
 (+Y up, scene units after ``scale``) here; nothing downstream knows the file's up axis.
 
+A scene file holds either one ``[mesh]`` (a file or a built-in, with an up axis and a scale) or
+several ``[[parts]]``, each a mesh file or a built-in with its own material and transform
+(``up``, ``scale``, ``rotate``, ``translate``; see :func:`part_transform`), plus optionally a
+``[ground]`` plane put under the bounding box of everything else, at its lowest point.
+
 Arrays on :class:`Scene`: ``vertices (n, 3)`` float32, ``faces (m, 3)`` int32, ``normals (n, 3)``
 float32 unit area-weighted vertex normals, ``vertex_part (n,)`` int32 index into ``parts``.
 Parts never share vertices (each is prepared on its own), so every vertex has one material.
@@ -217,16 +222,18 @@ def _validate_settings(d: dict, file) -> dict:
 
 
 def build_scene(*, name, raw_parts, up="y", scale=1.0, materials=None, camera=None, source="", background=None,
-                default_lighting=DEFAULT_LIGHTING, target_vertices=None, settings=None, file=None) -> Scene:
-    """Assemble a :class:`Scene` from raw ``(part name, vertices, faces)`` triples."""
+                default_lighting=DEFAULT_LIGHTING, target_vertices=None, settings=None, file=None,
+                frame_exclude=(), part_targets=None) -> Scene:
+    """Assemble a :class:`Scene` from raw ``(part name, vertices, faces)`` triples.
+
+    ``target_vertices`` decimates the whole mesh (shared out by vertex count), ``part_targets``
+    ``{part name: vertices}`` single parts; ``frame_exclude``: part names left out of the automatic
+    camera framing (the ground plane)."""
     from .materials import validate_bsdf
 
-    if up not in _UP:
-        raise IbrushError(f"must be 'x', 'y' or 'z', got {up!r}", file=file, field="mesh.up")
-    if not isinstance(scale, (int, float)) or not np.isfinite(scale) or scale <= 0:
-        raise IbrushError(f"must be a positive number, got {scale!r}", file=file, field="mesh.scale")
+    R, _ = part_transform(up=_check_up(up, file, "mesh.up"), scale=_check_scale(scale, file, "mesh.scale"))
     materials = materials or {}
-    R = _UP[up] * float(scale)
+    part_targets = part_targets or {}
     verts, faces, vpart, parts, report = [], [], [], [], []
     nv = nf = 0
     total_in = sum(len(v) for _, v, _ in raw_parts)
@@ -238,7 +245,9 @@ def build_scene(*, name, raw_parts, up="y", scale=1.0, materials=None, camera=No
             bad = int((~np.isfinite(v)).any(axis=1).sum())
             raise IbrushError(f"{bad} vertex positions are NaN or infinite (part '{pname}')", file=file, field="mesh")
         tv = None
-        if target_vertices:
+        if pname in part_targets:
+            tv = part_targets[pname]
+        elif target_vertices:
             tv = max(4, int(round(target_vertices * len(v) / total_in)))
         try:
             v2, f2, rep = meshmod.prepare(v @ R.T, f, target_vertices=tv)
@@ -262,7 +271,8 @@ def build_scene(*, name, raw_parts, up="y", scale=1.0, materials=None, camera=No
     F = np.concatenate(faces)
     N = meshmod.vertex_normals(V, F)
     cam_dict = camera if isinstance(camera, dict) else {}
-    cam = camera if isinstance(camera, Camera) else _parse_camera(cam_dict, file, V)
+    framed = np.isin(np.concatenate(vpart), [i for i, p in enumerate(parts) if p.name not in frame_exclude])
+    cam = camera if isinstance(camera, Camera) else _parse_camera(cam_dict, file, V[framed] if framed.any() else V)
     scene = Scene(name=name, vertices=V.astype(np.float32), faces=F.astype(np.int32), normals=N.astype(np.float32),
                   vertex_part=np.concatenate(vpart), parts=parts, camera=cam, source=source, background=background,
                   default_lighting=default_lighting, settings=dict(settings or {}), report=report)
@@ -278,13 +288,68 @@ def load_scene_file(path) -> Scene:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise IbrushError(f"malformed TOML ({exc})", file=path) from None
-    known = {"name", "mesh", "materials", "camera", "background", "lighting", "precompute"}
+    known = {"name", "mesh", "parts", "ground", "materials", "camera", "background", "lighting", "precompute"}
     for k in d:
         if k not in known:
             raise IbrushError(f"unknown top-level field (known: {sorted(known)})", file=path, field=k)
-    m = d.get("mesh")
+    if "mesh" in d and "parts" in d:
+        raise IbrushError("give either one [mesh] table or [[parts]] tables, not both", file=path, field="parts")
+    part_tv = {}
+    if "parts" in d:
+        raw, source, part_tv, part_mats = _parse_parts(d["parts"], path)
+        tv, up, scale = None, "y", 1.0
+    else:
+        raw, source, tv, up, scale = _parse_mesh_table(d.get("mesh"), path)
+        part_mats = {}
+    mats = d.get("materials", {})
+    if not isinstance(mats, dict) or not all(isinstance(v, dict) for v in mats.values()):
+        raise IbrushError("must be a table of Mitsuba BSDF tables, e.g. [materials.default]", file=path,
+                          field="materials")
+    mats = dict(mats)
+    for pname, bsdf in part_mats.items():
+        if pname in mats:
+            raise IbrushError(f"part '{pname}' has both its own 'material' and a [materials.{pname}] table",
+                              file=path, field=f"materials.{pname}")
+        mats[pname] = bsdf
+    exclude = ()
+    if "ground" in d:
+        if up != "y" or scale != 1.0:  # the ground is placed in the world frame: convert [mesh] first
+            A, _ = part_transform(up=_check_up(up, path, "mesh.up"), scale=_check_scale(scale, path, "mesh.scale"))
+            raw = [(n, np.asarray(v, np.float64) @ A.T, f) for n, v, f in raw]
+            up, scale = "y", 1.0
+        graw, gmat = _ground_part(d["ground"], raw, path)
+        if graw[0] in {n for n, _, _ in raw}:
+            raise IbrushError(f"a part is already named '{graw[0]}'; give the ground another 'name'", file=path,
+                              field="ground.name")
+        if gmat is not None:
+            if graw[0] in mats:
+                raise IbrushError(f"the ground has both its own 'material' and a [materials.{graw[0]}] table",
+                                  file=path, field="ground.material")
+            mats[graw[0]] = gmat
+        raw = raw + [graw]
+        exclude = (graw[0],)
+    cam = d.get("camera", {})
+    if not isinstance(cam, dict):
+        raise IbrushError("must be a table", file=path, field="camera")
+    bg = d.get("background")
+    if bg is not None:
+        bgp = (path.parent / str(bg)).resolve()
+        if not bgp.exists():
+            raise IbrushError("background image does not exist", file=path, field="background")
+        bg = str(bgp)
+    lighting = d.get("lighting", {})
+    preset = lighting.get("preset", DEFAULT_LIGHTING) if isinstance(lighting, dict) else DEFAULT_LIGHTING
+    settings = _validate_settings(d.get("precompute", {}), path)
+    return build_scene(name=str(d.get("name", path.stem)), raw_parts=raw, up=up, scale=scale, materials=mats,
+                       camera=cam, source=source, background=bg, default_lighting=preset, target_vertices=tv,
+                       settings=settings, file=path, frame_exclude=exclude, part_targets=part_tv)
+
+
+def _parse_mesh_table(m, path):
+    """The single ``[mesh]`` table -> ``(raw parts, source, target_vertices, up, scale)``."""
     if not isinstance(m, dict):
-        raise IbrushError("a [mesh] table with 'file' or 'builtin' is required", file=path, field="mesh")
+        raise IbrushError("a [mesh] table with 'file' or 'builtin' (or [[parts]] tables) is required", file=path,
+                          field="mesh")
     mesh_known = {"file", "builtin", "params", "up", "scale", "target_vertices"}
     for k in m:
         if k not in mesh_known:
@@ -301,28 +366,162 @@ def load_scene_file(path) -> Scene:
             raise IbrushError("must be a table", file=path, field="mesh.params")
         raw = _builtin_parts(str(m["builtin"]), params, "mesh.builtin", path)
         source = f"builtin:{m['builtin']}"
-    tv = m.get("target_vertices")
-    if tv is not None and (not isinstance(tv, int) or tv < 4):
-        raise IbrushError("must be an integer >= 4", file=path, field="mesh.target_vertices")
-    mats = d.get("materials", {})
-    if not isinstance(mats, dict) or not all(isinstance(v, dict) for v in mats.values()):
-        raise IbrushError("must be a table of Mitsuba BSDF tables, e.g. [materials.default]", file=path,
-                          field="materials")
-    cam = d.get("camera", {})
-    if not isinstance(cam, dict):
-        raise IbrushError("must be a table", file=path, field="camera")
-    bg = d.get("background")
-    if bg is not None:
-        bgp = (path.parent / str(bg)).resolve()
-        if not bgp.exists():
-            raise IbrushError("background image does not exist", file=path, field="background")
-        bg = str(bgp)
-    lighting = d.get("lighting", {})
-    preset = lighting.get("preset", DEFAULT_LIGHTING) if isinstance(lighting, dict) else DEFAULT_LIGHTING
-    settings = _validate_settings(d.get("precompute", {}), path)
-    return build_scene(name=str(d.get("name", path.stem)), raw_parts=raw, up=m.get("up", "y"),
-                       scale=m.get("scale", 1.0), materials=mats, camera=cam, source=source, background=bg,
-                       default_lighting=preset, target_vertices=tv, settings=settings, file=path)
+    tv = _check_target_vertices(m.get("target_vertices"), path, "mesh.target_vertices")
+    return raw, source, tv, m.get("up", "y"), m.get("scale", 1.0)
+
+
+def _check_target_vertices(tv, path, field_name):
+    if tv is not None and (not isinstance(tv, int) or isinstance(tv, bool) or tv < 4):
+        raise IbrushError("must be an integer >= 4", file=path, field=field_name)
+    return tv
+
+
+def _check_up(up, path, field_name):
+    if up not in _UP:
+        raise IbrushError(f"must be 'x', 'y' or 'z', got {up!r}", file=path, field=field_name)
+    return up
+
+
+def _check_scale(scale, path, field_name):
+    """A positive number, or a list of 3 positive numbers (per axis) -> float or (3,) array."""
+    if isinstance(scale, (list, tuple)):
+        arr = _as_vec(scale, 3, path, field_name)
+        if (arr <= 0).any():
+            raise IbrushError(f"must be positive numbers, got {scale!r}", file=path, field=field_name)
+        return arr
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not np.isfinite(scale) or scale <= 0:
+        raise IbrushError(f"must be a positive number (or a list of 3), got {scale!r}", file=path, field=field_name)
+    return float(scale)
+
+
+def part_transform(*, up="y", scale=1.0, rotate=(0.0, 0.0, 0.0), translate=(0.0, 0.0, 0.0)):
+    """The affine map ``x -> A x + t`` (``A (3, 3)``, ``t (3,)``) that a part's fields describe.
+
+    In this order: the file's ``up`` axis is turned to +Y (as for ``[mesh]``), then the part is
+    scaled (a number, or one per world axis), rotated by ``rotate = [rx, ry, rz]`` degrees about the
+    fixed world X, then Y, then Z axes (scipy's extrinsic ``"xyz"`` Euler angles; positive = counter-
+    clockwise looking down the axis), and finally moved by ``translate`` (scene units)."""
+    from scipy.spatial.transform import Rotation
+
+    S = np.diag(np.broadcast_to(np.asarray(scale, np.float64), (3,)))
+    R = Rotation.from_euler("xyz", np.asarray(rotate, np.float64), degrees=True).as_matrix()
+    return R @ S @ _UP[up], np.asarray(translate, np.float64)
+
+
+_PART_KNOWN = {"name", "file", "builtin", "params", "up", "scale", "rotate", "translate", "material",
+               "target_vertices"}
+_NAME_OK = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-")
+
+
+def _check_name(name, path, field_name):
+    if not isinstance(name, str) or not name or not set(name) <= _NAME_OK:
+        raise IbrushError(f"must be a non-empty name of letters, digits, '_' or '-', got {name!r}", file=path,
+                          field=field_name)
+    return name
+
+
+def _parse_parts(parts, path):
+    """``[[parts]]`` -> ``(raw parts in the world frame, source, {part: target vertices}, {part: bsdf})``.
+
+    A part whose file holds several geometries (a GLB) becomes several scene parts named
+    ``<part>_<geometry>``, all with the part's material."""
+    from .materials import validate_bsdf
+
+    if not isinstance(parts, list) or not parts or not all(isinstance(p, dict) for p in parts):
+        raise IbrushError("must be one or more [[parts]] tables", file=path, field="parts")
+    raw, sources, mats, names, targets = [], [], {}, set(), {}
+    for i, p in enumerate(parts):
+        where = f"parts[{i}]"
+        for k in p:
+            if k not in _PART_KNOWN:
+                raise IbrushError(f"unknown part field (known: {sorted(_PART_KNOWN)})", file=path,
+                                  field=f"{where}.{k}")
+        if ("file" in p) == ("builtin" in p):
+            raise IbrushError("give exactly one of 'file' and 'builtin'", file=path, field=where)
+        if "file" in p:
+            mesh_path = (path.parent / str(p["file"])).resolve()
+            sub = _load_mesh_file(mesh_path, f"{where}.file", scene_file=path)
+            default_name = Path(str(p["file"])).stem
+            sources.append(str(mesh_path))
+        else:
+            params = p.get("params", {})
+            if not isinstance(params, dict):
+                raise IbrushError("must be a table", file=path, field=f"{where}.params")
+            sub = _builtin_parts(str(p["builtin"]), params, f"{where}.builtin", path)
+            default_name = str(p["builtin"])
+            sources.append(f"builtin:{p['builtin']}")
+        name = p.get("name")
+        if name is None:
+            name = "".join(c if c in _NAME_OK else "_" for c in default_name) or f"part{i}"
+            k = 2
+            while name in names:
+                name, k = f"{default_name}_{k}", k + 1
+        _check_name(name, path, f"{where}.name")
+        up = _check_up(p.get("up", "y"), path, f"{where}.up")
+        scale = _check_scale(p.get("scale", 1.0), path, f"{where}.scale")
+        rot = _as_vec(p.get("rotate", [0, 0, 0]), 3, path, f"{where}.rotate")
+        tr = _as_vec(p.get("translate", [0, 0, 0]), 3, path, f"{where}.translate")
+        A, t = part_transform(up=up, scale=scale, rotate=rot, translate=tr)
+        if "material" in p:
+            if not isinstance(p["material"], dict):
+                raise IbrushError("must be a Mitsuba BSDF table, e.g. { type = \"diffuse\" }", file=path,
+                                  field=f"{where}.material")
+            validate_bsdf(p["material"], file=path, field=f"{where}.material")
+        tv = _check_target_vertices(p.get("target_vertices"), path, f"{where}.target_vertices")
+        total = sum(len(v) for _, v, _ in sub)
+        for gname, v, f in sub:
+            pname = name if len(sub) == 1 else f"{name}_{''.join(c if c in _NAME_OK else '_' for c in gname)}"
+            if pname in names:
+                raise IbrushError(f"two parts are named '{pname}'", file=path, field=f"{where}.name")
+            names.add(pname)
+            raw.append((pname, np.asarray(v, np.float64) @ A.T + t, f))
+            if "material" in p:
+                mats[pname] = p["material"]
+            if tv is not None:
+                targets[pname] = max(4, int(round(tv * len(v) / total)))
+    return raw, "; ".join(sources), targets, mats
+
+
+_GROUND_KNOWN = {"name", "size", "resolution", "offset", "material"}
+
+
+def _ground_part(g, raw, path):
+    """The ``[ground]`` short form (or ``ground = true``): a square ``plane`` part, centred under the
+    bounding box of ``raw`` (world frame) at its lowest point ``min y - offset``.
+
+    ``size`` (scene units) defaults to 3 x the larger horizontal extent of the bounding box,
+    ``resolution`` (cells per side) to 48. Returns ``((name, V, F), material or None)``."""
+    from . import builtin
+    from .materials import validate_bsdf
+
+    if g is True:
+        g = {}
+    if not isinstance(g, dict):
+        raise IbrushError("must be a table ([ground]) or true", file=path, field="ground")
+    for k in g:
+        if k not in _GROUND_KNOWN:
+            raise IbrushError(f"unknown ground field (known: {sorted(_GROUND_KNOWN)})", file=path,
+                              field=f"ground.{k}")
+    name = _check_name(g.get("name", "ground"), path, "ground.name")
+    V = np.concatenate([v for _, v, _ in raw])
+    lo, hi = V.min(0), V.max(0)
+    size = g.get("size", 3.0 * float(max(hi[0] - lo[0], hi[2] - lo[2], 1e-6)))
+    if isinstance(size, bool) or not isinstance(size, (int, float)) or not np.isfinite(size) or size <= 0:
+        raise IbrushError(f"must be a positive number of scene units, got {size!r}", file=path, field="ground.size")
+    res = g.get("resolution", 48)
+    if isinstance(res, bool) or not isinstance(res, int) or not 1 <= res <= 1024:
+        raise IbrushError(f"must be an integer in [1, 1024], got {res!r}", file=path, field="ground.resolution")
+    off = g.get("offset", 0.0)
+    if isinstance(off, bool) or not isinstance(off, (int, float)) or not np.isfinite(off):
+        raise IbrushError(f"must be a number of scene units, got {off!r}", file=path, field="ground.offset")
+    mat = g.get("material")
+    if mat is not None:
+        if not isinstance(mat, dict):
+            raise IbrushError("must be a Mitsuba BSDF table", file=path, field="ground.material")
+        validate_bsdf(mat, file=path, field="ground.material")
+    v, f = builtin.ground_plane(size=float(size), resolution=res, y=float(lo[1] - off))
+    v = v + np.array([0.5 * (lo[0] + hi[0]), 0.0, 0.5 * (lo[2] + hi[2])])
+    return (name, v, f), mat
 
 
 def load_mesh_as_scene(path, *, target_vertices=None) -> Scene:
