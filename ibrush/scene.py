@@ -65,6 +65,9 @@ class Scene:
     default_lighting: str = DEFAULT_LIGHTING
     settings: dict = field(default_factory=dict)
     report: list[str] = field(default_factory=list)
+    #: how to load this scene again: the resolved path of its scene or mesh file, or ``builtin:NAME``
+    #: (set by :func:`load_scene`; written into stroke files as ``scene.file``)
+    spec: str = ""
 
     @property
     def n_vertices(self) -> int:
@@ -537,19 +540,28 @@ def builtin_scene_names() -> list[str]:
 
 
 def load_scene(spec) -> Scene:
-    """A scene from a TOML path, a mesh path, ``builtin:NAME`` or the name of a file in ``scenes/``."""
-    spec = str(spec)
+    """A scene from a TOML path, a mesh path, ``builtin:NAME`` or the name of a file in ``scenes/``;
+    :attr:`Scene.spec` says how to load it again."""
+    sc = _load_scene(str(spec))
+    if not sc.spec.startswith("builtin:"):
+        sc.spec = str(Path(sc.spec).resolve())
+    return sc
+
+
+def _load_scene(spec: str) -> Scene:
     if spec.startswith("builtin:"):
         name = spec.split(":", 1)[1]
         raw = _builtin_parts(name, {}, "mesh.builtin", spec)
-        return build_scene(name=name, raw_parts=raw, source=spec, file=spec)
+        sc = build_scene(name=name, raw_parts=raw, source=spec, file=spec)
+        sc.spec = spec
+        return sc
     p = Path(spec)
-    if p.suffix.lower() == ".toml":
-        return load_scene_file(p)
-    if p.suffix.lower() in MESH_SUFFIXES:
-        return load_mesh_as_scene(p)
     if not p.suffix and (SCENES_DIR / f"{spec}.toml").exists():
-        return load_scene_file(SCENES_DIR / f"{spec}.toml")
+        p = SCENES_DIR / f"{spec}.toml"
+    if p.suffix.lower() in MESH_SUFFIXES | {".toml"}:
+        sc = load_scene_file(p) if p.suffix.lower() == ".toml" else load_mesh_as_scene(p)
+        sc.spec = str(p)
+        return sc
     if not p.exists():
         raise IbrushError(f"no such scene file, mesh file or built-in scene (built-ins: {builtin_scene_names()})",
                           file=spec)

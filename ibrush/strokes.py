@@ -830,5 +830,14 @@ def load_strokes(path, scene) -> tuple[list[Stroke], dict]:
 
 
 def save_strokes(path, strokes, scene, *, tonemap=None) -> None:
-    """Write a stroke file (atomically)."""
-    atomic_write(path, json.dumps(strokes_to_dict(strokes, scene, tonemap=tonemap), indent=1))
+    """Write a stroke file (atomically). Where the scene knows how it was loaded (``scene.spec``), the
+    file records it as ``scene.file`` (relative to the stroke file), so ``ibrush solve STROKES.json``
+    finds the scene by itself."""
+    import os
+
+    d = strokes_to_dict(strokes, scene, tonemap=tonemap)
+    spec = getattr(scene, "spec", "")
+    if spec:
+        d["scene"]["file"] = spec if spec.startswith("builtin:") else os.path.relpath(
+            spec, Path(path).resolve().parent)
+    atomic_write(path, json.dumps(d, indent=1))

@@ -81,8 +81,12 @@ def solve_session(args, session_dir: Path):
     env = load_environment(session_dir)
     if env is None:
         raise IbrushError("this session has no imported environment map; give a scene file to solve from "
-                          "scratch, or make the session with 'ibrush import-env'", file=session_dir)
-    strokes, meta = load_strokes(args.strokes, sc)
+                          "scratch, leave the stroke file out to solve the session's own strokes, or make the "
+                          "session with 'ibrush import-env'", file=session_dir)
+    if args.strokes is None:  # ibrush solve SESSION: the session's own strokes
+        strokes, meta = list(ses.strokes), {"tonemap": ses.tonemap}
+    else:
+        strokes, meta = load_strokes(args.strokes, sc)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise IbrushError("exists and is not a folder", file=out, field="--out")

@@ -1,4 +1,9 @@
-"""``ibrush solve SCENE STROKES.json --out DIR``: strokes -> lighting -> files.
+"""``ibrush solve [SCENE] STROKES.json --out DIR``: strokes -> lighting -> files.
+
+What can be inferred need not be given: ``ibrush solve STROKES.json`` loads the scene the stroke
+file names (``scene.file``, relative to the stroke file, or a built-in scene of the same name), and
+``ibrush solve SESSION`` solves a saved session's own strokes on its own scene. An explicit scene
+still wins, and the stroke file's ``mesh_hash`` is checked against it.
 
 Writes ``env.exr`` (lat-long, Mitsuba convention), ``env.png`` (tone-mapped preview),
 ``env_cross.png`` (cube-map cross), ``render.png`` (the PRT image under the solved lighting from
@@ -33,14 +38,33 @@ def cmd_solve(args):
     from ..solve import Solver
     from ..strokes import load_strokes
 
-    if Path(args.scene).is_dir() and (Path(args.scene) / "session.json").exists():
+    session = session_path(args.scene)
+    inferred = None
+    if args.strokes is None and session is None:
+        if _looks_like_strokes(args.scene):  # ibrush solve STROKES.json: the scene from the stroke file
+            inferred, args.strokes = scene_of_strokes(args.scene), args.scene
+            args.scene = inferred.spec
+        else:
+            raise IbrushError("give a stroke file (ibrush solve [SCENE] STROKES.json), or a saved session",
+                              field="strokes")
+    if session is not None:
+        from ..envimport import load_environment
         from .import_env import solve_session  # a session made by 'ibrush import-env': edit its map
 
-        return solve_session(args, Path(args.scene))
+        if load_environment(session.parent) is not None or args.strokes is not None:
+            return solve_session(args, session.parent)  # (without a map: its error says what to do)
     if not (args.diffuse_exponent >= 0 and args.diffuse_exponent < 1e3):
         raise IbrushError("must be a finite number >= 0", field="--diffuse-exponent")
-    sc = load_scene(args.scene)
-    strokes, meta = load_strokes(args.strokes, sc)
+    if session is not None:  # a saved session alone: its own strokes on its own scene
+        from ..session import Session
+
+        ses = Session.load(session)
+        sc = ses.scene
+        strokes, meta = list(ses.strokes), {"tonemap": ses.tonemap}
+        args.scene, args.strokes = ses.scene_ref, f"{session} (its strokes)"
+    else:
+        sc = inferred or load_scene(args.scene)
+        strokes, meta = load_strokes(args.strokes, sc)
     if args.env_height < 2 or args.env_height > 8192:
         raise IbrushError("must be an integer in [2, 8192]", field="--env-height")
     out = Path(args.out)
@@ -84,6 +108,56 @@ def cmd_solve(args):
     return 0
 
 
+def session_path(spec) -> Path | None:
+    """The ``session.json`` of a saved session (a folder holding one, or the JSON file itself), else None."""
+    p = Path(str(spec))
+    if p.is_dir() and (p / "session.json").exists():
+        return p / "session.json"
+    if p.is_file() and p.suffix.lower() == ".json":
+        try:
+            with open(p, "rb") as fh:
+                head = fh.read(4096)
+        except OSError:
+            return None
+        if b'"ibrush-session"' in head:
+            return p
+    return None
+
+
+def _looks_like_strokes(spec) -> bool:
+    return Path(str(spec)).suffix.lower() == ".json"
+
+
+def scene_of_strokes(path):
+    """The scene a stroke file names: ``scene.file`` (a scene or mesh path relative to the stroke file,
+    or ``builtin:NAME``), else the built-in scene (``scenes/NAME.toml``) of ``scene.name``.
+
+    Returns the loaded :class:`~ibrush.scene.Scene`; its mesh hash is checked by ``load_strokes``."""
+    from ..errors import IbrushError, check_format, read_user_json
+    from ..scene import SCENES_DIR, load_scene
+    from ..strokes import FORMAT, VERSION
+
+    path = Path(path)
+    d = read_user_json(path, "stroke")
+    check_format(d, FORMAT, VERSION, "stroke", path)
+    sd = d.get("scene") if isinstance(d.get("scene"), dict) else {}
+    ref, name = sd.get("file"), sd.get("name")
+    if isinstance(ref, str) and ref:
+        if ref.startswith("builtin:"):
+            return load_scene(ref)
+        cand = path.parent / ref
+        if cand.exists() or Path(ref).suffix:
+            if not cand.exists():
+                raise IbrushError(f"the scene file {cand} it names does not exist; give the scene: "
+                                  "ibrush solve SCENE STROKES.json", file=path, field="scene.file")
+            return load_scene(cand)
+        return load_scene(ref)  # a name in scenes/
+    if isinstance(name, str) and name and (SCENES_DIR / f"{name}.toml").exists():
+        return load_scene(name)
+    raise IbrushError("the stroke file names no scene file; give the scene: ibrush solve SCENE STROKES.json",
+                      file=path, field="scene.file")
+
+
 def _print_table(sol, total):
     print(f"{'stroke':<14} {'brush':<8} {'verts':>6} {'target (linear RGB)':<24} {'rendered':<24} {'rel.err':>7}  status")
     for r in sol.results:
@@ -99,9 +173,11 @@ def register(sub):
     from ..solve import DIFFUSE_EXPONENT
 
     p = sub.add_parser("solve", help="solve the lighting from a stroke file and write env map, render, Mitsuba scene")
-    p.add_argument("scene", help="scene .toml, mesh file, built-in scene name, or a session folder made by "
-                                 "'ibrush import-env' (then the strokes edit the imported map's groups)")
-    p.add_argument("strokes", help="stroke file (.json, format 'ibrush-strokes')")
+    p.add_argument("scene", metavar="[SCENE] STROKES", help="scene .toml, mesh file, built-in scene name, or a saved "
+                   "session (a session made by 'ibrush import-env': the strokes edit the imported map's groups); "
+                   "or just the stroke file: the scene is the one it names (scene.file, relative to it)")
+    p.add_argument("strokes", nargs="?", default=None, help="stroke file (.json, format 'ibrush-strokes'); "
+                   "optional after a session (its own strokes)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--l-srbfs", type=int, default=162, choices=(162, 642, 2562), help="base L-SRBFs (default 162)")
     p.add_argument("--diffuse-exponent", type=float, default=DIFFUSE_EXPONENT,

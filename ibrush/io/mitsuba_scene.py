@@ -107,7 +107,7 @@ def export_folder(scene, lighting, out_dir, *, env_height: int = 512, spp: int =
     mi = mitsuba()
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent)).resolve()  # chdir below
     try:
         (tmp / "meshes").mkdir()
         for p in scene.parts:
