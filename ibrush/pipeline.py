@@ -48,17 +48,30 @@ class Rendered:
     background: np.ndarray | None  # (H, W, 3) env-map radiance behind the object (HDR)
 
 
+def prt_radiance(scene, lighting: Lighting, eye, *, engine=None, quality: str = "full"):
+    """``(radiance (n, 3) float32, front (n,) bool)`` toward ``eye``: the lobe sum through the
+    per-view transfer ``T' L`` plus the sharp lights by direct quadrature (:mod:`ibrush.sharp`)."""
+    from .sharp import sharp_radiance
+
+    eng = engine or engine_for(scene)
+    eye = np.asarray(eye, float)
+    view = eng.view(eye, lighting.centres, lighting.bandwidths)
+    I = view.radiance(lighting.coeffs)
+    if lighting.sharp:
+        I = I + sharp_radiance(eng, eye, lighting, quality)
+    return I, view.front
+
+
 def render_prt(scene, lighting: Lighting, camera=None, *, engine=None, spp=4) -> Rendered:
-    """PRT vertex radiance and its image for ``scene`` under ``lighting`` from ``camera``."""
+    """PRT vertex radiance and its image for ``scene`` under ``lighting`` from ``camera`` (sharp
+    lights included, :func:`prt_radiance`)."""
     from .render import environment_background, render_vertex_colors
 
     cam = camera or scene.camera
-    eng = engine or engine_for(scene)
-    view = eng.view(np.array(cam.origin), lighting.centres, lighting.bandwidths)
-    I = view.radiance(lighting.coeffs)
+    I, front = prt_radiance(scene, lighting, cam.origin, engine=engine)
     rgb, alpha = render_vertex_colors(scene, I, cam, spp=spp)
     bg = environment_background(lighting, cam)
-    return Rendered(I, view.front, rgb, alpha, bg)
+    return Rendered(I, front, rgb, alpha, bg)
 
 
 def write_image(path, r: Rendered, scene, tm: ToneMap | None = None) -> Path:

@@ -1,0 +1,252 @@
+"""The engine path of sharp lights: per-vertex direct quadrature with exact ray-cast visibility.
+
+For a vertex ``x`` (normal ``n``) seen from ``w_o``, a sharp light ``s``
+(:class:`ibrush.sharplight.SharpLight`) adds
+
+    ``I_s(x) = sum_q P_q  V(x, w_q) max(0, n . w_q)  f(x, w_q, w_o)``
+
+over a quadrature of its support: directions ``w_q (Q, 3)`` (world, unit) with powers
+``P_q (Q, 3)`` (radiance x steradian, summing to the light's power). A disc is covered by ``Q``
+equal-solid-angle directions (:func:`ibrush.sharplight.cap_directions`); a region by clustering
+its pixels on a grid of the azimuthal-equidistant plane around its centre into about ``Q``
+cells (cell direction: solid-angle-weighted mean of its pixels; power: the sum of its pixels'),
+so a softbox keeps its shape. ``V`` is cast exactly with Mitsuba's ``ray_test`` from
+``x + eps n`` (the visibility precomputation's ``eps``), not read from the cube-map bitmask;
+``f`` is the part's tabulated BRDF (the same ``k`` colour-component tables and Dr.Jit lookup as
+the PRT kernel, :class:`ibrush.transfer._JitLookup`), exact constants for Lambertian parts.
+
+What is cached (per :class:`~ibrush.transfer.TransferEngine`, LRU): the view-independent
+``W = V max(0, n . w_q)`` ``(n_vertices, Q)`` float32 per light *geometry* (kind, direction,
+radius or pixels + rotation, ``Q``) -- changing a light's power or colour reuses it; the
+region clustering per pixel set. Per view, glossy parts need one BRDF lookup per
+``(vertex, q)``; Lambertian parts need none.
+
+Quality: ``"full"`` (default) and ``"coarse"`` (fewer directions, for interactive drags: the
+preview redraws from the coarse quadrature while a light moves and from the full one on
+release). Back-facing vertices get 0, buried vertices their neighbours' mean (as in
+:meth:`ibrush.transfer.TransferEngine.view`).
+"""
+from __future__ import annotations
+
+import hashlib
+import time
+from collections import OrderedDict
+
+import numpy as np
+
+from . import sphere
+from .sharplight import SharpLight, cap_directions
+
+#: quadrature sizes ``Q`` per (kind, quality); a disc wider than DISC_WIDE radians gets the larger sizes
+DISC_Q = {"full": 16, "coarse": 4}
+DISC_WIDE_Q = {"full": 64, "coarse": 12}
+DISC_WIDE = np.deg2rad(1.0)
+REGION_Q = {"full": 128, "coarse": 24}
+QUALITIES = ("full", "coarse")
+
+
+def quadrature_size(light: SharpLight, quality: str = "full") -> int:
+    """The number of directions ``Q`` used for ``light`` at ``quality``."""
+    if quality not in QUALITIES:
+        raise ValueError(f"quality must be one of {QUALITIES}, got {quality!r}")
+    if light.kind == "disc":
+        return (DISC_WIDE_Q if light.radius > DISC_WIDE else DISC_Q)[quality]
+    return REGION_Q[quality]
+
+
+def _region_key(light: SharpLight) -> str:
+    h = hashlib.sha1(np.ascontiguousarray(light.pixels).tobytes())
+    h.update(f"{light.height}x{light.width}".encode())
+    return h.hexdigest()
+
+
+_clusters: OrderedDict = OrderedDict()
+
+
+def region_clusters(light: SharpLight, q: int):
+    """Cluster a region's pixels into about ``q`` cells (map frame): ``(dirs (c, 3) unit map-frame
+    directions, label (k,) cell of each pixel)``, ``c <= max(q, 1)``; cached per pixel set."""
+    key = (_region_key(light), int(q))
+    if key in _clusters:
+        _clusters.move_to_end(key)
+        return _clusters[key]
+    d = light._map_directions()
+    om = light._solid_angles()
+    k = len(d)
+    if k <= q:
+        out = (d.copy(), np.arange(k))
+    else:
+        c = (d * om[:, None]).sum(0)
+        c /= np.linalg.norm(c)
+        t, b = (np.asarray(x).reshape(3) for x in sphere.tangent_frame(c))
+        ang = np.arccos(np.clip(d @ c, -1, 1))
+        x, y = d @ t, d @ b
+        r = np.hypot(x, y)
+        s = np.where(r > 1e-12, ang / np.maximum(r, 1e-12), 1.0)
+        xy = np.stack([x * s, y * s], 1)                                  # azimuthal equidistant plane
+        lo = xy.min(0)
+
+        def cells(h):
+            ij = np.floor((xy - lo) / h).astype(np.int64)
+            return np.unique(ij[:, 0] * (1 << 31) + ij[:, 1], return_inverse=True)
+
+        span = float((xy.max(0) - lo).max()) + 1e-9
+        hi_h, lo_h = span, span / (4 * np.sqrt(k))                        # few cells .. about one pixel each
+        for _ in range(30):                                               # largest cell size with >= q cells
+            mid = 0.5 * (hi_h + lo_h)
+            if len(cells(mid)[0]) >= q:
+                lo_h = mid
+            else:
+                hi_h = mid
+        h = hi_h if len(cells(hi_h)[0]) <= q else lo_h
+        uniq, label = cells(h)
+        while len(uniq) > q:                                              # never more than q
+            h *= 1.05
+            uniq, label = cells(h)
+        acc = np.zeros((len(uniq), 3))
+        np.add.at(acc, label, d * om[:, None])
+        out = (acc / np.linalg.norm(acc, axis=1, keepdims=True), label)
+    _clusters[key] = out
+    while len(_clusters) > 32:
+        _clusters.popitem(last=False)
+    return out
+
+
+def quadrature(light: SharpLight, quality: str = "full"):
+    """``(dirs (Q, 3) world unit, power (Q, 3))`` covering ``light`` (powers sum to ``light.power()``)."""
+    q = quadrature_size(light, quality)
+    if light.kind == "disc":
+        return cap_directions(light.direction, light.radius, q), np.tile(light.power() / q, (q, 1))
+    dirs, label = region_clusters(light, q)
+    p = np.zeros((len(dirs), 3))
+    np.add.at(p, label, light.radiance * light._solid_angles()[:, None])
+    return dirs @ light.rotation.T, p
+
+
+def _geometry_key(light: SharpLight, quality: str) -> tuple:
+    q = quadrature_size(light, quality)
+    if light.kind == "disc":
+        return ("disc", light.direction.tobytes(), float(light.radius), q)
+    return ("region", _region_key(light), light.rotation.tobytes(), q)
+
+
+class SharpEngine:
+    """Sharp-light radiance for one :class:`~ibrush.transfer.TransferEngine` (its scene, BRDF
+    tables, colour components, visibility ``eps`` and buried-vertex fill)."""
+
+    def __init__(self, engine, max_cache: int = 16):
+        self.engine = engine
+        self.scene = engine.scene
+        self.eps = float(engine.visibility.eps)
+        self.max_cache = int(max_cache)
+        self._W: OrderedDict = OrderedDict()
+        self._lookups: dict = {}
+        self.last_seconds: dict = {}
+
+    # ------------------------------------------------------------------ view independent
+    def weights(self, light: SharpLight, quality: str = "full") -> tuple[np.ndarray, np.ndarray]:
+        """``(dirs (Q, 3), W (n_vertices, Q) float32)`` with ``W = V(x, w_q) max(0, n . w_q)``,
+        cached per light geometry (see module docstring)."""
+        key = _geometry_key(light, quality)
+        if key in self._W:
+            self._W.move_to_end(key)
+            return self._W[key]
+        dirs, _ = quadrature(light, quality)
+        W = cast_weights(self.scene, dirs, self.eps)
+        self._W[key] = (dirs, W)
+        while len(self._W) > self.max_cache:
+            self._W.popitem(last=False)
+        return dirs, W
+
+    def is_cached(self, light: SharpLight, quality: str = "full") -> bool:
+        return _geometry_key(light, quality) in self._W
+
+    # ------------------------------------------------------------------ per view
+    def radiance(self, eye, lights, quality: str = "full") -> np.ndarray:
+        """Vertex radiance ``(n_vertices, 3)`` float32 toward ``eye`` from the sharp ``lights``
+        (a list of :class:`SharpLight`, or a :class:`~ibrush.lighting.Lighting`: its ``sharp``)."""
+        lights = getattr(lights, "sharp", lights)
+        sc, eng = self.scene, self.engine
+        n = sc.n_vertices
+        out = np.zeros((n, 3), np.float64)
+        if not lights:
+            return out.astype(np.float32)
+        t0 = time.perf_counter()
+        P = sc.vertices.astype(np.float64)
+        N = sc.normals.astype(np.float64)
+        wo = np.asarray(eye, float)[None, :] - P
+        wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+        front = np.einsum("ij,ij->i", wo, N) > 1e-6
+        parts = sc.vertex_part
+        t_rays = 0.0
+        for light in lights:
+            tr = time.perf_counter()
+            dirs, W = self.weights(light, quality)
+            t_rays += time.perf_counter() - tr
+            _, power = quadrature(light, quality)
+            for pi, (table, (tabs, cols)) in enumerate(zip(eng.tables, eng.components_per_part)):
+                sel = np.nonzero(front & (parts == pi))[0]
+                if len(sel) == 0:
+                    continue
+                cols = np.asarray(cols, np.float64)                       # (k_p, 3)
+                if table.lambertian:
+                    out[sel] += float(tabs[0].flat[0]) * (W[sel].astype(np.float64) @ power) * cols[0]
+                    continue
+                for s in range(0, len(sel), 16384):
+                    ss = sel[s:s + 16384]
+                    fw = self._brdf_times_weights(pi, tabs, table, W, ss, N[ss], wo[ss], dirs)  # (k_p, m, Q)
+                    for c in range(len(cols)):
+                        out[ss] += (fw[c].astype(np.float64) @ power) * cols[c]
+        fill = eng._fill
+        if eng.fill_buried and fill is not None and len(fill[0]):
+            out[fill[0]] = fill[1] @ out
+        out[~front] = 0.0
+        self.last_seconds = {"total": time.perf_counter() - t0, "rays": t_rays}
+        return out.astype(np.float32)
+
+    def _brdf_times_weights(self, pi, tabs, table, W, rows, normals, wo, dirs):
+        if self.engine.use_jit:
+            from .transfer import _JitLookup
+
+            key = (pi, W.shape[1])
+            if key not in self._lookups:
+                self._lookups[key] = [_JitLookup(tabs, table.cell_centred), None]
+            lk = self._lookups[key]
+            if lk[1] is not W:
+                lk[0].set_weights(W)
+                lk[1] = W
+            return lk[0](rows, normals, wo, dirs)
+        from .transfer import brdf_components
+
+        return brdf_components(tabs, table, normals, wo, dirs) * W[rows][None]
+
+
+def cast_weights(scene, dirs, eps: float) -> np.ndarray:
+    """``V(x, d) max(0, n . d)`` for every vertex and direction: ``(n_vertices, len(dirs))`` float32,
+    rays from ``x + eps n`` cast with Mitsuba ``ray_test`` (only those above the tangent plane)."""
+    from .raycast import scene_for
+    from .visibility import cast
+
+    bits = cast(scene.vertices, scene.normals, scene_for(scene), np.asarray(dirs, np.float32), eps, progress=False,
+                desc="sharp light")
+    blocked = np.unpackbits(bits, axis=1, count=len(dirs)).astype(bool)
+    cos = np.maximum(scene.normals.astype(np.float32) @ np.asarray(dirs, np.float32).T, 0.0)
+    cos[blocked] = 0.0
+    return cos
+
+
+def for_engine(engine) -> SharpEngine:
+    """The :class:`SharpEngine` of a transfer engine (one per engine, kept on it)."""
+    se = engine.__dict__.get("_sharp_engine")
+    if se is None:
+        se = SharpEngine(engine)
+        engine.__dict__["_sharp_engine"] = se
+    return se
+
+
+def sharp_radiance(engine, eye, lighting, quality: str = "full") -> np.ndarray:
+    """``(n_vertices, 3)`` float32 radiance toward ``eye`` of ``lighting``'s sharp lights (zeros if none)."""
+    lights = getattr(lighting, "sharp", lighting) or []
+    if not lights:
+        return np.zeros((engine.scene.n_vertices, 3), np.float32)
+    return for_engine(engine).radiance(eye, lights, quality)
