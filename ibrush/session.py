@@ -264,6 +264,8 @@ class Session:
     def solve(self, *, commit: bool = True):
         """Re-solve the lighting from the current strokes."""
         sol = self.solver.solve(self._strokes)
+        # the solve fits the lobes; the sharp lights the user placed or imported stay as they are
+        sol.lighting.sharp = [x.copy() for x in self._lighting.sharp]
         self._lighting = sol.lighting
         self.last_solution = sol
         if commit:

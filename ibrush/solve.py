@@ -499,9 +499,15 @@ class Solver:
         self._full[key] = vt
         return vt
 
-    def radiance(self, eye, lighting: Lighting) -> np.ndarray:
-        """Vertex radiance ``(n_vertices, 3)`` float32 toward ``eye`` under ``lighting``."""
-        return self.view_transfer(eye, lighting).radiance(lighting.coeffs)
+    def radiance(self, eye, lighting: Lighting, quality: str = "full") -> np.ndarray:
+        """Vertex radiance ``(n_vertices, 3)`` float32 toward ``eye`` under ``lighting`` (its sharp
+        lights by :mod:`ibrush.sharp`, at ``quality`` "full" or "coarse")."""
+        I = self.view_transfer(eye, lighting).radiance(lighting.coeffs)
+        if getattr(lighting, "sharp", None):
+            from .sharp import sharp_radiance
+
+            I = I + sharp_radiance(self.engine, eye, lighting, quality)
+        return I
 
     def rendered(self, stroke, lighting: Lighting) -> np.ndarray:
         """What ``lighting`` renders on a stroke from its own camera: the brush-weighted mean
