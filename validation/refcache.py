@@ -127,9 +127,12 @@ def environment_content(lighting_or_image, env_height: int) -> dict:
     """A Lighting by its L-SRBF arrays + the map height Mitsuba gets; an image by its pixels."""
     if hasattr(lighting_or_image, "coeffs"):
         L = lighting_or_image
-        return {"kind": "srbf", "height": int(env_height),
-                "sha256": _sha(np.asarray(L.centres, np.float64), np.asarray(L.bandwidths, np.float64),
-                               np.asarray(L.coeffs, np.float64)), "n_lobes": int(L.n)}
+        d = {"kind": "srbf", "height": int(env_height),
+             "sha256": _sha(np.asarray(L.centres, np.float64), np.asarray(L.bandwidths, np.float64),
+                            np.asarray(L.coeffs, np.float64)), "n_lobes": int(L.n)}
+        if getattr(L, "sharp", None):  # sharp lights (issue 12): by their JSON, pixels included
+            d["sharp_sha256"] = hashlib.sha256(json.dumps([x.to_dict() for x in L.sharp]).encode()).hexdigest()
+        return d
     img = np.asarray(lighting_or_image, np.float32)
     return {"kind": "image", "shape": list(img.shape), "sha256": _sha(img)}
 

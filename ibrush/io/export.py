@@ -184,14 +184,16 @@ def mitsuba_dict(scene, lighting, *, camera=None, folder=None, env_height: int =
     to render (:func:`ibrush.io.mitsuba_scene.reference_dict`). With ``folder`` (an exported
     scene folder): the file-based dict with absolute paths to its PLY meshes and ``env.exr``.
     """
-    from .mitsuba_scene import file_dict, reference_dict
+    from .mitsuba_scene import environment, file_dict, reference_dict
 
     cam = camera or scene.camera
     if folder is None:
         return reference_dict(scene, lighting, cam, integrator=integrator, spp=spp, env_height=env_height)
     folder = Path(folder).resolve()
+    _, emitters = environment(lighting, env_height)
     d = file_dict(scene, env_file=str(folder / "env.exr"), camera=cam, integrator=integrator, spp=spp,
-                  mesh_files={p.name: str(folder / "meshes" / f"{p.name}.ply") for p in scene.parts})
+                  mesh_files={p.name: str(folder / "meshes" / f"{p.name}.ply") for p in scene.parts},
+                  emitters=emitters)
     return d
 
 

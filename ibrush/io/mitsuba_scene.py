@@ -5,6 +5,13 @@ render as they are.
 Both forms use the scene's own BSDF dicts, the same camera (:meth:`ibrush.camera.Camera.mitsuba_dict`,
 ``box`` filter) and the env map written from the same :class:`~ibrush.lighting.Lighting` in
 Mitsuba's lat-long convention (+Y up, no ``to_world`` needed).
+
+Sharp lights (:func:`environment`): a region goes into the env map, whose height is raised to the
+region's own map height so that an unrotated region is copied pixel for pixel; a disc whose
+radius spans at least :data:`DISC_MIN_PIXELS` map rows is splatted into the map with its power
+preserved; a smaller disc (a sun) becomes a Mitsuba ``directional`` emitter with the disc's power
+as irradiance, because no affordable map resolves it (the PRT quadrature's 0.5 deg penumbra is
+below a pixel at the scene scales used here).
 """
 from __future__ import annotations
 
@@ -20,6 +27,8 @@ from ..backend import mitsuba
 from ..cache import atomic_write
 
 INTEGRATORS = ("direct", "path")
+#: a disc whose angular radius spans fewer map rows than this becomes a ``directional`` emitter
+DISC_MIN_PIXELS = 3.0
 
 
 def integrator_dict(kind: str = "direct", max_depth: int | None = None, emitter_samples: int | None = None) -> dict:
@@ -44,6 +53,31 @@ def envmap_image(lighting_or_image, height: int = 256) -> np.ndarray:
     return img
 
 
+def environment(lighting_or_image, height: int = 256):
+    """What Mitsuba gets for a Lighting or an image: ``(env (H, 2H, 3) float32, emitters {name: dict})``.
+
+    For a Lighting: the lobe sum at ``H = max(height, the sharp regions' own heights)`` plus its
+    regions and wide discs (power-preserving splats, :meth:`ibrush.sharplight.SharpLight.rasterize`),
+    and one ``directional`` emitter per small disc (see the module docstring)."""
+    if not hasattr(lighting_or_image, "to_latlong"):
+        return envmap_image(lighting_or_image, height), {}
+    L = lighting_or_image
+    sharp = list(getattr(L, "sharp", []) or [])
+    if not sharp:
+        return L.to_latlong(height), {}
+    H = int(max([height] + [x.height for x in sharp if x.kind == "region"]))
+    small = [x for x in sharp if x.kind == "disc" and x.radius < DISC_MIN_PIXELS * np.pi / (H - 1)]
+    rest = [x for x in sharp if not any(x is y for y in small)]
+    from ..lighting import Lighting
+
+    env = Lighting(L.centres, L.bandwidths, L.coeffs, L.name, L.n_base, rest).to_latlong(H)
+    emitters = {}
+    for i, x in enumerate(small):
+        emitters[f"sharp_{i}"] = {"type": "directional", "direction": (-x.direction).tolist(),
+                                  "irradiance": {"type": "rgb", "value": x.power().tolist()}}
+    return env, emitters
+
+
 def part_meshes(scene, with_bsdf: bool = True) -> dict:
     """In-memory ``mi.Mesh`` objects, one per part, keyed ``part_<name>``."""
     from ..materials import load_bsdf
@@ -64,9 +98,10 @@ def reference_dict(scene, lighting_or_image, camera=None, *, integrator: str = "
     """The in-memory Mitsuba scene dict for a reference render (meshes, BSDFs, camera, envmap)."""
     mi = mitsuba()
     cam = camera or scene.camera
-    env = envmap_image(lighting_or_image, env_height)
+    env, emitters = environment(lighting_or_image, env_height)
     d = {"type": "scene", "integrator": integrator_dict(integrator, max_depth, emitter_samples),
          "sensor": cam.mitsuba_dict(spp=spp, seed=seed), "env": {"type": "envmap", "bitmap": mi.Bitmap(env)}}
+    d.update(emitters)
     d.update(part_meshes(scene))
     return d
 
@@ -81,14 +116,16 @@ def _write_ply(path: Path, vertices, faces, normals) -> None:
 
 
 def file_dict(scene, *, env_file: str = "env.exr", camera=None, integrator: str = "direct", spp: int = 256,
-              mesh_files: dict | None = None) -> dict:
-    """The same scene as a file-based Python dict (PLY meshes, EXR env map): what
-    :func:`export_folder` writes as XML. Relative paths resolve against the folder."""
+              mesh_files: dict | None = None, emitters: dict | None = None) -> dict:
+    """The same scene as a file-based Python dict (PLY meshes, EXR env map, the extra sharp-light
+    ``emitters`` of :func:`environment`): what :func:`export_folder` writes as XML. Relative paths
+    resolve against the folder."""
     cam = camera or scene.camera
     sensor = cam.mitsuba_dict(spp=spp)
     sensor["film"]["pixel_format"] = "rgb"
     d = {"type": "scene", "integrator": integrator_dict(integrator),
          "sensor": sensor, "env": {"type": "envmap", "filename": env_file}}
+    d.update(copy.deepcopy(emitters or {}))
     for p in scene.parts:
         fn = (mesh_files or {}).get(p.name, f"meshes/{p.name}.ply")
         d[f"part_{p.name}"] = {"type": "ply", "filename": fn, "bsdf": copy.deepcopy(p.bsdf)}
@@ -98,6 +135,9 @@ def file_dict(scene, *, env_file: str = "env.exr", camera=None, integrator: str 
 def export_folder(scene, lighting, out_dir, *, env_height: int = 512, spp: int = 256,
                   integrator: str = "direct", env_image=None) -> Path:
     """Write ``out_dir/scene.xml``, ``meshes/*.ply``, ``env.exr``, ``camera.json``, ``scene_dict.json``.
+
+    ``env_image`` (an image) replaces the lighting's map and emitters; otherwise the lighting's
+    sharp lights are exported as :func:`environment` says (the map height raised to fit them).
 
     The folder is assembled in a temporary sibling and moved into place at the end, so a failure
     leaves no half-written folder. Returns the path of ``scene.xml``.
@@ -115,9 +155,9 @@ def export_folder(scene, lighting, out_dir, *, env_height: int = 512, spp: int =
             fs = slice(p.face_start, p.face_start + p.face_count)
             _write_ply(tmp / "meshes" / f"{p.name}.ply", scene.vertices[vs], scene.faces[fs] - p.vertex_start,
                        scene.normals[vs])
-        env = env_image if env_image is not None else lighting.to_latlong(env_height)
+        env, emitters = environment(env_image if env_image is not None else lighting, env_height)
         write_exr(tmp / "env.exr", env)
-        d = file_dict(scene, spp=spp, integrator=integrator)
+        d = file_dict(scene, spp=spp, integrator=integrator, emitters=emitters)
         for p in scene.parts:  # Python BSDF plugins (MERL) are registered before parsing
             if p.bsdf.get("type") == "merl":
                 from ..merl import register_plugin
