@@ -4,10 +4,12 @@ SHELL := /bin/bash
 PY    := .venv/bin/python
 PIP   := .venv/bin/pip
 STAMP := .venv/.ibrush-installed
+BLENDER_VENV  := .venv-blender
+BLENDER_STAMP := $(BLENDER_VENV)/.ibrush-installed
 WEB   := ibrush/web
 APT_PACKAGES := libllvm19 chromium fonts-dejavu-core
 
-.PHONY: all setup system-packages demo test test-fast bench study clean
+.PHONY: all setup blender system-packages demo test test-fast bench study clean
 
 all: demo
 
@@ -32,7 +34,16 @@ $(WEB)/node_modules/.package-lock.json: $(WEB)/package.json $(WEB)/package-lock.
 	cd $(WEB) && npm ci --no-audit --no-fund --loglevel=error
 	@touch $@
 
-setup: system-packages $(STAMP) $(WEB)/node_modules/.package-lock.json
+# Blender as a Python module (bpy 4.5 LTS, ~370 MB): its own venv, as it needs numpy < 2
+$(BLENDER_STAMP): requirements-blender.txt
+	@test -x $(BLENDER_VENV)/bin/python || python3 -m venv $(BLENDER_VENV)
+	$(BLENDER_VENV)/bin/pip install -q --upgrade pip
+	$(BLENDER_VENV)/bin/pip install -q -r requirements-blender.txt
+	@touch $@
+
+blender: $(BLENDER_STAMP)
+
+setup: system-packages $(STAMP) $(WEB)/node_modules/.package-lock.json $(BLENDER_STAMP)
 
 # --- jobs ----------------------------------------------------------------
 demo: setup
