@@ -9,6 +9,14 @@ regions; every L-SRBF joins the group its centre falls in. Editing from strokes 
 non-negative scale per group and RGB channel (:class:`GroupedEnvironment`), which keeps the
 original structure of the map (paper Figure 13 c-d).
 
+Sharp lights (:func:`split_sharp`, on by default): before the fit, the bright connected regions
+of the map (the sun, studio lamps: luminance above ``max(2 x the map's mean, the level above which
+pixels cover 3 % of the sphere)``, grown by one pixel, each holding at least 0.5 % of the power)
+are taken out and kept at the map's own resolution as region lights
+(:class:`ibrush.sharplight.SharpLight`); the L-SRBFs are fitted to the remainder. On
+studio_small_03 that keeps two softboxes (1.9 % of the pixels, 94 % of the power). With a mask, a
+region is cut along the mask's groups so that each piece is scaled with its group.
+
 Export: :meth:`GroupedEnvironment.edited_original` is the original image at its own resolution with
 each pixel multiplied by its group's scale (sharp where the mask is sharp: the detail of the
 original survives), and :meth:`GroupedEnvironment.lighting` the scaled SRBF approximation. The
@@ -18,13 +26,14 @@ as "the map"); the PRT engine always uses the SRBF approximation.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import sphere, srbf
 from .errors import IbrushError
 from .lighting import Lighting
+from .sharplight import SharpLight
 
 
 def check_latlong(img, file=None) -> np.ndarray:
@@ -89,6 +98,131 @@ def map_error(lighting: Lighting, img, height: int = 256) -> float:
     return float(np.sqrt(((fit - img) ** 2 * ww).sum() / max((img.astype(np.float64) ** 2 * ww).sum(), 1e-30)))
 
 
+# --------------------------------------------------------------------------- sharp regions
+#: defaults of :func:`split_sharp`
+SPLIT_MEAN_FACTOR = 2.0
+SPLIT_MAX_AREA = 0.03
+SPLIT_MIN_SHARE = 0.005
+SPLIT_DILATE = 1
+SPLIT_MAX_REGIONS = 16
+#: a kept region's mean luminance over that of the ring of pixels around it (a lamp's edge is sharp;
+#: the top of a smooth lobe is not a lamp)
+SPLIT_MIN_CONTRAST = 4.0
+SPLIT_RING = 3
+
+
+def _wrap_labels(lab: np.ndarray) -> np.ndarray:
+    """Merge connected-component labels across the lat-long seam (column 0 and W-1) and within
+    each pole row (one direction each); returns relabelled components 1..n (0 = background)."""
+    n = int(lab.max())
+    parent = np.arange(n + 1)
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    def union(a, b):
+        if a and b:
+            ra, rb = find(a), find(b)
+            if ra != rb:
+                parent[max(ra, rb)] = min(ra, rb)
+
+    H = lab.shape[0]
+    for r in range(H):
+        a, b = lab[r, 0], lab[r, -1]
+        union(int(a), int(b))
+        for dr in (-1, 1):
+            if 0 <= r + dr < H:
+                union(int(a), int(lab[r + dr, -1]))
+    for row in (lab[0], lab[-1]):
+        ids = np.unique(row[row > 0])
+        for x in ids[1:]:
+            union(int(ids[0]), int(x))
+    roots = np.array([find(i) for i in range(n + 1)])
+    _, new = np.unique(roots, return_inverse=True)
+    return new[lab]
+
+
+def split_sharp(img, *, threshold: float | None = None, max_area: float = SPLIT_MAX_AREA,
+                min_share: float = SPLIT_MIN_SHARE, dilate: int = SPLIT_DILATE,
+                max_regions: int = SPLIT_MAX_REGIONS, min_contrast: float = SPLIT_MIN_CONTRAST):
+    """Find the sun and lamps of a lat-long map ``img (H, 2H, 3)``: bright connected regions.
+
+    Pixels whose luminance exceeds ``threshold`` (default: ``max(2 x the solid-angle mean
+    luminance, the level above which pixels cover max_area of the sphere)``), grown by
+    ``dilate`` pixels, split into 8-connected components (joined across the seam and at the
+    poles); components holding at least ``min_share`` of the map's luminous power and at least
+    ``min_contrast`` times brighter on average than the ring of pixels around them (so the top of
+    a smooth lobe stays in the SRBF part) are kept (the ``max_regions`` strongest). Returns ``(lights [SharpLight region], remainder (H, W, 3) float32
+    with those pixels zeroed, info)``; ``info["regions"]`` lists each region's pixels, share of
+    the power and solid angle."""
+    from scipy import ndimage
+
+    from .tonemap import luminance
+
+    img = np.asarray(img, np.float32)
+    H, W = img.shape[:2]
+    om = sphere.latlong_pixel_solid_angles(H, W)
+    Y = luminance(img.astype(np.float64))
+    total = float((Y * om).sum())
+    info = {"threshold": None, "regions": [], "sharp_power_share": 0.0, "sharp_pixel_share": 0.0}
+    if total <= 0:
+        return [], img.copy(), info
+    if threshold is None:
+        order = np.argsort(Y.ravel())[::-1]
+        area = np.cumsum(om.ravel()[order]) / (4 * np.pi)
+        k = int(np.searchsorted(area, max_area))
+        level = float(Y.ravel()[order[min(k, len(order) - 1)]])
+        threshold = max(SPLIT_MEAN_FACTOR * total / (4 * np.pi), level)
+    info["threshold"] = float(threshold)
+    mask = Y > threshold
+    if dilate > 0 and mask.any():
+        mask = ndimage.binary_dilation(mask, structure=np.ones((3, 3), bool), iterations=int(dilate))
+    lab, n = ndimage.label(mask, structure=np.ones((3, 3), int))
+    if n == 0:
+        return [], img.copy(), info
+    lab = _wrap_labels(lab)
+    n = int(lab.max())
+    share = np.bincount(lab.ravel(), weights=(Y * om).ravel(), minlength=n + 1)[1:] / total
+    keep = []
+    for i in np.argsort(share)[::-1]:
+        if share[i] < min_share or len(keep) == max_regions:
+            break
+        m = lab == i + 1
+        ring = ndimage.binary_dilation(m, structure=np.ones((3, 3), bool), iterations=SPLIT_RING) & ~mask
+        inside = float((Y * om)[m].sum() / om[m].sum())
+        around = float((Y * om)[ring].sum() / max(om[ring].sum(), 1e-30)) if ring.any() else 0.0
+        if inside >= min_contrast * around:
+            keep.append(int(i) + 1)
+    lights = []
+    rem = img.copy()
+    for rank, lbl in enumerate(keep):
+        m = lab == lbl
+        light = SharpLight.region_from_mask(img, m, name=f"region {rank + 1}")
+        lights.append(light)
+        rem[m] = 0.0
+        info["regions"].append({"name": light.name, "pixels": int(m.sum()), "power_share": float(share[lbl - 1]),
+                                "solid_angle_sr": float(om[m].sum()),
+                                "direction": [round(float(x), 4) for x in light.direction]})
+    info["sharp_power_share"] = float(sum(r["power_share"] for r in info["regions"]))
+    info["sharp_pixel_share"] = float(sum(r["pixels"] for r in info["regions"]) / (H * W))
+    return lights, rem, info
+
+
+def split_by_labels(light: SharpLight, labels) -> list[tuple[int, SharpLight]]:
+    """A region light cut along a label image of its map's size: ``[(label, piece)]``."""
+    lab = np.asarray(labels).reshape(-1)[light.pixels]
+    out = []
+    for g in np.unique(lab):
+        sel = lab == g
+        out.append((int(g), SharpLight("region", radiance=light.radiance[sel], name=f"{light.name} (group {g})",
+                                       height=light.height, width=light.width, pixels=light.pixels[sel],
+                                       rotation=light.rotation)))
+    return out
+
+
 # --------------------------------------------------------------------------- masks and groups
 def load_mask(path, shape) -> np.ndarray:
     """A label image for a map of ``shape (H, W)``: ``(H, W)`` int32 labels 0..G-1.
@@ -143,7 +277,9 @@ class GroupedEnvironment:
     """An imported map, its SRBF fit, its mask groups and the per-group RGB scales.
 
     ``original (H, W, 3)`` float32, ``labels (H, W)`` int32 (all zero without a mask),
-    ``base: Lighting`` (the fit), ``groups (n,)`` int32, ``scales (G, 3)`` float64 >= 0.
+    ``base: Lighting`` (the fit of the remainder), ``groups (n,)`` int32, ``scales (G, 3)``
+    float64 >= 0, ``sharp`` the region lights split off the map (:func:`split_sharp`) and
+    ``sharp_groups`` the group of each.
     """
 
     original: np.ndarray
@@ -152,6 +288,8 @@ class GroupedEnvironment:
     groups: np.ndarray
     scales: np.ndarray
     source: str = ""
+    sharp: list = field(default_factory=list)
+    sharp_groups: list = field(default_factory=list)
 
     @property
     def n_groups(self) -> int:
@@ -162,6 +300,8 @@ class GroupedEnvironment:
         L = self.base.copy()
         L.coeffs = self.base.coeffs * self.scales[self.groups]
         L.name = "imported (edited)"
+        L.sharp = [s if np.all(self.scales[g] == 1) else s.scaled(self.scales[g])
+                   for s, g in zip(self.sharp, self.sharp_groups)]
         return L
 
     def group_basis(self, channel: int) -> np.ndarray:
@@ -176,16 +316,38 @@ class GroupedEnvironment:
         return (self.original * self.scales[self.labels]).astype(np.float32)
 
 
-def import_environment(map_path, mask_path=None, count: int = 2562, fit_height: int = 128):
-    """Load, validate, fit and group an env map; returns ``(GroupedEnvironment, info)``."""
+def import_environment(map_path, mask_path=None, count: int = 2562, fit_height: int = 128, *, split: bool = True,
+                       split_options: dict | None = None):
+    """Load, validate, split (:func:`split_sharp`, unless ``split=False``), fit and group an env
+    map; returns ``(GroupedEnvironment, info)``."""
     img = load_envmap(map_path)
+    return import_image(img, mask_path, count, fit_height, split=split, split_options=split_options,
+                        source=str(map_path))
+
+
+def import_image(img, mask_path=None, count: int = 2562, fit_height: int = 128, *, split: bool = True,
+                 split_options: dict | None = None, source: str = ""):
+    """:func:`import_environment` for a validated lat-long image ``(H, 2H, 3)``."""
+    img = check_latlong(img)
     labels = load_mask(mask_path, img.shape[:2]) if mask_path else np.zeros(img.shape[:2], np.int32)
-    L, info = fit_lighting(img, count, fit_height)
+    t0 = time.perf_counter()
+    lights, rem, sinfo = split_sharp(img, **(split_options or {})) if split else ([], img, None)
+    L, info = fit_lighting(rem, count, fit_height)
+    if sinfo is not None:
+        info["split"] = sinfo
+        info["split_seconds"] = time.perf_counter() - t0 - info["seconds"]
     groups = srbf_groups(L, labels)
     G = int(labels.max()) + 1
-    env = GroupedEnvironment(img, labels, L, groups, np.ones((G, 3)), source=str(map_path))
-    info["map_rel_rmse_256"] = map_error(L, img)
-    info["power_ratio"] = (L.total_power() / np.maximum(
+    sharp, sharp_groups = [], []
+    for light in lights:
+        for g, piece in (split_by_labels(light, labels) if G > 1 else [(0, light)]):
+            sharp.append(piece)
+            sharp_groups.append(g)
+    env = GroupedEnvironment(img, labels, L, groups, np.ones((G, 3)), source=source, sharp=sharp,
+                             sharp_groups=sharp_groups)
+    full = env.lighting()
+    info["map_rel_rmse_256"] = map_error(full, img)
+    info["power_ratio"] = (full.total_power() / np.maximum(
         (img * sphere.latlong_pixel_solid_angles(*img.shape[:2])[..., None]).sum((0, 1)), 1e-30)).tolist()
     info["groups"] = G
     info["lobes_per_group"] = np.bincount(groups, minlength=G).tolist()
@@ -201,9 +363,9 @@ def render_fit_error(scene, original, lighting: Lighting, *, spp: int = 256, hei
     (the original rendered again with another seed)."""
     from .io.mitsuba_scene import reference_dict, render
 
-    orig = resample(original, height)
+    orig = resample(original, height) if not getattr(lighting, "sharp", None) else np.asarray(original, np.float32)
     a = render(reference_dict(scene, orig, spp=spp, seed=seed))
-    b = render(reference_dict(scene, lighting.to_latlong(height), spp=spp, seed=seed))
+    b = render(reference_dict(scene, lighting, spp=spp, seed=seed, env_height=height))
     c = render(reference_dict(scene, orig, spp=spp, seed=seed + 1))
     m = a[..., 3] > 0.99
 
@@ -240,6 +402,13 @@ def _group_rows(engine, eye, env: GroupedEnvironment, vertex_ids):
         for k in range(samples.shape[0]):
             rows = samples[k][pos[ids[ok]]].astype(np.float64) @ KB
             out[c, ok] += colors[k, ids[ok], c][:, None] * rows
+    if env.sharp:
+        from .sharp import sharp_radiance
+
+        for light, g in zip(env.sharp, env.sharp_groups):
+            I = sharp_radiance(engine, eye, [light])[ids[ok]].astype(np.float64)
+            for c in range(3):
+                out[c, ok, g] += I[:, c]
     return out, ok
 
 
@@ -314,9 +483,14 @@ def save_environment(env: GroupedEnvironment, folder) -> None:
     write_exr(folder / ORIGINAL_NAME, env.original)
     with atomic_path(folder / ENV_NAME, suffix=".npz") as tmp:
         with open(tmp, "wb") as fh:
+            extra = {}
+            for i, x in enumerate(env.sharp):
+                extra[f"sharp{i}_pixels"] = x.pixels
+                extra[f"sharp{i}_radiance"] = x.radiance
             np.savez_compressed(fh, labels=env.labels, centres=env.base.centres, bandwidths=env.base.bandwidths,
                                 coeffs=env.base.coeffs, groups=env.groups, scales=env.scales,
-                                source=np.array(env.source))
+                                source=np.array(env.source), sharp_groups=np.asarray(env.sharp_groups, np.int64),
+                                sharp_names=np.array([x.name for x in env.sharp] or [""]), **extra)
 
 
 def load_environment(folder) -> GroupedEnvironment | None:
@@ -332,11 +506,18 @@ def load_environment(folder) -> GroupedEnvironment | None:
     try:
         with np.load(folder / ENV_NAME, allow_pickle=False) as z:
             base = Lighting(z["centres"], z["bandwidths"], z["coeffs"], name="imported")
-            env = GroupedEnvironment(read_hdr_image(folder / ORIGINAL_NAME), z["labels"].astype(np.int32), base,
-                                     z["groups"].astype(np.int32), z["scales"].astype(np.float64), str(z["source"]))
+            original = read_hdr_image(folder / ORIGINAL_NAME)
+            sg = [int(g) for g in z["sharp_groups"]] if "sharp_groups" in z.files else []
+            h, w = original.shape[:2]
+            sharp = [SharpLight("region", radiance=z[f"sharp{i}_radiance"], name=str(z["sharp_names"][i]), height=h,
+                                width=w, pixels=z[f"sharp{i}_pixels"]) for i in range(len(sg))]
+            env = GroupedEnvironment(original, z["labels"].astype(np.int32), base,
+                                     z["groups"].astype(np.int32), z["scales"].astype(np.float64), str(z["source"]),
+                                     sharp, sg)
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
         raise IbrushError(f"the session's imported environment is unreadable ({exc})", file=folder / ENV_NAME) from None
-    if env.labels.shape != env.original.shape[:2] or env.groups.max(initial=0) >= env.n_groups:
+    if env.labels.shape != env.original.shape[:2] or env.groups.max(initial=0) >= env.n_groups \
+            or max(env.sharp_groups, default=0) >= env.n_groups:
         raise IbrushError("the session's imported environment is inconsistent (labels, groups and scales "
                           "do not fit together)", file=folder / ENV_NAME)
     return env

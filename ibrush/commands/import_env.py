@@ -1,6 +1,8 @@
 """``ibrush import-env MAP [--mask MASK] --scene SCENE --out SESSION``: an imported HDR map as a session.
 
-The map (EXR or Radiance HDR, any size, 2:1) is fitted with L-SRBFs (2562 by default) and, with
+The map (EXR or Radiance HDR, any size, 2:1) is split into its sharp lights (the sun and lamps:
+bright connected regions kept at the map's own resolution, :func:`ibrush.envimport.split_sharp`;
+``--no-split`` turns that off) and a remainder fitted with L-SRBFs (2562 by default) and, with
 a mask, split into groups; the session folder holds the usual session files plus the original
 map and its fit, labels and group scales (:func:`ibrush.envimport.save_environment`). Then
 ``ibrush solve SESSION STROKES.json --out DIR`` edits it: one non-negative scale per group and
@@ -32,7 +34,8 @@ def cmd_import_env(args):
     if out.exists() and not out.is_dir():
         raise IbrushError("exists and is not a folder", file=out, field="--out")
     t0 = time.perf_counter()
-    env, info = import_environment(args.map, args.mask, count=args.count, fit_height=args.fit_height)
+    env, info = import_environment(args.map, args.mask, count=args.count, fit_height=args.fit_height,
+                                   split=not args.no_split)
     info["import_seconds"] = time.perf_counter() - t0
     if "warning" in info:
         print(f"warning: {info['warning']}", file=sys.stderr)
@@ -40,7 +43,7 @@ def cmd_import_env(args):
         from ..camera import Camera
 
         small = sc.with_camera(Camera(**{**sc.camera.__dict__, "resolution": (128, 128)}))
-        info.update(render_fit_error(small, env.original, env.base, spp=args.spp))
+        info.update(render_fit_error(small, env.original, env.lighting(), spp=args.spp))
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
@@ -55,6 +58,16 @@ def cmd_import_env(args):
         shutil.rmtree(tmp, ignore_errors=True)
     print(f"imported {args.map}: {env.original.shape[1]} x {env.original.shape[0]}, {env.base.n} L-SRBFs, "
           f"{env.n_groups} group(s) {info['lobes_per_group']}, in {info['import_seconds']:.1f} s")
+    sp = info.get("split")
+    if sp is not None:
+        regs = sp["regions"]
+        print(f"  sharp lights: {len(regs)} region(s), {sum(r['pixels'] for r in regs)} pixels "
+              f"({100 * sp['sharp_pixel_share']:.1f} % of the map), {100 * sp['sharp_power_share']:.1f} % of the power"
+              f" (luminance threshold {sp['threshold']:.3g})")
+        for r in regs:
+            print(f"    {r['name']}: {r['pixels']} pixels, {100 * r['power_share']:.1f} % of the power, "
+                  f"{r['solid_angle_sr']:.4f} sr, direction {r['direction']}")
+        print(f"  L-SRBFs fitted to the remainder ({100 * (1 - sp['sharp_power_share']):.1f} % of the power)")
     print(f"  map fit: relative RMSE {100 * info['map_rel_rmse_256']:.1f} % (at 256 rows), "
           f"power ratio {info['power_ratio'][1]:.3f}")
     if "render_rel_rmse" in info:
@@ -142,4 +155,6 @@ def register(sub):
     p.add_argument("--render-error", action="store_true",
                    help="also measure the rendering error of the fit through Mitsuba (a few seconds)")
     p.add_argument("--spp", type=int, default=256)
+    p.add_argument("--no-split", action="store_true",
+                   help="fit the whole map with L-SRBFs (no sharp lights split off)")
     p.set_defaults(func=cmd_import_env)
