@@ -121,7 +121,24 @@ def pixel_geometry(scene, camera) -> PixelGeometry:
 
 def blocked_light(scene, lighting_or_image, geometry: PixelGeometry, resolution: int = 16) -> np.ndarray:
     """Fraction of the (luminance-, cosine-weighted) env light blocked at each pixel's surface
-    point, ``(H, W)`` float64 (NaN on background pixels). See the module docstring."""
+    point, ``(H, W)`` float64 (NaN on background pixels). See the module docstring.
+
+    Inside ``validation.refcache.use(cache)`` the result is looked up in / stored into ``cache``."""
+    from . import refcache
+
+    cache = refcache.active()
+    if cache is not None:
+        key = refcache.blocked_light_key(scene, lighting_or_image, geometry, resolution)
+        hit = cache.get_array(key)
+        if hit is not None and hit.shape == geometry.hit.shape:
+            return hit
+        out = _blocked_light(scene, lighting_or_image, geometry, resolution)
+        cache.put_array(key, out, {"kind": "blocked_light"})
+        return out
+    return _blocked_light(scene, lighting_or_image, geometry, resolution)
+
+
+def _blocked_light(scene, lighting_or_image, geometry: PixelGeometry, resolution: int = 16) -> np.ndarray:
     from ibrush import sphere
     from ibrush.raycast import scene_for
     from ibrush.visibility import cast

@@ -17,6 +17,9 @@ with only PRT settings changed, renders nothing:
 * the Mitsuba and Dr.Jit versions and the variant, and :data:`KEY_VERSION` (bumped whenever the
   reference code changes what a given key renders).
 
+The per-pixel blocked-light fractions of the shadow masks (:func:`validation.metrics.blocked_light`,
+Mitsuba shadow rays) are cached alike (:func:`blocked_light_key`).
+
 Nothing else enters the key: T-SRBF counts, projections, visibility or transfer resolutions,
 L-SRBF counts of the *PRT* side, tone maps and bounds do not, so changing them reuses the
 reference. (A different L-SRBF count of a preset *is* a different lighting, so it renders anew.)
@@ -34,9 +37,10 @@ API (used by ``ibrush check`` / ``ibrush validate`` and by the Dask accuracy stu
     with use(cache):                              # every reference render inside is cached
         evaluate(scene, lighting, ...)
 
-``use(cache)`` makes :func:`validation.reference.render_reference` and
-:func:`validation.reference.vertex_radiance` look up and fill ``cache`` (a context variable, so
-threads started inside do not inherit it: pass the cache explicitly there).
+``use(cache)`` makes :func:`validation.reference.render_reference`,
+:func:`validation.reference.vertex_radiance` and :func:`validation.metrics.blocked_light` look up
+and fill ``cache`` (a context variable, so threads started inside do not inherit it: pass the
+cache explicitly there).
 
 **Storage.** One file per entry: ``ROOT/v{KEY_VERSION}/KEY[:2]/KEY.npz`` (numpy ``.npz``) holding
 the arrays plus ``meta``, a JSON string with what was rendered (readable with ``np.load``), and
@@ -182,6 +186,16 @@ def vertex_description(scene, lighting_or_image, camera=None, *, spp: int = 1024
 def vertex_key(scene, lighting_or_image, camera=None, **kw) -> str:
     """Hex SHA-256 key of one seed's per-vertex radiance; keyword arguments as :func:`vertex_description`."""
     return key_of(vertex_description(scene, lighting_or_image, camera, **kw))
+
+
+def blocked_light_key(scene, lighting_or_image, geometry, resolution: int = 16) -> str:
+    """Key of :func:`validation.metrics.blocked_light` (Mitsuba shadow rays from each pixel's surface
+    point): the scene, the surface points and normals the pixels see, the environment, the resolution."""
+    hit = np.asarray(geometry.hit)
+    return key_of({"kind": "blocked_light", "scene": scene_content(scene),
+                   "pixels_sha256": _sha(hit, np.asarray(geometry.points)[hit], np.asarray(geometry.normals)[hit]),
+                   "environment": environment_content(lighting_or_image, 0), "resolution": int(resolution),
+                   "renderer": renderer_content()})
 
 
 # --------------------------------------------------------------------------- store
@@ -345,7 +359,7 @@ class ReferenceCache:
 
     def summary(self) -> str:
         s = self.stats
-        txt = f"{s['hits']} cached, {s['misses']} rendered"
+        txt = f"{s['hits']} entries from the cache, {s['misses']} new"
         return txt + (f", {s['corrupt']} corrupt entries replaced" if s["corrupt"] else "")
 
 

@@ -1,5 +1,10 @@
 """``ibrush validate SCENE [--lighting FILE|PRESET|SESSION] --out DIR``: the PRT engine against
-Mitsuba 3 (``validation/``): ``compare.png``, ``report.json``, ``report.md``."""
+Mitsuba 3 (``validation/``): ``compare.png``, ``report.json``, ``report.md``.
+
+Exit codes: 0 when the report's own checks (shadow ratio, highlight, where they apply) pass and
+every bound given on the command line (``--max-error 3%`` and the others of :data:`BOUND_FLAGS`,
+:mod:`validation.bounds`) holds; 1 when one does not (a bound whose reference noise is at least
+half of it counts as not holding: the spp needed is printed); 2 on bad input."""
 from __future__ import annotations
 
 import time
@@ -14,6 +19,23 @@ def _resolution(cam, args):
     return max(8, int(round(w * s))), max(8, int(round(h * s)))
 
 
+#: command-line flag -> bound name (validation.bounds.KINDS)
+BOUND_FLAGS = {"--max-error": "rel_rmse", "--max-error-noise-corrected": "rel_rmse_noise_corrected",
+               "--max-shadow-error": "shadow_rel_rmse", "--max-highlight-error": "highlight_rel_rmse",
+               "--max-vertex-error": "vertex_rel_rmse", "--max-delta-e": "stroke_delta_e"}
+
+
+def _bounds(args):
+    from validation.bounds import Bound, parse_limit
+
+    out = []
+    for flag, name in BOUND_FLAGS.items():
+        v = getattr(args, flag[2:].replace("-", "_"))
+        if v is not None:
+            out.append(Bound(name, parse_limit(name, v, field=flag)))
+    return out
+
+
 def cmd_validate(args):
     from ibrush.camera import Camera
     from ibrush.errors import IbrushError
@@ -26,17 +48,37 @@ def cmd_validate(args):
         raise IbrushError("sample counts must be positive", field="--spp")
     if args.seeds[0] == args.seeds[1]:
         raise IbrushError("give two different seeds", field="--seeds")
+    bounds = _bounds(args)
+    if args.vertex_spp == 0 and any(b.needs_vertices() for b in bounds):
+        raise IbrushError("a vertex bound needs the per-vertex reference (--vertex-spp > 0)", field="--max-vertex-error")
     t0 = time.perf_counter()
-    sc = load_scene(args.scene)
-    inp = resolve(sc, args.lighting, args.l_srbfs)
+    if args.scene.startswith("validation:"):  # the small scenes of ibrush's own CI (validation/scenes.py)
+        from validation.checkfile import resolve_lighting, resolve_scene
+
+        sc = resolve_scene(args.scene)
+        inp = resolve_lighting(sc, args.scene, args.lighting, args.l_srbfs)
+    else:
+        sc = load_scene(args.scene)
+        inp = resolve(sc, args.lighting, args.l_srbfs)
     cam = inp.camera or sc.camera
     cam = Camera(**{**cam.__dict__, "resolution": _resolution(cam, args)})
     eng = engine_for(sc, t_count=args.t_srbfs, transfer_resolution=args.transfer_resolution,
                      projection=args.projection, visibility_resolution=args.visibility_resolution)
-    ev = evaluate(sc, inp.lighting, camera=cam, engine=eng, spp=args.spp, seeds=tuple(args.seeds),
-                  vertex_spp=args.vertex_spp, path_spp=args.path_spp, tonemap=inp.tonemap, strokes=inp.strokes,
-                  env_image=inp.env_image, env_spp=(args.spp // 4 if inp.env_image is not None else 0),
-                  source=inp.source)
+    if any(b.name == "stroke_delta_e" for b in bounds) and not inp.strokes:
+        raise IbrushError("a stroke bound needs a session with strokes as --lighting", field="--max-delta-e")
+    from validation import refcache
+    from validation.bounds import check_bounds, own_check_verdicts
+
+    cache = refcache.ReferenceCache(args.cache) if args.cache else None
+    with refcache.use(cache):
+        ev = evaluate(sc, inp.lighting, camera=cam, engine=eng, spp=args.spp, seeds=tuple(args.seeds),
+                      vertex_spp=args.vertex_spp, path_spp=args.path_spp, tonemap=inp.tonemap, strokes=inp.strokes,
+                      env_image=inp.env_image, env_spp=(args.spp // 4 if inp.env_image is not None else 0),
+                      source=inp.source)
+        verdicts = check_bounds(ev, bounds)
+    own = own_check_verdicts(ev.summary)
+    ev.summary["bounds"] = [v.to_dict() for v in verdicts]
+    ev.summary["passed"] = all(v.holds for v in verdicts + own)
     ev.summary["input"] = {"kind": inp.kind, "source": inp.source}
     if inp.env_fit_error is not None:
         ev.summary["input"]["srbf_fit"] = inp.env_fit_error
@@ -51,14 +93,16 @@ def cmd_validate(args):
               f"{st['bound']} (max {st['max_delta_e']:.2f})")
     for c in ev.summary.get("checks", []):
         print(f"  {c['check']}: {'n/a' if c['passed'] is None else 'pass' if c['passed'] else 'FAIL'}")
+    for v in verdicts:
+        print(f"  {v.bound}: {v.status.upper() if v.status != 'pass' else 'pass'}: {v.message}")
     for k, p in paths.items():
         print(f"  {k:>8}: {p}")
-    return 0
+    return 0 if ev.summary["passed"] else 1
 
 
 def register(sub):
     p = sub.add_parser("validate", help="compare the PRT image with a Mitsuba reference (error report)")
-    p.add_argument("scene", help="scene .toml, mesh file, or built-in scene name")
+    p.add_argument("scene", help="scene .toml, mesh file, built-in scene name, builtin:NAME or validation:NAME")
     p.add_argument("--lighting", help="preset name, lighting .json, env map .exr/.hdr (lat-long, 2:1) or a "
                                       "session (default: the scene's preset)")
     p.add_argument("--out", required=True, help="output folder (compare.png, report.json, report.md)")
@@ -77,4 +121,12 @@ def register(sub):
     p.add_argument("--projection", default=None, help="T-SRBF projection (default: the scene's / engine's)")
     p.add_argument("--transfer-resolution", type=int, default=None, choices=(4, 8, 16, 32))
     p.add_argument("--visibility-resolution", type=int, default=None, choices=(8, 16, 32))
+    for flag, name in BOUND_FLAGS.items():
+        from validation.bounds import KINDS
+
+        label, unit = KINDS[name]
+        p.add_argument(flag, default=None, metavar="3%" if unit == "fraction" else "X",
+                       help=f"bound on the {label} (exit 1 when exceeded)")
+    p.add_argument("--cache", default=None, help="reuse and store Mitsuba references in this folder or fsspec URL "
+                                                 "(validation/refcache.py; default: no cache)")
     p.set_defaults(func=cmd_validate)

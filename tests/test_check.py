@@ -1,0 +1,248 @@
+"""``ibrush check`` (CHECKS.toml, exit codes, JUnit / markdown / report.json, the reference cache)
+and the exit rule of ``ibrush validate``.
+
+Cases use the 2.5k-vertex validation sphere and statue at 32 x 32 pixels, where even 2 x 4096 spp
+renders in a second or two. Measured there (reference seeds 1, 2): the sphere at 2 x 256 spp has
+relRMSE ~2.7 % with noise ~2.5 %; with coarse PRT settings (162 T-SRBFs, transfer 6 x 4², visibility
+6 x 8²) at 2 x 4096 spp relRMSE ~3.5 % with noise ~0.6 %.
+"""
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from ibrush.cli import main
+from validation.reference import RENDER_COUNTS
+
+ROOT = Path(__file__).resolve().parents[1]
+
+PASSING = """
+[defaults]
+resolution = [32, 32]
+
+[[case]]
+name = "sphere"
+scene = "validation:sphere"
+spp = 256
+[case.bounds]
+rel_rmse = "10%"
+"""
+
+COARSE = """
+[[case]]
+name = "coarse"
+description = "a bound set below the measured error"
+scene = "validation:sphere"
+spp = 2048
+resolution = [32, 32]
+[case.prt]
+t_srbfs = 162
+transfer_resolution = 4
+visibility_resolution = 8
+[case.bounds]
+rel_rmse = "2.5%"
+"""
+
+
+def _write(tmp_path, text, name="checks.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def _run(checks, out, cache, *extra):
+    before = sum(RENDER_COUNTS.values())
+    rc = main(["check", str(checks), "--out", str(out), "--cache", str(cache), *extra])
+    return rc, sum(RENDER_COUNTS.values()) - before
+
+
+def test_passing_case_exit_0_and_files(tmp_path, capsys):
+    checks = _write(tmp_path, PASSING)
+    out = tmp_path / "out"
+    rc, renders = _run(checks, out, tmp_path / "refs")
+    stdout = capsys.readouterr().out
+    assert rc == 0, stdout
+    assert renders == 2  # the two seeds of one reference image
+    line = [ln for ln in stdout.splitlines() if "sphere:" in ln][0]
+    assert line.startswith("PASS") and "<= 10.00%" in line and "noise" in line
+    root = ET.parse(out / "junit.xml").getroot()
+    cases = root.findall(".//testcase")
+    assert [(c.get("classname"), c.get("name")) for c in cases] == [("sphere", "rel_rmse")]
+    assert cases[0].find("failure") is None and root.get("failures") == "0"
+    rep = json.loads((out / "sphere" / "report.json").read_text())
+    b = rep["check"]["bounds"][0]
+    assert b["status"] == "pass" and b["limit"] == pytest.approx(0.10)
+    assert b["measured"] == pytest.approx(rep["image"]["rel_rmse"]) and 0.005 < b["measured"] < 0.10
+    assert b["noise"] == pytest.approx(rep["reference"]["noise"]) and b["noise"] < 0.05
+    assert rep["check"]["references"] == {"cached": 0, "rendered": 2}
+    md = (out / "summary.md").read_text()
+    assert "1 of 1 cases pass" in md and "![sphere" in md and "(sphere/compare.png)" in md
+    assert (out / "sphere" / "compare.png").stat().st_size > 1000
+
+
+def test_failing_case_exit_1_junit_names_case_and_numbers(tmp_path, capsys):
+    checks = _write(tmp_path, COARSE)
+    out = tmp_path / "out"
+    rc, _ = _run(checks, out, tmp_path / "refs")
+    stdout = capsys.readouterr().out
+    assert rc == 1, stdout
+    rep = json.loads((out / "coarse" / "report.json").read_text())
+    b = rep["check"]["bounds"][0]
+    assert b["status"] == "fail", b  # not "noisy": the noise is well below half the bound
+    assert b["measured"] > 0.025 and b["noise"] < 0.0125
+    measured, limit = f"{b['measured']:.2%}", "2.50%"
+    assert stdout.splitlines()[0].startswith("FAIL  coarse:") and f"{measured} > {limit}" in stdout
+    root = ET.parse(out / "junit.xml").getroot()
+    assert root.get("failures") == "1"
+    tc = root.find(".//testcase")
+    assert tc.get("classname") == "coarse" and tc.get("name") == "rel_rmse"
+    f = tc.find("failure")
+    assert f.get("type") == "bound-exceeded"
+    msg = f.get("message")
+    assert "coarse" in msg and measured in msg and limit in msg, msg
+    assert "❌" in (out / "summary.md").read_text()
+
+
+def test_noisy_reference_is_reported_with_the_spp_needed(tmp_path, capsys):
+    checks = _write(tmp_path, PASSING.replace('rel_rmse = "10%"', 'rel_rmse = "4%"').replace("spp = 256", "spp = 16"))
+    rc, _ = _run(checks, tmp_path / "out", tmp_path / "refs")
+    stdout = capsys.readouterr().out
+    assert rc == 1
+    rep = json.loads((tmp_path / "out" / "sphere" / "report.json").read_text())
+    b = rep["check"]["bounds"][0]
+    assert b["status"] == "noisy" and b["noise"] >= 0.02
+    # noise ~ 1/sqrt(spp): the suggestion brings it to a third of the bound
+    assert b["spp_needed"] >= 16 * (b["noise"] / (0.04 / 3)) ** 2 and b["spp_needed"] % 2 == 0
+    assert "NOISY" in stdout and f"spp >= {b['spp_needed']}" in stdout
+    f = ET.parse(tmp_path / "out" / "junit.xml").getroot().find(".//failure")
+    assert f.get("type") == "noisy-reference" and str(b["spp_needed"]) in f.get("message")
+
+
+def test_cached_rerun_renders_nothing_and_prt_change_reuses_reference(tmp_path, capsys):
+    checks = _write(tmp_path, PASSING)
+    cache = tmp_path / "refs"
+    rc, first = _run(checks, tmp_path / "a", cache)
+    assert rc == 0 and first == 2
+    rc, again = _run(checks, tmp_path / "b", cache)
+    stdout = capsys.readouterr().out
+    assert rc == 0 and again == 0  # counted at validation.reference: no Mitsuba render at all
+    assert "references cached" in stdout and "2 entries from the cache, 0 new" in stdout  # image + blocked light
+    a = json.loads((tmp_path / "a" / "sphere" / "report.json").read_text())
+    b = json.loads((tmp_path / "b" / "sphere" / "report.json").read_text())
+    assert a["image"]["rel_rmse"] == b["image"]["rel_rmse"] and b["reference"]["cached"]
+    # a different PRT setting: same reference, still nothing rendered, another error
+    coarse = _write(tmp_path, PASSING + "[case.prt]\nt_srbfs = 162\ntransfer_resolution = 4\n", "coarse.toml")
+    rc, changed = _run(coarse, tmp_path / "c", cache)
+    assert changed == 0
+    c = json.loads((tmp_path / "c" / "sphere" / "report.json").read_text())
+    assert c["engine"]["t_srbfs"] == 162 and c["image"]["rel_rmse"] != a["image"]["rel_rmse"]
+    # more spp is another reference
+    more = _write(tmp_path, PASSING.replace("spp = 256", "spp = 64"), "more.toml")
+    assert _run(more, tmp_path / "d", cache)[1] == 2
+
+
+@pytest.mark.parametrize("text,field,words", [
+    ("[[case]\nname = 1", None, "malformed TOML"),
+    ("", "case", "at least one [[case]]"),
+    ('[[case]]\nscene = "validation:sphere"\n', "case[1].bounds", "at least one bound"),
+    ('[[case]]\nscene = "validation:sphere"\nspp = 0\n[case.bounds]\nrel_rmse = "3%"', "case[1].spp", "at least 1"),
+    ('[[case]]\nscene = "validation:sphere"\n[case.bounds]\nrel_rmse = 3', "case[1].bounds.rel_rmse", '"3%"'),
+    ('[[case]]\nscene = "validation:sphere"\n[case.bounds]\nrelrmse = "3%"', "case[1].bounds.relrmse", "unknown bound"),
+    ('[[case]]\nscene = "validation:sphere"\n[case.bounds]\nrel_rmse = "x%"', "case[1].bounds.rel_rmse", "percentage"),
+    ('[[case]]\nscene = "nope.toml"\n[case.bounds]\nrel_rmse = "3%"', "case[1].scene", "no such scene"),
+    ('[[case]]\nscene = "validation:nope"\n[case.bounds]\nrel_rmse = "3%"', "case[1].scene", "no validation scene"),
+    ('[[case]]\nscene = "validation:sphere"\nlighting = "nope"\n[case.bounds]\nrel_rmse = "3%"', "case[1].lighting",
+     "no such lighting"),
+    ('[[case]]\nscene = "validation:sphere"\n[case.bounds]\nshadow_ratio = true', "case[1].bounds.shadow_ratio",
+     "ground part"),
+    ('[[case]]\nscene = "validation:sphere"\n[case.bounds]\nstroke_delta_e = 3', "case[1].bounds.stroke_delta_e",
+     "session"),
+    ('[[case]]\nscene = "validation:sphere"\n[case.prt]\nt_srbfs = 100\n[case.bounds]\nrel_rmse = "3%"',
+     "case[1].prt.t_srbfs", "162"),
+    ('[[case]]\nscene = "validation:sphere"\nspp_x = 3\n[case.bounds]\nrel_rmse = "3%"', "case[1].spp_x", "unknown key"),
+    ('[[case]]\nname = "a"\nscene = "validation:sphere"\n[case.bounds]\nrel_rmse = "3%"\n'
+     '[[case]]\nname = "a"\nscene = "validation:sphere"\n[case.bounds]\nrel_rmse = "3%"', "case[2].name", "unique"),
+    ('[[case]]\nname = "../x"\nscene = "validation:sphere"\n[case.bounds]\nrel_rmse = "3%"', "case[1].name", "letters"),
+    ('[[case]]\nscene = "validation:sphere"\nseeds = [1, 1]\n[case.bounds]\nrel_rmse = "3%"', "case[1].seeds",
+     "different"),
+])
+def test_bad_input_exit_2_nothing_written(tmp_path, capsys, text, field, words):
+    checks = _write(tmp_path, text)
+    before = sum(RENDER_COUNTS.values())
+    rc = main(["check", str(checks), "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "refs")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and err.startswith(f"error: {checks}: ")
+    if field:
+        assert f"field '{field}'" in err, err
+    assert words in err, err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "refs").exists()
+    assert sum(RENDER_COUNTS.values()) == before
+
+
+def test_missing_checks_file_and_unknown_only_exit_2(tmp_path, capsys):
+    assert main(["check", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    checks = _write(tmp_path, PASSING)
+    assert main(["check", str(checks), "--out", str(tmp_path / "o"), "--only", "nope"]) == 2
+    assert "no case named 'nope'" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_relative_paths_resolve_against_the_checks_file(tmp_path, capsys):
+    from ibrush.lighting import preset
+    from validation.checkfile import load_checks
+
+    sub = tmp_path / "ci"
+    sub.mkdir()
+    preset("sky").save(sub / "sky.json")
+    (sub / "checks.toml").write_text('[[case]]\nscene = "builtin:sphere"\nlighting = "sky.json"\n'
+                                     '[case.bounds]\nrel_rmse = "3%"\n')
+    (c,) = load_checks(sub / "checks.toml")
+    assert c.name == "sphere" and c.inputs.kind == "lighting" and c.lighting_spec == str(sub / "sky.json")
+    assert c.camera.width <= 256 and c.vertex_spp == 0 and c.seeds == (1, 2)
+
+
+def test_project_checks_file_parses():
+    from validation.checkfile import load_checks
+
+    cases = load_checks(ROOT / "scenes" / "checks.toml")
+    assert [c.name for c in cases] == ["sphere", "statue", "teapot", "gold_teapot", "glossy_sphere"]
+    bounds = {c.name: {b.name: b.limit for b in c.bounds} for c in cases}
+    # the bounds of tests/test_validation_bounds.py, never looser
+    assert bounds["sphere"] == {"rel_rmse": 0.03} and bounds["statue"] == {"rel_rmse": 0.06, "shadow_ratio": 0.10}
+    assert bounds["teapot"] == {"rel_rmse": 0.10} and bounds["gold_teapot"] == {"rel_rmse": 0.10}
+    assert bounds["glossy_sphere"] == {"highlight_offset_px": 2.0, "highlight_peak": 0.10}
+    assert [c.spp for c in cases] == [2048, 512, 256, 256, 256]
+
+
+# --------------------------------------------------------------------------- validate's exit rule
+def test_validate_bound_exit_codes(tmp_path, capsys):
+    args = ["validate", "validation:sphere", "--resolution", "32", "32", "--spp", "256", "--vertex-spp", "0",
+            "--cache", str(tmp_path / "refs")]
+    assert main(args + ["--out", str(tmp_path / "a"), "--max-error", "10%"]) == 0
+    rep = json.loads((tmp_path / "a" / "report.json").read_text())
+    assert rep["passed"] and rep["bounds"][0]["status"] == "pass"
+    before = sum(RENDER_COUNTS.values())
+    coarse = ["--t-srbfs", "162", "--transfer-resolution", "4", "--visibility-resolution", "8"]
+    assert main(args + ["--out", str(tmp_path / "b"), "--max-error", "0.1%"] + coarse) == 1
+    assert sum(RENDER_COUNTS.values()) == before  # the cached reference was reused
+    out = capsys.readouterr().out
+    assert "rel_rmse: NOISY" in out or "rel_rmse: FAIL" in out
+    assert main(args + ["--out", str(tmp_path / "c"), "--max-error", "3"]) == 2
+    assert "'--max-error'" in capsys.readouterr().err and not (tmp_path / "c").exists()
+
+
+def test_validate_exits_1_when_its_own_check_fails(tmp_path, monkeypatch, capsys):
+    from validation import checks
+
+    real = checks.highlight_check
+    monkeypatch.setattr(checks, "highlight_check", lambda *a, **k: {**real(*a, **k), "passed": False})
+    rc = main(["validate", "validation:glossy_sphere", "--resolution", "32", "32", "--spp", "16", "--vertex-spp", "0",
+               "--out", str(tmp_path / "v")])
+    assert rc == 1
+    assert "highlight: FAIL" in capsys.readouterr().out
+    assert json.loads((tmp_path / "v" / "report.json").read_text())["passed"] is False
