@@ -56,16 +56,30 @@ folded kernel ``G_T P A`` for that one lobe), never recomputed.
 
 Solving: the system is assembled in normal-equation form, ``H_c = sum a_s w_v t_v t_v^T + kappa
 diag(W)^2`` (``n_l x n_l``) and ``g_c = sum a_s w_v I'_c t_v``, so the cost depends on the number of
-lights and painted vertices, not on the mesh. Each stroke's contribution is cached (per stroke
-id and view) and updated incrementally: a recolour touches only ``g``, a growing stroke adds the
-outer products of its new or re-weighted vertices, a moved specular lobe recomputes one column.
-The NNLS is an active-set method on ``(H, g)``: block principal pivoting (Kim & Park 2011, with
-their single-exchange backup rule, so it terminates), warm-started from the previous solution's
-passive set; channels warm-start from each other. If it does not converge in its iteration cap
-it falls back to ``scipy.optimize.nnls`` (Lawson-Hanson) on the Cholesky factor of ``H``.
+lights and painted vertices, not on the mesh. The parts (package :mod:`ibrush.solver`):
 
-Per-stroke residuals (:class:`StrokeResult`) follow every solve, computed exactly from the
-cached quadratic forms. Vertices whose rows are zero (back-facing from the stroke's camera, or
+* :mod:`ibrush.solver.views` -- rows of ``T'`` per camera position, computed only for the painted
+  vertices (:class:`~ibrush.solver.views.RowView`); the full ``T'`` for display
+  (:class:`~ibrush.solver.views.DisplayViews`, through the engine's public
+  :meth:`~ibrush.transfer.TransferEngine.display_transfer` columns);
+* :mod:`ibrush.solver.system` -- per stroke its masked rows and the cheap sums (never an
+  ``n_l x n_l`` matrix per stroke), and *one* ``(3, n_l, n_l)`` system updated by differences: a
+  recolour touches only ``g``, a growing stroke adds the rank-``k`` update of its new or re-weighted
+  vertices, a moved specular lobe computes one column from the rows, a removed stroke is
+  subtracted (or the system rebuilt from the rows);
+* :mod:`ibrush.solver.nnls` -- the NNLS, an active-set method on ``(H, g)``: block principal
+  pivoting (Kim & Park 2011, with their single-exchange backup rule, so it terminates),
+  warm-started from the previous solution's passive set; channels warm-start from each other. If it
+  does not converge in its iteration cap it falls back to ``scipy.optimize.nnls`` (Lawson-Hanson)
+  on the Cholesky factor of ``H``;
+* :mod:`ibrush.solver.residuals` -- the one residual computation (the web app uses it too).
+
+Memory: ``painted vertices x n_l`` rows plus two ``3 n_l^2`` float64 systems; before a large
+allocation the solver checks the memory budget (:mod:`ibrush.budget`) and stops with a
+:class:`~ibrush.budget.MemoryBudgetError` instead.
+
+Per-stroke residuals (:class:`StrokeResult`) follow every solve, computed from each stroke's
+fitted rows (:func:`ibrush.solver.residuals.stroke_residual`). Vertices whose rows are zero (back-facing from the stroke's camera, or
 fully occluded) are *unreachable*: they cannot influence the solution, and a stroke with none
 reachable is reported with ``status = "unreachable"`` (partly reachable: ``"partial"``) and a
 warning, never dropped silently.
@@ -78,9 +92,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import srbf
+from . import budget, srbf
 from .errors import IbrushError
 from .lighting import Lighting
+from .solver import residuals as _res
+from .solver.nnls import NNLSInfo, blas_controller, nnls_gram
+from .solver.residuals import StrokeResult, stroke_residual
+from .solver.system import NormalSystem, StrokeRows, build_rows, update_rows, vertex_terms
+from .solver.views import DisplayViews, RowView, ViewCache, eye_key, lobe_key
+
+__all__ = ["KAPPA", "EPSILON", "INVISIBLE", "DIFFUSE_EXPONENT", "NORMALIZE", "UNREACHABLE", "specular_bandwidth",
+           "NNLSInfo", "nnls_gram", "StrokeResult", "stroke_residual", "Solution", "Solver", "solve"]
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +116,8 @@ INVISIBLE = 1e-3
 DIFFUSE_EXPONENT = 0.25
 #: how painted vertices are summed: "mean" (default: per stroke, then over strokes) or "sum" (the paper)
 NORMALIZE = ("mean", "sum")
-#: a vertex is unreachable when its largest transfer is below this fraction of the view's largest
+#: a vertex is unreachable when its largest transfer is below this fraction of the view's scale
+#: (:func:`ibrush.solver.views.transfer_bound`: 0 in practice, back-facing or fully occluded)
 UNREACHABLE = 1e-9
 
 
@@ -105,139 +128,12 @@ def specular_bandwidth(n_base: int) -> float:
     return srbf.lighting_bandwidth(4 * int(n_base) - 6)
 
 
-# --------------------------------------------------------------------------- NNLS
-@dataclass
-class NNLSInfo:
-    iterations: int = 0
-    method: str = "bpp"
-    warm: bool = False
-
-
-def nnls_gram(H, g, passive=None, *, max_iter: int | None = None) -> tuple[np.ndarray, NNLSInfo]:
-    """Non-negative least squares in normal-equation form: ``argmin_{x >= 0} x^T H x / 2 - g^T x``
-    for a symmetric positive definite ``H (n, n)`` (equivalently ``min |A x - b|`` with
-    ``H = A^T A``, ``g = A^T b``).
-
-    Block principal pivoting (Kim & Park, SIAM J. Sci. Comput. 33(6), 2011), an active-set
-    method that exchanges whole groups of variables between the passive (free) and active
-    (zero) sets, with the single-exchange backup rule that guarantees termination. ``passive``
-    (bool ``(n,)``) warm-starts it from a previous passive set. Falls back to
-    ``scipy.optimize.nnls`` on the Cholesky factor after ``max_iter`` (default ``5 n + 50``)
-    exchanges. Returns ``(x (n,) float64 >= 0, NNLSInfo)``.
-    """
-    from scipy.linalg import LinAlgError, cho_factor, cho_solve
-
-    H = np.asarray(H, np.float64)
-    g = np.asarray(g, np.float64)
-    n = len(g)
-    info = NNLSInfo(warm=passive is not None and bool(np.any(passive)))
-    if n == 0:
-        return np.zeros(0), info
-    scale = max(float(np.abs(g).max()), 1e-300)
-    hscale = max(float(np.abs(np.diag(H)).max()), 1e-300)
-    tol_y = 1e-11 * scale
-    max_iter = 5 * n + 50 if max_iter is None else max_iter
-    F = np.zeros(n, bool) if passive is None else np.asarray(passive, bool).copy()
-
-    def solve_on(F):
-        x = np.zeros(n)
-        if F.any():
-            HF = H[np.ix_(F, F)]
-            try:
-                x[F] = cho_solve(cho_factor(HF, check_finite=False), g[F], check_finite=False)
-            except LinAlgError:
-                HF = HF + np.eye(len(HF)) * (1e-12 * hscale)
-                x[F] = np.linalg.solve(HF, g[F])
-        y = H @ x - g
-        y[F] = 0.0
-        return x, y
-
-    x, y = solve_on(F)
-    alpha, beta = 3, n + 1
-    for it in range(max_iter):
-        tol_x = 1e-13 * max(float(np.abs(x).max()), 1e-300)
-        bad = (F & (x < -tol_x)) | (~F & (y < -tol_y))
-        nb = int(bad.sum())
-        if nb == 0:
-            info.iterations = it
-            return np.maximum(x, 0.0), info
-        if nb < beta:
-            beta, alpha = nb, 3
-            flip = bad
-        elif alpha >= 1:
-            alpha -= 1
-            flip = bad
-        else:
-            flip = np.zeros(n, bool)
-            flip[np.nonzero(bad)[0].max()] = True
-        F ^= flip
-        x, y = solve_on(F)
-    # fallback: Lawson-Hanson on the Cholesky factor (min |R x - R^-T g|)
-    from scipy.optimize import nnls
-
-    info.method, info.iterations = "scipy", max_iter
-    try:
-        R = np.linalg.cholesky(H).T
-    except np.linalg.LinAlgError:
-        R = np.linalg.cholesky(H + np.eye(n) * (1e-12 * hscale)).T
-    d = np.linalg.solve(R.T, g)
-    x, _ = nnls(R, d, maxiter=50 * n)
-    return x, info
-
-
-_controller = None
-
-
-def _blas_controller():
-    """The process's :class:`threadpoolctl.ThreadpoolController` (created once: cheap limits)."""
-    global _controller
-    if _controller is None:
-        from threadpoolctl import ThreadpoolController
-
-        _controller = ThreadpoolController()
-    return _controller
-
-
-def _weighted_gram(R, w, R2=None) -> np.ndarray:
-    """``R^T diag(w) R2`` (``R2`` defaults to ``R``) for rows ``(m, n)``, weights ``(m,)`` of either sign."""
-    return (R * w[:, None]).T @ (R if R2 is None else R2)
-
-
-# --------------------------------------------------------------------------- results
-@dataclass
-class StrokeResult:
-    """How well the solved lighting renders one stroke (linear HDR RGB radiance).
-
-    ``target``: the painted colour ``(3,)``; ``rendered``: the brush-weighted mean radiance over
-    the stroke's reachable vertices ``(3,)``; ``rms``: root-mean-square error per channel over
-    those vertices ``(3,)``; ``relative``: ``|rms| / |target|`` (0 = matched); ``status``:
-    ``"ok"``, ``"partial"`` (some vertices unreachable), ``"unreachable"`` (none reachable: the
-    stroke has no effect), or ``"disabled"``/``"empty"``.
-    """
-
-    id: str
-    brush: str
-    target: np.ndarray
-    rendered: np.ndarray
-    rms: np.ndarray
-    relative: float
-    n_vertices: int
-    n_reachable: int
-    status: str
-    lobe: int | None = None  # index of the L-SRBF the stroke added (specular strokes)
-
-    def to_dict(self) -> dict:
-        return {"id": self.id, "brush": self.brush, "target": self.target.tolist(),
-                "rendered": self.rendered.tolist(), "rms": self.rms.tolist(), "relative": float(self.relative),
-                "n_vertices": self.n_vertices, "n_reachable": self.n_reachable, "status": self.status,
-                "lobe": self.lobe}
-
-
 @dataclass
 class Solution:
     """The result of :meth:`Solver.solve`. ``seconds``: the solve, excluding the one-time
     construction of views (camera positions seen for the first time, ``timings["views"]``);
-    ``timings`` also has ``assemble`` (per-stroke sums), ``nnls`` and ``total``."""
+    ``timings`` also has ``rows`` (rows of T' computed for vertices painted for the first time),
+    ``assemble`` (per-stroke rows and the normal equations), ``nnls``, ``residuals`` and ``total``."""
 
     lighting: Lighting
     results: list
@@ -269,87 +165,11 @@ class Solution:
                 "warnings": list(self.warnings), "strokes": [r.to_dict() for r in self.results]}
 
 
-# --------------------------------------------------------------------------- views
-def _lobe_key(centre, bandwidth) -> bytes:
-    return np.round(np.append(np.asarray(centre, np.float64), float(bandwidth)), 12).tobytes()
-
-
-def _eye_key(eye) -> bytes:
-    return np.round(np.asarray(eye, np.float64), 9).tobytes()
-
-
-class _View:
-    """T' of one camera position: base-grid components plus extra columns per added lobe."""
-
-    def __init__(self, engine, eye, base_centres, base_bw, keep_samples=True):
-        t0 = time.perf_counter()
-        self.engine = engine
-        self.eye = np.asarray(eye, np.float64)
-        samples, colors, front = engine.transfer_samples(self.eye)
-        K = engine.kernel(base_centres, base_bw)
-        n = len(front)
-        self.colors = colors  # (k, n, 3)
-        self.front = front
-        self.comps = []
-        for k in range(engine.k):
-            c = np.zeros((n, K.shape[1]), np.float32)
-            c[front] = samples[k] @ K
-            self.comps.append(c)
-        self.samples = samples if keep_samples else None
-        self.extra: dict[bytes, np.ndarray] = {}  # lobe key -> (k, n) float32
-        self.tmax = float(self.row_scale(np.arange(n)).max()) if n else 0.0
-        self.seconds = time.perf_counter() - t0
-
-    def row_scale(self, ids) -> np.ndarray:
-        """An upper bound ``(len(ids),)`` of each vertex's largest ``|T'|`` entry (0 exactly for
-        back-facing and fully occluded vertices); colour components may carry either sign."""
-        cabs = np.abs(self.colors[:, ids, :]).max(2)  # (k, m)
-        out = np.zeros(len(ids))
-        for k, c in enumerate(self.comps):
-            out += np.abs(c[ids]).max(1) * cabs[k]
-        return out
-
-    def column(self, centre, bw) -> np.ndarray:
-        key = _lobe_key(centre, bw)
-        if key not in self.extra:
-            eng = self.engine
-            kvec = eng.kernel(np.asarray(centre, np.float64)[None], np.array([float(bw)]))[:, 0]
-            samples = self.samples
-            if samples is None:
-                samples, _, _ = eng.transfer_samples(self.eye)
-            col = np.zeros((eng.k, len(self.front)), np.float32)
-            col[:, self.front] = samples @ kvec
-            if len(self.extra) > 64:
-                self.extra.pop(next(iter(self.extra)))
-            self.extra[key] = col
-        return self.extra[key]
-
-    def component_rows(self, ids, lobes) -> np.ndarray:
-        """``(k, len(ids), n_base + len(lobes))`` float64 rows of each colour component."""
-        out = np.empty((len(self.comps), len(ids), self.comps[0].shape[1] + len(lobes)))
-        nb = self.comps[0].shape[1]
-        for k, c in enumerate(self.comps):
-            out[k, :, :nb] = c[ids]
-        for j, (centre, bw) in enumerate(lobes):
-            out[:, :, nb + j] = self.column(centre, bw)[:, ids]
-        return out
-
-
-# --------------------------------------------------------------------------- per-stroke cache
-class _Entry:
-    """Cached quadratic form of one stroke in one view: ``H (3, n, n)``, ``m (3, n) = sum w t``,
-    the weight sums ``W_*`` ``(n,)``, the brush-weight sums, for the column keys ``cols``."""
-
-    __slots__ = ("cols", "ids", "w", "H", "m", "Wd", "Ws", "sum_w", "reach_w", "n_reach", "reach")
-
-    def __init__(self):
-        self.cols: list = []
-        self.ids = np.zeros(0, np.int64)
-        self.w = np.zeros(0)
-
-
 class Solver:
-    """The inverse lighting solver for one scene (see the module docstring).
+    """The inverse lighting solver for one scene (see the module docstring): a front over the
+    view cache (:class:`~ibrush.solver.views.ViewCache`), the stroke system
+    (:class:`~ibrush.solver.system.NormalSystem`), the NNLS (:func:`nnls_gram`) and the residuals
+    (:func:`stroke_residual`).
 
     Parameters
     ----------
@@ -375,13 +195,17 @@ class Solver:
         ``"mean"`` (default) averages both over each stroke's vertices, then over the strokes
         (module docstring).
     max_views : int
-        Views (camera positions) kept in memory, least recently used dropped.
+        Row views (camera positions) kept in memory, least recently used dropped (they hold rows
+        of the painted vertices only, so they are small).
+    keep_samples : bool
+        Kept for compatibility; the display keeps the samples of its current view.
     blas_threads : int or None
         BLAS threads while solving (see :meth:`solve`); ``None`` leaves the process setting.
 
-    The UI calls :meth:`solve` on every change of the stroke list; per-view transfer is
-    computed once per camera position (:meth:`view`), per-stroke sums once per stroke version.
-    A solver is not thread-safe: use one per session (or a lock).
+    The UI calls :meth:`solve` on every change of the stroke list; rows of ``T'`` are computed
+    once per painted vertex and camera position, per-stroke data once per stroke version, and the
+    normal equations are updated by differences. A solver is not thread-safe: use one per session
+    (or a lock).
     """
 
     def __init__(self, scene, engine=None, *, count: int = 162, base: Lighting | None = None, kappa: float = KAPPA,
@@ -412,28 +236,39 @@ class Solver:
         self.invisible = float(invisible)
         self.specular_lobes = bool(specular_lobes)
         self.spec_bandwidth = specular_bandwidth(nb)
-        self.max_views = int(max_views)
         self.keep_samples = keep_samples
         self._base_S = srbf.single_integral(self.base_bandwidths)
-        self._views: dict[bytes, _View] = {}
-        self._entries: dict[tuple, _Entry] = {}
+        self._views_cache = ViewCache(engine, self.base_centres, self.base_bandwidths, max_views)
+        self.display = DisplayViews(engine)
+        self.system = NormalSystem()
+        self._rows: dict[tuple, StrokeRows] = {}  # (stroke id, eye key) -> the stroke's rows
         self._prev: tuple | None = None  # (column keys, x (3, n))
-        self._full: dict = {}
+        self._H: tuple | None = None  # (key, H + regulariser) of the last solve
+
+    @property
+    def max_views(self) -> int:
+        return self._views_cache.max_views
+
+    @property
+    def _views(self) -> dict:
+        """The row views by camera key (most recently used last)."""
+        return self._views_cache.views
+
+    def reset(self) -> None:
+        """Forget every stroke (rows, normal equations, warm start); keep the views."""
+        self.system.clear()
+        self._rows.clear()
+        self._prev = None
+        self._H = None
 
     # ------------------------------------------------------------------ views
-    def view(self, eye) -> _View:
-        """The cached view of camera position ``eye`` (a Camera or a ``(3,)`` world point)."""
+    def view(self, eye) -> RowView:
+        """The cached row view of camera position ``eye`` (a Camera or a ``(3,)`` world point)."""
         eye = np.asarray(getattr(eye, "origin", eye), np.float64)
-        key = _eye_key(eye)
-        v = self._views.pop(key, None)
-        if v is None:
-            v = _View(self.engine, eye, self.base_centres, self.base_bandwidths, self.keep_samples)
-            while len(self._views) >= self.max_views:
-                old = next(iter(self._views))
-                self._views.pop(old)
-                for k in [k for k in self._entries if k[1] == old]:
-                    del self._entries[k]
-        self._views[key] = v  # most recently used last
+        v, dropped = self._views_cache.get(eye)
+        for old in dropped:
+            for k in [k for k in self._rows if k[1] == old]:
+                del self._rows[k]
         return v
 
     def basis(self, strokes) -> tuple[np.ndarray, np.ndarray, list]:
@@ -449,55 +284,22 @@ class Solver:
             return []
         return [(s.id, s.weighted_reflection(self.scene), self.spec_bandwidth) for s in active if s.brush == "specular"]
 
-    def view_transfer(self, eye, lighting: Lighting):
-        """A full :class:`~ibrush.transfer.ViewTransfer` for ``lighting``'s lobes from ``eye``,
-        built from the cached view when the lighting's base lobes are this solver's (its extra
-        lobes become extra columns), else from the cached transfer samples with the engine's
-        kernel for the lighting's lobes (a rotated lighting), else by :meth:`TransferEngine.view`.
-        Cached per lighting basis. This is for display: where the engine fills buried vertices
-        from their neighbours (``TransferEngine.fill_buried``) so does this; the solver's own rows
-        are never filled (a buried vertex receives no light, so it is unreachable)."""
-        from .transfer import ViewTransfer
-
-        eye = np.asarray(getattr(eye, "origin", eye), np.float64)
-        key = (_eye_key(eye), lighting.centres.tobytes(), lighting.bandwidths.tobytes())
-        if key in self._full:
-            return self._full[key]
+    def _base_matches(self, lighting) -> bool:
         nb = self.n_base
-        if (lighting.n >= nb and np.array_equal(lighting.centres[:nb], self.base_centres)
-                and np.array_equal(lighting.bandwidths[:nb], self.base_bandwidths)):
-            v = self.view(eye)
-            lobes = list(zip(lighting.centres[nb:], lighting.bandwidths[nb:]))
-            comps = []
-            fill = getattr(self.engine, "_fill", None) if getattr(self.engine, "fill_buried", False) else None
-            for k, c in enumerate(v.comps):
-                if lobes:
-                    extra = np.stack([v.column(ce, bw)[k] for ce, bw in lobes], 1)
-                    c = np.concatenate([c, extra], 1)
-                if fill is not None and len(fill[0]):  # display only: as TransferEngine.view does
-                    c = c.copy() if not lobes else c
-                    c[fill[0]] = fill[1] @ c
-                comps.append(c)
-            vt = ViewTransfer(comps, v.colors, v.front, eye, v.seconds)
-        else:
-            v = self.view(eye)
-            if v.samples is not None:
-                K = self.engine.kernel(lighting.centres, lighting.bandwidths)
-                fill = getattr(self.engine, "_fill", None) if getattr(self.engine, "fill_buried", False) else None
-                comps = []
-                for k in range(len(v.comps)):
-                    c = np.zeros((len(v.front), K.shape[1]), np.float32)
-                    c[v.front] = v.samples[k] @ K
-                    if fill is not None and len(fill[0]):
-                        c[fill[0]] = fill[1] @ c
-                    comps.append(c)
-                vt = ViewTransfer(comps, v.colors, v.front, eye, v.seconds)
-            else:
-                vt = self.engine.view(eye, lighting.centres, lighting.bandwidths)
-        if len(self._full) >= 2:
-            self._full.pop(next(iter(self._full)))
-        self._full[key] = vt
-        return vt
+        return (lighting.n >= nb and np.array_equal(lighting.centres[:nb], self.base_centres)
+                and np.array_equal(lighting.bandwidths[:nb], self.base_bandwidths))
+
+    def view_transfer(self, eye, lighting: Lighting):
+        """A full :class:`~ibrush.transfer.ViewTransfer` for ``lighting``'s lobes from ``eye``, for
+        display (:class:`~ibrush.solver.views.DisplayViews`): the transfer samples of the current
+        camera position are kept, the base grid's block and each added lobe's column computed once
+        (:meth:`ibrush.transfer.TransferEngine.display_columns`), so a moved specular lobe costs one
+        column and a rotated lighting one product. Buried vertices are filled from their neighbours
+        as :meth:`TransferEngine.view` does (``fill_buried``); the solver's own rows are never
+        filled (a buried vertex receives no light, so it is unreachable)."""
+        eye = np.asarray(getattr(eye, "origin", eye), np.float64)
+        nb = self.n_base if self._base_matches(lighting) else lighting.n
+        return self.display.transfer(eye, lighting, nb)
 
     def radiance(self, eye, lighting: Lighting, quality: str = "full") -> np.ndarray:
         """Vertex radiance ``(n_vertices, 3)`` float32 toward ``eye`` under ``lighting`` (its sharp
@@ -509,156 +311,72 @@ class Solver:
             I = I + sharp_radiance(self.engine, eye, lighting, quality)
         return I
 
+    def stroke_radiance(self, stroke, lighting: Lighting) -> tuple[np.ndarray, np.ndarray]:
+        """What ``lighting`` renders at a stroke's vertices from the stroke's own camera, from the
+        rows of ``T'`` of those vertices only: ``(radiance (m, 3) float64, reach (m,) bool)``
+        (unmasked rows: the radiance the display shows there; ``reach`` as the solver's)."""
+        ids = stroke.vertex_ids
+        view = self.view(stroke.eye)
+        if len(ids) == 0:
+            return np.zeros((0, 3)), np.zeros(0, bool)
+        reach = self._reach(view, ids)
+        if self._base_matches(lighting):
+            nb = self.n_base
+            cr = view.component_rows(ids, list(zip(lighting.centres[nb:], lighting.bandwidths[nb:])))
+        else:
+            K = self.engine.kernel(lighting.centres, lighting.bandwidths)
+            cr = (view.sample_rows(ids) @ K).astype(np.float64)
+        col = view.colors[:, ids, :].astype(np.float64)
+        L = np.asarray(lighting.coeffs, np.float64)  # (n_l, 3)
+        I = np.zeros((len(ids), 3))
+        for k in range(cr.shape[0]):
+            I += col[k] * (cr[k] @ L)
+        return I, reach
+
     def rendered(self, stroke, lighting: Lighting) -> np.ndarray:
         """What ``lighting`` renders on a stroke from its own camera: the brush-weighted mean
         radiance ``(3,)`` over its reachable vertices (as :attr:`StrokeResult.rendered`; zeros
         if none is reachable)."""
-        ids = stroke.vertex_ids
-        if len(ids) == 0:
+        if stroke.n_vertices == 0:
             return np.zeros(3)
-        reach = self._reach(self.view(stroke.eye), ids)
-        if not reach.any():
-            return np.zeros(3)
-        I = self.radiance(stroke.eye, lighting)[ids[reach]].astype(np.float64)
-        w = stroke.weights[reach][:, None]
-        return (w * I).sum(0) / w.sum()
+        I, reach = self.stroke_radiance(stroke, lighting)
+        return stroke_residual(stroke.color, stroke.weights, I, reach)[0]
 
-    # ------------------------------------------------------------------ per-stroke sums
-    def _vertex_terms(self, view: _View, ids, lobes):
-        """Masked rows ``(3, m, n_l)``, per-vertex weight rows (diffuse, specular) ``(2, m, n_l)``
-        and reachability ``(m,)`` for vertices ``ids``."""
-        cr = view.component_rows(ids, lobes)  # (k, m, n_l)
-        col = view.colors[:, ids, :]  # (k, m, 3)
-        rows = np.einsum("kmc,kmj->cmj", col, cr)  # (3, m, n_l)
-        tsum = rows.sum(0)  # (m, n_l)
-        S = np.concatenate([self._base_S, srbf.single_integral(np.array([l[1] for l in lobes]))]) if lobes \
-            else self._base_S
-        per = tsum / S[None, :]
-        nb = self.n_base
-        mx = per[:, :nb].max(1) if len(ids) else np.zeros(0)
-        reach = self._reach(view, ids) if len(ids) else np.zeros(0, bool)
-        rel = np.clip(per / np.where(mx > 0, mx, 1.0)[:, None], 0.0, 1.0)
-        vis = (rel > self.invisible) & reach[:, None]
-        rows = rows * vis[None]
-        Wv = np.stack([np.where(vis, rel ** self.diffuse_exponent, 0.0), np.where(vis, 1.0 - rel, 0.0)])
-        # when every vertex has the same colour factors (one part), the three channel Grams are
-        # combinations of the k(k+1)/2 component Grams: keep the masked component rows for that
-        uniform = len(ids) > 0 and bool(np.all(col == col[:, :1, :]))
-        comp = (cr * vis[None], col[:, 0, :]) if uniform else None
-        return rows, Wv, reach, comp
+    def result(self, stroke, lighting: Lighting) -> StrokeResult:
+        """:class:`StrokeResult` of ``stroke`` under ``lighting`` (any lighting, e.g. rotated),
+        from :meth:`stroke_radiance`: what the display shows at its reachable vertices."""
+        if not stroke.enabled or not stroke.n_vertices:
+            return _res.inactive(stroke)
+        I, reach = self.stroke_radiance(stroke, lighting)
+        return _res.result(stroke, I, reach)
 
-    @staticmethod
-    def _add_grams(H, rows, comp, w) -> None:
-        """``H[c] += rows[c]^T diag(w) rows[c]``, through the component Grams when the colour
-        factors are uniform (1 product instead of 3 for a Lambertian part)."""
-        # only the lights some of these vertices see (invisible ones are zero columns)
-        nz = np.flatnonzero(np.any(rows != 0, axis=(0, 1)))
-        if len(nz) == 0:
-            return
-        n = H.shape[-1]
-        if len(nz) > 0.75 * n:  # nearly all lights: dense products beat fancy-indexed updates
-            nz = np.arange(n)
-            sub = (slice(None), slice(None))
-        else:
-            sub = np.ix_(nz, nz)
-        if comp is not None and comp[0].shape[0] * (comp[0].shape[0] + 1) // 2 < 3:
-            cr, col = comp
-            k = cr.shape[0]
-            for a in range(k):
-                for b in range(a, k):
-                    G = _weighted_gram(cr[a][:, nz], w, cr[b][:, nz])
-                    if b != a:
-                        G = G + G.T
-                    for c in range(3):
-                        H[c][sub] += (col[a, c] * col[b, c]) * G
-            return
-        for c in range(3):
-            H[c][sub] += _weighted_gram(rows[c][:, nz], w)
-
-    def _entry(self, stroke, lobes, cols) -> _Entry:
-        view = self.view(stroke.eye)
-        key = (stroke.id, _eye_key(stroke.eye))
-        e = self._entries.get(key)
-        nl = self.n_base + len(lobes)
-        ids, w = stroke.vertex_ids, stroke.weights
-        if e is not None and e.cols != cols:
-            self._remap_columns(e, view, lobes, cols)
-        if e is None or len(e.cols) != nl:
-            e = _Entry()
-            e.cols = cols
-            e.H = np.zeros((3, nl, nl))
-            e.m = np.zeros((3, nl))
-            e.Wd = np.zeros(nl)
-            e.Ws = np.zeros(nl)
-            e.sum_w = e.reach_w = 0.0
-            e.n_reach = 0
-            e.reach = np.zeros(0, bool)
-            self._entries[key] = e
-        if not (np.array_equal(e.ids, ids) and np.array_equal(e.w, w)):
-            # weight change per vertex over the union of old and new vertices
-            union = np.union1d(e.ids, ids)
-            dw = np.zeros(len(union))
-            dw[np.searchsorted(union, ids)] += w
-            dw[np.searchsorted(union, e.ids)] -= e.w
-            ch = np.nonzero(dw != 0)[0]
-            full = len(ch) >= len(ids)
-            if full:  # cheaper to rebuild from the new vertices
-                vids, dws = ids, w
-                e.H[:] = 0
-                e.m[:] = 0
-                e.Wd[:] = e.Ws[:] = 0
-                e.sum_w = e.reach_w = 0.0
-            else:
-                vids, dws = union[ch], dw[ch]
-            rows, Wv, reach, comp = self._vertex_terms(view, vids, lobes)
-            self._add_grams(e.H, rows, comp, dws)
-            for c in range(3):
-                e.m[c] += dws @ rows[c]
-            e.Wd += dws @ Wv[0]
-            e.Ws += dws @ Wv[1]
-            e.sum_w += float(dws.sum())
-            e.reach_w += float(dws[reach].sum())
-            e.ids, e.w = ids, w
-            # reachability per vertex of the current stroke (cheap: one max per row)
-            if full:
-                e.reach = reach
-            else:
-                e.reach = self._reach(view, ids)
-            e.n_reach = int(e.reach.sum())
-        return e
-
+    # ------------------------------------------------------------------ per-stroke rows
     def _reach(self, view, ids) -> np.ndarray:
         return view.row_scale(ids) > UNREACHABLE * max(view.tmax, 1e-300)
 
-    def _remap_columns(self, e: _Entry, view, lobes, cols) -> None:
-        """Carry an entry over to a new basis with the same base grid: keep the blocks of the
-        columns both share, compute the new columns from the rows of the entry's vertices."""
-        nb = self.n_base
-        old = {k: i for i, k in enumerate(e.cols)}
-        nl = nb + len(lobes)
-        keep_new = [j for j, k in enumerate(cols) if k in old]
-        keep_old = [old[cols[j]] for j in keep_new]
-        new = [j for j, k in enumerate(cols) if k not in old]
-        H = np.zeros((3, nl, nl))
-        m = np.zeros((3, nl))
-        ix_n, ix_o = np.ix_(keep_new, keep_new), np.ix_(keep_old, keep_old)
-        for c in range(3):
-            H[c][ix_n] = e.H[c][ix_o]
-        m[:, keep_new] = e.m[:, keep_old]
-        Wd, Ws = np.zeros(nl), np.zeros(nl)
-        for a, b in ((Wd, e.Wd), (Ws, e.Ws)):
-            a[keep_new] = b[keep_old]
-        if new and len(e.ids):
-            rows, Wv, _, _ = self._vertex_terms(view, e.ids, lobes)
-            for c in range(3):
-                rw = rows[c] * e.w[:, None]
-                Hn = rw.T @ rows[c][:, new]  # (nl, len(new))
-                H[c][:, new] = Hn
-                H[c][new, :] = Hn.T
-                m[c, new] = rw[:, new].sum(0)
-            Wd[new] = e.w @ Wv[0][:, new]
-            Ws[new] = e.w @ Wv[1][:, new]
-        e.H, e.m, e.Wd, e.Ws, e.cols = H, m, Wd, Ws, cols
+    def _vertex_terms(self, view: RowView, ids, lobes):
+        """:func:`ibrush.solver.system.vertex_terms` of vertices ``ids``: masked rows
+        ``(3, m, n_l)``, weight rows (diffuse, specular) ``(2, m, n_l)``, reachability ``(m,)``, and
+        the masked component rows with their colours."""
+        ids = np.asarray(ids, np.int64)
+        lobe_S = srbf.single_integral(np.array([l[1] for l in lobes])) if lobes else np.zeros(0)
+        reach = self._reach(view, ids) if len(ids) else np.zeros(0, bool)
+        return vertex_terms(view, ids, lobes, self._base_S, lobe_S, self.n_base, self.invisible,
+                            self.diffuse_exponent, reach)
+
+    def _stroke_rows(self, stroke, lobes, cols) -> StrokeRows:
+        view = self.view(stroke.eye)
+        key = (stroke.id, eye_key(stroke.eye))
+        rec = self._rows.get(key)
+        ids, w = stroke.vertex_ids, stroke.weights
+        if rec is not None and rec.cols != cols:
+            rec = build_rows(self._vertex_terms(view, rec.ids, lobes), rec.ids, rec.w, cols, view.eye)
+        if rec is None:
+            rec = build_rows(self._vertex_terms(view, ids, lobes), ids, w, cols, view.eye)
+        elif not (np.array_equal(rec.ids, ids) and np.array_equal(rec.w, w)):
+            rec = update_rows(rec, ids, w, lambda v: self._vertex_terms(view, v, lobes))[0]
+        self._rows[key] = rec
+        return rec
 
     # ------------------------------------------------------------------ solve
     def default_lighting(self) -> Lighting:
@@ -674,17 +392,15 @@ class Solver:
         stroke to fit, returns the scene's default lighting and a warning. ``warm`` starts
         the NNLS from the previous solve's passive set. The small dense algebra runs with
         ``blas_threads`` BLAS threads (1 by default: on a busy 2-core machine multi-threaded
-        BLAS made these n_l-sized products and factorisations 10-30 times slower).
+        BLAS made these n_l-sized products and factorisations 10-30 times slower). Raises
+        :class:`~ibrush.budget.MemoryBudgetError` before allocating more than the memory budget.
         """
         if self.blas_threads is None:
             return self._solve(strokes, warm)
-        with _blas_controller().limit(limits=self.blas_threads, user_api="blas"):
+        with blas_controller().limit(limits=self.blas_threads, user_api="blas"):
             return self._solve(strokes, warm)
 
-    def _solve(self, strokes, warm: bool) -> Solution:
-        t0 = time.perf_counter()
-        timings = {}
-        strokes = list(strokes)
+    def _check(self, strokes) -> None:
         ids_seen = set()
         for s in strokes:
             if s.id in ids_seen:
@@ -693,48 +409,82 @@ class Solver:
             if s.n_vertices and int(s.vertex_ids.max()) >= self.scene.n_vertices:
                 raise IbrushError(f"stroke '{s.id}': vertex id {int(s.vertex_ids.max())} is outside the mesh "
                                   f"({self.scene.n_vertices} vertices)", field="vertices")
+
+    def _solve(self, strokes, warm: bool) -> Solution:
+        t0 = time.perf_counter()
+        timings = {}
+        strokes = list(strokes)
+        self._check(strokes)
         active = [s for s in strokes if s.enabled and s.n_vertices]
         warnings = []
-        results = []
         if not active:
             L = self.default_lighting()
             warnings.append("no enabled strokes to fit: using the scene's default lighting "
                             f"'{self.scene.default_lighting}'")
-            for s in strokes:
-                z = np.zeros(3)
-                results.append(StrokeResult(s.id, s.brush, s.color.copy(), z, z, float("nan"), s.n_vertices, 0,
-                                            "disabled" if not s.enabled else "empty"))
-            return Solution(L, results, time.perf_counter() - t0, warnings)
-        lobes = [(l[1], l[2]) for l in self._lobes(active)]
-        owners = [l[0] for l in self._lobes(active)] if lobes else []
-        cols = [("base", j) for j in range(self.n_base)] + [_lobe_key(c, b) for c, b in lobes]
+            return Solution(L, [_res.inactive(s) for s in strokes], time.perf_counter() - t0, warnings)
+        lobe_list = self._lobes(active)
+        lobes = [(l[1], l[2]) for l in lobe_list]
+        owners = [l[0] for l in lobe_list]
+        cols = tuple([("base", j) for j in range(self.n_base)] + [lobe_key(c, b) for c, b in lobes])
         nl = len(cols)
-        # drop cached entries of strokes no longer present
-        live = {s.id for s in active}
-        for k in [k for k in self._entries if k[0] not in live]:
-            del self._entries[k]
+        budget.require(8 * 3 * nl * nl * 3, f"the solver's normal equations ({nl} L-SRBFs)",
+                       held=self.system.nbytes if self.system.n == nl else 0)
+        # views: one-time per camera position; then the rows of vertices painted for the first time
         tv = time.perf_counter()
-        for eye in {_eye_key(s.eye): s.eye for s in active}.values():  # one-time per camera position
-            self.view(eye)
+        by_eye: dict[bytes, list] = {}
+        for s in active:
+            by_eye.setdefault(eye_key(s.eye), []).append(s)
+        views = {k: self.view(g[0].eye) for k, g in by_eye.items()}
         timings["views"] = time.perf_counter() - tv
+        tr = time.perf_counter()
+        for k, g in by_eye.items():
+            views[k].ensure(np.concatenate([s.vertex_ids for s in g]))
+        timings["rows"] = time.perf_counter() - tr
+        # per-stroke rows, then the normal equations
         ta = time.perf_counter()
-        entries = [self._entry(s, lobes, cols) for s in active]
-        timings["assemble"] = time.perf_counter() - ta
-        H = np.zeros((3, nl, nl))
+        live = {(s.id, eye_key(s.eye)) for s in active}
+        for k in [k for k in self._rows if k not in live]:
+            del self._rows[k]
+        recs = [self._stroke_rows(s, lobes, cols) for s in active]
+        wanted = {}
+        for s, r in zip(active, recs):
+            if r.reach_w > 0:
+                wanted[(s.id, eye_key(s.eye))] = (r, 1.0 if self.normalize == "sum" else 1.0 / r.reach_w)
+        n_fit = len(wanted)
+
+        def remap(key, rec):
+            cur = self._rows.get(key)
+            if cur is not None and cur.cols == cols and np.array_equal(cur.ids, rec.ids) \
+                    and np.array_equal(cur.w, rec.w):
+                return cur
+            view = self.view(rec.eye)
+            return build_rows(self._vertex_terms(view, rec.ids, lobes), rec.ids, rec.w, cols, view.eye)
+
+        self.system.update(wanted, cols, remap)
+        for r in recs:
+            r.fresh = None
+        scale = 1.0 if self.normalize == "sum" else 1.0 / max(n_fit, 1)
         g = np.zeros((3, nl))
         W = np.zeros(nl)
-        n_fit = sum(1 for e in entries if e.reach_w > 0)
-        for s, e in zip(active, entries):
-            if e.reach_w <= 0:
+        for s, r in zip(active, recs):
+            if r.reach_w <= 0:
                 continue
-            f = 1.0 if self.normalize == "sum" else 1.0 / (n_fit * e.reach_w)
-            H += f * e.H
-            g += f * s.color[:, None] * e.m
-            W += f * (e.Ws if s.brush == "specular" else e.Wd)
+            f = 1.0 if self.normalize == "sum" else 1.0 / (n_fit * r.reach_w)
+            g += f * s.color[:, None] * r.msum
+            W += f * (r.Ws if s.brush == "specular" else r.Wd)
         W += self.epsilon
         reg = self.kappa * W * W
         idx = np.arange(nl)
-        H[:, idx, idx] += reg[None, :]
+        # the matrix changes only with the strokes' vertices and weights, not with their colours
+        hkey = (self.system.version, scale, reg.tobytes())
+        if self._H is not None and self._H[0] == hkey:
+            H = self._H[1]
+        else:
+            self._H = None
+            H = self.system.matrix(scale)
+            H[:, idx, idx] += reg[None, :]
+            self._H = (hkey, H)
+        timings["assemble"] = time.perf_counter() - ta
         # warm start: previous solution mapped onto the current columns
         passive = None
         if warm and self._prev is not None:
@@ -750,58 +500,47 @@ class Solver:
         for c in range(3):
             # lights no painted vertex sees in this channel have no data term (zero row and
             # column, g = 0): x = 0 is optimal for them, so they leave the NNLS
-            live = np.nonzero(H[c][idx, idx] > reg * (1.0 + 1e-9))[0]
-            if len(live) == 0:
+            live_l = np.nonzero(H[c][idx, idx] > reg * (1.0 + 1e-9))[0]
+            if len(live_l) == 0:
                 iters.append(0)
                 methods.append("none")
                 continue
             p0 = passive[c] if passive is not None else (X[c - 1] > 0 if c else None)
-            Hc = H[c][np.ix_(live, live)]
-            X[c, live], info = nnls_gram(Hc, g[c, live], None if p0 is None else p0[live])
+            Hc = H[c] if len(live_l) == nl else H[c][np.ix_(live_l, live_l)]
+            X[c, live_l], info = nnls_gram(Hc, g[c, live_l], None if p0 is None else p0[live_l])
             iters.append(info.iterations)
             methods.append(info.method)
         timings["nnls"] = time.perf_counter() - tn
+        del H
         self._prev = (cols, X.copy())
-        centres = np.vstack([self.base_centres] + [np.asarray(c)[None] for c, _ in lobes]) if lobes else self.base_centres
+        centres = np.vstack([self.base_centres] + [np.asarray(c)[None] for c, _ in lobes]) if lobes \
+            else self.base_centres
         bws = np.concatenate([self.base_bandwidths, [b for _, b in lobes]])
         L = Lighting(centres, bws, X.T.copy(), name="solved", n_base=self.n_base)
-        # residuals
+        # residuals of the fitted model (the masked rows), one function for all (solver.residuals)
+        tres = time.perf_counter()
+        results = []
         n_painted = 0
-        by_id = {s.id: (s, e) for s, e in zip(active, entries)}
+        by_id = {s.id: r for s, r in zip(active, recs)}
         lobe_of = {o: self.n_base + j for j, o in enumerate(owners)}
         for s in strokes:
             if s.id not in by_id:
-                z = np.zeros(3)
-                results.append(StrokeResult(s.id, s.brush, s.color.copy(), z, z, float("nan"), s.n_vertices, 0,
-                                            "disabled" if not s.enabled else "empty"))
+                results.append(_res.inactive(s))
                 continue
-            _, e = by_id[s.id]
+            r = by_id[s.id]
             n_painted += s.n_vertices
-            results.append(self._result(s, e, X, lobe_of.get(s.id)))
-            r = results[-1]
-            if r.status == "unreachable":
+            res = _res.result(s, r.radiance(X), r.reach, lobe_of.get(s.id))
+            results.append(res)
+            if res.status == "unreachable":
                 warnings.append(f"stroke '{s.id}': none of its {s.n_vertices} vertices can be lit from its view "
                                 "(back-facing or fully occluded); it has no effect")
-            elif r.status == "partial":
-                warnings.append(f"stroke '{s.id}': {s.n_vertices - r.n_reachable} of {s.n_vertices} vertices are "
+            elif res.status == "partial":
+                warnings.append(f"stroke '{s.id}': {s.n_vertices - res.n_reachable} of {s.n_vertices} vertices are "
                                 "back-facing or fully occluded from its view and cannot be lit")
+        timings["residuals"] = time.perf_counter() - tres
         timings["total"] = time.perf_counter() - t0
         sec = timings["total"] - timings["views"]
         return Solution(L, results, sec, warnings, tuple(iters), tuple(methods), n_painted, timings)
-
-    def _result(self, s, e: _Entry, X, lobe) -> StrokeResult:
-        b = s.color
-        if e.n_reach == 0 or e.reach_w <= 0:
-            z = np.zeros(3)
-            return StrokeResult(s.id, s.brush, b.copy(), z, b.copy(), 1.0, s.n_vertices, 0, "unreachable", lobe)
-        rendered = np.einsum("cj,cj->c", e.m, X) / e.reach_w
-        quad = np.array([X[c] @ e.H[c] @ X[c] for c in range(3)])
-        mse = (b * b * e.reach_w - 2 * b * np.einsum("cj,cj->c", e.m, X) + quad) / e.reach_w
-        rms = np.sqrt(np.maximum(mse, 0.0))
-        rel = float(np.linalg.norm(rms) / max(np.linalg.norm(b), 1e-12)) if np.linalg.norm(b) > 0 \
-            else float(np.linalg.norm(rms))
-        status = "ok" if e.n_reach == s.n_vertices else "partial"
-        return StrokeResult(s.id, s.brush, b.copy(), rendered, rms, rel, s.n_vertices, e.n_reach, status, lobe)
 
 
 def solve(scene, strokes, *, count: int = 162, engine=None, **kw) -> Solution:

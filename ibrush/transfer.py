@@ -172,19 +172,15 @@ class TransferEngine:
         """
         sc = self.scene
         rows = np.arange(sc.n_vertices) if rows is None else np.asarray(rows)
-        P = sc.vertices[rows].astype(np.float64)
         N = sc.normals[rows].astype(np.float64)
-        wo = np.asarray(eye, float)[None, :] - P
-        wo /= np.linalg.norm(wo, axis=1, keepdims=True)
-        front = np.einsum("ij,ij->i", wo, N) > 1e-6
+        wo, front = self._facing(eye, rows)
+        colors = self.colors_of(rows)
         k = self.k
         fidx = np.nonzero(front)[0]
         out = np.empty((k, len(fidx), len(self.dirs)), np.float32)
-        colors = np.zeros((k, len(rows), 3), np.float32)
         parts = sc.vertex_part[rows]
         fparts = parts[fidx]
         for pi, (table, (tabs, cols)) in enumerate(zip(self.tables, self.components_per_part)):
-            colors[: len(cols), parts == pi] = cols.astype(np.float32)[:, None, :]
             sel = np.nonzero(fparts == pi)[0]  # positions in the front list
             if len(sel) == 0:
                 continue
@@ -208,6 +204,30 @@ class TransferEngine:
                 out[: len(tabs), ss] = vals * self.weights[vid[s:s + 2048]][None]
         return out, colors, front
 
+    def _facing(self, eye, rows):
+        P = self.scene.vertices[rows].astype(np.float64)
+        N = self.scene.normals[rows].astype(np.float64)
+        wo = np.asarray(eye, float)[None, :] - P
+        wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+        return wo, np.einsum("ij,ij->i", wo, N) > 1e-6
+
+    def colors_of(self, rows=None) -> np.ndarray:
+        """RGB factor of each colour component per vertex: ``(k, len(rows), 3)`` float32 (rows of
+        the parts with fewer than ``k`` components are 0 in the extra components)."""
+        sc = self.scene
+        rows = np.arange(sc.n_vertices) if rows is None else np.asarray(rows)
+        colors = np.zeros((self.k, len(rows), 3), np.float32)
+        parts = sc.vertex_part[rows]
+        for pi, (_, cols) in enumerate(self.components_per_part):
+            colors[: len(cols), parts == pi] = cols.astype(np.float32)[:, None, :]
+        return colors
+
+    def front_and_colors(self, eye, rows=None) -> tuple[np.ndarray, np.ndarray]:
+        """``(front (len(rows),) bool, colors (k, len(rows), 3) float32)`` as :meth:`transfer_samples`
+        returns them, without computing any sample (cheap: one dot product per vertex)."""
+        rows = np.arange(self.scene.n_vertices) if rows is None else np.asarray(rows)
+        return self._facing(eye, rows)[1], self.colors_of(rows)
+
     def transfer_coefficients(self, eye, rows=None) -> np.ndarray:
         """``T`` on the T-SRBFs: ``(k, len(rows), n_t)`` float64 (paper eq. 4 coefficients)."""
         samples, _, front = self.transfer_samples(eye, rows)
@@ -216,10 +236,28 @@ class TransferEngine:
         return out
 
     def view(self, eye, centres, bandwidths) -> ViewTransfer:
-        """``T'`` for every vertex seen from ``eye`` (world position, ``(3,)``)."""
+        """``T'`` for every vertex seen from ``eye`` (world position, ``(3,)``): the display
+        transfer (:meth:`display_transfer`)."""
+        return self.display_transfer(eye, centres, bandwidths)
+
+    def display_transfer(self, eye, centres, bandwidths, samples=None) -> ViewTransfer:
+        """``T'`` of every vertex from ``eye`` for display: :meth:`display_columns` of the
+        transfer samples for the kernel of ``centres (n_l, 3)``, ``bandwidths (n_l,)``.
+        ``samples``: the ``(samples, colors, front)`` of :meth:`transfer_samples` for this
+        ``eye`` when the caller already has them (they are not recomputed)."""
         t0 = time.perf_counter()
         K = self.kernel(centres, bandwidths)
-        samples, colors, front = self.transfer_samples(eye)
+        samples, colors, front = self.transfer_samples(eye) if samples is None else samples
+        comps = self.display_columns(samples, front, K)
+        return ViewTransfer(comps, colors, front, np.asarray(eye, float), time.perf_counter() - t0)
+
+    def display_columns(self, samples, front, K) -> list:
+        """Columns of the display ``T'`` for a kernel ``K (D, c)``: for each colour component an
+        ``(n_vertices, c)`` float32 array, ``samples[k] @ K`` on the front-facing rows, 0 on the
+        others, and -- with :attr:`fill_buried` -- the buried vertices filled with the mean of
+        their nearest unburied neighbours (:func:`buried_fill_operator`). ``samples`` and
+        ``front`` as :meth:`transfer_samples` returns them for every vertex. The fill is linear
+        and column by column, so columns computed separately concatenate to the same ``T'``."""
         comps = []
         for k in range(self.k):
             c = np.zeros((len(front), K.shape[1]), np.float32)
@@ -227,7 +265,7 @@ class TransferEngine:
             if self.fill_buried and self._fill is not None and len(self._fill[0]):
                 c[self._fill[0]] = self._fill[1] @ c  # the operator reads unburied rows only
             comps.append(c)
-        return ViewTransfer(comps, colors, front, np.asarray(eye, float), time.perf_counter() - t0)
+        return comps
 
 
 def buried_fill_operator(faces, buried, max_rings: int = 64):

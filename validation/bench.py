@@ -204,8 +204,7 @@ def solve_timings(scene, runs=7):
             st = painted_strokes(scene, n_p)
 
             def from_scratch():  # new strokes: rows gathered, normal equations assembled, NNLS cold
-                solver._entries.clear()
-                solver._prev = None
+                solver.reset()
                 return solver.solve(st, warm=False)
 
             cold = timed(from_scratch, runs=runs)
@@ -345,8 +344,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="two meshes, fewer runs, no 150k mesh, 10 s peer")
     ap.add_argument("--out", default=str(ROOT / "results" / "bench"))
     ap.add_argument("--runs", type=int, default=7)
-    ap.add_argument("--sections", default="table1,solve,bandwidth,scaling,peer",
-                    help="comma-separated subset of table1,solve,bandwidth,scaling,peer")
+    ap.add_argument("--sections", default="table1,solve,bandwidth,scaling,solver,peer",
+                    help="comma-separated subset of table1,solve,bandwidth,scaling,solver,peer")
     ap.add_argument("--peer-budget", type=float, default=60.0, help="seconds of Mitsuba optimisation")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -384,6 +383,13 @@ def main(argv=None):
         srows = scaling(runs=runs, out=out, include_150k=not args.quick)
         md += ["## Scaling", "", "Built-in teapot tessellated and decimated to each vertex count, rough plastic. "
                "![scaling](img/scaling.png)", ""] + _scaling_md(srows) + [""]
+    if "solver" in sections:
+        from validation import bench_solver as bs
+
+        grid = bs.strokes_by_lobes(strokes=(20, 200) if args.quick else (20, 200, 800),
+                                   log=lambda m: print(m, flush=True))
+        plot = bs.plot_grid(grid, out)
+        md += bs.markdown(grid, bs.dragon_targets(runs), bs.web_view_rebuild(), f"img/{plot.name}")
     if "peer" in sections:
         from validation.bench_peer import compare
 

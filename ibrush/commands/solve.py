@@ -30,6 +30,13 @@ OUTPUTS = ("env.exr", "env.png", "env_cross.png", "render.png", "lighting.json",
 
 
 def cmd_solve(args):
+    from .. import budget
+
+    with budget.limited(args.memory_budget, field="--memory-budget"):
+        return _solve(args)
+
+
+def _solve(args):
     from ..errors import IbrushError
     from ..io import export
     from ..pipeline import engine_for, render_prt, write_image
@@ -185,5 +192,9 @@ def register(sub):
                         "1 is the paper's rule exactly)")
     p.add_argument("--env-height", type=int, default=512, help="lat-long env map height (width = 2 x height)")
     p.add_argument("--spp", type=int, default=256, help="samples per pixel in the exported Mitsuba scene")
+    p.add_argument("--memory-budget", metavar="SIZE", default=None,
+                   help="stop with an error before a solve or view build needs more memory than this: bytes with "
+                        "a unit (3G, 512M) or a fraction of the machine's memory (0.5, 50%%); default "
+                        "$IBRUSH_MEMORY_BUDGET or half the machine's memory")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_solve)

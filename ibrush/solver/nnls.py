@@ -1,0 +1,106 @@
+"""Non-negative least squares on the normal equations (the solver's one NNLS).
+
+:func:`nnls_gram` solves ``argmin_{x >= 0} x^T H x / 2 - g^T x`` for a symmetric positive definite
+``H (n, n)`` by block principal pivoting (Kim & Park 2011), warm-startable from a passive set;
+:func:`blas_controller` is the process's threadpoolctl controller (the solver limits BLAS threads
+while it solves small dense systems).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class NNLSInfo:
+    """How :func:`nnls_gram` ended: exchanges made, ``"bpp"`` or ``"scipy"`` (fallback), warm-started or not."""
+
+    iterations: int = 0
+    method: str = "bpp"
+    warm: bool = False
+
+
+def nnls_gram(H, g, passive=None, *, max_iter: int | None = None) -> tuple[np.ndarray, NNLSInfo]:
+    """Non-negative least squares in normal-equation form: ``argmin_{x >= 0} x^T H x / 2 - g^T x``
+    for a symmetric positive definite ``H (n, n)`` (equivalently ``min |A x - b|`` with
+    ``H = A^T A``, ``g = A^T b``).
+
+    Block principal pivoting (Kim & Park, SIAM J. Sci. Comput. 33(6), 2011), an active-set
+    method that exchanges whole groups of variables between the passive (free) and active
+    (zero) sets, with the single-exchange backup rule that guarantees termination. ``passive``
+    (bool ``(n,)``) warm-starts it from a previous passive set. Falls back to
+    ``scipy.optimize.nnls`` on the Cholesky factor after ``max_iter`` (default ``5 n + 50``)
+    exchanges. Returns ``(x (n,) float64 >= 0, NNLSInfo)``.
+    """
+    from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
+    H = np.asarray(H, np.float64)
+    g = np.asarray(g, np.float64)
+    n = len(g)
+    info = NNLSInfo(warm=passive is not None and bool(np.any(passive)))
+    if n == 0:
+        return np.zeros(0), info
+    scale = max(float(np.abs(g).max()), 1e-300)
+    hscale = max(float(np.abs(np.diag(H)).max()), 1e-300)
+    tol_y = 1e-11 * scale
+    max_iter = 5 * n + 50 if max_iter is None else max_iter
+    F = np.zeros(n, bool) if passive is None else np.asarray(passive, bool).copy()
+
+    def solve_on(F):
+        x = np.zeros(n)
+        if F.any():
+            HF = H[np.ix_(F, F)]
+            try:
+                x[F] = cho_solve(cho_factor(HF, check_finite=False), g[F], check_finite=False)
+            except LinAlgError:
+                HF = HF + np.eye(len(HF)) * (1e-12 * hscale)
+                x[F] = np.linalg.solve(HF, g[F])
+        y = H @ x - g
+        y[F] = 0.0
+        return x, y
+
+    x, y = solve_on(F)
+    alpha, beta = 3, n + 1
+    for it in range(max_iter):
+        tol_x = 1e-13 * max(float(np.abs(x).max()), 1e-300)
+        bad = (F & (x < -tol_x)) | (~F & (y < -tol_y))
+        nb = int(bad.sum())
+        if nb == 0:
+            info.iterations = it
+            return np.maximum(x, 0.0), info
+        if nb < beta:
+            beta, alpha = nb, 3
+            flip = bad
+        elif alpha >= 1:
+            alpha -= 1
+            flip = bad
+        else:
+            flip = np.zeros(n, bool)
+            flip[np.nonzero(bad)[0].max()] = True
+        F ^= flip
+        x, y = solve_on(F)
+    # fallback: Lawson-Hanson on the Cholesky factor (min |R x - R^-T g|)
+    from scipy.optimize import nnls
+
+    info.method, info.iterations = "scipy", max_iter
+    try:
+        R = np.linalg.cholesky(H).T
+    except np.linalg.LinAlgError:
+        R = np.linalg.cholesky(H + np.eye(n) * (1e-12 * hscale)).T
+    d = np.linalg.solve(R.T, g)
+    x, _ = nnls(R, d, maxiter=50 * n)
+    return x, info
+
+
+_controller = None
+
+
+def blas_controller():
+    """The process's :class:`threadpoolctl.ThreadpoolController` (created once: cheap limits)."""
+    global _controller
+    if _controller is None:
+        from threadpoolctl import ThreadpoolController
+
+        _controller = ThreadpoolController()
+    return _controller

@@ -1,0 +1,282 @@
+"""Rows of ``T'`` for the solver: per camera position, only for the vertices strokes cover.
+
+A :class:`RowView` is what the solver knows of one camera position (a stroke's ``eye``): which
+vertices face it and their colour factors for *every* vertex (cheap: one dot product and one
+lookup per vertex), and the transfer samples and base-grid rows of ``T'`` only for the vertices
+asked for (:meth:`RowView.ensure`), computed through
+:meth:`ibrush.transfer.TransferEngine.transfer_samples` with ``rows=``. Memory is
+``painted vertices x (D + n_l)`` float32 per colour component, never ``n_vertices x n_l``; the
+full ``T'`` of a view is a display concern (:class:`DisplayViews`).
+
+Shapes: ``k`` colour components (:attr:`ibrush.transfer.TransferEngine.k`), ``D`` transfer
+directions, ``nb`` base L-SRBFs; rows are float32 as the engine's ``T'``; :meth:`component_rows`
+returns float64 for the solver's algebra.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import budget
+
+#: added-lobe columns kept per view (least recently computed dropped)
+MAX_LOBE_COLUMNS = 64
+
+
+def eye_key(eye) -> bytes:
+    """Cache key of a camera position ``(3,)`` (rounded to 1e-9 scene units)."""
+    return np.round(np.asarray(eye, np.float64), 9).tobytes()
+
+
+def lobe_key(centre, bandwidth) -> bytes:
+    """Cache key (and column key) of one L-SRBF: centre ``(3,)`` and bandwidth."""
+    return np.round(np.append(np.asarray(centre, np.float64), float(bandwidth)), 12).tobytes()
+
+
+class RowView:
+    """``T'`` rows seen from one camera position ``eye`` (world ``(3,)``), computed on demand.
+
+    Attributes (every vertex): ``front (n,) bool`` (the vertex faces ``eye``), ``colors (k, n, 3)``
+    float32 (RGB factor of each colour component), ``tmax`` (an upper bound of any ``|T'|`` entry
+    of the view times its colour factor: the scale of :meth:`ibrush.solve.Solver` reachability test).
+    Rows: ``ensure(ids)`` computes the samples ``(k, m, D)`` and base rows ``(k, m, nb)`` of the
+    vertices not yet known; ``component_rows(ids, lobes)`` gathers them, with one extra column per
+    added lobe (``samples @ kernel(lobe)``, computed once per lobe for the known rows).
+    """
+
+    def __init__(self, engine, eye, base_centres, base_bandwidths, tmax: float):
+        t0 = time.perf_counter()
+        self.engine = engine
+        self.eye = np.asarray(eye, np.float64)
+        self.front, self.colors = engine.front_and_colors(self.eye)
+        self.K = engine.kernel(base_centres, base_bandwidths)  # (D, nb) float32
+        self.tmax = float(tmax)
+        n = len(self.front)
+        self._slot = np.full(n, -1, np.int64)  # vertex id -> row slot
+        self._count = 0
+        k, D, nb = engine.k, self.K.shape[0], self.K.shape[1]
+        self._samples = np.zeros((k, 0, D), np.float32)
+        self._base = np.zeros((k, 0, nb), np.float32)
+        self.extra: dict[bytes, np.ndarray] = {}  # lobe key -> (k, slots) float32
+        self._lobes: dict[bytes, tuple] = {}
+        self.seconds = time.perf_counter() - t0  # creation; row computation is in row_seconds
+        self.row_seconds = 0.0
+
+    @property
+    def n_rows(self) -> int:
+        """Vertices whose rows are known."""
+        return self._count
+
+    @property
+    def nbytes(self) -> int:
+        return int(self._samples.nbytes + self._base.nbytes + sum(c.nbytes for c in self.extra.values())
+                   + self._slot.nbytes + self.colors.nbytes + self.front.nbytes)
+
+    def _grow(self, extra_rows: int) -> None:
+        need = self._count + extra_rows
+        cap = self._samples.shape[1]
+        if need <= cap:
+            return
+        cap = max(need, 2 * cap, 64)
+        k, D, nb = self._samples.shape[0], self._samples.shape[2], self._base.shape[2]
+        budget.require(4 * k * cap * (D + nb + len(self.extra)), "the solver's rows of T' for the painted vertices",
+                       held=self.nbytes)
+        s = np.zeros((k, cap, D), np.float32)
+        b = np.zeros((k, cap, nb), np.float32)
+        s[:, :self._count] = self._samples[:, :self._count]
+        b[:, :self._count] = self._base[:, :self._count]
+        self._samples, self._base = s, b
+        for key, col in self.extra.items():
+            c = np.zeros((k, cap), np.float32)
+            c[:, :self._count] = col[:, :self._count]
+            self.extra[key] = c
+
+    def ensure(self, ids) -> None:
+        """Compute the rows of the vertices ``ids`` that are not known yet (one engine call)."""
+        ids = np.asarray(ids, np.int64)
+        if len(ids) == 0:
+            return
+        missing = np.unique(ids[self._slot[ids] < 0])
+        if len(missing) == 0:
+            return
+        t0 = time.perf_counter()
+        self._grow(len(missing))
+        samples, _, front = self.engine.transfer_samples(self.eye, rows=missing)
+        slots = np.arange(self._count, self._count + len(missing))
+        fs = slots[front]
+        self._samples[:, fs] = samples
+        for k in range(samples.shape[0]):
+            self._base[k, fs] = samples[k] @ self.K
+        for key, col in self.extra.items():
+            col[:, fs] = samples @ self._kvec(key)
+        self._slot[missing] = slots
+        self._count += len(missing)
+        self.row_seconds += time.perf_counter() - t0
+
+    def _kvec(self, key) -> np.ndarray:
+        centre, bw = self._lobes[key]
+        return self.engine.kernel(np.asarray(centre, np.float64)[None], np.array([float(bw)]))[:, 0]
+
+    def slots(self, ids) -> np.ndarray:
+        """Row slots of ``ids`` (computing missing rows first)."""
+        ids = np.asarray(ids, np.int64)
+        self.ensure(ids)
+        return self._slot[ids]
+
+    def column(self, centre, bw) -> np.ndarray:
+        """The added lobe's column ``(k, slots)`` float32 for the known rows (by slot)."""
+        key = lobe_key(centre, bw)
+        if key not in self.extra:
+            self._lobes[key] = (np.asarray(centre, np.float64).copy(), float(bw))
+            kvec = self._kvec(key)
+            if len(self.extra) >= MAX_LOBE_COLUMNS:
+                old = next(iter(self.extra))
+                self.extra.pop(old)
+                self._lobes.pop(old, None)
+            cap = self._samples.shape[1]
+            col = np.zeros((self._samples.shape[0], cap), np.float32)
+            col[:, :self._count] = self._samples[:, :self._count] @ kvec
+            self.extra[key] = col
+        return self.extra[key]
+
+    def component_rows(self, ids, lobes) -> np.ndarray:
+        """``(k, len(ids), nb + len(lobes))`` float64 rows of each colour component; ``lobes`` is a
+        list of ``(centre (3,), bandwidth)`` added after the base grid."""
+        sl = self.slots(ids)
+        nb = self._base.shape[2]
+        out = np.empty((self._base.shape[0], len(sl), nb + len(lobes)))
+        out[:, :, :nb] = self._base[:, sl]
+        for j, (centre, bw) in enumerate(lobes):
+            out[:, :, nb + j] = self.column(centre, bw)[:, sl]
+        return out
+
+    def sample_rows(self, ids) -> np.ndarray:
+        """Transfer samples ``(k, len(ids), D)`` float32 of the vertices (0 for back-facing ones)."""
+        return self._samples[:, self.slots(ids)]
+
+    def row_scale(self, ids) -> np.ndarray:
+        """An upper bound ``(len(ids),)`` of each vertex's largest ``|T'|`` entry on the base grid
+        times its colour factor (0 exactly for back-facing and fully occluded vertices)."""
+        sl = self.slots(ids)
+        cabs = np.abs(self.colors[:, ids, :]).max(2)  # (k, m)
+        out = np.zeros(len(sl))
+        if len(sl):
+            for k in range(self._base.shape[0]):
+                out += np.abs(self._base[k, sl]).max(1) * cabs[k]
+        return out
+
+
+def transfer_bound(engine, K) -> float:
+    """An upper bound of ``sum_k max_j |T'_k[v, j]| |colour_k|`` over every vertex ``v`` of any
+    view for the kernel ``K (D, nb)``: ``max_v sum_d weights[v, d] x max |K| x max_parts sum_k
+    max |table_k| max |colour_k|`` (the scale against which a row counts as zero)."""
+    wsum = float(engine.weights.sum(1).max()) if engine.weights.size else 0.0
+    tab = 0.0
+    for tabs, cols in engine.components_per_part:
+        tab = max(tab, float(sum(np.abs(t).max() * np.abs(c).max() for t, c in zip(tabs, cols))))
+    return wsum * float(np.abs(K).max()) * tab
+
+
+class ViewCache:
+    """Least-recently-used :class:`RowView` per camera position (``max_views`` kept)."""
+
+    def __init__(self, engine, base_centres, base_bandwidths, max_views: int = 4):
+        self.engine = engine
+        self.base_centres = base_centres
+        self.base_bandwidths = base_bandwidths
+        self.max_views = int(max_views)
+        self.views: dict[bytes, RowView] = {}
+        self._tmax = None
+
+    def __len__(self) -> int:
+        return len(self.views)
+
+    def __contains__(self, key) -> bool:
+        return key in self.views
+
+    def get(self, eye) -> tuple[RowView, list]:
+        """The view of ``eye`` (created if new) and the keys of views dropped to make room."""
+        eye = np.asarray(eye, np.float64)
+        key = eye_key(eye)
+        v = self.views.pop(key, None)
+        dropped = []
+        if v is None:
+            if self._tmax is None:
+                self._tmax = transfer_bound(self.engine, self.engine.kernel(self.base_centres, self.base_bandwidths))
+            v = RowView(self.engine, eye, self.base_centres, self.base_bandwidths, self._tmax)
+            while len(self.views) >= self.max_views:
+                old = next(iter(self.views))
+                self.views.pop(old)
+                dropped.append(old)
+        self.views[key] = v  # most recently used last
+        return v, dropped
+
+
+class DisplayViews:
+    """Full ``T'`` of the current view for display (every vertex, buried vertices filled), built
+    through :meth:`ibrush.transfer.TransferEngine.display_transfer`: the transfer samples of the
+    last ``max_eyes`` camera positions are kept, the base grid's columns per basis and each added
+    lobe's column, so a moved specular lobe costs one column and a rotated lighting one product."""
+
+    def __init__(self, engine, max_eyes: int = 2, max_transfers: int = 2):
+        self.engine = engine
+        self.max_eyes = int(max_eyes)
+        self.max_transfers = int(max_transfers)
+        self._eyes: dict[bytes, dict] = {}
+        self._vts: dict[tuple, object] = {}
+
+    def clear(self) -> None:
+        self._eyes.clear()
+        self._vts.clear()
+
+    def _eye(self, eye) -> dict:
+        key = eye_key(eye)
+        e = self._eyes.pop(key, None)
+        if e is None:
+            while len(self._eyes) >= self.max_eyes:
+                self._eyes.pop(next(iter(self._eyes)))
+            eng = self.engine
+            n, D = eng.scene.n_vertices, len(eng.dirs)
+            budget.require(4 * eng.k * n * D, "the display's transfer samples of a view")
+            t0 = time.perf_counter()
+            samples, colors, front = eng.transfer_samples(eye)
+            e = {"samples": samples, "colors": colors, "front": front, "blocks": {}, "seconds": time.perf_counter() - t0}
+        self._eyes[key] = e
+        return e
+
+    def _block(self, e, centres, bandwidths) -> list:
+        key = (np.asarray(centres).tobytes(), np.asarray(bandwidths).tobytes())
+        blocks = e["blocks"]
+        if key not in blocks:
+            if len(blocks) > MAX_LOBE_COLUMNS:
+                blocks.pop(next(iter(blocks)))
+            K = self.engine.kernel(centres, bandwidths)
+            blocks[key] = self.engine.display_columns(e["samples"], e["front"], K)
+        return blocks[key]
+
+    def transfer(self, eye, lighting, n_base: int):
+        """A :class:`~ibrush.transfer.ViewTransfer` for ``lighting``'s lobes from ``eye``: the
+        first ``n_base`` lobes as one block, each further lobe as its own column."""
+        from ..transfer import ViewTransfer
+
+        eye = np.asarray(eye, np.float64)
+        key = (eye_key(eye), lighting.centres.tobytes(), lighting.bandwidths.tobytes())
+        if key in self._vts:
+            self._vts[key] = self._vts.pop(key)
+            return self._vts[key]
+        eng = self.engine
+        n = eng.scene.n_vertices
+        nb = min(max(int(n_base), 0), lighting.n) or lighting.n
+        budget.require(2 * 4 * eng.k * n * lighting.n, "the display's T' of a view")
+        t0 = time.perf_counter()
+        e = self._eye(eye)
+        parts = [self._block(e, lighting.centres[:nb], lighting.bandwidths[:nb])]
+        for j in range(nb, lighting.n):
+            parts.append(self._block(e, lighting.centres[j:j + 1], lighting.bandwidths[j:j + 1]))
+        comps = list(parts[0]) if len(parts) == 1 else [np.concatenate([b[k] for b in parts], 1) for k in range(eng.k)]
+        vt = ViewTransfer(comps, e["colors"], e["front"], eye, e["seconds"] + time.perf_counter() - t0)
+        while len(self._vts) >= self.max_transfers:
+            self._vts.pop(next(iter(self._vts)))
+        self._vts[key] = vt
+        return vt
