@@ -12,6 +12,11 @@ import tempfile
 from pathlib import Path
 
 
+#: the process umask, read once at import (``os.umask`` can only be read by setting it)
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
 def cache_dir(*sub: str) -> Path:
     root = Path(os.environ.get("IBRUSH_CACHE", Path.home() / ".cache" / "ibrush"))
     p = root.joinpath(*sub)
@@ -20,16 +25,21 @@ def cache_dir(*sub: str) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_path(path, suffix: str | None = None):
-    """Yield a temporary path next to ``path``; on success it replaces ``path`` atomically."""
+def atomic_path(path, suffix: str | None = None, durable: bool = True):
+    """Yield a temporary path next to ``path``; on success it replaces ``path`` atomically.
+    The result has the permissions of a newly created file (``0o666`` less the umask), not the
+    ``0o600`` of the temporary file. ``durable=False`` skips the fsync: still atomic against a
+    killed process, only a power cut could lose the write (the web app's saves during a drag)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent)
     os.close(fd)
     try:
         yield Path(tmp)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
+        if durable:
+            with open(tmp, "rb+") as fh:
+                os.fsync(fh.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -37,6 +47,7 @@ def atomic_path(path, suffix: str | None = None):
         raise
 
 
-def atomic_write(path, data: bytes | str) -> None:
-    with atomic_path(path) as tmp:
+def atomic_write(path, data: bytes | str, durable: bool = True) -> None:
+    """Write ``data`` (text as UTF-8) to ``path`` atomically (:func:`atomic_path`)."""
+    with atomic_path(path, durable=durable) as tmp:
         Path(tmp).write_bytes(data.encode() if isinstance(data, str) else data)

@@ -1,32 +1,49 @@
 """A design session: scene, strokes, lighting, view and tone-map settings, with undo / redo and
-cheap, crash-safe saving (the web app keeps one per browser tab and autosaves after every change).
+cheap, crash-safe saving. The command line (``ibrush validate --lighting SESSION``, ``ibrush solve
+SESSION``) and the web app (:mod:`ibrush.web.state`, one per browser tab, autosaved after every
+change) use this one model, so a session gives the same lighting, per-stroke results and image
+everywhere.
 
 State and history
 -----------------
-The *working state* is ``(strokes, lighting)``; every edit changes it, and by default commits
-it to the history (``commit=False`` lets the UI update a stroke on every mouse move and commit
-once at mouse-up with :meth:`Session.commit`). :meth:`Session.undo` first discards uncommitted
-changes, then steps back one committed state; :meth:`Session.redo` steps forward. The camera and
-the tone map are view settings, saved but not part of the history. Strokes are immutable
-(:class:`ibrush.strokes.Stroke`) and lightings are copied on entry, so history states share
-them and the history is small (at most ``history_limit`` states, oldest dropped).
+The *working state* (:class:`State`) is the strokes, the lighting, the *base* lighting, the tone
+map and a few front-end fields (``extra``: the app's background photograph, imported map and
+next stroke id). Every edit changes it and by default commits it to the history
+(``commit=False`` lets the UI update a stroke on every mouse move and commit once at mouse-up
+with :meth:`Session.commit`). Commits that carry the same ``gesture`` id as the previous commit
+amend that history entry instead of adding one, so a whole mouse gesture (painting a stroke,
+dragging it, rotating the lighting) is one undo step; :meth:`Session.gesture_base` is the state
+before the gesture. :meth:`Session.undo` first discards uncommitted changes, then steps back one
+committed state; :meth:`Session.redo` steps forward. The camera is a view setting, saved but not
+part of the history. Strokes are immutable (:class:`ibrush.strokes.Stroke`) and lightings are
+copied on entry, so history states share them and the history is small (at most
+``history_limit`` states, oldest dropped).
+
+The *base* lighting is what the session shows when no stroke is enabled (a preset, an imported
+map), and its first ``n_base`` lobes are the solver's grid; rotations rotate it with the
+lighting. Without a base (``base=None``) the grid is the uniform one of ``count`` lobes and the
+scene's default lighting is shown when nothing is painted.
 
 Editing strokes re-solves the lighting (``solve=True``, the default) with the session's
-:class:`ibrush.solve.Solver`, which caches per-view transfer and per-stroke sums, so an edit
-costs a solve (milliseconds), not a view rebuild. A rotation drag (:meth:`begin_rotation`,
-:meth:`rotate`, :meth:`end_rotation`) rotates the lighting; because the next solve re-fits all
-strokes, :meth:`end_rotation` by default re-targets every stroke to the colour it shows under the
-rotated lighting, so painting after a rotation keeps it.
+:class:`ibrush.solve.Solver` (one per base grid), which caches per-view transfer and per-stroke
+sums, so an edit costs a solve (milliseconds), not a view rebuild. A rotation (:meth:`begin_rotation`,
+:meth:`rotate`, :meth:`end_rotation` for the rotation tool, :meth:`rotate_lighting` for the light
+sphere) rotates the lighting; because the next solve re-fits all strokes, the end of a rotation
+by default re-targets every enabled stroke to the brush-weighted mean colour it shows over its
+reachable vertices (:meth:`ibrush.solve.Solver.rendered`), so painting after a rotation keeps it.
+:meth:`Session.stroke_results` reports every stroke under the current lighting by that same rule.
 
 Files
 -----
-:meth:`Session.save` writes a folder (or a ``.json`` path) with ``session.json`` and one
-``session.<generation>.npz`` of arrays (stroke vertex ids, weights, polylines; lighting lobes).
-The npz is written first under a new generation name, then the JSON (the commit point, which
-names the npz and its SHA-256), then older npz files are removed; every write is atomic, so a
-crash at any point leaves a loadable session. :meth:`Session.load` raises
-:class:`~ibrush.errors.IbrushError` with a clear message for a missing, corrupt, foreign-mesh
-or unknown-version session.
+:meth:`Session.save` writes a folder (or a ``.json`` path) with ``session.json`` (format
+``ibrush-session``, version 2) and one ``session.<generation>.npz`` of arrays (stroke vertex ids,
+weights, polylines; lighting lobes). The npz is written first under a new generation name, then
+the JSON (the commit point, which names the npz and its SHA-256), then older npz files are
+removed; every write is atomic (:func:`ibrush.cache.atomic_write`), so a crash at any point leaves
+a loadable session. :meth:`Session.load` reads versions 1 and 2, and the web app's folders of
+before version 2 (format ``ibrush-web-session`` version 1 with ``history.json``), and raises
+:class:`~ibrush.errors.IbrushError` with a clear message for a missing, corrupt, foreign-mesh or
+unknown-version session.
 """
 from __future__ import annotations
 
@@ -34,7 +51,7 @@ import hashlib
 import io
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -47,22 +64,40 @@ from .strokes import Stroke
 from .tonemap import ToneMap
 
 FORMAT = "ibrush-session"
-VERSION = 1
+VERSION = 2
+#: the versions :meth:`Session.load` reads
+READS = (1, 2)
+#: the web app's session format before it used this module (read only, :func:`_load_web_v1`)
+WEB_FORMAT = "ibrush-web-session"
 JSON_NAME = "session.json"
+#: history arrays (below the last entry) from which :meth:`Session.save` keeps them in a file of their own
+SPLIT_BYTES = 1 << 20
 
 
 @dataclass(frozen=True)
 class State:
-    """One history entry: the strokes (in order), the lighting, and what made it."""
+    """One history entry: the strokes (in order), the lighting, the base lighting (``None``: the
+    uniform grid, see the module docstring), the tone map, front-end fields ``extra`` (a tuple of
+    ``(key, JSON value)`` pairs) and the label of the edit that made it."""
 
     strokes: tuple
     lighting: Lighting
     label: str = ""
+    base: Lighting | None = None
+    tonemap: ToneMap = field(default_factory=ToneMap)
+    extra: tuple = ()
 
 
 def _same_state(a: State, b: State) -> bool:
     return (len(a.strokes) == len(b.strokes) and all(x is y for x, y in zip(a.strokes, b.strokes))
-            and a.lighting is b.lighting)
+            and a.lighting is b.lighting and a.base is b.base and a.tonemap == b.tonemap and a.extra == b.extra)
+
+
+def _extra(d) -> tuple:
+    return tuple(sorted((str(k), v) for k, v in (d or {}).items()))
+
+
+_KEEP = object()
 
 
 class Session:
@@ -75,41 +110,59 @@ class Session:
         How to load the scene again (a TOML path, ``builtin:NAME``, a name in ``scenes/``);
         saved in the session file. Defaults to ``scene.source`` or the scene's name.
     lighting : Lighting, optional
-        Initial lighting (default: the scene's default preset on ``count`` lobes).
+        Initial lighting (default: ``base``, else the scene's default preset on ``count`` lobes).
+    base : Lighting, optional
+        The base lighting (module docstring); ``None`` (default): the uniform grid of ``count``.
     camera, tonemap : optional
         The current view (default: the scene camera) and display settings (default ``ToneMap()``).
     count, diffuse_exponent : solver settings (:class:`ibrush.solve.Solver`).
     history_limit : int
         Committed states kept.
     autosave : path, optional
-        Save to this folder after every committed change.
+        Save to this folder after every committed change (and every undo / redo).
+    app : dict, optional
+        Front-end metadata saved with the session as it is (JSON values; the web app keeps its
+        session id, catalog scene id, times and stroke counter there).
     """
 
     def __init__(self, scene, *, scene_ref: str | None = None, lighting: Lighting | None = None,
                  camera: Camera | None = None, tonemap: ToneMap | None = None, count: int = 162,
-                 diffuse_exponent: float | None = None, history_limit: int = 200, autosave=None, engine=None):
+                 diffuse_exponent: float | None = None, history_limit: int = 200, autosave=None, engine=None,
+                 base: Lighting | None = None, extra: dict | None = None, app: dict | None = None,
+                 max_views: int = 4):
         self.scene = scene
         self.scene_ref = scene_ref or _default_ref(scene)
         self.camera = camera or scene.camera
-        self.tonemap = tonemap or ToneMap()
         self.count = int(count)
         from .solve import DIFFUSE_EXPONENT
 
         self.diffuse_exponent = DIFFUSE_EXPONENT if diffuse_exponent is None else float(diffuse_exponent)
         self.history_limit = int(history_limit)
         self.autosave = Path(autosave) if autosave else None
+        self.app = dict(app or {})
+        self.max_views = int(max_views)
         self._engine = engine
-        self._solver = None
+        self._solvers: dict = {}  # base-grid key -> Solver, most recently used last
         self.last_solution = None
         self._rotation = None
+        self._rotation_base = None
+        self._gesture = None
         self._generation = 0
+        #: what :meth:`load` could not restore (the session itself is intact)
+        self.warnings: list[str] = []
         if lighting is None:
-            from .lighting import preset
+            if base is not None:
+                lighting = base
+            else:
+                from .lighting import preset
 
-            lighting = preset(scene.default_lighting, self.count)
+                lighting = preset(scene.default_lighting, self.count)
         self._strokes: tuple = ()
         self._lighting = lighting.copy()
-        self._history: list[State] = [State((), self._lighting, "start")]
+        self._base = None if base is None else (self._lighting if base is lighting else base.copy())
+        self._tonemap = tonemap or ToneMap()
+        self._extra = _extra(extra)
+        self._history: list[State] = [self._state("start")]
         self._pos = 0
 
     # ------------------------------------------------------------------ basics
@@ -126,13 +179,65 @@ class Session:
         return self._lighting
 
     @property
-    def solver(self):
-        if self._solver is None:
-            from .solve import Solver
+    def base(self) -> Lighting | None:
+        return self._base
 
-            self._solver = Solver(self.scene, self._engine, count=self.count,
-                                  diffuse_exponent=self.diffuse_exponent)
-        return self._solver
+    @property
+    def tonemap(self) -> ToneMap:
+        return self._tonemap
+
+    @tonemap.setter
+    def tonemap(self, tm: ToneMap) -> None:
+        self._tonemap = tm
+
+    @property
+    def extra(self) -> dict:
+        """The front-end fields of the working state (a copy)."""
+        return dict(self._extra)
+
+    @property
+    def engine(self):
+        if self._engine is None:
+            from .pipeline import engine_for
+
+            self._engine = engine_for(self.scene, progress=False)
+        return self._engine
+
+    def _state(self, label: str = "") -> State:
+        return State(self._strokes, self._lighting, label, self._base, self._tonemap, self._extra)
+
+    @property
+    def state(self) -> State:
+        """The working state (:class:`State`, label empty)."""
+        return self._state()
+
+    def solver_for(self, base: Lighting | None):
+        """The :class:`~ibrush.solve.Solver` whose grid is ``base``'s first ``n_base`` lobes (the
+        uniform grid of ``count`` for ``None``); the two most recent grids are kept."""
+        from .solve import Solver
+
+        if base is None:
+            key = ("uniform", self.count)
+        else:
+            nb = base.n_base if 0 < base.n_base <= base.n else base.n
+            key = (base.centres[:nb].tobytes(), base.bandwidths[:nb].tobytes())
+        sv = self._solvers.pop(key, None)
+        if sv is None:
+            if base is None:
+                sv = Solver(self.scene, self.engine, count=self.count, diffuse_exponent=self.diffuse_exponent,
+                            max_views=self.max_views)
+            else:
+                sv = Solver(self.scene, self.engine, base=base, count=nb, diffuse_exponent=self.diffuse_exponent,
+                            max_views=self.max_views)
+            while len(self._solvers) >= 2:
+                self._solvers.pop(next(iter(self._solvers)))
+        self._solvers[key] = sv
+        return sv
+
+    @property
+    def solver(self):
+        """The solver of the current base grid (:meth:`solver_for`)."""
+        return self.solver_for(self._base)
 
     def stroke(self, stroke_id) -> Stroke:
         for s in self._strokes:
@@ -140,15 +245,82 @@ class Session:
                 return s
         raise IbrushError(f"no stroke with id '{stroke_id}'", field="id")
 
+    def view_transfer(self, eye, lighting: Lighting | None = None):
+        """The display's :class:`~ibrush.transfer.ViewTransfer` of ``lighting`` (default: the
+        current one) from ``eye`` (a ``(3,)`` world point): from the solver of that lighting's grid
+        when one is at hand, else from the most recently used solver (any lighting can be shown
+        from any solver's cached transfer samples), so a rotation drag builds no new view."""
+        L = lighting or self._lighting
+        nb = L.n_base if 0 < L.n_base <= L.n else L.n
+        key = (L.centres[:nb].tobytes(), L.bandwidths[:nb].tobytes())
+        sv = self._solvers.get(key) or (self._solvers[next(reversed(self._solvers))] if self._solvers else self.solver)
+        return sv.view_transfer(np.asarray(eye, np.float64), L)
+
     def radiance(self, camera=None) -> np.ndarray:
         """Vertex radiance ``(n_vertices, 3)`` float32 toward ``camera`` (default: the session's)."""
         return self.solver.radiance((camera or self.camera).origin, self._lighting)
+
+    def stroke_results(self, lighting: Lighting | None = None) -> dict:
+        """How ``lighting`` (default: the current one) renders every stroke from its own camera:
+        ``{stroke id: StrokeResult}`` (:class:`ibrush.solve.StrokeResult`). ``rendered`` is the
+        brush-weighted mean radiance over the stroke's reachable vertices (exactly
+        :meth:`Solver.rendered`, the colour :meth:`end_rotation` re-targets to), ``rms`` the
+        brush-weighted RMS error per channel over them, ``relative = |rms| / |target|``. A vertex
+        is reachable when its row of T' from the stroke's view is not zero (the solver's rule)."""
+        from .solve import UNREACHABLE, StrokeResult
+
+        L = lighting or self._lighting
+        sv = self.solver
+        out = {}
+        radiance = {}
+        for s in self._strokes:
+            b = np.asarray(s.color, np.float64)
+            if not s.enabled or not s.n_vertices:
+                z = np.zeros(3)
+                out[s.id] = StrokeResult(s.id, s.brush, b.copy(), z, z, float("nan"), s.n_vertices, 0,
+                                         "disabled" if not s.enabled else "empty")
+                continue
+            view = sv.view(s.eye)
+            ids = s.vertex_ids
+            reach = view.row_scale(ids) > UNREACHABLE * max(view.tmax, 1e-300)
+            if not reach.any():
+                z = np.zeros(3)
+                out[s.id] = StrokeResult(s.id, s.brush, b.copy(), z, b.copy(), 1.0, s.n_vertices, 0, "unreachable")
+                continue
+            ek = np.asarray(s.eye, np.float64).tobytes()
+            if ek not in radiance:
+                radiance[ek] = sv.radiance(s.eye, L)
+            I = radiance[ek][ids[reach]].astype(np.float64)
+            w = s.weights[reach][:, None]
+            rendered = (w * I).sum(0) / w.sum()
+            rms = np.sqrt((w * (I - b) ** 2).sum(0) / w.sum())
+            nb = np.linalg.norm(b)
+            rel = float(np.linalg.norm(rms) / nb) if nb > 0 else float(np.linalg.norm(rms))
+            out[s.id] = StrokeResult(s.id, s.brush, b.copy(), rendered, rms, rel, s.n_vertices, int(reach.sum()),
+                                     "ok" if reach.all() else "partial")
+        return out
+
+    def render(self, camera=None, *, spp: int = 4):
+        """The PRT image of the current lighting from ``camera`` (default: the session's):
+        :func:`ibrush.pipeline.render_prt` (a :class:`~ibrush.pipeline.Rendered`)."""
+        from .pipeline import render_prt
+
+        return render_prt(self.scene, self._lighting, camera or self.camera, engine=self.engine, spp=spp)
+
+    def write_render(self, path, camera=None) -> Path:
+        """Write :meth:`render` tone-mapped with the session's tone map (``.png``) or linear
+        (``.exr``), as :func:`ibrush.pipeline.write_image` does; the app's ``export/render.png``
+        and ``ibrush solve SESSION``'s ``render.png`` are this."""
+        from .pipeline import write_image
+
+        cam = camera or self.camera
+        return write_image(path, self.render(cam), self.scene.with_camera(cam), self._tonemap)
 
     # ------------------------------------------------------------------ history
     @property
     def dirty(self) -> bool:
         """True when the working state differs from the current history entry."""
-        return not _same_state(State(self._strokes, self._lighting), self._history[self._pos])
+        return not _same_state(self._state(), self._history[self._pos])
 
     @property
     def can_undo(self) -> bool:
@@ -165,17 +337,44 @@ class Session:
     def history_position(self) -> int:
         return self._pos
 
-    def commit(self, label: str = "edit") -> bool:
-        """Push the working state onto the history (if it changed); drops the redo branch.
-        Autosaves when the session has an ``autosave`` folder. Returns whether it pushed."""
-        if not self.dirty:
+    @property
+    def history(self) -> list:
+        """The committed states (:class:`State`), oldest first; :attr:`history_position` is current."""
+        return list(self._history)
+
+    @property
+    def in_gesture(self) -> bool:
+        """The last commit carried a gesture id (a later commit with it amends that entry)."""
+        return self._gesture is not None
+
+    def _amending(self, gesture) -> bool:
+        return (gesture is not None and gesture == self._gesture and self._pos > 0
+                and self._pos == len(self._history) - 1)
+
+    def gesture_base(self, gesture=None) -> State:
+        """The state before ``gesture`` started (the working state for a new gesture)."""
+        return self._history[self._pos - 1] if self._amending(gesture) else self._state()
+
+    def commit(self, label: str = "edit", *, gesture=None, force: bool = False) -> bool:
+        """Push the working state onto the history (if it changed, or always with ``force``);
+        drops the redo branch. With the ``gesture`` of the previous commit the top entry is
+        replaced instead (one entry per gesture, its first label kept). Autosaves when the
+        session has an ``autosave`` folder. Returns whether the history changed."""
+        amend = self._amending(gesture)
+        changed = self.dirty
+        if not (changed or force):
+            self._gesture = gesture
             return False
-        del self._history[self._pos + 1:]
-        self._history.append(State(self._strokes, self._lighting, label))
-        if len(self._history) > self.history_limit:
-            drop = len(self._history) - self.history_limit
-            del self._history[:drop]
-        self._pos = len(self._history) - 1
+        if amend:
+            self._history[self._pos] = self._state(self._history[self._pos].label)
+        else:
+            del self._history[self._pos + 1:]
+            self._history.append(self._state(label))
+            if len(self._history) > self.history_limit:
+                drop = len(self._history) - self.history_limit
+                del self._history[:drop]
+            self._pos = len(self._history) - 1
+        self._gesture = gesture
         if self.autosave:
             self.save(self.autosave)
         return True
@@ -183,7 +382,11 @@ class Session:
     def _restore(self, st: State):
         self._strokes = st.strokes
         self._lighting = st.lighting
+        self._base = st.base
+        self._tonemap = st.tonemap
+        self._extra = st.extra
         self._rotation = None
+        self._gesture = None
 
     def undo(self) -> bool:
         if self.dirty:
@@ -207,6 +410,20 @@ class Session:
         return True
 
     # ------------------------------------------------------------------ edits
+    def set_state(self, *, strokes=_KEEP, lighting=_KEEP, base=_KEEP, tonemap=_KEEP, extra=_KEEP) -> None:
+        """Replace parts of the working state (uncommitted): what a front end does after
+        building an edit elsewhere (the web app's actions)."""
+        if strokes is not _KEEP:
+            self._strokes = tuple(strokes)
+        if lighting is not _KEEP:
+            self._lighting = lighting
+        if base is not _KEEP:
+            self._base = base
+        if tonemap is not _KEEP:
+            self._tonemap = tonemap
+        if extra is not _KEEP:
+            self._extra = _extra(extra)
+
     def _set_strokes(self, strokes, label, *, solve: bool, commit: bool):
         self._strokes = tuple(strokes)
         sol = self.solve(commit=False) if solve else None
@@ -261,64 +478,127 @@ class Session:
         st = move_stroke(self.scene, self.stroke(stroke_id), grab, target, camera=camera or self.camera)
         return self.replace_stroke(st, label=f"move {stroke_id}", **kw)
 
+    def solve_strokes(self, strokes, base=_KEEP, sharp=None):
+        """Solve ``strokes`` on ``base``'s grid (default: the session's) without changing the
+        session: ``(lighting, solution)``. With a base and no enabled stroke the lighting is a
+        copy of the base (``solution`` reports the strokes, ``None`` without strokes). A solved
+        lighting carries copies of the ``sharp`` lights (the solve fits the lobes only)."""
+        base = self._base if base is _KEEP else base
+        strokes = tuple(strokes)
+        sv = self.solver_for(base)
+        if base is not None and not any(s.enabled and s.n_vertices for s in strokes):
+            return base.copy(), (sv.solve(strokes) if strokes else None)
+        sol = sv.solve(strokes)
+        L = sol.lighting
+        if sharp is not None:
+            L.sharp = [x.copy() for x in sharp]
+        if base is not None:
+            L.name = "painted"
+        return L, sol
+
     def solve(self, *, commit: bool = True):
-        """Re-solve the lighting from the current strokes."""
-        sol = self.solver.solve(self._strokes)
-        # the solve fits the lobes; the sharp lights the user placed or imported stay as they are
-        sol.lighting.sharp = [x.copy() for x in self._lighting.sharp]
-        self._lighting = sol.lighting
+        """Re-solve the lighting from the current strokes (:meth:`solve_strokes`); the sharp lights
+        the user placed or imported stay as they are (the solve fits the lobes)."""
+        L, sol = self.solve_strokes(self._strokes, sharp=self._lighting.sharp)
+        self._lighting = L
         self.last_solution = sol
         if commit:
             self.commit("solve")
         return sol
 
-    def set_lighting(self, lighting: Lighting, label: str = "lighting", *, commit: bool = True) -> None:
+    def set_lighting(self, lighting: Lighting, label: str = "lighting", *, commit: bool = True,
+                     base: bool = False) -> None:
+        """Make ``lighting`` current (copied); with ``base=True`` it also becomes the base
+        lighting (start over from a preset or an imported map)."""
         self._lighting = lighting.copy()
+        if base:
+            self._base = self._lighting
         if commit:
             self.commit(label)
 
     def set_camera(self, camera: Camera) -> None:
         self.camera = camera
 
-    def set_tonemap(self, tonemap: ToneMap) -> None:
-        self.tonemap = tonemap
+    def set_tonemap(self, tonemap: ToneMap, label: str = "exposure", *, commit: bool = False, gesture=None) -> None:
+        """Change the tone map (part of the state, so undoable once committed)."""
+        self._tonemap = tonemap
+        if commit:
+            self.commit(label, gesture=gesture, force=True)
 
     # ------------------------------------------------------------------ rotation (§4.4)
+    def retarget(self, strokes=None, lighting: Lighting | None = None) -> tuple:
+        """``strokes`` (default: the current ones) with every enabled stroke recoloured to the
+        mean colour it renders under ``lighting`` (default: the current one) from its own camera,
+        over its reachable vertices (:meth:`ibrush.solve.Solver.rendered`; negative parts to 0)."""
+        L = lighting or self._lighting
+        out = []
+        for s in (self._strokes if strokes is None else strokes):
+            if s.enabled and s.n_vertices:
+                out.append(s.recolored(np.maximum(self.solver.rendered(s, L), 0.0)))
+            else:
+                out.append(s)
+        return tuple(out)
+
+    def rotate_lighting(self, R, *, gesture=None, final: bool = True, retarget: bool = True,
+                        label: str = "rotate lighting") -> None:
+        """Rotate the lighting (and the base) by the 3x3 rotation ``R``, relative to the state
+        before ``gesture`` (the light-sphere drag sends the whole rotation at every step). With
+        ``final`` the strokes are re-targeted (:meth:`retarget`). Commits with ``gesture``."""
+        start = self.gesture_base(gesture)
+        self._lighting = start.lighting.rotated(R)
+        if start.base is not None:
+            self._base = start.base.rotated(R)
+        if final and retarget and self._strokes:
+            self._strokes = self.retarget()
+        self.commit(label, gesture=gesture, force=True)
+
     def begin_rotation(self, grabbed):
         """Grab a surface point (vertex id or ``(face, bary)``) with the rotation tool."""
         from .rotation import RotationDrag
 
-        self._rotation = RotationDrag(self.solver.engine, self.camera.origin, self._lighting, grabbed)
+        self._rotation = RotationDrag(self.engine, np.asarray(self.camera.origin, np.float64), self._lighting,
+                                      grabbed)
+        self._rotation_base = self._base
         return self._rotation
+
+    @property
+    def rotating(self) -> bool:
+        """A rotation-tool drag is in progress (between :meth:`begin_rotation` and :meth:`end_rotation`)."""
+        return self._rotation is not None
 
     def rotate(self, cursor, iterations: int | None = None):
         """Per mouse move: rotate so the radiance under ``cursor`` stays the grabbed one.
-        Updates the working lighting (uncommitted); returns the :class:`~ibrush.rotation.RotationStep`."""
+        Updates the working lighting and base (uncommitted); returns the
+        :class:`~ibrush.rotation.RotationStep`."""
         if self._rotation is None:
             raise IbrushError("no rotation in progress (call begin_rotation first)", field="rotation")
         step = self._rotation.drag(cursor, iterations)
         self._lighting = step.lighting
+        if self._rotation_base is not None:
+            self._base = self._rotation_base.rotated(step.R)
         return step
 
-    def end_rotation(self, *, retarget: bool = True, commit: bool = True) -> None:
+    def end_rotation(self, *, retarget: bool = True, commit: bool = True, gesture=None,
+                     label: str = "rotate") -> None:
         """Finish the drag. With ``retarget``, every enabled stroke is recoloured to the mean
-        colour it renders under the rotated lighting (:meth:`ibrush.solve.Solver.rendered`), so
-        that later solves keep the rotation."""
+        colour it renders under the rotated lighting (:meth:`retarget`), so that later solves
+        keep the rotation."""
         self._rotation = None
+        self._rotation_base = None
         if retarget and self._strokes:
-            new = []
-            for s in self._strokes:
-                if s.enabled and s.n_vertices:
-                    new.append(s.recolored(np.maximum(self.solver.rendered(s, self._lighting), 0.0)))
-                else:
-                    new.append(s)
-            self._strokes = tuple(new)
+            self._strokes = self.retarget()
         if commit:
-            self.commit("rotate")
+            self.commit(label, gesture=gesture)
 
     # ------------------------------------------------------------------ files
     def to_json_and_arrays(self) -> tuple[dict, dict]:
         """The session as a JSON-ready dict plus a dict of numpy arrays (see :meth:`save`)."""
+        d, arrays, _ = self._to_json_and_arrays()
+        return d, arrays
+
+    def _to_json_and_arrays(self) -> tuple[dict, dict, set]:
+        """:meth:`to_json_and_arrays` and the keys of the arrays first met in the history below
+        its last entry (they change only when a new entry is pushed, see :meth:`save`)."""
         arrays: dict[str, np.ndarray] = {}
         stroke_keys: dict[int, str] = {}
         stroke_meta: dict[str, dict] = {}
@@ -372,43 +652,71 @@ class Session:
                 m["arrays"] = rk
             return m
 
-        history = [{"label": h.label, "strokes": [skey(s) for s in h.strokes], "lighting": lkey(h.lighting)}
-                   for h in self._history]
-        current = {"strokes": [skey(s) for s in self._strokes], "lighting": lkey(self._lighting)}
+        def entry(h: State) -> dict:
+            return {"label": h.label, "strokes": [skey(s) for s in h.strokes], "lighting": lkey(h.lighting),
+                    "base": None if h.base is None else lkey(h.base), "tonemap": h.tonemap.to_dict(),
+                    "extra": dict(h.extra)}
+
+        history = [entry(h) for h in self._history[:-1]]
+        old_keys = set(arrays)
+        history.append(entry(self._history[-1]))
+        current = entry(self._state())
+        del current["label"]
         d = {"format": FORMAT, "version": VERSION,
              "scene": {"ref": self.scene_ref, "name": self.scene.name, "mesh_hash": self.mesh_hash,
                        "n_vertices": self.scene.n_vertices},
-             "camera": self.camera.to_dict(), "tonemap": self.tonemap.to_dict(),
+             "camera": self.camera.to_dict(), "tonemap": self._tonemap.to_dict(),
              "solver": {"count": self.count, "diffuse_exponent": self.diffuse_exponent},
              "history_limit": self.history_limit,
              "strokes": stroke_meta, "lightings": light_meta, "history": history, "position": self._pos,
-             "current": current}
-        return d, arrays
+             "current": current, "app": self.app}
+        return d, arrays, old_keys
 
-    def save(self, path) -> Path:
-        """Save to a folder (``path/session.json`` + ``path/session.<gen>.npz``) or to a ``.json``
-        path (``name.json`` + ``name.<gen>.npz`` beside it). Atomic; returns the JSON path."""
+    def save(self, path, *, durable: bool = True) -> Path:
+        """Save to a folder (``path/session.json`` + arrays files) or to a ``.json`` path
+        (``name.json`` + ``name.<gen>.npz`` beside it). Atomic; returns the JSON path.
+
+        The arrays go to ``<stem>.<gen>.npz``; once those of the history below its last entry reach
+        :data:`SPLIT_BYTES` they go to ``<stem>.<gen>.history.npz`` instead, rewritten only when
+        that part changed (a new entry; not the steps of a gesture, an undo or a camera change), so
+        an autosave per mouse move stays small. Arrays files are written
+        under new names before the JSON that names them with their SHA-256 (the commit point);
+        files no longer named are removed after. ``durable=False`` skips the fsyncs (atomic still;
+        :func:`ibrush.cache.atomic_path`)."""
         jpath = _json_path(path)
         jpath.parent.mkdir(parents=True, exist_ok=True)
-        d, arrays = self.to_json_and_arrays()
+        d, arrays, old_keys = self._to_json_and_arrays()
         self._generation += 1
-        # never reuse a generation that is on disk
-        existing = _npz_generations(jpath)
-        if existing:
-            self._generation = max(self._generation, max(existing) + 1)
-        npz_name = f"{jpath.stem}.{self._generation:06d}.npz"
-        buf = io.BytesIO()
-        np.savez(buf, **arrays)
-        data = buf.getvalue()
-        atomic_write(jpath.parent / npz_name, data)
+        existing = _npz_files(jpath)
+        if existing:  # never reuse a generation that is on disk
+            self._generation = max(self._generation, max(existing.values()) + 1)
+        gen = self._generation
+        old = self._history[:-1]
+        hist_name = None
+        if sum(arrays[k].nbytes for k in old_keys) >= SPLIT_BYTES:
+            saved = getattr(self, "_saved_history", None)
+            if (saved is not None and saved[0] == jpath and len(saved[1]) == len(old)
+                    and all(x is y for x, y in zip(saved[1], old)) and (jpath.parent / saved[2]).exists()):
+                hist_name, hist_sha = saved[2], saved[3]
+            else:
+                hist_name = f"{jpath.stem}.{gen:06d}.history.npz"
+                data = _npz_bytes({k: arrays[k] for k in old_keys})
+                atomic_write(jpath.parent / hist_name, data, durable)
+                hist_sha = hashlib.sha256(data).hexdigest()
+                self._saved_history = (jpath, list(old), hist_name, hist_sha)
+            d["history_arrays"] = hist_name
+            d["history_arrays_sha256"] = hist_sha
+        npz_name = f"{jpath.stem}.{gen:06d}.npz"
+        data = _npz_bytes({k: v for k, v in arrays.items() if hist_name is None or k not in old_keys})
+        atomic_write(jpath.parent / npz_name, data, durable)
         d["arrays"] = npz_name
         d["arrays_sha256"] = hashlib.sha256(data).hexdigest()
-        d["generation"] = self._generation
-        atomic_write(jpath, json.dumps(d))
-        for g in existing:
-            if g != self._generation:
+        d["generation"] = gen
+        atomic_write(jpath, json.dumps(d), durable)
+        for name in existing:
+            if name not in (npz_name, hist_name):
                 try:
-                    (jpath.parent / f"{jpath.stem}.{g:06d}.npz").unlink()
+                    (jpath.parent / name).unlink()
                 except FileNotFoundError:
                     pass
         return jpath
@@ -430,23 +738,34 @@ class Session:
             raise IbrushError(f"session file is corrupt (malformed JSON: {exc})", file=jpath) from None
         from .errors import check_format
 
-        check_format(d, FORMAT, VERSION, "session", jpath)
-        try:
-            npz_path = jpath.parent / str(d["arrays"])
-            data = npz_path.read_bytes()
-        except KeyError:
-            raise IbrushError("session file is corrupt (no arrays file named)", file=jpath, field="arrays") from None
-        except OSError:
-            raise IbrushError(f"session arrays file '{d.get('arrays')}' is missing", file=jpath, field="arrays") from None
-        if hashlib.sha256(data).hexdigest() != d.get("arrays_sha256"):
-            raise IbrushError(f"session arrays file '{d['arrays']}' is corrupt (checksum mismatch)", file=jpath,
-                              field="arrays")
-        try:
-            with np.load(io.BytesIO(data), allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-        except Exception as exc:  # zipfile / format errors
-            raise IbrushError(f"session arrays file is corrupt ({type(exc).__name__}: {exc})", file=jpath,
-                              field="arrays") from None
+        if isinstance(d, dict) and d.get("format") == WEB_FORMAT:
+            return _load_web_v1(jpath, d, scene, engine=engine, autosave=autosave)
+        check_format(d, FORMAT, READS, "session", jpath)
+        if "current" not in d and isinstance(d.get("app"), dict):
+            raise IbrushError("the session has no saved state yet (its scene never finished loading in the app)",
+                              file=jpath, field="current")
+        arrays = {}
+        for name_key in ("arrays", "history_arrays"):
+            if name_key == "history_arrays" and name_key not in d:
+                continue  # version 1: one arrays file
+            try:
+                npz_path = jpath.parent / str(d[name_key])
+                data = npz_path.read_bytes()
+            except KeyError:
+                raise IbrushError("session file is corrupt (no arrays file named)", file=jpath,
+                                  field=name_key) from None
+            except OSError:
+                raise IbrushError(f"session arrays file '{d.get(name_key)}' is missing", file=jpath,
+                                  field=name_key) from None
+            if hashlib.sha256(data).hexdigest() != d.get(f"{name_key}_sha256"):
+                raise IbrushError(f"session arrays file '{d[name_key]}' is corrupt (checksum mismatch)", file=jpath,
+                                  field=name_key)
+            try:
+                with np.load(io.BytesIO(data), allow_pickle=False) as z:
+                    arrays.update({k: z[k] for k in z.files})
+            except Exception as exc:  # zipfile / format errors
+                raise IbrushError(f"session arrays file is corrupt ({type(exc).__name__}: {exc})", file=jpath,
+                                  field=name_key) from None
         try:
             sd = d["scene"]
             if scene is None:
@@ -475,23 +794,35 @@ class Session:
                 lights[k].sharp = [_load_sharp(x, arrays, regions, jpath, f"lightings.{k}.sharp[{i}]")
                                    for i, x in enumerate(m.get("sharp", []))]
             solver = d.get("solver", {})
-            s = cls(scene, scene_ref=sd.get("ref"), lighting=lights[d["current"]["lighting"]],
-                    camera=Camera.from_dict(d["camera"]), tonemap=ToneMap.from_dict(d["tonemap"]),
+            tm0 = ToneMap.from_dict(d["tonemap"])
+
+            def state(h, label=""):
+                b = h.get("base")
+                tm = ToneMap.from_dict(h["tonemap"]) if h.get("tonemap") is not None else tm0
+                if not isinstance(h.get("extra", {}), dict):
+                    raise IbrushError("'extra' must be an object", file=jpath, field="history.extra")
+                return State(tuple(strokes[x] for x in h["strokes"]), lights[h["lighting"]], label,
+                             None if b is None else lights[b], tm, _extra(h.get("extra")))
+
+            cur = state(d["current"])
+            s = cls(scene, scene_ref=sd.get("ref"), lighting=cur.lighting,
+                    camera=Camera.from_dict(d["camera"]), tonemap=cur.tonemap,
                     count=int(solver.get("count", 162)), diffuse_exponent=solver.get("diffuse_exponent"),
-                    history_limit=int(d.get("history_limit", 200)), autosave=autosave, engine=engine)
-            s._history = [State(tuple(strokes[x] for x in h["strokes"]), lights[h["lighting"]], h["label"])
-                          for h in d["history"]]
+                    history_limit=int(d.get("history_limit", 200)), autosave=autosave, engine=engine,
+                    app=d.get("app") if isinstance(d.get("app"), dict) else None)
+            s._history = [state(h, h["label"]) for h in d["history"]]
             s._pos = int(d["position"])
             if not 0 <= s._pos < len(s._history):
                 raise IbrushError("history position out of range", file=jpath, field="position")
-            s._strokes = tuple(strokes[x] for x in d["current"]["strokes"])
-            s._lighting = lights[d["current"]["lighting"]]
+            s._restore(cur)
             # share identical objects with the history entry, so that `dirty` is exact
             top = s._history[s._pos]
             if [x.key() for x in s._strokes] == [x.key() for x in top.strokes]:
                 s._strokes = top.strokes
             if d["current"]["lighting"] == _light_key_of(d, s._pos):
                 s._lighting = top.lighting
+            if d["current"].get("base") == d["history"][s._pos].get("base"):
+                s._base = top.base
             s._generation = int(d.get("generation", 0))
             return s
         except IbrushError:
@@ -543,12 +874,131 @@ def _json_path(path) -> Path:
     return p if p.suffix.lower() == ".json" else p / JSON_NAME
 
 
-def _npz_generations(jpath: Path) -> list[int]:
-    pat = re.compile(re.escape(jpath.stem) + r"\.(\d{6})\.npz$")
-    out = []
+def _npz_files(jpath: Path) -> dict:
+    """The arrays files of the session ``jpath`` on disk: ``{file name: generation}``."""
+    pat = re.compile(re.escape(jpath.stem) + r"\.(\d{6})(\.history)?\.npz$")
+    out = {}
     if jpath.parent.exists():
         for f in jpath.parent.iterdir():
             m = pat.match(f.name)
             if m:
-                out.append(int(m.group(1)))
+                out[f.name] = int(m.group(1))
     return out
+
+
+def _npz_bytes(arrays: dict) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+# ----------------------------------------------------------------------------- the app's folders of before version 2
+def web_scene_ref(scene_id: str, file=None) -> str:
+    """What :func:`ibrush.scene.load_scene` takes for a scene id of the web app's catalog
+    (:mod:`ibrush.web.catalog`): ``builtin:NAME`` is the catalog's name ``NAME``; scenes from
+    ``ibrush serve``'s folders and arguments (``dirK:...``, ``arg:K``) are known only to that
+    server, so the scene must be given."""
+    if isinstance(scene_id, str) and scene_id.startswith("builtin:"):
+        return scene_id.split(":", 1)[1]
+    raise IbrushError(f"the session's scene '{scene_id}' came from a folder or argument of 'ibrush serve'; "
+                      "give the scene file as well (e.g. ibrush validate SCENE --lighting SESSION)",
+                      file=file, field="scene_id")
+
+
+def _load_web_v1(jpath: Path, d: dict, scene=None, *, engine=None, autosave=None) -> Session:
+    """A session folder the web app saved before it used this module: ``session.json``
+    (format ``ibrush-web-session`` version 1: ``document`` = lighting, tone map, strokes with
+    their coverage, background, next stroke id, base lighting, imported map) and ``history.json``
+    (the undo and redo stacks, ``[label, document]`` each). The documents become the history
+    (undo entries oldest first, then the current one, then the redo entries); the page camera
+    becomes :attr:`Session.camera`; the app's fields go to :attr:`Session.app` and each state's
+    ``extra``."""
+    from .camera import from_request
+    from .errors import check_format, read_user_json
+    from .strokes import strokes_from_dict
+
+    check_format(d, WEB_FORMAT, 1, "web session", jpath)
+    try:
+        if scene is None:
+            from .scene import load_scene
+
+            scene = load_scene(web_scene_ref(d["scene_id"], jpath))
+        mh = d.get("mesh_hash")
+        if mh and mh != scene.mesh_hash:
+            raise IbrushError(f"the session belongs to another mesh (session mesh_hash {mh[:12]}..., scene "
+                              f"'{scene.name}' has {scene.mesh_hash[:12]}...)", file=jpath, field="mesh_hash")
+        undo, redo, warnings = [], [], []
+        hp = jpath.parent / "history.json"
+        if hp.exists():
+            try:
+                h = read_user_json(hp, "session history")
+                check_format(h, WEB_FORMAT + "-history", 1, "web session history", hp)
+                undo, redo = list(h.get("undo", [])), list(h.get("redo", []))
+            except IbrushError as exc:
+                warnings.append(f"the undo history could not be read ({exc}); the document is intact")
+        strokes_seen: dict = {}
+        lights_seen: dict = {}
+        head = {"format": "ibrush-strokes", "version": 1,
+                "scene": {"name": scene.name, "mesh_hash": scene.mesh_hash, "n_vertices": scene.n_vertices}}
+
+        def stroke(sd):
+            k = json.dumps(sd, sort_keys=True)
+            if k not in strokes_seen:
+                strokes_seen[k] = strokes_from_dict({**head, "strokes": [sd]}, scene, file=jpath)[0][0]
+            return strokes_seen[k]
+
+        def lighting(ld):
+            k = json.dumps(ld, sort_keys=True)
+            if k not in lights_seen:
+                lights_seen[k] = Lighting.from_dict(ld, file=jpath)
+            return lights_seen[k]
+
+        def state(doc, label):
+            bg = doc.get("background")
+            if bg is not None and (not isinstance(bg, str) or not re.fullmatch(r"background-[0-9a-f]{12}\.png", bg)):
+                raise IbrushError("bad background file name", file=jpath, field="document.background")
+            base = doc.get("base_lighting")
+            return State(tuple(stroke(x) for x in doc.get("strokes", [])), lighting(doc["lighting"]), label,
+                         None if base is None else lighting(base), ToneMap.from_dict(doc.get("tonemap", {})),
+                         _extra({"background": bg, "next_stroke_id": int(doc.get("next_stroke_id", 1)),
+                                 "env": doc.get("env")}))
+
+        cam = d.get("camera")
+        camera = from_request(cam) if isinstance(cam, dict) else None
+        app = {"id": d.get("id"), "scene_id": d.get("scene_id"), "created": d.get("created"),
+               "updated": d.get("updated"), "stroke_counter": int(d.get("stroke_counter", 0)),
+               "converted_from": f"{WEB_FORMAT} 1"}
+        if d.get("document") is None:  # saved before its scene ever loaded
+            from .lighting import preset
+
+            L = preset(scene.default_lighting, int(scene.settings.get("l_srbfs", 162)))
+            s = Session(scene, lighting=L, base=L, camera=camera, count=L.n_base or L.n, engine=engine,
+                        autosave=autosave, app=app, history_limit=201)
+            s.warnings = warnings
+            return s
+        cur = state(d["document"], "")
+        try:
+            docs = [doc for _, doc in undo]
+            labels = [str(label) for label, _ in undo]
+            hist = ([state(docs[0], "start")] if docs else []) + [state(docs[i], labels[i - 1])
+                                                                 for i in range(1, len(docs))]
+            hist.append(State(*(cur.strokes, cur.lighting, labels[-1] if labels else "start", cur.base, cur.tonemap,
+                                cur.extra)))
+            pos = len(hist) - 1
+            hist += [state(doc, str(label)) for label, doc in reversed(redo)]
+        except (IbrushError, KeyError, TypeError, ValueError, IndexError) as exc:
+            warnings.append(f"the undo history could not be restored ({exc})")
+            hist, pos = [State(cur.strokes, cur.lighting, "start", cur.base, cur.tonemap, cur.extra)], 0
+        base = cur.base
+        count = (base.n_base if base is not None and base.n_base else 162)
+        s = Session(scene, lighting=cur.lighting, base=base, camera=camera, tonemap=cur.tonemap, count=count,
+                    engine=engine, autosave=autosave, app=app, history_limit=201)
+        s._history = hist
+        s._pos = pos
+        s._restore(hist[pos])
+        s.warnings = warnings
+        return s
+    except IbrushError:
+        raise
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+        raise IbrushError(f"session file is corrupt ({type(exc).__name__}: {exc})", file=jpath) from None

@@ -2,8 +2,10 @@
 
 What can be inferred need not be given: ``ibrush solve STROKES.json`` loads the scene the stroke
 file names (``scene.file``, relative to the stroke file, or a built-in scene of the same name), and
-``ibrush solve SESSION`` solves a saved session's own strokes on its own scene. An explicit scene
-still wins, and the stroke file's ``mesh_hash`` is checked against it.
+``ibrush solve SESSION`` re-solves a saved session (the web app's folders included) exactly as the
+app solves it: its own strokes on its own scene, base grid and solver settings, rendered from its
+camera with its tone map (:func:`solve_saved_session`). An explicit scene still wins, and the
+stroke file's ``mesh_hash`` is checked against it.
 
 Writes ``env.exr`` (lat-long, Mitsuba convention), ``env.png`` (tone-mapped preview),
 ``env_cross.png`` (cube-map cross), ``render.png`` (the PRT image under the solved lighting from
@@ -60,18 +62,11 @@ def _solve(args):
 
         if load_environment(session.parent) is not None or args.strokes is not None:
             return solve_session(args, session.parent)  # (without a map: its error says what to do)
+        return solve_saved_session(args, session)  # a saved session alone: as the app solves it
     if not (args.diffuse_exponent >= 0 and args.diffuse_exponent < 1e3):
         raise IbrushError("must be a finite number >= 0", field="--diffuse-exponent")
-    if session is not None:  # a saved session alone: its own strokes on its own scene
-        from ..session import Session
-
-        ses = Session.load(session)
-        sc = ses.scene
-        strokes, meta = list(ses.strokes), {"tonemap": ses.tonemap}
-        args.scene, args.strokes = ses.scene_ref, f"{session} (its strokes)"
-    else:
-        sc = inferred or load_scene(args.scene)
-        strokes, meta = load_strokes(args.strokes, sc)
+    sc = inferred or load_scene(args.scene)
+    strokes, meta = load_strokes(args.strokes, sc)
     if args.env_height < 2 or args.env_height > 8192:
         raise IbrushError("must be an integer in [2, 8192]", field="--env-height")
     out = Path(args.out)
@@ -113,6 +108,81 @@ def _solve(args):
     _print_table(sol, time.perf_counter() - t0)
     print(f"wrote {', '.join(OUTPUTS)} to {out}")
     return 0
+
+
+def solve_saved_session(args, folder: Path):
+    """``ibrush solve SESSION --out DIR``: a saved session (:class:`ibrush.session.Session`, also
+    a folder of the web app) re-solved exactly as the app solves it: its strokes on its base
+    lighting's grid with its solver settings, rendered from its camera with its tone map, and
+    its per-stroke results by :meth:`Session.stroke_results` (what the app's stroke list shows).
+    A session editing an imported map keeps its saved lighting (the map's groups are solved by
+    the app)."""
+    from ..errors import IbrushError
+    from ..session import Session
+
+    if args.env_height < 2 or args.env_height > 8192:
+        raise IbrushError("must be an integer in [2, 8192]", field="--env-height")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise IbrushError("exists and is not a folder", file=out, field="--out")
+    ses = Session.load(folder)  # a folder or its session.json
+    for w in ses.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    t0 = time.perf_counter()
+    sol = None
+    if ses.extra.get("env") is None:
+        sol = ses.solve(commit=False)
+        for w in (sol.warnings if sol is not None else ()):
+            print(f"warning: {w}", file=sys.stderr)
+    results = list(ses.stroke_results().values())
+    seconds = time.perf_counter() - t0
+    L, sc, cam = ses.lighting, ses.scene, ses.camera
+    report = {"scene": sc.name, "scene_file": ses.scene_ref, "session": str(folder),
+              "strokes_file": f"{folder} (its strokes)", "mesh_hash": sc.mesh_hash, "n_vertices": sc.n_vertices,
+              "diffuse_exponent": ses.diffuse_exponent, "n_base": L.n_base, "n_lights": L.n,
+              "camera": cam.to_dict(), "tonemap": ses.tonemap.to_dict(),
+              "solve_seconds": None if sol is None else sol.seconds,
+              "warnings": [] if sol is None else list(sol.warnings), "strokes": [r.to_dict() for r in results]}
+    _write_outputs(out, ses, report, args)
+    _print_results(results, L, seconds)
+    print(f"wrote {', '.join(OUTPUTS)} to {out}")
+    return 0
+
+
+def _write_outputs(out: Path, ses, report: dict, args) -> None:
+    """The files of OUTPUTS for a session's current lighting, assembled in a temporary sibling
+    folder and moved into place only when all were written."""
+    from ..io import export
+
+    L, sc, cam, tm = ses.lighting, ses.scene, ses.camera, ses.tonemap
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        export.write_latlong_exr(L, tmp / "env.exr", args.env_height)
+        export.write_preview_png(L, tmp / "env.png", min(args.env_height, 512), tm)
+        export.write_cross(L, tmp / "env_cross.png", max(16, min(args.env_height // 2, 256)), tm)
+        L.save(tmp / "lighting.json")
+        ses.write_render(tmp / "render.png")
+        export.export_mitsuba(sc, L, tmp / "mitsuba", camera=cam, env_height=args.env_height, spp=args.spp)
+        (tmp / "report.json").write_text(json.dumps(report, indent=2))
+        out.mkdir(parents=True, exist_ok=True)
+        for name in OUTPUTS:
+            src, dst = tmp / name, out / name
+            if dst.is_dir() and not dst.is_symlink():
+                shutil.rmtree(dst)
+            os.replace(src, dst)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _print_results(results, L, seconds):
+    print(f"{'stroke':<14} {'brush':<8} {'verts':>6} {'target (linear RGB)':<24} {'rendered':<24} {'rel.err':>7}  status")
+    for r in results:
+        t = " ".join(f"{x:6.3f}" for x in r.target)
+        g = " ".join(f"{x:6.3f}" for x in r.rendered)
+        rel = "   -   " if r.relative != r.relative else f"{100 * r.relative:6.1f}%"
+        print(f"{r.id[:14]:<14} {r.brush:<8} {r.n_vertices:>6} {t:<24} {g:<24} {rel:>7}  {r.status}")
+    print(f"{L.n} L-SRBFs ({L.n_base} base + {L.n - L.n_base} added) in {1000 * seconds:.1f} ms")
 
 
 def session_path(spec) -> Path | None:

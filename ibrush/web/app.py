@@ -17,7 +17,7 @@ import anyio
 from ..errors import IbrushError
 from .catalog import SceneCatalog
 from .runtime import SceneLoader
-from .state import WebSession, check_session_id, new_session_id
+from .state import WebSession, check_session_id, new_session_id, read_session_header
 
 MAX_SESSIONS_IN_MEMORY = 64
 
@@ -101,11 +101,10 @@ class App:
         out = []
         for f in self.root.glob("*/session.json"):
             try:
-                d = json.loads(f.read_text())
-                out.append({"id": d["id"], "scene_id": d["scene_id"], "updated": d.get("updated", 0),
-                            "strokes": len((d.get("document") or {}).get("strokes", [])),
-                            "clients": len(self.sockets.get(d["id"], ()))})
-            except (OSError, ValueError, KeyError, TypeError):
+                d = read_session_header(f)
+                out.append({"id": d["id"], "scene_id": d["scene_id"], "updated": d.get("updated") or 0,
+                            "strokes": d["strokes"], "clients": len(self.sockets.get(d["id"], ()))})
+            except (IbrushError, KeyError, TypeError):
                 continue
         out.sort(key=lambda r: -r["updated"])
         return out[:limit]
@@ -144,8 +143,6 @@ class App:
         async with self.lock(s.id):
             if not s.attached:
                 def attach():
-                    s.loaded = loaded
-                    s.restore_documents()
                     s.attach(loaded)
                 try:
                     await anyio.to_thread.run_sync(attach)

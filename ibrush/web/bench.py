@@ -31,7 +31,7 @@ def server_side(spec: str, n_points: int = 120, brush: str = "diffuse") -> dict:
     import numpy as np
 
     from ..raycast import surface_points
-    from . import brushes
+    from . import painting
     from .catalog import SceneCatalog
     from .runtime import SceneLoader
     from .state import WebSession, camera_from_request
@@ -51,7 +51,7 @@ def server_side(spec: str, n_points: int = 120, brush: str = "diffuse") -> dict:
         P, prim, _ = surface_points(sc, o, dd)
         P = P[prim >= 0][::4][:n_points]
         t0 = time.perf_counter()
-        st = brushes.new_stroke(sc, "1", brush, [0.8, 0.3, 0.1], 12.0, P[:1], cam)
+        st = painting.new_stroke(sc, "1", brush, [0.8, 0.3, 0.1], 12.0, P[:1], cam)
 
         def edit(doc):
             doc.strokes.append(st)
@@ -63,7 +63,7 @@ def server_side(spec: str, n_points: int = 120, brush: str = "diffuse") -> dict:
         for p in P[1:]:
             t = time.perf_counter()
             cur = s.doc.strokes[-1]
-            nxt = brushes.extend_stroke(sc, cur, p[None])
+            nxt = painting.extend_stroke(sc, cur, p[None])
 
             def edit2(doc, nxt=nxt):
                 doc.strokes[-1] = nxt

@@ -1,15 +1,23 @@
-"""One design session of the web app (one per browser tab): the undoable document, the
-history, the current view, the radiance it streams, and autosave to its session folder.
+"""One design session of the web app (one per browser tab): a thin wrapper over
+:class:`ibrush.session.Session`, which holds the strokes, lighting, base lighting, tone map and
+history, solves, re-targets after rotations and saves. The wrapper adds what only the app has:
 
-The **document** is what undo and redo move through: the lighting, the strokes, the tone map
-and the background photograph. Every action builds a new document from a copy of the current
-one and only then replaces it, so an action that raises leaves the session as it was. Actions
-that belong to one mouse gesture (painting a stroke, dragging a stroke, rotating the lighting)
-carry the same ``gesture`` id and form one history entry.
+* the page's camera (three.js conventions, :func:`ibrush.camera.from_request`) and the per-tab
+  bookkeeping (id, catalog scene id, stroke counter, times), saved in the session's ``app`` field;
+* actions: :meth:`WebSession.apply` runs an edit on a :class:`Document` (a mutable draft of the
+  session's working state: lighting, base lighting, tone map, strokes, background photograph,
+  imported map) and commits it with the request's ``gesture`` id, so a whole mouse gesture is one
+  history entry (:meth:`ibrush.session.Session.commit`); an edit that raises leaves the session as
+  it was;
+* the display (:class:`Display`: the solver's view transfer for front-facing vertices, a diffuse
+  model for the others) and the binary radiance frame streamed over the WebSocket.
 
-Each change is written atomically to ``<session folder>/session.json`` (``format
-ibrush-web-session``, ``version 1``) before the request returns, so a killed server or a closed
-tab loses nothing; :meth:`WebSession.load` restores a session from its folder.
+Each change is saved in ``<session folder>/session.json`` + ``session.<generation>.npz``
+(format ``ibrush-session`` version 2, :meth:`ibrush.session.Session.save`, atomic) before the
+request returns, so a killed server or a closed tab loses nothing and ``ibrush validate
+--lighting FOLDER`` / ``ibrush solve FOLDER`` read the same session. Folders saved by the app
+before (``ibrush-web-session`` version 1 with ``history.json``) open too and are written in the
+new format from their first change.
 """
 from __future__ import annotations
 
@@ -28,12 +36,12 @@ from ..camera import from_request as camera_from_request  # noqa: F401  (re-expo
 from ..camera import to_request as camera_to_request
 from ..errors import IbrushError
 from ..lighting import Lighting
+from ..session import Session
 from ..tonemap import ToneMap
-from . import brushes
+from . import painting
 from .envedit import EnvRef, EnvStore
 
-FORMAT = "ibrush-web-session"
-VERSION = 1
+#: undo entries the app keeps (the session's history holds one state more: the start)
 MAX_HISTORY = 200
 SESSION_ID = re.compile(r"^[A-Za-z0-9_-]{8,64}$")
 FRAME_MAGIC = b"IBR1"
@@ -53,7 +61,9 @@ def check_session_id(sid) -> str:
 
 @dataclass
 class Document:
-    """The undoable state of a session."""
+    """A mutable draft of a session's working state for one action (see the module docstring).
+    Lightings and strokes are shared with the session, never changed in place: an edit assigns
+    new ones."""
 
     lighting: Lighting
     tonemap: ToneMap = field(default_factory=ToneMap)
@@ -65,48 +75,37 @@ class Document:
     #: the imported env map and its group scales (envedit.EnvRef), when one is active
     env: object = None
 
-    def copy(self) -> "Document":
-        return Document(self.lighting.copy(), self.tonemap, [brushes.copy_stroke(s) for s in self.strokes],
-                        self.background, self.next_stroke_id,
-                        None if self.base_lighting is None else self.base_lighting.copy(), self.env)
-
-    def to_dict(self) -> dict:
-        return {"lighting": self.lighting.to_dict(), "tonemap": self.tonemap.to_dict(),
-                "strokes": [brushes.stroke_to_dict(s) for s in self.strokes], "background": self.background,
-                "next_stroke_id": self.next_stroke_id,
-                "base_lighting": None if self.base_lighting is None else self.base_lighting.to_dict(),
-                "env": None if self.env is None else self.env.to_dict()}
-
     @classmethod
-    def from_dict(cls, d: dict, scene=None) -> "Document":
-        base = d.get("base_lighting")
-        bg = d.get("background")
+    def of(cls, st) -> "Document":
+        """The draft of a :class:`ibrush.session.State`."""
+        x = dict(st.extra)
+        bg = x.get("background")
         if bg is not None and (not isinstance(bg, str) or not re.fullmatch(r"background-[0-9a-f]{12}\.png", bg)):
             raise IbrushError("bad background file name", field="background")
-        return cls(Lighting.from_dict(d["lighting"]), ToneMap.from_dict(d.get("tonemap", {})),
-                   [brushes.stroke_from_dict(s, scene) for s in d.get("strokes", [])], bg,
-                   int(d.get("next_stroke_id", 1)), None if base is None else Lighting.from_dict(base),
-                   None if d.get("env") is None else EnvRef.from_dict(d["env"]))
+        env = x.get("env")
+        return cls(st.lighting, st.tonemap, list(st.strokes), bg, int(x.get("next_stroke_id", 1)), st.base,
+                   None if env is None else EnvRef.from_dict(env))
+
+    def extra(self) -> dict:
+        return {"background": self.background, "next_stroke_id": self.next_stroke_id,
+                "env": None if self.env is None else self.env.to_dict()}
 
 
 class Display:
     """What the session shows: T' of the current view for front-facing vertices (the solver's
     cached view, extra lobes as extra columns) plus the diffuse simplified model for the vertices
-    facing away (so orbiting shows no black holes), and the session's :class:`brushes.Painter`."""
+    facing away (so orbiting shows no black holes)."""
 
-    def __init__(self, loaded):
+    def __init__(self, loaded, web: "WebSession"):
         self.loaded = loaded
-        self.painter = brushes.Painter(loaded) if brushes.available() else None
+        self.web = web
         self._fill: dict = {}
         self._last_fill = None
         self.last_view_seconds = 0.0
 
     def view_transfer(self, eye, L):
         t0 = time.perf_counter()
-        if self.painter is not None:
-            vt = self.painter.view_transfer(eye, L)
-        else:
-            vt = self.loaded.engine.view(np.asarray(eye, float), L.centres, L.bandwidths)
+        vt = self.web.session.view_transfer(np.asarray(eye, float), L)
         self.last_view_seconds = time.perf_counter() - t0
         return vt
 
@@ -162,62 +161,83 @@ class WebSession:
     """See the module docstring. Not thread-safe by itself: the server serialises the calls of
     one session (an asyncio lock per session) and runs them in a worker thread."""
 
-    def __init__(self, sid: str, folder: Path, scene_id: str, doc: Document | None = None, camera: dict | None = None):
+    def __init__(self, sid: str, folder: Path, scene_id: str):
         self.id = check_session_id(sid)
         self.folder = Path(folder)
         self.scene_id = scene_id
-        self.mesh_hash: str | None = None
-        self.doc = doc
-        self.camera = camera  # page camera dict (see camera_from_request)
-        self.undo_stack: list[tuple[str, Document]] = []
-        self.redo_stack: list[tuple[str, Document]] = []
-        self.last_gesture: str | None = None
+        self.session: Session | None = None  # once the scene is loaded (attach)
+        self._camera: dict | None = None  # the page camera before the session exists
         self.created = time.time()
         self.updated = time.time()
         self.loaded = None  # runtime.LoadedScene once ready
         self.attached = False  # set last by attach(): the session is complete
         self.display: Display | None = None
-        self.solution = None  # the last ibrush.solve.Solution
         self.stroke_counter = 0
-        self.drag = None  # (gesture, RotationDrag) of the rotation tool
+        self.drag_gesture = None  # the gesture of the rotation tool's drag in progress
         self.rotating = False  # a rotation drag is in progress (see Display.radiance)
         self.seq = 0
         self.warnings: list[str] = []
         self._save_lock = threading.Lock()
         self.last_solve: dict = {}
         self.radiance_cache: tuple | None = None
+        self._results: tuple = (None, {})
+        self._saved_from: Path | None = None  # a folder to read once the scene is loaded (load)
         self.envs = EnvStore(self.folder)
+
+    # ------------------------------------------------------------------ state
+    @property
+    def doc(self) -> Document | None:
+        """A draft of the working state (a new one on every access; ``None`` before attach)."""
+        return None if self.session is None else Document.of(self.session.state)
+
+    @property
+    def camera(self) -> dict | None:
+        """The page camera (see :func:`ibrush.camera.from_request`)."""
+        return camera_to_request(self.session.camera) if self.session is not None else self._camera
+
+    @property
+    def mesh_hash(self) -> str | None:
+        return self.loaded.scene.mesh_hash if self.loaded is not None else None
 
     # ------------------------------------------------------------------ scene
     def attach(self, loaded) -> None:
-        """Bind the loaded scene; create the initial document or check the restored one."""
+        """Bind the loaded scene: open the saved session, or start one on the scene's default
+        lighting preset."""
         from ..lighting import preset
+        from ..session import Session
 
         self.loaded = loaded
-        self.display = Display(loaded)
+        self.display = Display(loaded, self)
         sc = loaded.scene
-        if self.doc is None:
-            L = preset(sc.default_lighting, int(sc.settings.get("l_srbfs", 162)))
-            self.doc = Document(L, ToneMap(), base_lighting=L.copy())
-            self.mesh_hash = sc.mesh_hash
-        elif self.mesh_hash and self.mesh_hash != sc.mesh_hash:
-            self.warnings.append("the scene's mesh changed since this session was saved; strokes may not fit it")
-            self.mesh_hash = sc.mesh_hash
-        else:
-            self.mesh_hash = sc.mesh_hash
-        if self.camera is None:
-            self.camera = camera_to_request(sc.camera)
-        if self.doc.strokes and self.display.painter is not None:
-            try:  # residuals of the restored strokes (the lighting itself was saved)
-                _, self.solution = self.display.painter.solve(self.doc)
+        if self._saved_from is not None:
+            folder, self._saved_from = self._saved_from, None
+            try:
+                self.session = Session.load(folder, sc, engine=loaded.engine)
+                self.warnings += self.session.warnings
+                self.session.scene_ref = loaded.entry.spec
+                self.session.max_views = 3
             except IbrushError as exc:
-                self.warnings.append(str(exc))
+                self.session = None
+                keep = self.folder / f"session.unreadable-{int(time.time())}.json"
+                try:  # never overwrite what could not be read
+                    keep.write_bytes((self.folder / "session.json").read_bytes())
+                except OSError:
+                    pass
+                self.warnings.append(f"the saved session could not be restored ({exc}); started afresh "
+                                     f"(the old file is kept as {keep.name})")
+        if self.session is None:
+            L = preset(sc.default_lighting, int(sc.settings.get("l_srbfs", 162)))
+            self.session = Session(sc, scene_ref=loaded.entry.spec, lighting=L, base=L,
+                                   camera=camera_from_request(self._camera or camera_to_request(sc.camera)),
+                                   count=L.n_base or L.n, engine=loaded.engine, history_limit=MAX_HISTORY + 1,
+                                   extra=Document(L).extra(), max_views=3)
         self.save()
         self.attached = True
 
     def solve(self, doc: "Document") -> "Document":
-        """Re-solve ``doc``'s lighting from its strokes (in place; returns it). With an imported
-        map grouped by a mask, the strokes solve the group scales (:func:`envimport.solve_groups`)."""
+        """Re-solve ``doc``'s lighting from its strokes on its base grid (in place; returns it).
+        With an imported map grouped by a mask, the strokes solve the group scales
+        (:func:`envimport.solve_groups`)."""
         if doc.env is not None:
             env, meta = self.envs.get(doc.env)
             if meta.get("masked"):
@@ -228,33 +248,31 @@ class WebSession:
                 doc.env = EnvRef.make(doc.env.key, sol.scales)
                 doc.lighting = replace(env, scales=sol.scales).lighting()
                 doc.lighting.name = meta.get("name") or "imported"
-                self.solution = None
                 self.last_solve = {"seconds": round(float(sol.seconds), 5), "groups": int(env.n_groups),
                                    "painted": int(sum(s.n_vertices for s in doc.strokes if s.enabled))}
                 return doc
-        if self.display.painter is None:
-            raise IbrushError("this ibrush has no stroke solver (ibrush.solve)")
-        L, sol = self.display.painter.solve(doc)
+        base = doc.base_lighting if doc.base_lighting is not None else doc.lighting
+        L, sol = self.session.solve_strokes(doc.strokes, base=base, sharp=doc.lighting.sharp)
         doc.lighting = L
-        self.solution = sol
         if sol is not None:
             self.last_solve = {"seconds": round(float(sol.seconds), 5), "painted": int(sol.n_painted),
                                "lights": int(sol.n_lights)}
         return doc
 
     def results(self) -> dict:
-        """Per-stroke results under the current lighting (cached per document state)."""
-        if self.doc is None or self.display is None or self.display.painter is None or not self.doc.strokes:
+        """Per-stroke results under the current lighting (:meth:`Session.stroke_results`,
+        cached per state)."""
+        if not self.ready or not self.session.strokes:
             return {}
-        L = self.doc.lighting
-        key = (tuple(id(s) for s in self.doc.strokes), L.centres.tobytes(), L.coeffs.tobytes())
-        if getattr(self, "_results", (None,))[0] != key:
-            self._results = (key, brushes.stroke_results(self.display.painter, self.doc.strokes, L))
+        L = self.session.lighting
+        key = (tuple(id(s) for s in self.session.strokes), L.centres.tobytes(), L.coeffs.tobytes())
+        if self._results[0] != key:
+            self._results = (key, self.session.stroke_results())
         return self._results[1]
 
     @property
     def ready(self) -> bool:
-        return self.attached and self.loaded is not None and self.doc is not None
+        return self.attached and self.loaded is not None and self.session is not None
 
     def require_ready(self):
         if not self.ready:
@@ -266,15 +284,15 @@ class WebSession:
 
     def ensure_view(self):
         self.require_ready()
-        return self.display.view_transfer(self.eye(), self.doc.lighting)
+        return self.display.view_transfer(self.eye(), self.session.lighting)
 
     def radiance(self) -> np.ndarray:
         self.require_ready()
-        L = self.doc.lighting
+        L = self.session.lighting
         key = (self.eye().tobytes(), L.centres.tobytes(), L.bandwidths.tobytes(), L.coeffs.tobytes())
         if self.radiance_cache is not None and self.radiance_cache[0] == key:
             return self.radiance_cache[1]
-        I = self.display.radiance(self.eye(), L, stale_ok=self.last_gesture is not None and self.rotating)
+        I = self.display.radiance(self.eye(), L, stale_ok=self.rotating)
         self.radiance_cache = (key, I)
         return I
 
@@ -282,7 +300,7 @@ class WebSession:
         """The binary radiance frame (see docs/web-app.md "Wire formats")."""
         code, dt = DTYPES[dtype]
         I = self.radiance()
-        L = self.doc.lighting
+        L = self.session.lighting
         prev = preview_latlong(L)
         self.seq += 1
         flags = 1 if fresh else 0
@@ -297,68 +315,101 @@ class WebSession:
 
     # ------------------------------------------------------------------ actions and history
     def apply(self, label: str, fn, gesture: str | None = None) -> None:
-        """Run ``fn(doc_copy) -> Document | None`` and make the result current (one history entry
-        per label+gesture). Any exception leaves the session unchanged."""
+        """Run ``fn(draft) -> Document | None`` on a draft of the working state and commit the
+        result (one history entry per label+gesture). Any exception leaves the session unchanged."""
         self.require_ready()
-        new = self.doc.copy()
-        out = fn(new)
-        new = out if out is not None else new
-        if new.env is not None:  # an edit that moved the lobes (rotation) leaves the imported map
-            env, meta = self.envs.get(new.env)
-            nb = env.base.n
-            if new.lighting.n < nb or new.lighting.centres[:nb].tobytes() != env.base.centres.tobytes():
-                if meta.get("masked"):
-                    raise IbrushError("the lighting cannot be rotated while an imported map is edited by mask "
-                                      "groups (undo the mask or start from a preset first)", field="env")
-                new.env = None
-        new_entry = gesture is None or gesture != self.last_gesture
-        if new_entry:
-            self.undo_stack.append((label, self.doc))
-            del self.undo_stack[:-MAX_HISTORY]
-        self.redo_stack.clear()
-        self.last_gesture = gesture
-        self.doc = new
-        self.save(history=new_entry)
+        ses = self.session
+        before = ses.state
+        try:
+            new = self.doc
+            out = fn(new)
+            new = out if out is not None else new
+            if new.env is not None:  # an edit that moved the lobes (rotation) leaves the imported map
+                env, meta = self.envs.get(new.env)
+                nb = env.base.n
+                if new.lighting.n < nb or new.lighting.centres[:nb].tobytes() != env.base.centres.tobytes():
+                    if meta.get("masked"):
+                        raise IbrushError("the lighting cannot be rotated while an imported map is edited by "
+                                          "mask groups (undo the mask or start from a preset first)", field="env")
+                    new.env = None
+            ses.set_state(strokes=new.strokes, lighting=new.lighting, base=new.base_lighting, tonemap=new.tonemap,
+                          extra=new.extra())
+        except BaseException:
+            ses.set_state(strokes=before.strokes, lighting=before.lighting, base=before.base,
+                          tonemap=before.tonemap, extra=dict(before.extra))
+            raise
+        ses.commit(label, gesture=gesture, force=True)
+        self.save()
 
     def gesture_base(self, gesture: str | None) -> Document:
         """The document as it was when ``gesture`` started (the current one for a new gesture)."""
-        if gesture is not None and gesture == self.last_gesture and self.undo_stack:
-            return self.undo_stack[-1][1]
-        return self.doc
+        return Document.of(self.session.gesture_base(gesture))
+
+    def rotation_step(self, gesture: str, grab, to, final: bool) -> dict:
+        """One mouse move of the rotation tool (§4.4): ``grab`` / ``to`` are ``(face, bary)``
+        surface points; the first step of a gesture grabs. With ``final`` the strokes are
+        re-targeted (:meth:`ibrush.session.Session.end_rotation`). One history entry per gesture."""
+        self.require_ready()
+        ses = self.session
+        before = ses.state
+        try:
+            if self.drag_gesture != gesture or not ses.rotating:
+                ses.begin_rotation((int(grab[0]), np.asarray(grab[1], float)))
+                self.drag_gesture = gesture
+            res = ses.rotate((int(to[0]), np.asarray(to[1], float)))
+
+            def edit(doc: Document):
+                if final:
+                    ses.end_rotation(commit=False)
+                    doc.strokes = list(ses.strokes)
+            self.rotating = not final
+            self.apply("rotate lighting", edit, gesture)
+        except BaseException:
+            ses.end_rotation(retarget=False, commit=False)
+            self.drag_gesture = None
+            self.rotating = False
+            ses.set_state(strokes=before.strokes, lighting=before.lighting, base=before.base, tonemap=before.tonemap,
+                          extra=dict(before.extra))
+            raise
+        if final:
+            self.drag_gesture = None
+        return {"angles": res.J.tolist(), "error": float(res.error), "iterations": int(res.iterations)}
 
     def undo(self) -> str:
         self.require_ready()
-        if not self.undo_stack:
+        ses = self.session
+        if not ses.can_undo:
             raise IbrushError("nothing to undo")
-        label, doc = self.undo_stack.pop()
-        self.redo_stack.append((label, self.doc))
-        self.doc = doc
-        self.last_gesture = None
+        label = ses.history[ses.history_position].label
+        ses.undo()
+        self.drag_gesture = None
         self.save()
         return label
 
     def redo(self) -> str:
         self.require_ready()
-        if not self.redo_stack:
+        ses = self.session
+        if not ses.can_redo:
             raise IbrushError("nothing to redo")
-        label, doc = self.redo_stack.pop()
-        self.undo_stack.append((label, self.doc))
-        self.doc = doc
-        self.last_gesture = None
+        label = ses.history[ses.history_position + 1].label
+        ses.redo()
+        self.drag_gesture = None
         self.save()
         return label
 
     def set_camera(self, cam: dict, save: bool = True) -> None:
-        camera_from_request(cam)  # validates
-        self.camera = dict(cam)
+        camera = camera_from_request(cam)  # validates
+        if self.session is not None:
+            self.session.set_camera(camera)
+        else:
+            self._camera = dict(cam)
         if save:
             self.save()
 
     # ------------------------------------------------------------------ state for the page
     def public(self, catalog=None, loader=None) -> dict:
         out = {"id": self.id, "scene_id": self.scene_id, "ready": self.ready, "camera": self.camera,
-               "brushes": brushes.available(),
-               "warnings": list(self.warnings), "created": self.created, "updated": self.updated}
+               "brushes": True, "warnings": list(self.warnings), "created": self.created, "updated": self.updated}
         if catalog is not None:
             try:
                 out["scene_name"] = catalog.get(self.scene_id).name
@@ -369,133 +420,115 @@ class WebSession:
             out["progress"] = p.public() if p else None
         if self.loaded is not None:
             out["scene"] = self.loaded.info()
-        if self.doc is not None and self.loaded is not None:
+        if self.session is not None and self.loaded is not None:
             d = self.doc
             res = self.results()
+            ses = self.session
+            pos = ses.history_position
+            hist = ses.history
             out.update({
                 "tonemap": d.tonemap.to_dict(),
                 "lighting": {"n": d.lighting.n, "n_base": d.lighting.n_base, "name": d.lighting.name},
-                "strokes": [brushes.stroke_public(s, d.tonemap, res.get(s.id), self.loaded.scene) for s in d.strokes],
+                "strokes": [painting.stroke_public(s, d.tonemap, res.get(s.id), self.loaded.scene) for s in d.strokes],
                 "background": d.background is not None,
-                "undo": [label for label, _ in self.undo_stack[-1:]], "redo": [label for label, _ in self.redo_stack[-1:]],
-                "can_undo": bool(self.undo_stack), "can_redo": bool(self.redo_stack),
+                "undo": [hist[pos].label] if ses.can_undo else [],
+                "redo": [hist[pos + 1].label] if ses.can_redo else [],
+                "can_undo": ses.can_undo, "can_redo": ses.can_redo,
                 "last_solve": self.last_solve,
                 "env": self.env_public(),
             })
         return out
 
     def env_public(self):
-        if self.doc is None or self.doc.env is None:
+        d = self.doc
+        if d is None or d.env is None:
             return None
         try:
-            env, meta = self.envs.get(self.doc.env)
+            env, meta = self.envs.get(d.env)
         except IbrushError as exc:
             return {"error": str(exc)}
         from .envedit import public
 
-        return public(env, meta, self.doc.env)
+        return public(env, meta, d.env)
 
     # ------------------------------------------------------------------ files
     @property
     def path(self) -> Path:
         return self.folder / "session.json"
 
-    def save(self, history: bool = True) -> None:
-        """Write ``session.json`` (the document, camera, ids) and, with ``history``,
-        ``history.json`` (the undo and redo stacks), each atomically (temporary file, then
-        ``os.replace``). Survives a killed server; ``history.json`` is fsynced, the frequent
-        ``session.json`` writes during a drag are not (a kill loses nothing, only a power cut
-        could lose the last fraction of a second)."""
+    def app_fields(self) -> dict:
+        return {"id": self.id, "scene_id": self.scene_id, "created": self.created, "updated": self.updated,
+                "stroke_counter": self.stroke_counter}
+
+    def save(self) -> None:
+        """Save the session (:meth:`ibrush.session.Session.save`: arrays, then ``session.json``,
+        each atomic). Before the scene is loaded only the app's fields are written (a session
+        file with no state yet, so the folder is found again after a restart)."""
         self.updated = time.time()
-        d = {"format": FORMAT, "version": VERSION, "id": self.id, "scene_id": self.scene_id,
-             "mesh_hash": self.mesh_hash, "camera": self.camera, "created": self.created, "updated": self.updated,
-             "stroke_counter": self.stroke_counter,
-             "document": None if self.doc is None else self.doc.to_dict()}
         with self._save_lock:
             self.folder.mkdir(parents=True, exist_ok=True)
-            _write(self.path, json.dumps(d, separators=(",", ":")), durable=self.last_gesture is None)
-            if history:
-                h = {"format": FORMAT + "-history", "version": VERSION,
-                     "undo": [[label, doc.to_dict()] for label, doc in self.undo_stack],
-                     "redo": [[label, doc.to_dict()] for label, doc in self.redo_stack]}
-                _write(self.folder / "history.json", json.dumps(h, separators=(",", ":")), durable=True)
+            if self.session is None:
+                from ..cache import atomic_write
+                from ..session import FORMAT, VERSION
+
+                if self._saved_from is None:
+                    atomic_write(self.path, json.dumps({"format": FORMAT, "version": VERSION, "app": {
+                        **self.app_fields(), "camera": self._camera}}))
+                return
+            self.session.app = self.app_fields()
+            # the steps of a drag are not fsynced (a killed server still loses nothing)
+            self.session.save(self.folder, durable=not self.session.in_gesture)
+            legacy = self.folder / "history.json"  # the app's history file of before version 2
+            if legacy.exists():
+                legacy.unlink()
 
     @classmethod
     def load(cls, folder: Path) -> "WebSession":
+        """The session of a folder (read once its scene is loaded, :meth:`attach`): a session
+        file of format ``ibrush-session`` (this app's, or the command line's) or
+        ``ibrush-web-session`` version 1 (the app before version 2)."""
         folder = Path(folder)
-        path = folder / "session.json"
-        try:
-            d = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise IbrushError("no such session", field="session") from None
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise IbrushError(f"the session file is damaged ({exc})", file=path) from None
-        if not isinstance(d, dict) or d.get("format") != FORMAT:
-            raise IbrushError(f"not an ibrush web session (expected format '{FORMAT}')", file=path, field="format")
-        if d.get("version") != VERSION:
-            raise IbrushError(f"unknown session version {d.get('version')!r}", file=path, field="version")
-        s = cls(d["id"], folder, d["scene_id"], camera=d.get("camera"))
-        s.mesh_hash = d.get("mesh_hash")
-        s.stroke_counter = int(d.get("stroke_counter", 0))
-        s.created = float(d.get("created", time.time()))
-        s.updated = float(d.get("updated", s.created))
-        hist = folder / "history.json"
-        if hist.exists():
-            try:
-                h = json.loads(hist.read_text())
-                d["undo"], d["redo"] = h.get("undo", []), h.get("redo", [])
-            except (OSError, ValueError, AttributeError):
-                s.warnings.append("the undo history could not be read; the document is intact")
-        s._pending = d  # documents are parsed once the scene is loaded (strokes need the mesh)
+        d = read_session_header(folder / "session.json")
+        s = cls(d["id"], folder, d["scene_id"])
+        s.stroke_counter = int(d.get("stroke_counter") or 0)
+        s.created = float(d.get("created") or time.time())
+        s.updated = float(d.get("updated") or s.created)
+        if d.get("has_state"):
+            s._saved_from = folder
+        else:
+            s._camera = d.get("camera")
         return s
 
-    def restore_documents(self) -> None:
-        """Parse the saved document and history (after the scene is loaded)."""
-        d = getattr(self, "_pending", None)
-        if d is None:
-            return
-        self._pending = None
-        scene = self.loaded.scene if self.loaded is not None else None
-        if d.get("document") is not None:
-            try:
-                self.doc = Document.from_dict(d["document"], scene)
-            except (IbrushError, KeyError, TypeError, ValueError) as exc:
-                self.doc = None
-                keep = self.folder / f"session.unreadable-{int(time.time())}.json"
-                try:  # never overwrite what could not be read
-                    keep.write_text(json.dumps(d))
-                except OSError:
-                    pass
-                self.warnings.append(f"the saved session could not be restored ({exc}); started afresh "
-                                     f"(the old file is kept as {keep.name})")
-                return
-        try:
-            self.undo_stack = [(str(label), Document.from_dict(doc, scene)) for label, doc in d.get("undo", [])]
-            self.redo_stack = [(str(label), Document.from_dict(doc, scene)) for label, doc in d.get("redo", [])]
-        except (IbrushError, KeyError, TypeError, ValueError) as exc:
-            self.undo_stack, self.redo_stack = [], []
-            self.warnings.append(f"the undo history could not be restored ({exc})")
 
+def read_session_header(path: Path) -> dict:
+    """``id``, ``scene_id``, ``created``, ``updated``, ``stroke_counter``, ``strokes`` (count),
+    ``has_state`` of a session file, without loading its scene; an :class:`IbrushError` when it is
+    missing, damaged or not a session of this app."""
+    from ..session import FORMAT, READS, WEB_FORMAT
 
-def _write(path: Path, text: str, durable: bool) -> None:
-    """Atomic write: a temporary file in the same folder, (fsync,) ``os.replace``."""
-    import os
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            if durable:
-                fh.flush()
-                os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+        d = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise IbrushError("no such session", field="session") from None
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise IbrushError(f"the session file is damaged ({exc})", file=path) from None
+    if isinstance(d, dict) and d.get("format") == WEB_FORMAT:
+        if d.get("version") != 1:
+            raise IbrushError(f"unknown session version {d.get('version')!r}", file=path, field="version")
+        doc = d.get("document") or {}
+        return {**{k: d.get(k) for k in ("id", "scene_id", "created", "updated", "stroke_counter", "camera")},
+                "strokes": len(doc.get("strokes", [])), "has_state": d.get("document") is not None}
+    if not isinstance(d, dict) or d.get("format") != FORMAT:
+        raise IbrushError(f"not an ibrush session (expected format '{FORMAT}')", file=path, field="format")
+    if d.get("version") not in READS:
+        raise IbrushError(f"unknown session version {d.get('version')!r}", file=path, field="version")
+    app = d.get("app") if isinstance(d.get("app"), dict) else {}
+    if not isinstance(app.get("id"), str) or not isinstance(app.get("scene_id"), str):
+        raise IbrushError("not a session of the web app (it has no app id / scene id); open it with the command "
+                          "line", file=path, field="app")
+    cur = d.get("current") if isinstance(d.get("current"), dict) else None
+    return {**{k: app.get(k) for k in ("id", "scene_id", "created", "updated", "stroke_counter", "camera")},
+            "strokes": len(cur.get("strokes", [])) if cur else 0, "has_state": cur is not None}
 
 
 _preview_basis: dict = {}

@@ -11,7 +11,7 @@ includes them in this order.
 * :mod:`.export` -- env map EXR / PNG, the Mitsuba scene zip, the stroke and session files.
 
 Each route is a few lines: validate the request (:mod:`ibrush.web.models`), then call the
-session (:mod:`ibrush.web.state`), the stroke adapter (:mod:`ibrush.web.brushes`) or a library
+session (:mod:`ibrush.web.state`), the painting helpers (:mod:`ibrush.web.painting`) or a library
 function, through :meth:`ibrush.web.app.App.run`.
 """
 from . import export, files, lighting, scenes, sessions, strokes

@@ -68,10 +68,3 @@ def find_stroke(doc, stroke_id: str) -> int:
         if st.id == stroke_id:
             return i
     raise NotFound(f"no stroke '{stroke_id}' in this session")
-
-
-def need_brushes():
-    from .. import brushes
-
-    if not brushes.available():
-        raise IbrushError("this ibrush has no stroke solver (ibrush.strokes / ibrush.solve)")

@@ -14,7 +14,7 @@ from ...camera import from_request as camera_from_request
 from ...io.export import latlong_exr_bytes, latlong_png_bytes, mitsuba_zip_bytes
 from ...io.images import exr_bytes
 from ..state import WebSession
-from .common import AppDep, attachment, need_brushes, ready, stem
+from .common import AppDep, attachment, ready, stem
 
 router = APIRouter()
 
@@ -63,10 +63,24 @@ async def export_zip(state: AppDep, sid: str):
     return Response(data, media_type="application/zip", headers=attachment(f"{stem(s)}_mitsuba.zip"))
 
 
+@router.get("/api/sessions/{sid}/export/render.png", summary="The PRT image of the current view, tone-mapped (PNG)")
+async def export_render(state: AppDep, sid: str):
+    s = ready(state, sid)
+
+    def make():
+        import tempfile
+        from pathlib import Path
+
+        with tempfile.TemporaryDirectory() as d:  # the same file `ibrush solve SESSION` writes
+            return s.session.write_render(Path(d) / "render.png").read_bytes()
+
+    data = await anyio.to_thread.run_sync(make)
+    return Response(data, media_type="image/png", headers=attachment(f"{stem(s)}_render.png"))
+
+
 @router.get("/api/sessions/{sid}/export/strokes.json", summary="The strokes as an ibrush stroke file")
 async def export_strokes(state: AppDep, sid: str):
     s = ready(state, sid)
-    need_brushes()
     from ...strokes import strokes_to_dict
 
     d = strokes_to_dict(s.doc.strokes, s.loaded.scene, tonemap=s.doc.tonemap)

@@ -11,10 +11,9 @@ from fastapi import APIRouter, File, UploadFile
 from fastapi.responses import Response
 
 from ...errors import IbrushError
-from .. import brushes
 from ..app import NotFound, NotReady
 from ..models import MAX_BACKGROUND_BYTES, MAX_ENVMAP_BYTES, MAX_IMAGE_PIXELS, PresetIn, RotateIn, RotateToolIn
-from ..state import Document, WebSession
+from ..state import Document
 from .common import AppDep, read_upload, ready
 
 router = APIRouter()
@@ -55,8 +54,8 @@ async def lighting_rotate(state: AppDep, sid: str, body: RotateIn):
             doc.lighting = base.lighting.rotated(R)
             if base.base_lighting is not None:
                 doc.base_lighting = base.base_lighting.rotated(R)
-            if body.final:
-                retarget(s, doc)
+            if body.final:  # strokes take the colours they show now (Session.end_rotation's rule)
+                doc.strokes = list(s.session.retarget(doc.strokes, doc.lighting))
         s.rotating = not body.final
         s.apply("rotate lighting", edit, body.gesture)
 
@@ -144,9 +143,6 @@ async def lighting_groups_png(state: AppDep, sid: str):
 
 @router.post("/api/sessions/{sid}/rotate", summary="Rotation tool: keep the radiance under the cursor (§4.4)")
 async def rotate_tool(state: AppDep, sid: str, body: RotateToolIn):
-    if not brushes.rotation_available():
-        raise IbrushError("this ibrush has no rotation tool (ibrush.rotation)")
-
     def fn(s):
         nf = len(s.loaded.scene.faces)
         for q in (body.grab, body.to):
@@ -154,30 +150,10 @@ async def rotate_tool(state: AppDep, sid: str, body: RotateToolIn):
                 raise IbrushError(f"face {q.face} is outside the mesh ({nf} triangles)", field="face")
             if abs(sum(q.bary) - 1.0) > 0.02:
                 raise IbrushError("barycentric weights must sum to 1", field="bary")
-        base = s.gesture_base(body.gesture)
-        if s.drag is None or s.drag[0] != body.gesture:
-            s.drag = (body.gesture, brushes.rotation_drag(s.loaded, s.eye(), base.lighting, body.grab.face,
-                                                          body.grab.bary))
-        res = s.drag[1].drag((body.to.face, np.asarray(body.to.bary, float)))
-
-        def edit(doc: Document):
-            doc.lighting = res.lighting
-            if base.base_lighting is not None:
-                doc.base_lighting = base.base_lighting.rotated(res.R)
-            if body.final:
-                retarget(s, doc)
-                s.drag = None
-        s.rotating = not body.final
-        s.apply("rotate lighting", edit, body.gesture)
-        return {"angles": res.J.tolist(), "error": float(res.error), "iterations": int(res.iterations)}
+        return s.rotation_step(body.gesture, (body.grab.face, body.grab.bary), (body.to.face, body.to.bary),
+                               body.final)
 
     return await state.run(sid, fn, throttle=True)
-
-
-def retarget(s: WebSession, doc: Document) -> None:
-    """After a rotation: strokes take the colours they show now, so the next solve keeps it."""
-    if doc.strokes and s.display is not None and s.display.painter is not None:
-        doc.strokes = brushes.retarget(s.display.painter, doc.strokes, doc.lighting)
 
 
 def rotation(m) -> np.ndarray:

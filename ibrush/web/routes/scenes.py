@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from .. import brushes
 from ..models import MAX_BACKGROUND_BYTES, MAX_ENVMAP_BYTES, MAX_JSON_BODY
 from .common import AppDep
 
@@ -15,7 +14,7 @@ router = APIRouter()
 async def info(state: AppDep):
     from ...lighting import preset_names
 
-    return {"brushes": brushes.available(), "presets": preset_names(), "default_scene": state.default_scene,
+    return {"brushes": True, "presets": preset_names(), "default_scene": state.default_scene,
             "limits": {"json_body": MAX_JSON_BODY, "background_bytes": MAX_BACKGROUND_BYTES,
                        "envmap_bytes": MAX_ENVMAP_BYTES}}
 

@@ -7,18 +7,17 @@ from fastapi import APIRouter
 
 from ...camera import from_request as camera_from_request
 from ...errors import IbrushError
-from .. import brushes
+from .. import painting
 from ..models import (MAX_STROKE_POINTS, MAX_STROKES, StrokeId, StrokeIn, StrokeMoveIn, StrokePatchIn,
                       StrokePointsIn)
 from ..state import Document
-from .common import AppDep, find_stroke, hdr, need_brushes
+from .common import AppDep, find_stroke, hdr
 
 router = APIRouter()
 
 
 @router.post("/api/sessions/{sid}/strokes", summary="Paint a new stroke (the lighting is re-solved)")
 async def stroke_new(state: AppDep, sid: str, body: StrokeIn):
-    need_brushes()
     cam = body.camera.model_dump()
     camera = camera_from_request(cam)
 
@@ -30,14 +29,14 @@ async def stroke_new(state: AppDep, sid: str, body: StrokeIn):
         sid_ = str(s.stroke_counter)
         pts = np.array([q.p for q in body.points])
         xy = [q.xy for q in body.points] if all(q.xy is not None for q in body.points) else None
-        st = brushes.new_stroke(s.loaded.scene, sid_, body.brush, color, body.radius, pts, camera, xy)
+        st = painting.new_stroke(s.loaded.scene, sid_, body.brush, color, body.radius, pts, camera, xy)
         s.set_camera(cam, save=False)
 
         def edit(doc: Document):
             doc.strokes.append(st)
             s.solve(doc)
         s.apply(f"paint {body.brush} stroke", edit, body.gesture)
-        return {"stroke": brushes.stroke_public(st, s.doc.tonemap, s.results().get(st.id), s.loaded.scene),
+        return {"stroke": painting.stroke_public(st, s.doc.tonemap, s.results().get(st.id), s.loaded.scene),
                 "solve": s.last_solve}
 
     return await state.run(sid, fn)
@@ -45,7 +44,6 @@ async def stroke_new(state: AppDep, sid: str, body: StrokeIn):
 
 @router.post("/api/sessions/{sid}/strokes/{stroke_id}/points", summary="Extend the stroke being painted")
 async def stroke_points(state: AppDep, sid: str, stroke_id: StrokeId, body: StrokePointsIn):
-    need_brushes()
 
     def fn(s):
         i = find_stroke(s.doc, stroke_id)
@@ -54,7 +52,7 @@ async def stroke_points(state: AppDep, sid: str, stroke_id: StrokeId, body: Stro
             raise IbrushError(f"a stroke holds at most {MAX_STROKE_POINTS} points; start a new one", field="points")
         pts = np.array([q.p for q in body.points])
         xy = [q.xy for q in body.points] if all(q.xy is not None for q in body.points) else None
-        st = brushes.extend_stroke(s.loaded.scene, old, pts, xy if old.screen is not None else None)
+        st = painting.extend_stroke(s.loaded.scene, old, pts, xy if old.screen is not None else None)
 
         def edit(doc: Document):
             doc.strokes[i] = st
@@ -67,7 +65,6 @@ async def stroke_points(state: AppDep, sid: str, stroke_id: StrokeId, body: Stro
 
 @router.patch("/api/sessions/{sid}/strokes/{stroke_id}", summary="Recolor, toggle or change the brush of a stroke")
 async def stroke_patch(state: AppDep, sid: str, stroke_id: StrokeId, body: StrokePatchIn):
-    need_brushes()
 
     def fn(s):
         i = find_stroke(s.doc, stroke_id)
@@ -95,13 +92,12 @@ async def stroke_patch(state: AppDep, sid: str, stroke_id: StrokeId, body: Strok
 
 @router.post("/api/sessions/{sid}/strokes/{stroke_id}/move", summary="Drag a stroke along the surface (§4.3)")
 async def stroke_move(state: AppDep, sid: str, stroke_id: StrokeId, body: StrokeMoveIn):
-    need_brushes()
     camera = camera_from_request(body.camera.model_dump())
 
     def fn(s):
         base = s.gesture_base(body.gesture)
         i = find_stroke(base, stroke_id)
-        st = brushes.move(s.loaded.scene, base.strokes[i], body.grab, body.to, camera)
+        st = painting.move(s.loaded.scene, base.strokes[i], body.grab, body.to, camera)
 
         def edit(doc: Document):
             doc.strokes[find_stroke(doc, stroke_id)] = st
@@ -113,7 +109,6 @@ async def stroke_move(state: AppDep, sid: str, stroke_id: StrokeId, body: Stroke
 
 @router.delete("/api/sessions/{sid}/strokes/{stroke_id}", summary="Delete a stroke")
 async def stroke_delete(state: AppDep, sid: str, stroke_id: StrokeId):
-    need_brushes()
 
     def fn(s):
         i = find_stroke(s.doc, stroke_id)
