@@ -262,43 +262,13 @@ class Session:
 
     def stroke_results(self, lighting: Lighting | None = None) -> dict:
         """How ``lighting`` (default: the current one) renders every stroke from its own camera:
-        ``{stroke id: StrokeResult}`` (:class:`ibrush.solve.StrokeResult`). ``rendered`` is the
-        brush-weighted mean radiance over the stroke's reachable vertices (exactly
-        :meth:`Solver.rendered`, the colour :meth:`end_rotation` re-targets to), ``rms`` the
-        brush-weighted RMS error per channel over them, ``relative = |rms| / |target|``. A vertex
-        is reachable when its row of T' from the stroke's view is not zero (the solver's rule)."""
-        from .solve import UNREACHABLE, StrokeResult
-
+        ``{stroke id: StrokeResult}`` by :meth:`ibrush.solve.Solver.result` (the one residual
+        function: brush-weighted mean and RMS error over the stroke's reachable vertices; its
+        ``rendered`` is the colour :meth:`retarget` gives). The app's stroke list and ``ibrush
+        solve SESSION`` both report this."""
         L = lighting or self._lighting
         sv = self.solver
-        out = {}
-        radiance = {}
-        for s in self._strokes:
-            b = np.asarray(s.color, np.float64)
-            if not s.enabled or not s.n_vertices:
-                z = np.zeros(3)
-                out[s.id] = StrokeResult(s.id, s.brush, b.copy(), z, z, float("nan"), s.n_vertices, 0,
-                                         "disabled" if not s.enabled else "empty")
-                continue
-            view = sv.view(s.eye)
-            ids = s.vertex_ids
-            reach = view.row_scale(ids) > UNREACHABLE * max(view.tmax, 1e-300)
-            if not reach.any():
-                z = np.zeros(3)
-                out[s.id] = StrokeResult(s.id, s.brush, b.copy(), z, b.copy(), 1.0, s.n_vertices, 0, "unreachable")
-                continue
-            ek = np.asarray(s.eye, np.float64).tobytes()
-            if ek not in radiance:
-                radiance[ek] = sv.radiance(s.eye, L)
-            I = radiance[ek][ids[reach]].astype(np.float64)
-            w = s.weights[reach][:, None]
-            rendered = (w * I).sum(0) / w.sum()
-            rms = np.sqrt((w * (I - b) ** 2).sum(0) / w.sum())
-            nb = np.linalg.norm(b)
-            rel = float(np.linalg.norm(rms) / nb) if nb > 0 else float(np.linalg.norm(rms))
-            out[s.id] = StrokeResult(s.id, s.brush, b.copy(), rendered, rms, rel, s.n_vertices, int(reach.sum()),
-                                     "ok" if reach.all() else "partial")
-        return out
+        return {s.id: sv.result(s, L) for s in self._strokes}
 
     def render(self, camera=None, *, spp: int = 4):
         """The PRT image of the current lighting from ``camera`` (default: the session's):
