@@ -31,6 +31,7 @@ radiance ``(n_vertices, 3)`` float32 linear RGB toward the camera.
 """
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 
@@ -49,6 +50,22 @@ def t_srbf_basis(count: int = 642):
     c = sphere.icosphere_directions(count)
     lam = srbf.bandwidth_from_variance(srbf.T_SRBF_VARIANCE * 642.0 / count)
     return c, lam
+
+
+@functools.lru_cache(maxsize=6)
+def projection_matrix(t_count: int, projection: str) -> np.ndarray:
+    """The T-SRBF projection ``P`` ``(n_t, n_t)`` float64, read-only: ``pinv(A_TT)`` for
+    ``least_squares``, ``diag(1 / rowsum A_TT)`` otherwise. Depends only on the T-SRBF basis, so it is
+    computed once per process (the 642 x 642 pseudo-inverse is the slowest step of an engine set-up
+    on a small mesh)."""
+    c, lam = t_srbf_basis(t_count)
+    A_TT = srbf.product_integral(c, lam, c, lam)
+    if projection in ("independent", "direct"):
+        P = np.diag(1.0 / A_TT.sum(1))
+    else:
+        P = np.linalg.pinv(A_TT, rcond=1e-9, hermitian=True)
+    P.setflags(write=False)
+    return P
 
 
 @dataclass
@@ -135,11 +152,7 @@ class TransferEngine:
         self._fill = buried_fill_operator(self.scene.faces, self.buried) if self.buried.any() else None
         self.t_centres, self.t_bandwidth = t_srbf_basis(self.t_count)
         self.G_T = srbf.evaluate(self.dirs, self.t_centres, self.t_bandwidth)  # (D, n_t)
-        A_TT = srbf.product_integral(self.t_centres, self.t_bandwidth, self.t_centres, self.t_bandwidth)
-        if self.projection in ("independent", "direct"):
-            self.P = np.diag(1.0 / A_TT.sum(1))
-        else:
-            self.P = np.linalg.pinv(A_TT, rcond=1e-9, hermitian=True)
+        self.P = projection_matrix(self.t_count, self.projection)
         self.tables = [tabulate(p.bsdf) for p in self.scene.parts]
         self.components_per_part = [t.color_components() for t in self.tables]
         self.k = max(len(c[1]) for c in self.components_per_part)

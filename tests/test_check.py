@@ -246,3 +246,33 @@ def test_validate_exits_1_when_its_own_check_fails(tmp_path, monkeypatch, capsys
     assert rc == 1
     assert "highlight: FAIL" in capsys.readouterr().out
     assert json.loads((tmp_path / "v" / "report.json").read_text())["passed"] is False
+
+
+def test_session_case_stroke_and_vertex_bounds(tmp_path, capsys):
+    """A session as the lighting: the per-stroke CIEDE2000 bound (with its noise from the two seeds'
+    stroke colours) and a vertex bound; the rerun reads strokes and vertices from the cache too."""
+    pytest.importorskip("ibrush.session")
+    from ibrush.scene import load_scene
+    from ibrush.session import Session
+    from ibrush.strokes import from_screen
+
+    sc = load_scene("builtin:sphere")
+    s = Session(sc, scene_ref="builtin:sphere")
+    cam = sc.camera
+    for k, (c, r, col) in enumerate([(0.45, 0.4, (0.5, 0.3, 0.2)), (0.6, 0.6, (0.1, 0.2, 0.4))]):
+        s.add_stroke(from_screen(sc, cam, [[c * cam.width, r * cam.height]], col, radius=12, id=f"dab{k}"))
+    s.save(tmp_path / "sess")
+    checks = _write(tmp_path, '[[case]]\nname = "painted"\nscene = "builtin:sphere"\nlighting = "sess"\nspp = 256\n'
+                              'resolution = [32, 32]\nvertex_spp = 64\n[case.bounds]\nstroke_delta_e = 10\n'
+                              'vertex_rel_rmse = "50%"\n')
+    rc, first = _run(checks, tmp_path / "a", tmp_path / "refs")
+    assert rc == 0, capsys.readouterr().out
+    rep = json.loads((tmp_path / "a" / "painted" / "report.json").read_text())
+    de, vx = rep["check"]["bounds"]
+    assert de["bound"] == "stroke_delta_e" and de["status"] == "pass"
+    assert de["measured"] == pytest.approx(rep["strokes"]["max_delta_e"]) and 0 < de["noise"] < 5
+    assert vx["bound"] == "vertex_rel_rmse" and vx["noise"] == pytest.approx(rep["vertices"]["reference"]["noise"])
+    assert first == 2 + 2 + 2  # image (2 seeds), vertices (2 seeds), stroke colours (2 seeds; noise reuses them)
+    rc, again = _run(checks, tmp_path / "b", tmp_path / "refs")
+    assert rc == 0 and again == 0
+    assert json.loads((tmp_path / "b" / "painted" / "report.json").read_text())["check"]["bounds"][0] == de

@@ -20,10 +20,12 @@ bound                           unit         measured number (``report.json`` pa
 
 Fractions are written ``"3%"`` or ``0.03``. A bound holds when ``measured <= limit``.
 
-**Honest bounds.** Every bound but ``stroke_delta_e`` carries the reference's own noise on the
-same measure: the noise of the averaged two-seed reference over the same pixels / vertices for
-the relRMSE bounds, and for the shadow-ratio and highlight checks half the value the check gives
-between the reference's two renders (the check of the reference against itself; half, because the
+**Honest bounds.** Every bound carries the reference's own noise on the same measure: the noise
+of the averaged two-seed reference over the same pixels / vertices for the relRMSE bounds; for
+the shadow-ratio and highlight checks half the value the check gives between the reference's two
+renders; for ``stroke_delta_e`` the largest, over the consistent strokes, of half the CIEDE2000
+between the stroke colours of the two seeds (given the ``strokes`` context of
+:func:`check_bounds`; the per-seed colours come from the reference cache when one is in use) (the check of the reference against itself; half, because the
 averaged reference has 1/sqrt 2 of one render's noise and the difference of two renders sqrt 2 of
 it). When ``noise >= limit / 2`` the measurement cannot tell a pass from a fail: the verdict is
 ``noisy`` (it counts as not holding) and :func:`spp_needed` suggests the spp at which the noise
@@ -195,7 +197,22 @@ def spp_needed(spp: int, noise: float, limit: float) -> int:
     return int(2 ** math.ceil(math.log2(max(need, 1.0))))
 
 
-def _measure(ev, b: Bound):
+def _stroke_noise(ev, context):
+    """Half the largest CIEDE2000 between the two seeds' colours of a consistent stroke, and the spp."""
+    from .report import ciede2000_display, stroke_colors
+
+    st = ev.summary["strokes"]
+    strokes = [k for k in context["strokes"] if getattr(k, "enabled", True)]
+    seeds, spp = context["seeds"], context["stroke_spp"]
+    runs = [stroke_colors(context["scene"], context["lighting"], strokes, spp=spp, seeds=(sd, sd)) for sd in seeds]
+    worst = 0.0
+    for rec, a, b in zip(st["per_stroke"], runs[0], runs[1]):
+        if rec.get("consistent") and "delta_e" in rec and a[0] is not None and b[0] is not None:
+            worst = max(worst, float(ciede2000_display(a[0][None], b[0][None], ev.tonemap)[0]) / 2)
+    return worst, spp
+
+
+def _measure(ev, b: Bound, context=None):
     """``(measured, noise, spp, details)`` of bound ``b`` on an evaluation."""
     s = ev.summary
     im = s["image"]
@@ -234,7 +251,8 @@ def _measure(ev, b: Bound):
         if not st or not st.get("n_measured"):
             return None, None, None, {"reason": "no consistent stroke was measured (the lighting is not a session "
                                                 "with strokes, or every stroke is inconsistent / faces away)"}
-        return st["max_delta_e"], None, None, {k: st[k] for k in ("n_measured", "n_inconsistent", "mean_delta_e")}
+        noise, spp = _stroke_noise(ev, context) if context else (None, None)
+        return st["max_delta_e"], noise, spp, {k: st[k] for k in ("n_measured", "n_inconsistent", "mean_delta_e")}
     raise KeyError(n)
 
 
@@ -276,11 +294,12 @@ def _highlight_check(ev):
     return c
 
 
-def check_bounds(ev, bounds: list[Bound]) -> list[Verdict]:
-    """A :class:`Verdict` per bound (module docstring)."""
+def check_bounds(ev, bounds: list[Bound], strokes: dict | None = None) -> list[Verdict]:
+    """A :class:`Verdict` per bound (module docstring). ``strokes``: ``{"scene", "lighting",
+    "strokes", "seeds", "stroke_spp"}`` of the evaluation, for the noise of ``stroke_delta_e``."""
     out = []
     for b in bounds:
-        measured, noise, spp, details = _measure(ev, b)
+        measured, noise, spp, details = _measure(ev, b, strokes)
         u = b.unit
         measured = None if measured is None or not np.isfinite(measured) else float(measured)
         noise = None if noise is None or not np.isfinite(noise) else float(noise)

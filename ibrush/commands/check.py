@@ -60,7 +60,9 @@ def run_case(case, cache, out_dir: Path):
         ev = evaluate(case.scene, inp.lighting, camera=case.camera, engine=eng, spp=case.spp, seeds=case.seeds,
                       vertex_spp=case.vertex_spp, tonemap=inp.tonemap, strokes=inp.strokes, source=inp.source,
                       stroke_spp=case.stroke_spp)
-        verdicts = check_bounds(ev, case.bounds)
+        verdicts = check_bounds(ev, case.bounds, strokes={"scene": case.scene, "lighting": inp.lighting,
+                                                          "strokes": inp.strokes, "seeds": case.seeds,
+                                                          "stroke_spp": case.stroke_spp})
     now = dict(cache.stats) if cache is not None else {}
     made = {"cached": now.get("hits", 0) - before.get("hits", 0),  # cache entries read
             "rendered": sum(RENDER_COUNTS.values()) - renders_before}  # Mitsuba renders made

@@ -75,7 +75,8 @@ def cmd_validate(args):
                       vertex_spp=args.vertex_spp, path_spp=args.path_spp, tonemap=inp.tonemap, strokes=inp.strokes,
                       env_image=inp.env_image, env_spp=(args.spp // 4 if inp.env_image is not None else 0),
                       source=inp.source)
-        verdicts = check_bounds(ev, bounds)
+        verdicts = check_bounds(ev, bounds, strokes={"scene": sc, "lighting": inp.lighting, "strokes": inp.strokes,
+                                                     "seeds": tuple(args.seeds), "stroke_spp": args.spp})
     own = own_check_verdicts(ev.summary)
     ev.summary["bounds"] = [v.to_dict() for v in verdicts]
     ev.summary["passed"] = all(v.holds for v in verdicts + own)
