@@ -182,7 +182,9 @@ def resolve_lighting(sc, scene_spec: str, spec, count: int = 162, file=None, f="
     if spec is not None:
         from ibrush.lighting import preset_names
 
-        if spec not in preset_names() and not Path(spec).exists():
+        from .sunsky import parse_spec
+
+        if spec not in preset_names() and not Path(spec).exists() and parse_spec(spec) is None:
             raise IbrushError(f"no such lighting preset, lighting file, env map or session: {spec} (presets: "
                               f"{', '.join(preset_names())})", file=file, field=f)
     return resolve(sc, spec, count)

@@ -145,7 +145,15 @@ def _blocked_light(scene, lighting_or_image, geometry: PixelGeometry, resolution
 
     dirs, dw = sphere.cubemap_directions(resolution)
     if hasattr(lighting_or_image, "evaluate"):
-        Y = luminance(lighting_or_image.evaluate(dirs))
+        L = lighting_or_image
+        Y = luminance(L.evaluate_smooth(dirs) if hasattr(L, "evaluate_smooth") else L.evaluate(dirs))
+        if getattr(L, "sharp", None):  # sharp lights by their own quadrature (point samples miss a sun)
+            from ibrush.sharp import quadrature
+
+            qs = [quadrature(x) for x in L.sharp]
+            Y = np.concatenate([Y * dw] + [luminance(p) for _, p in qs])
+            dirs = np.concatenate([dirs] + [d for d, _ in qs])
+            dw = np.ones(len(dirs))
     else:  # an env-map image: nearest texel along each direction
         img = np.asarray(lighting_or_image)
         u, v = sphere.direction_to_latlong(dirs)

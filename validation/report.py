@@ -155,9 +155,25 @@ def evaluate(scene, lighting, *, camera=None, engine=None, spp: int = 1024, seed
     if env_image is not None and env_spp:
         oref = render_reference(scene, env_image, cam, spp=env_spp, seeds=seeds)
         oref.measure_noise(obj)
+        fit_vs = metrics.rel_rmse(ref.rgb, oref.rgb, obj)
+        prt_vs = metrics.rel_rmse(prt.rgb, oref.rgb, obj)
+        both = float(np.hypot(ref.noise, oref.noise))
         summary["original_envmap"] = {"reference": oref.to_dict(),
-                                      "rel_rmse_fit_vs_original": metrics.rel_rmse(ref.rgb, oref.rgb, obj),
-                                      "prt_vs_original": metrics.rel_rmse(prt.rgb, oref.rgb, obj)}
+                                      "rel_rmse_fit_vs_original": fit_vs,
+                                      "rel_rmse_fit_vs_original_noise_corrected": metrics.noise_corrected(fit_vs, both),
+                                      "prt_vs_original": prt_vs,
+                                      "prt_vs_original_noise_corrected": metrics.noise_corrected(prt_vs, oref.noise)}
+        if shadow.any():
+            s_err = metrics.rel_rmse(prt.rgb, oref.rgb, shadow)
+            summary["original_envmap"]["shadow_prt_vs_original"] = s_err
+            summary["original_envmap"]["shadow_prt_vs_original_noise_corrected"] = metrics.noise_corrected(
+                s_err, ReferenceNoise.of(oref, shadow))
+        names = [p.name for p in scene.parts]
+        gi = next((i for i, n in enumerate(names) if n in GROUND_PARTS), None)
+        if checks_on and gi is not None and len(names) > 1:
+            summary["original_envmap"]["shadow_ratio"] = checks.shadow_ratio_check(prt.rgb, oref.rgb, geo, blocked,
+                                                                                   obj, gi)
+        arrays["original"] = oref
     # ----------------------------------------------------------------- tone map, strokes
     tm = tonemap or auto_tonemap(ref.rgb, obj.astype(np.float32))
     summary["tonemap"] = tm.to_dict()
@@ -224,8 +240,9 @@ def stroke_colors(scene, lighting, strokes, *, spp: int = 1024, seeds=(1, 2), en
         mit_v = 0.5 * (runs[0] + runs[1])
         prt_v = None
         if engine is not None:
-            view = engine.view(np.asarray(eye), lighting.centres, lighting.bandwidths)
-            prt_v = view.radiance(lighting.coeffs)[allv].astype(np.float64)
+            from ibrush.pipeline import prt_radiance
+
+            prt_v = prt_radiance(scene, lighting, np.asarray(eye), engine=engine)[0][allv].astype(np.float64)
         for k, (ids, w) in zip(members, sel):
             if len(ids) == 0 or w.sum() <= 0:
                 continue
@@ -291,7 +308,9 @@ def display_images(ev: Evaluation):
 
 
 def compare_figure(ev: Evaluation, path=None, vmax: float = 0.2) -> bytes:
-    """PRT | Mitsuba | per-pixel relative error (colour bar), titled with the numbers; PNG bytes."""
+    """PRT | Mitsuba | per-pixel relative error (colour bar), titled with the numbers; PNG bytes.
+    With a reference under the original env map (``ev.arrays["original"]``) a second row shows
+    it, the shadow region (outlined on the PRT image) and the per-pixel error of PRT against it."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -300,7 +319,11 @@ def compare_figure(ev: Evaluation, path=None, vmax: float = 0.2) -> bytes:
     s = ev.summary
     im = s["image"]
     prt, ref = display_images(ev)
-    fig, ax = plt.subplots(1, 3, figsize=(13.2, 4.6), gridspec_kw={"width_ratios": [1, 1, 1.2]})
+    orig = ev.arrays.get("original")
+    rows = 2 if orig is not None else 1
+    fig, axs = plt.subplots(rows, 3, figsize=(13.2, 4.6 * rows), gridspec_kw={"width_ratios": [1, 1, 1.2]},
+                            squeeze=False)
+    ax = axs[0]
     ax[0].imshow(prt)
     ax[0].set_title(f"PRT (ibrush)  {s['engine']['t_srbfs']} T / {s['engine']['l_srbfs']} L-SRBFs\n"
                     f"{s['engine']['projection']}, vis {s['engine']['visibility_resolution']}, "
@@ -317,7 +340,29 @@ def compare_figure(ev: Evaluation, path=None, vmax: float = 0.2) -> bytes:
                     f"p50 {p['p50']:.1%}  p95 {p['p95']:.1%}  p99 {p['p99']:.1%}", fontsize=9)
     cb = fig.colorbar(h, ax=ax[2], fraction=0.046, pad=0.04)
     cb.ax.yaxis.set_major_formatter(matplotlib.ticker.PercentFormatter(1.0, decimals=0))
-    for a in ax:
+    if orig is not None:
+        from ibrush.render import to_display
+
+        o = s["original_envmap"]
+        b = axs[1]
+        b[0].imshow(to_display(orig.rgb, np.ones_like(orig.alpha), ev.tonemap))
+        b[0].set_title(f"Mitsuba under the original map, 2 x {o['reference']['spp']} spp\n"
+                       f"the lighting alone: {o['rel_rmse_fit_vs_original']:.2%} (noise-corrected "
+                       f"{o['rel_rmse_fit_vs_original_noise_corrected']:.2%})", fontsize=9)
+        b[1].imshow(prt)
+        sh = ev.arrays.get("shadow")
+        if sh is not None and sh.any():
+            b[1].contour(sh.astype(float), levels=[0.5], colors=["cyan"], linewidths=0.8)
+        b[1].set_title("PRT with the shadow region outlined" + (
+            f"\nshadow region vs original {o['shadow_prt_vs_original']:.2%}" if "shadow_prt_vs_original" in o else ""),
+            fontsize=9)
+        eo = np.ma.masked_invalid(metrics.pixel_error_map(ev.prt_rgb, orig.rgb, ev.obj))
+        h2 = b[2].imshow(eo, cmap=cmap, vmin=0, vmax=vmax)
+        b[2].set_title(f"PRT vs the original map: {o['prt_vs_original']:.2%} (noise-corrected "
+                       f"{o['prt_vs_original_noise_corrected']:.2%})", fontsize=9)
+        cb2 = fig.colorbar(h2, ax=b[2], fraction=0.046, pad=0.04)
+        cb2.ax.yaxis.set_major_formatter(matplotlib.ticker.PercentFormatter(1.0, decimals=0))
+    for a in axs.ravel():
         a.set_xticks([])
         a.set_yticks([])
     title = (f"{s['scene']} under '{s['lighting']}': object-pixel relRMSE {im['rel_rmse']:.2%} "
@@ -377,6 +422,18 @@ def markdown(summary: dict) -> str:
     if "original_envmap" in s:
         o = s["original_envmap"]
         lines.append(f"| reference under the SRBF fit vs under the original env map | {_pct(o['rel_rmse_fit_vs_original'])} |")
+        if "prt_vs_original_noise_corrected" in o:
+            lines.append(f"| … noise-corrected (both references' noise) | "
+                         f"{_pct(o['rel_rmse_fit_vs_original_noise_corrected'])} |")
+            lines.append(f"| PRT vs the reference under the original env map (noise-corrected) | "
+                         f"{_pct(o['prt_vs_original'])} ({_pct(o['prt_vs_original_noise_corrected'])}) |")
+        if "shadow_prt_vs_original" in o:
+            lines.append(f"| … in the shadow region (noise-corrected) | {_pct(o['shadow_prt_vs_original'])} "
+                         f"({_pct(o['shadow_prt_vs_original_noise_corrected'])}) |")
+        if "shadow_ratio" in o and o["shadow_ratio"].get("applicable"):
+            r = o["shadow_ratio"]
+            lines.append(f"| shadow / surround ratio, PRT vs the original map | {r['ratio_prt']:.3f} vs "
+                         f"{r['ratio_ref']:.3f} ({r['relative_difference']:+.1%}) |")
     for c in s.get("checks", []):
         if c["check"] == "shadow_ratio" and not c.get("applicable", True):
             lines.append(f"| shadow / surround luminance ratio | n/a: no clear cast shadow on the ground "

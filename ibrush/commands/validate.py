@@ -59,7 +59,7 @@ def cmd_validate(args):
         inp = resolve_lighting(sc, args.scene, args.lighting, args.l_srbfs)
     else:
         sc = load_scene(args.scene)
-        inp = resolve(sc, args.lighting, args.l_srbfs)
+        inp = resolve(sc, args.lighting, args.l_srbfs, split=not args.no_split)
     cam = inp.camera or sc.camera
     cam = Camera(**{**cam.__dict__, "resolution": _resolution(cam, args)})
     eng = engine_for(sc, t_count=args.t_srbfs, transfer_resolution=args.transfer_resolution,
@@ -73,7 +73,8 @@ def cmd_validate(args):
     with refcache.use(cache):
         ev = evaluate(sc, inp.lighting, camera=cam, engine=eng, spp=args.spp, seeds=tuple(args.seeds),
                       vertex_spp=args.vertex_spp, path_spp=args.path_spp, tonemap=inp.tonemap, strokes=inp.strokes,
-                      env_image=inp.env_image, env_spp=(args.spp // 4 if inp.env_image is not None else 0),
+                      env_image=inp.env_image,
+                      env_spp=((args.env_spp or args.spp // 4) if inp.env_image is not None else 0),
                       source=inp.source)
         verdicts = check_bounds(ev, bounds, strokes={"scene": sc, "lighting": inp.lighting, "strokes": inp.strokes,
                                                      "seeds": tuple(args.seeds), "stroke_spp": args.spp})
@@ -92,6 +93,21 @@ def cmd_validate(args):
         st = ev.summary["strokes"]
         print(f"  strokes: {st['within_bound']} of {st['n_measured']} consistent strokes within CIEDE2000 "
               f"{st['bound']} (max {st['max_delta_e']:.2f})")
+    if "split" in (inp.env_fit_error or {}):
+        sp = inp.env_fit_error["split"]
+        print(f"  sharp lights: {len(sp['regions'])} region(s), {100 * sp['sharp_pixel_share']:.1f} % of the pixels, "
+              f"{100 * sp['sharp_power_share']:.1f} % of the power; L-SRBFs fitted to the rest")
+    if "original_envmap" in ev.summary:
+        o = ev.summary["original_envmap"]
+        print(f"  against Mitsuba under the original map: PRT {o['prt_vs_original']:.2%} "
+              f"(noise-corrected {o['prt_vs_original_noise_corrected']:.2%}); the lighting alone "
+              f"{o['rel_rmse_fit_vs_original']:.2%} (noise-corrected {o['rel_rmse_fit_vs_original_noise_corrected']:.2%})"
+              + (f"; shadow region {o['shadow_prt_vs_original']:.2%} (noise-corrected "
+                 f"{o['shadow_prt_vs_original_noise_corrected']:.2%})" if "shadow_prt_vs_original" in o else ""))
+        if "shadow_ratio" in o and o["shadow_ratio"]["applicable"]:
+            r = o["shadow_ratio"]
+            print(f"  shadow/surround ratio vs the original: PRT {r['ratio_prt']:.3f}, Mitsuba {r['ratio_ref']:.3f} "
+                  f"({100 * r['relative_difference']:+.1f} %)")
     for c in ev.summary.get("checks", []):
         print(f"  {c['check']}: {'n/a' if c['passed'] is None else 'pass' if c['passed'] else 'FAIL'}")
     for v in verdicts:
@@ -118,6 +134,10 @@ def register(sub):
                                                                                "camera's, at most --max-side)")
     p.add_argument("--max-side", type=int, default=256, help="longest image side when --resolution is not given")
     p.add_argument("--l-srbfs", type=int, default=162, choices=(162, 642, 2562), help="L-SRBFs of a preset or env map")
+    p.add_argument("--no-split", action="store_true", help="env maps: fit the whole map with L-SRBFs (no sharp "
+                   "lights split off)")
+    p.add_argument("--env-spp", type=int, default=0, help="spp of the reference under the original env map "
+                   "(default spp / 4)")
     p.add_argument("--t-srbfs", type=int, default=None, choices=(162, 642, 2562))
     p.add_argument("--projection", default=None, help="T-SRBF projection (default: the scene's / engine's)")
     p.add_argument("--transfer-resolution", type=int, default=None, choices=(4, 8, 16, 32))
