@@ -140,3 +140,18 @@ def test_session_keeps_sharp_lights_through_solves_and_radiance_includes_them(sa
     with_sun = s.solver.radiance(eye, s.lighting)
     without = s.solver.radiance(eye, s.lighting.smooth())
     np.testing.assert_allclose(with_sun - without, sharp.sharp_radiance(eng, eye, [sun]), atol=1e-6)
+
+
+def test_web_preview_shows_sharp_lights():
+    from ibrush.web.state import preview_latlong, sharp_key
+
+    base = Lighting.uniform(162, (0.01, 0.01, 0.01))
+    sun = SharpLight.disc(SUN_DIR, SUN_RADIUS, power=(2.0, 2.0, 2.0))
+    a, b = preview_latlong(base), preview_latlong(base.with_sharp(sun))
+    om = sphere.latlong_pixel_solid_angles(*a.shape[:2])
+    np.testing.assert_allclose(np.einsum("hwc,hw->c", (b - a).astype(np.float64), om), sun.power(), rtol=1e-3)
+    u, v = sphere.direction_to_latlong(SUN_DIR)
+    r, c = np.unravel_index(np.argmax((b - a).sum(-1)), a.shape[:2])
+    assert abs(r - v * (a.shape[0] - 1)) <= 1 and abs(c - u * a.shape[1]) <= 1
+    assert sharp_key(base.with_sharp(sun)) != sharp_key(base.with_sharp(sun.scaled(2)))
+    assert sharp_key(base.with_sharp(sun)) != sharp_key(base.with_sharp(sun.rotated(sphere.rotation_matrix(0, 0.1, 0))))

@@ -71,7 +71,9 @@ def import_map(data: bytes, suffix: str, name: str, max_pixels: int):
         H, W = img.shape[:2]
         if H < 4 or W < 8 or H * W > max_pixels:
             raise IbrushError(f"environment map of {W} x {H} pixels is out of range", field="file")
-        return import_environment(p, None, count=WEB_FIT_COUNT, fit_height=WEB_FIT_HEIGHT)
+        # no sharp-light split here yet: the web session's JSON history would carry every region's
+        # pixels in each undo state (see docs/lighting.md); ibrush import-env splits
+        return import_environment(p, None, count=WEB_FIT_COUNT, fit_height=WEB_FIT_HEIGHT, split=False)
 
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / f"upload{suffix}"

@@ -154,6 +154,10 @@ class Display:
                 fill = self.loaded.diffuse_rgb * fill
             self._last_fill = fill
             I[back] = fill[back]
+        if L.sharp:  # sun discs and lamp regions, sharp (ibrush.sharp); coarse during a rotation drag
+            from ..sharp import sharp_radiance
+
+            I = I + sharp_radiance(self.loaded.engine, eye, L, "coarse" if stale_ok else "full")
         return I
 
 
@@ -289,7 +293,8 @@ class WebSession:
     def radiance(self) -> np.ndarray:
         self.require_ready()
         L = self.session.lighting
-        key = (self.eye().tobytes(), L.centres.tobytes(), L.bandwidths.tobytes(), L.coeffs.tobytes())
+        key = (self.eye().tobytes(), L.centres.tobytes(), L.bandwidths.tobytes(), L.coeffs.tobytes(),
+               sharp_key(L), bool(self.rotating))
         if self.radiance_cache is not None and self.radiance_cache[0] == key:
             return self.radiance_cache[1]
         I = self.display.radiance(self.eye(), L, stale_ok=self.rotating)
@@ -548,5 +553,13 @@ def preview_latlong(L: Lighting, height: int = PREVIEW_HEIGHT) -> np.ndarray:
         d = sphere.latlong_pixel_directions(height, 2 * height).reshape(-1, 3)
         G = srbf.evaluate(d, L.centres, L.bandwidths).astype(np.float32)
         _preview_basis[key] = G
-    img = G @ np.asarray(L.coeffs, np.float32)
-    return np.maximum(img, 0.0).reshape(height, 2 * height, 3)
+    img = np.maximum(G @ np.asarray(L.coeffs, np.float32), 0.0).reshape(height, 2 * height, 3)
+    if L.sharp:  # power-preserving splats (a sun lands in one bright texel of the preview)
+        img = img + L.sharp_latlong(height).astype(np.float32)
+    return img
+
+
+def sharp_key(L: Lighting) -> tuple:
+    """What identifies a lighting's sharp lights for the radiance cache (geometry and radiance)."""
+    return tuple((s.kind, s.direction.tobytes(), float(s.radius), s.radiance.tobytes()[:4096],
+                  float(s.radiance.sum()), None if s.rotation is None else s.rotation.tobytes()) for s in L.sharp)
