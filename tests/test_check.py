@@ -276,3 +276,48 @@ def test_session_case_stroke_and_vertex_bounds(tmp_path, capsys):
     rc, again = _run(checks, tmp_path / "b", tmp_path / "refs")
     assert rc == 0 and again == 0
     assert json.loads((tmp_path / "b" / "painted" / "report.json").read_text())["check"]["bounds"][0] == de
+
+
+def test_docs_workflow_runs_what_exists():
+    """docs/ci.md's GitHub Actions workflow is valid YAML and uses the Makefile target, the CHECKS
+    file, the output folder and the cache folder this project really has / writes."""
+    yaml = pytest.importorskip("yaml")
+    import re
+
+    text = (ROOT / "docs" / "ci.md").read_text()
+    block = re.search(r"```yaml\n(.*?)```", text, re.S).group(1)
+    wf = yaml.safe_load(block)
+    job = wf["jobs"]["check"]
+    runs = [s.get("run", "") for s in job["steps"]]
+    assert any(r.strip() == "make setup" for r in runs)
+    assert re.search(r"^setup:", (ROOT / "Makefile").read_text(), re.M)
+    check = next(r for r in runs if "ibrush check" in r)
+    assert "scenes/checks.toml" in check and (ROOT / "scenes" / "checks.toml").exists()
+    out = check.split("--out")[1].split()[0]
+    uses = {s.get("uses", "").split("@")[0]: s for s in job["steps"]}
+    assert uses["actions/upload-artifact"]["with"]["path"].rstrip("/") == out
+    assert uses["actions/cache"]["with"]["path"] in job["env"]["IBRUSH_CACHE"]
+    assert any(f"{out}/summary.md" in r and "GITHUB_STEP_SUMMARY" in r for r in runs)
+    assert uses["mikepenz/action-junit-report"]["with"]["report_paths"] == f"{out}/junit.xml"
+
+
+def test_summary_table_rows_keep_their_columns(tmp_path):
+    """Labels with '|' (|PRT/Mitsuba - 1|) are escaped: every row of the table has six cells."""
+    import re
+
+    from validation.bounds import Bound, Verdict
+    from validation.cireport import CaseResult, junit_xml, summary_markdown
+
+    b = Bound("shadow_ratio", 0.1)
+    v = Verdict(b.name, b.label, b.unit, 0.1, 0.107, 0.003, "fail", f"{b.label} 10.70% > bound 10.00%")
+    ok = Verdict("rel_rmse", "object-pixel relRMSE", "fraction", 0.06, 0.03, 0.017, "pass", "ok")
+    r = CaseResult("statue", [ok, v], 1.0, tmp_path / "statue", scene="validation:statue", lighting="sky")
+    md = summary_markdown([r], title="t", summary_dir=tmp_path)
+    rows = [ln for ln in md.splitlines() if ln.startswith("| ")]
+    assert len(rows) == 3
+    for ln in rows:
+        assert len(re.findall(r"(?<!\\)\|", ln)) == 7, ln
+    assert "0 of 1 cases pass" in md and "10.70%" in md
+    root = ET.fromstring(junit_xml([r], "t"))
+    assert [tc.get("name") for tc in root.iter("testcase")] == ["rel_rmse", "shadow_ratio"]
+    assert root.find(".//failure").get("message").startswith("statue: ")

@@ -65,6 +65,11 @@ def junit_xml(results: list[CaseResult], suite_name: str) -> bytes:
     return ET.tostring(root, encoding="utf-8", xml_declaration=True) + b"\n"
 
 
+def _cell(text: str) -> str:
+    """Text safe inside a markdown table cell."""
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
 def _rel(path: Path, start: Path) -> str:
     try:
         return os.path.relpath(path, start).replace(os.sep, "/")
@@ -79,10 +84,10 @@ def summary_markdown(results: list[CaseResult], *, title: str, summary_dir: Path
     lines = [f"# ibrush check: {title}", "",
              f"**{npass} of {len(results)} cases pass** ({sum(r.seconds for r in results):.1f} s"
              + (f"; Mitsuba references: {cache_line}" if cache_line else "") + ").", "",
-             "| case | bound | measured | bound | reference noise | result |", "|---|---|---:|---:|---:|---|"]
+             "| case | measure | measured | bound | reference noise | result |", "|---|---|---:|---:|---:|---|"]
     for r in results:
         for k, v in enumerate(r.verdicts):
-            lines.append(f"| {r.name if k == 0 else ''} | {v.label} | {fmt(v.measured, v.unit)} | "
+            lines.append(f"| {r.name if k == 0 else ''} | {_cell(v.label)} (`{v.bound}`) | {fmt(v.measured, v.unit)} | "
                          f"{fmt(v.limit, v.unit)} | {fmt(v.noise, v.unit)} | {mark[v.status]}"
                          + (f": spp ≥ {v.spp_needed} needed" if v.status == "noisy" and v.spp_needed else "") + " |")
     lines.append("")
