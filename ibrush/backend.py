@@ -10,7 +10,7 @@ LLVM:
 
 Dr.Jit 1.5 aborts the whole process (``LLVM ERROR: Cannot select ... fminimum``) when the
 only LLVM it finds is version 15, and refuses LLVM 14. We therefore look for a usable
-``libLLVM`` *before* importing Dr.Jit (MITSUBA.md §0): an explicit ``DRJIT_LIBLLVM_PATH``
+``libLLVM`` *before* importing Dr.Jit: an explicit ``DRJIT_LIBLLVM_PATH``
 wins, else the newest ``libLLVM.so.<major>`` with major >= 16 under the system library
 folders is preloaded. If there is none, :func:`mitsuba` raises an :class:`IbrushError` with
 the fix (``apt-get install libllvm19``) instead of letting Dr.Jit crash.
@@ -68,7 +68,7 @@ def _preload_llvm() -> None:
         if lib is None:
             raise IbrushError(f"Dr.Jit's LLVM backend needs LLVM 16 or newer and none was found; {_FIX}")
         try:
-            ctypes.CDLL(lib, mode=ctypes.RTLD_GLOBAL)  # found first by drjit (MITSUBA.md §0a)
+            ctypes.CDLL(lib, mode=ctypes.RTLD_GLOBAL)  # a library already loaded is the one Dr.Jit finds first
         except OSError as exc:
             raise IbrushError(f"could not load {lib} ({exc}); {_FIX}") from None
 

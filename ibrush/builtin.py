@@ -3,7 +3,7 @@
 Every generator returns ``(vertices, faces)``:
 
 * ``vertices`` -- ``(n, 3)`` float64, world space, in scene units; the world is
-  right-handed with **+Y up** (Mitsuba's convention, see DESIGN.md).
+  right-handed with **+Y up** (Mitsuba's convention, see docs/architecture.md "Conventions").
 * ``faces`` -- ``(m, 3)`` int64 indices into ``vertices``, wound
   counter-clockwise when seen from outside, so that the right-hand normal
   ``(v1 - v0) x (v2 - v0)`` points outward (or, for the open ground plane, +Y).

@@ -3,7 +3,9 @@
 ``origin``, ``target``, ``up``: world space (+Y up). ``fov``: degrees along ``fov_axis``
 (``"x"`` by default, Mitsuba's ``perspective`` convention). ``resolution``: ``(width, height)``
 pixels. The Mitsuba sensor is ``look_at(origin, target, up)`` whose camera frame has +X to the
-*left*, +Y up and +Z forward (MITSUBA.md §5); :meth:`Camera.project` follows it exactly.
+*left*, +Y up and +Z forward (Mitsuba 3.9's ``Transform4f.look_at``); :meth:`Camera.project`
+and :meth:`Camera.pixel_rays` follow it exactly. The web page's camera (three.js: vertical field
+of view, canvas pixels) converts with :func:`from_request` / :func:`to_request`.
 """
 from __future__ import annotations
 

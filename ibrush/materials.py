@@ -14,7 +14,8 @@ Tabulation (:func:`tabulate`): the isotropic BRDF ``R(w_i, w_o)`` (cosine EXCLUD
 
 cell-centred (``x = i + 0.5``) for tabulated analytic BSDFs, grid-aligned for MERL files; lookups
 are trilinear. The table is ``(90, 90, 180, 3)`` float32, linear RGB, units 1/sr. Measured lookup
-error against ``bsdf.eval`` is stated in ``docs/`` and asserted in ``tests/test_materials.py``.
+error against ``bsdf.eval`` is measured by :func:`tabulation_error` and asserted in
+``tests/test_engine.py`` (``test_tabulated_bsdf_matches_mitsuba_eval``).
 """
 from __future__ import annotations
 

@@ -38,7 +38,7 @@ near the horizon stays sane. Any OTHER negative value is bad input (a BRDF is no
 a truncated file or a bad header are always errors.
 
 Mitsuba plugin (:func:`register_plugin`): ``{"type": "merl", "filename": ..., "clamp_negative":
-false}``, a one-sided Python BSDF (MITSUBA.md §7) that evaluates the same table with the same
+false}``, a one-sided Python BSDF (``mi.BSDF`` subclass) that evaluates the same table with the same
 trilinear rule, times ``cos(theta_o)``. Sampling: a mixture of cosine-weighted hemisphere
 sampling and half-vector sampling from a distribution tabulated from the file (see
 :class:`SamplingTables`), with the exact mixture pdf, so ``direct`` (MIS) and ``path`` converge.

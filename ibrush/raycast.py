@@ -16,7 +16,7 @@ _lock = threading.Lock()
 
 
 def mitsuba_mesh(vertices, faces, normals=None, name="mesh", bsdf=None, emitter=None, vertex_colors=None):
-    """A ``mi.Mesh`` from arrays (MITSUBA.md §2): vertices ``(n, 3)``, faces ``(m, 3)``,
+    """A ``mi.Mesh`` from arrays: vertices ``(n, 3)``, faces ``(m, 3)``,
     optional normals ``(n, 3)`` and per-vertex colors ``(n, 3)`` (attribute ``vertex_color``)."""
     mi = mitsuba()
     props = mi.Properties()

@@ -1,7 +1,7 @@
 """Images from vertex radiance, through Mitsuba with exactly the reference camera.
 
 The PRT engine shades vertices; the image interpolates vertex radiance over triangles (as the
-paper renders). Mitsuba does the rasterisation (MITSUBA.md §9): the mesh carries the vertex
+paper renders). Mitsuba does the rasterisation: the mesh carries the vertex
 radiance as a ``vertex_color`` attribute, is given an ``area`` emitter whose radiance is that
 attribute, and is rendered with ``path`` at ``max_depth = 1`` through the same sensor dict the
 reference uses (``box`` filter), so PRT and reference images line up pixel for pixel.

@@ -4,7 +4,7 @@
 (1/steradian-like units: larger is narrower). Centres ``xi`` are unit vectors ``(n, 3)``
 in world space (+Y up); bandwidths are ``(n,)`` float64.
 
-Closed forms used throughout (DESIGN.md):
+Closed forms used throughout (tested in tests/test_srbf.py):
 
 * single integral   ``int G dw = 2 pi (1 - exp(-2 lam)) / lam``
 * product integral  ``int G1 G2 dw = 2 pi (exp(r - l1 - l2) - exp(-r - l1 - l2)) / r``,

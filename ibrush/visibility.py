@@ -3,7 +3,7 @@
 ``V[x, d]`` for every vertex ``x`` and the ``6 res^2`` texel directions ``d`` of
 :func:`ibrush.sphere.cubemap_directions` (default res 32, the paper's 6 x 32 x 32), True =
 blocked. Rays are cast with Mitsuba's ``ray_test`` (LLVM variant), built inside Dr.Jit with
-gathers so no ``n x D`` arrays exist in numpy (MITSUBA.md §1). Each ray starts at
+gathers so no ``n x D`` arrays exist in numpy. Each ray starts at
 ``p + eps n`` (``eps`` = 1e-4 of the bounding-box diagonal by default). Directions below the
 vertex's tangent plane (``d . n <= 0``) are not cast: the transfer's ``max(0, n . d)`` zeroes them,
 so they are stored as blocked, which halves the work.

@@ -501,18 +501,4 @@ def write_report(ev: Evaluation, out_dir) -> dict:
     compare_figure(ev, paths["compare"])
     atomic_write(paths["json"], json.dumps(_jsonable(ev.summary), indent=2))
     atomic_write(paths["markdown"], markdown(ev.summary))
-    _readable(paths.values())
     return paths
-
-
-def _readable(paths) -> None:
-    """Give report files the usual permissions (the atomic temp files are created 0600)."""
-    import os
-
-    umask = os.umask(0)
-    os.umask(umask)
-    for p in paths:
-        try:
-            os.chmod(p, 0o666 & ~umask)
-        except OSError:
-            pass

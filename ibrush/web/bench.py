@@ -23,7 +23,19 @@ import tempfile
 import time
 from pathlib import Path
 
-DRAGON = "/work/shared/data/meshes/dragon_vrip_res3.ply"
+#: the default mesh, under ``$IBRUSH_DATA`` (a folder holding ``meshes/``; the project machines'
+#: shared data folder): the 23k-vertex Stanford dragon
+DRAGON = "meshes/dragon_vrip_res3.ply"
+
+
+def default_scene() -> str | None:
+    """``$IBRUSH_DATA/meshes/dragon_vrip_res3.ply`` when it exists, else ``None`` (then give --scene)."""
+    import os
+
+    root = os.environ.get("IBRUSH_DATA")
+    if root and (Path(root) / DRAGON).exists():
+        return str(Path(root) / DRAGON)
+    return None
 
 
 def server_side(spec: str, n_points: int = 120, brush: str = "diffuse") -> dict:
@@ -195,11 +207,15 @@ def browser_side(spec: str, seconds: float = 4.0, orbits: int = 5) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--scene", default=DRAGON, help="scene spec (default: the 23k-vertex dragon)")
+    p.add_argument("--scene", default=None, help="scene spec (default: the 23k-vertex dragon under $IBRUSH_DATA)")
     p.add_argument("--no-browser", action="store_true")
     p.add_argument("--brush", default="diffuse", choices=("diffuse", "specular"))
     p.add_argument("--out", help="write the numbers as JSON here")
     a = p.parse_args(argv)
+    a.scene = a.scene or default_scene()
+    if a.scene is None:
+        print(f"skipped: no --scene given and no $IBRUSH_DATA/{DRAGON}")
+        return 0
     out = {"scene": a.scene, "server": server_side(a.scene, brush=a.brush)}
     print(json.dumps(out["server"]), flush=True)
     if not a.no_browser:

@@ -1,4 +1,5 @@
-"""Limit the BLAS thread pools of the server process (best effort, Linux).
+"""Limit the BLAS thread pools of the server process (threadpoolctl, the one BLAS limiter of
+ibrush; the solver limits its own solves the same way, :mod:`ibrush.solver.nnls`).
 
 The interactive loop is made of many small matrix products (the solve's normal equations, a
 lighting change ``T' L``, the preview's lobe sum); with OpenBLAS's threads on a small, shared
@@ -8,38 +9,19 @@ calls :func:`limit_blas_threads` with ``--blas-threads`` (default 1).
 """
 from __future__ import annotations
 
-import ctypes
 import os
-
-_SETTERS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads64_",
-            "openblas_set_num_threads")
 
 
 def limit_blas_threads(n: int) -> list[str]:
-    """Set every loaded OpenBLAS to ``n`` threads; returns the libraries changed."""
+    """Limit every BLAS library of the process (numpy's and scipy's OpenBLAS are loaded first) to
+    ``n`` threads for the rest of its life, and set the usual environment variables for libraries
+    loaded later; returns the paths of the libraries limited."""
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = str(n)
-    try:
-        import scipy.linalg  # noqa: F401  (loads scipy's own OpenBLAS)
-        import numpy  # noqa: F401
-    except ImportError:
-        pass
-    changed = []
-    try:
-        with open("/proc/self/maps") as fh:
-            libs = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower() and ln.rstrip().endswith(".so")
-                           or ("openblas" in ln.lower() and ".so" in ln.split()[-1])})
-    except OSError:
-        return changed
-    for path in libs:
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for name in _SETTERS:
-            fn = getattr(lib, name, None)
-            if fn is not None:
-                fn(ctypes.c_int(n))
-                changed.append(path)
-                break
-    return changed
+    import numpy  # noqa: F401
+    import scipy.linalg  # noqa: F401  (loads scipy's own OpenBLAS)
+    from threadpoolctl import ThreadpoolController
+
+    ctl = ThreadpoolController()
+    ctl.limit(limits=int(n), user_api="blas")
+    return [lib["filepath"] for lib in ctl.select(user_api="blas").info()]
