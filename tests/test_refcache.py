@@ -34,6 +34,13 @@ def test_key_depends_on_content_only(tiny):
     L2 = L.copy()
     L2.coeffs[3, 1] += 1e-6
     assert k != refcache.image_key(sc, L2, spp=8, seeds=(1, 2))
+    from ibrush.sharplight import SharpLight
+
+    sun = SharpLight("disc", direction=[0.3, 0.8, 0.2], radius=0.02, radiance=[50.0, 45.0, 40.0])
+    k_sun = refcache.image_key(sc, L.with_sharp(sun), spp=8, seeds=(1, 2))
+    assert k_sun != k and k_sun == refcache.image_key(sc, L.with_sharp(sun.copy()), spp=8, seeds=(1, 2))
+    brighter = SharpLight("disc", direction=[0.3, 0.8, 0.2], radius=0.02, radiance=[50.0, 45.0, 41.0])
+    assert k_sun != refcache.image_key(sc, L.with_sharp(brighter), spp=8, seeds=(1, 2))
     cam = Camera(**{**sc.camera.__dict__, "fov": sc.camera.fov + 1})
     assert k != refcache.image_key(sc, L, cam, spp=8, seeds=(1, 2))
     moved = copy.copy(sc)
