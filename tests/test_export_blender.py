@@ -156,6 +156,7 @@ def _coverage(sc):
 
 
 @needs_bpy
+@pytest.mark.slow
 def test_world_and_camera_in_cycles(tmp_path):
     """The world seen through the exported camera, looking away from the model in two directions,
     is the lighting at each pixel's ray direction (from ibrush's own camera model): orientation
@@ -178,6 +179,7 @@ def test_world_and_camera_in_cycles(tmp_path):
 
 
 @needs_bpy
+@pytest.mark.slow
 def test_cycles_matches_mitsuba_under_a_one_sided_light(tmp_path):
     """The issue's check: the .blend rendered with Cycles (CPU, low spp) against Mitsuba's render of
     the Mitsuba export, one bright lobe from one side: the same side lit, mean colour within 5 %."""
@@ -205,6 +207,7 @@ def test_cycles_matches_mitsuba_under_a_one_sided_light(tmp_path):
 
 
 @needs_bpy
+@pytest.mark.slow
 def test_sun_disc_becomes_a_sun_light_with_the_same_irradiance(tmp_path):
     sc = _sphere_scene(48)
     L = Lighting.uniform(162, (0.0004, 0.0004, 0.0004)).with_sharp(

@@ -190,3 +190,16 @@ def test_ground_plane_builtin_matches_the_short_form(tmp_path):
     b = load_scene(_write(tmp_path, f'[[parts]]\n{SPHERE}[[parts]]\nname = "ground"\nbuiltin = "plane"\n'
                                     f'params = {{ size = {float(size)!r}, resolution = 48, y = {float(lo[1])!r} }}\n', "b.toml"))
     np.testing.assert_allclose(a.vertices, b.vertices, atol=1e-6)
+
+
+def test_the_web_scene_chooser_lists_and_opens_a_multi_part_scene(tmp_path):
+    from ibrush.web.catalog import SceneCatalog
+
+    (tmp_path / "t.obj").write_text("v 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\n")
+    _write(tmp_path, f'[[parts]]\n{SPHERE}[[parts]]\nfile = "t.obj"\ntranslate = [0, 2, 0]\n[ground]\n', "multi.toml")
+    cat = SceneCatalog(folders=[tmp_path])
+    mine = [e for e in cat.entries() if e.group == tmp_path.name]
+    assert [e.name for e in mine] == ["multi"]  # the mesh it uses is not listed on its own
+    sc = load_scene(cat.get(mine[0].id).spec)
+    assert [p.name for p in sc.parts] == ["sphere", "t", "ground"]
+    assert "builtin:teapot_on_ground" in [e.id for e in cat.entries()]
