@@ -535,8 +535,21 @@ def load_mesh_as_scene(path, *, target_vertices=None) -> Scene:
                        file=path)
 
 
+def is_scene_file(path) -> bool:
+    """Whether a TOML file is a scene file (it has a ``[mesh]`` or ``[[parts]]`` table); ``scenes/`` also
+    holds other TOML files (``checks.toml``, the CI's error bounds)."""
+    try:
+        d = tomllib.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return True  # a broken scene file is still listed, so that loading it says what is wrong
+    return "mesh" in d or "parts" in d
+
+
 def builtin_scene_names() -> list[str]:
-    return sorted(p.stem for p in SCENES_DIR.glob("*.toml")) if SCENES_DIR.exists() else []
+    """The scene files of ``scenes/`` by name (other TOML files there are left out)."""
+    if not SCENES_DIR.exists():
+        return []
+    return sorted(p.stem for p in SCENES_DIR.glob("*.toml") if is_scene_file(p))
 
 
 def load_scene(spec) -> Scene:
