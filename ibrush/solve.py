@@ -478,12 +478,13 @@ class Solver:
         # the matrix changes only with the strokes' vertices and weights, not with their colours
         hkey = (self.system.version, scale, reg.tobytes())
         if self._H is not None and self._H[0] == hkey:
-            H = self._H[1]
+            H, factors = self._H[1], self._H[2]
         else:
             self._H = None
             H = self.system.matrix(scale)
             H[:, idx, idx] += reg[None, :]
-            self._H = (hkey, H)
+            factors = [{}, {}, {}]  # Cholesky factors of passive blocks of this H, per channel
+            self._H = (hkey, H, factors)
         timings["assemble"] = time.perf_counter() - ta
         # warm start: previous solution mapped onto the current columns
         passive = None
@@ -506,8 +507,12 @@ class Solver:
                 methods.append("none")
                 continue
             p0 = passive[c] if passive is not None else (X[c - 1] > 0 if c else None)
-            Hc = H[c] if len(live_l) == nl else H[c][np.ix_(live_l, live_l)]
-            X[c, live_l], info = nnls_gram(Hc, g[c, live_l], None if p0 is None else p0[live_l])
+            lk = live_l.tobytes()
+            if lk not in factors[c]:
+                factors[c].clear()
+                factors[c][lk] = (H[c] if len(live_l) == nl else H[c][np.ix_(live_l, live_l)], {})
+            Hc, fac = factors[c][lk]
+            X[c, live_l], info = nnls_gram(Hc, g[c, live_l], None if p0 is None else p0[live_l], factors=fac)
             iters.append(info.iterations)
             methods.append(info.method)
         timings["nnls"] = time.perf_counter() - tn

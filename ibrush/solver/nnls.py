@@ -21,7 +21,8 @@ class NNLSInfo:
     warm: bool = False
 
 
-def nnls_gram(H, g, passive=None, *, max_iter: int | None = None) -> tuple[np.ndarray, NNLSInfo]:
+def nnls_gram(H, g, passive=None, *, max_iter: int | None = None, factors: dict | None = None
+              ) -> tuple[np.ndarray, NNLSInfo]:
     """Non-negative least squares in normal-equation form: ``argmin_{x >= 0} x^T H x / 2 - g^T x``
     for a symmetric positive definite ``H (n, n)`` (equivalently ``min |A x - b|`` with
     ``H = A^T A``, ``g = A^T b``).
@@ -31,7 +32,10 @@ def nnls_gram(H, g, passive=None, *, max_iter: int | None = None) -> tuple[np.nd
     (zero) sets, with the single-exchange backup rule that guarantees termination. ``passive``
     (bool ``(n,)``) warm-starts it from a previous passive set. Falls back to
     ``scipy.optimize.nnls`` on the Cholesky factor after ``max_iter`` (default ``5 n + 50``)
-    exchanges. Returns ``(x (n,) float64 >= 0, NNLSInfo)``.
+    exchanges. ``factors``: a dict the caller keeps for this very ``H`` (and clears when ``H``
+    changes): the Cholesky factors of the passive blocks are kept there, so a re-solve with another
+    ``g`` (a recolour) whose passive set does not change factors nothing. Returns
+    ``(x (n,) float64 >= 0, NNLSInfo)``.
     """
     from scipy.linalg import LinAlgError, cho_factor, cho_solve
 
@@ -47,15 +51,27 @@ def nnls_gram(H, g, passive=None, *, max_iter: int | None = None) -> tuple[np.nd
     max_iter = 5 * n + 50 if max_iter is None else max_iter
     F = np.zeros(n, bool) if passive is None else np.asarray(passive, bool).copy()
 
+    def factor(F):
+        key = F.tobytes() if factors is not None else None
+        if key is not None and key in factors:
+            return factors[key]
+        idx = np.flatnonzero(F)
+        HF = H[idx][:, idx]
+        try:
+            fac = ("cho", cho_factor(HF, check_finite=False))
+        except LinAlgError:
+            fac = ("lu", HF + np.eye(len(HF)) * (1e-12 * hscale))
+        if key is not None:
+            if len(factors) >= 8:
+                factors.pop(next(iter(factors)))
+            factors[key] = fac
+        return fac
+
     def solve_on(F):
         x = np.zeros(n)
         if F.any():
-            HF = H[np.ix_(F, F)]
-            try:
-                x[F] = cho_solve(cho_factor(HF, check_finite=False), g[F], check_finite=False)
-            except LinAlgError:
-                HF = HF + np.eye(len(HF)) * (1e-12 * hscale)
-                x[F] = np.linalg.solve(HF, g[F])
+            kind, fac = factor(F)
+            x[F] = cho_solve(fac, g[F], check_finite=False) if kind == "cho" else np.linalg.solve(fac, g[F])
         y = H @ x - g
         y[F] = 0.0
         return x, y
