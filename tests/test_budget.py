@@ -81,3 +81,42 @@ def test_cli_over_the_budget_exits_2_and_writes_nothing(sphere, dab, tmp_path, c
                "lots", "--quiet"])
     err = capsys.readouterr().err
     assert rc == 2 and "field '--memory-budget': not a memory size" in err and not out.exists()
+
+
+def test_web_app_answers_4xx_and_keeps_the_session(tmp_path, monkeypatch):
+    """A paint that would need more memory than the budget is refused with HTTP 400 naming the
+    budget; the session keeps its strokes and lighting."""
+    pytest.importorskip("fastapi")
+    pytest.importorskip("httpx")
+    import time
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from fastapi.testclient import TestClient
+    from ibrush.raycast import surface_points
+    from ibrush.web.catalog import SceneCatalog
+    from ibrush.web.server import create_app
+    from ibrush.web.state import camera_from_request
+
+    monkeypatch.delenv(budget.ENV, raising=False)
+    with TestClient(create_app(SceneCatalog(), tmp_path, "builtin:sphere")) as client:
+        sid = client.post("/api/sessions", json={"scene": "builtin:sphere"}).json()["id"]
+        t0 = time.time()
+        while not (st := client.get(f"/api/sessions/{sid}").json()).get("ready"):
+            assert time.time() - t0 < 240 and not (st.get("progress") or {}).get("error")
+            time.sleep(0.1)
+        cam = camera_from_request(st["camera"])
+        o, d = cam.pixel_rays(np.array([0.5 * cam.width]), np.array([0.45 * cam.height]))
+        p, prim, _ = surface_points(load_scene("builtin:sphere"), o, d)
+        assert prim[0] >= 0
+        before = client.get(f"/api/sessions/{sid}/lighting").json()
+        monkeypatch.setenv(budget.ENV, "1M")  # less than the 162-lobe normal equations (1.9 MB)
+        r = client.post(f"/api/sessions/{sid}/strokes", json={
+            "brush": "diffuse", "color": {"srgb": [1.0, 0.2, 0.1]}, "radius": 20, "points": [{"p": p[0].tolist()}],
+            "camera": st["camera"], "gesture": "g1"})
+        assert 400 <= r.status_code < 500, r.text
+        assert "memory budget" in r.json()["error"]
+        monkeypatch.delenv(budget.ENV)
+        after = client.get(f"/api/sessions/{sid}").json()
+        assert after["strokes"] == [] and client.get(f"/api/sessions/{sid}/lighting").json() == before

@@ -95,26 +95,31 @@ def child(n_l: int, n_strokes: int, solver_module: str = "ibrush.solve") -> dict
     mod = importlib.import_module(solver_module)
     base = rss_mb()
     sv = mod.Solver(sc, eng, count=n_l)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sol = sv.solve(st)
-    wall = time.perf_counter() - t0
-    solve_s = [sol.seconds]
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    solve_s, solve_cpu = [sol.seconds], []
     for k in range(2):  # from scratch again (views and rows of T' known)
         if hasattr(sv, "reset"):
             sv.reset()
         else:  # the solver before issue 10
             sv._entries.clear()
             sv._prev = None
+        c0 = time.process_time()
         solve_s.append(sv.solve(st, warm=False).seconds)
-    rec = []
+        solve_cpu.append(time.process_time() - c0)
+    rec, rec_cpu = [], []
     for k in range(3):
         st = [s.recolored(np.clip(s.color * (1.1 if k % 2 else 0.9), 0, 5)) for s in st]
-        t = time.perf_counter()
+        t, c0 = time.perf_counter(), time.process_time()
         sv.solve(st)
         rec.append(time.perf_counter() - t)
+        rec_cpu.append(time.process_time() - c0)
     return {"n_l": n_l, "strokes": n_strokes, "painted": int(sum(s.n_vertices for s in st)), "scene": label,
             "vertices": sc.n_vertices, "solve_s": float(np.median(solve_s)), "first_solve_wall_s": wall,
-            "recolour_all_s": float(np.median(rec)), "rss_before_mb": base, "peak_rss_mb": peak_rss_mb(),
+            "solve_cpu_s": float(np.median(solve_cpu)), "first_solve_cpu_s": cpu,
+            "recolour_all_s": float(np.median(rec)), "recolour_all_cpu_s": float(np.median(rec_cpu)),
+            "rss_before_mb": base, "peak_rss_mb": peak_rss_mb(), "load_average": os.getloadavg()[0],
             "timings": sol.timings}
 
 
