@@ -87,6 +87,7 @@ warning, never dropped silently.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -98,7 +99,7 @@ from .lighting import Lighting
 from .solver import residuals as _res
 from .solver.nnls import NNLSInfo, blas_controller, nnls_gram
 from .solver.residuals import StrokeResult, stroke_residual
-from .solver.system import NormalSystem, StrokeRows, build_rows, update_rows, vertex_terms
+from .solver.system import NormalSystem, StrokeRows, build_rows, gram_threads, update_rows, vertex_terms
 from .solver.views import DisplayViews, RowView, ViewCache, eye_key, lobe_key
 
 __all__ = ["KAPPA", "EPSILON", "INVISIBLE", "DIFFUSE_EXPONENT", "NORMALIZE", "UNREACHABLE", "specular_bandwidth",
@@ -119,6 +120,16 @@ NORMALIZE = ("mean", "sum")
 #: a vertex is unreachable when its largest transfer is below this fraction of the view's scale
 #: (:func:`ibrush.solver.views.transfer_bound`: 0 in practice, back-facing or fully occluded)
 UNREACHABLE = 1e-9
+
+
+def _idle_cores() -> int:
+    """BLAS threads worth using for a large product now: min(2, cores) on an idle machine, else 1."""
+    n = os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        return 1
+    return max(1, min(2, n, int(n - load))) if load + 1 <= n else 1
 
 
 def specular_bandwidth(n_base: int) -> float:
@@ -201,6 +212,11 @@ class Solver:
         Kept for compatibility; the display keeps the samples of its current view.
     blas_threads : int or None
         BLAS threads while solving (see :meth:`solve`); ``None`` leaves the process setting.
+    gram_threads : int, optional
+        BLAS threads for the large rank-m products of the normal equations (more than 1e8
+        multiply-adds: a new 2,000-vertex stroke set at 642 lobes). Default: up to 2 when the
+        machine is idle enough (1-minute load average + 1 <= cores), else 1 -- on a busy machine a
+        second BLAS thread made these products slower, not faster.
 
     The UI calls :meth:`solve` on every change of the stroke list; rows of ``T'`` are computed
     once per painted vertex and camera position, per-stroke data once per stroke version, and the
@@ -211,7 +227,7 @@ class Solver:
     def __init__(self, scene, engine=None, *, count: int = 162, base: Lighting | None = None, kappa: float = KAPPA,
                  epsilon: float = EPSILON, diffuse_exponent: float = DIFFUSE_EXPONENT, invisible: float = INVISIBLE,
                  specular_lobes: bool = True, normalize: str = "mean", max_views: int = 4, keep_samples: bool = True,
-                 blas_threads: int | None = 1):
+                 blas_threads: int | None = 1, gram_threads: int | None = None):
         if normalize not in NORMALIZE:
             raise ValueError(f"normalize must be one of {NORMALIZE}")
         if not np.isfinite(diffuse_exponent) or diffuse_exponent < 0:
@@ -233,6 +249,7 @@ class Solver:
         self.diffuse_exponent = float(diffuse_exponent)
         self.normalize = normalize
         self.blas_threads = blas_threads
+        self.gram_threads = gram_threads
         self.invisible = float(invisible)
         self.specular_lobes = bool(specular_lobes)
         self.spec_bandwidth = specular_bandwidth(nb)
@@ -395,10 +412,11 @@ class Solver:
         BLAS made these n_l-sized products and factorisations 10-30 times slower). Raises
         :class:`~ibrush.budget.MemoryBudgetError` before allocating more than the memory budget.
         """
-        if self.blas_threads is None:
-            return self._solve(strokes, warm)
-        with blas_controller().limit(limits=self.blas_threads, user_api="blas"):
-            return self._solve(strokes, warm)
+        with gram_threads(self.gram_threads if self.gram_threads is not None else _idle_cores()):
+            if self.blas_threads is None:
+                return self._solve(strokes, warm)
+            with blas_controller().limit(limits=self.blas_threads, user_api="blas"):
+                return self._solve(strokes, warm)
 
     def _check(self, strokes) -> None:
         ids_seen = set()

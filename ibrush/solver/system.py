@@ -33,6 +33,8 @@ from .. import budget
 MAX_SUBTRACTIONS = 100
 #: strokes with fewer vertices are batched together for their rank-m update
 SMALL_STROKE = 256
+#: rows stacked per product when small strokes are batched
+CHUNK_ROWS = 1024
 
 
 # --------------------------------------------------------------------------- per-vertex terms
@@ -69,7 +71,7 @@ def vertex_terms(view, ids, lobes, base_S, lobe_S, n_base: int, invisible: float
 
     ``lobes``: ``[(centre (3,), bandwidth)]`` added after the ``n_base`` base lobes; ``base_S``,
     ``lobe_S``: the lobes' integrals ``int G``; ``reach (m,)`` bool. Returns ``(rows (3, m, n_l)
-    float64, Wv (2, m, n_l) (diffuse, specular weight rows), reach (m,), (crm (k, m, n_l), col
+    float64, Wv = (diffuse, specular) weight rows ``(m, n_l)`` each, reach (m,), (crm (k, m, n_l), col
     (k, m, 3)))``: rows of light ``j`` with relative transfer ``r <= invisible`` (or of an
     unreachable vertex) are 0, ``crm`` the masked component rows (``rows = sum_k col_k crm_k``).
     """
@@ -83,8 +85,11 @@ def vertex_terms(view, ids, lobes, base_S, lobe_S, n_base: int, invisible: float
     rel = np.clip(per / np.where(mx > 0, mx, 1.0)[:, None], 0.0, 1.0)
     vis = (rel > invisible) & reach[:, None]
     rows *= vis[None]
-    Wv = np.stack([np.where(vis, _power(rel, diffuse_exponent), 0.0), np.where(vis, 1.0 - rel, 0.0)])
-    return rows, Wv, reach, (cr * vis[None], col)
+    Wd = _power(rel, diffuse_exponent)
+    Wd *= vis
+    Ws = np.subtract(1.0, rel, out=rel)
+    Ws *= vis
+    return rows, (Wd, Ws), reach, (cr * vis[None], col)
 
 
 class StrokeRows:
@@ -211,9 +216,46 @@ def syrk_lower(M, A, w, alpha: float = 1.0) -> None:
         if not sel.any():
             continue
         B = (A if sel.all() else A[sel]) * np.sqrt(np.abs(w[sel]))[:, None]  # (m', n) C order
-        out = dsyrk(sign * alpha, B.T, beta=1.0, c=M.T, lower=0, overwrite_c=1)
+        with _threads(B.shape[0] * B.shape[1] ** 2):
+            out = dsyrk(sign * alpha, B.T, beta=1.0, c=M.T, lower=0, overwrite_c=1)
         if not np.shares_memory(out, M):  # f2py made a copy (never for a C-contiguous M)
             M[...] = out.T
+
+
+#: BLAS threads for the large Gram products (``set_gram_threads``; ``None``: the caller's setting)
+GRAM_THREADS: int | None = None
+#: multiply-adds from which a Gram product uses GRAM_THREADS
+GRAM_THREADS_FROM = 1e8
+
+
+class gram_threads:
+    """``with gram_threads(n):`` BLAS threads for the products of more than
+    :data:`GRAM_THREADS_FROM` multiply-adds in the block (the solver runs its small algebra on one
+    thread; a 2,000-row product at 642 lobes is worth both cores). ``None``: leave it alone.
+    Process-wide, as BLAS thread limits are."""
+
+    def __init__(self, n: int | None):
+        self.n = None if n is None else max(1, int(n))
+
+    def __enter__(self):
+        global GRAM_THREADS
+        self._prev, GRAM_THREADS = GRAM_THREADS, self.n
+        return self
+
+    def __exit__(self, *exc):
+        global GRAM_THREADS
+        GRAM_THREADS = self._prev
+        return False
+
+
+def _threads(macs: float):
+    import contextlib
+
+    if GRAM_THREADS is None or macs < GRAM_THREADS_FROM:
+        return contextlib.nullcontext()
+    from .nnls import blas_controller
+
+    return blas_controller().limit(limits=GRAM_THREADS, user_api="blas")
 
 
 def add_grams(H, rows, comp, w, alpha: float = 1.0) -> None:
@@ -241,7 +283,7 @@ def add_grams(H, rows, comp, w, alpha: float = 1.0) -> None:
         for c in range(3):
             f = alpha if grey else alpha * float(col[0, 0, c]) ** 2
             if full:
-                H[c] += f * G
+                _axpy(H[c], G, f)
             else:
                 H[c][ix] += f * G
         return
@@ -254,6 +296,48 @@ def add_grams(H, rows, comp, w, alpha: float = 1.0) -> None:
             G = np.zeros((len(nz), len(nz)))
             syrk_lower(G, rows[c][:, nz], w, alpha)
             H[c][ix] += G
+
+
+def _add_stacked(H, batch, sign, chunk: int = CHUNK_ROWS) -> None:
+    """``H += sign sum a_s G_s`` for many small strokes, their rows stacked ``chunk`` at a time
+    (one product per chunk; with one colour component and grey or one colour, one matrix for all
+    three channels, added at the end)."""
+    col_all = np.concatenate([r.col for r, _ in batch], 1)
+    k = batch[0][0].crm.shape[0]
+    one = k == 1 and bool(np.all(col_all == col_all[:, :1, :]))
+    grey = k == 1 and not one and bool(np.all(col_all == col_all[:, :, :1]))
+    n = H.shape[-1]
+    G = np.zeros((n, n)) if (one or grey) else None
+    i = 0
+    while i < len(batch):
+        j, m = i, 0
+        while j < len(batch) and (m == 0 or m + batch[j][0].m <= chunk):
+            m += batch[j][0].m
+            j += 1
+        part = batch[i:j]
+        crm = np.concatenate([r.crm for r, _ in part], 1)
+        col = np.concatenate([r.col for r, _ in part], 1)
+        w = np.concatenate([a * r.w for r, a in part])
+        if G is not None:
+            syrk_lower(G, crm[0], w * col[0, :, 0].astype(np.float64) ** 2 if grey else w)
+        else:
+            rows = np.concatenate([r.fresh for r, _ in part], 1) if all(r.fresh is not None for r, _ in part) \
+                else None
+            add_grams(H, rows, (crm, col), w, sign)
+        i = j
+    if G is not None:
+        for c in range(3):
+            _axpy(H[c], G, sign if grey else sign * float(col_all[0, 0, c]) ** 2)
+
+
+def _axpy(Y, X, a: float) -> None:
+    """``Y += a X`` in place for C-contiguous float64 arrays (BLAS ``daxpy``, no temporary)."""
+    from scipy.linalg.blas import daxpy
+
+    y = Y.reshape(-1)
+    out = daxpy(X.reshape(-1), y, a=a)
+    if not np.shares_memory(out, Y):
+        Y += a * X
 
 
 def gram(rec: StrokeRows, sel=None, w=None) -> np.ndarray:
@@ -349,12 +433,7 @@ class NormalSystem:
         if len(small) == 1:
             _add_rec(H, small[0][0], None, small[0][0].w, sign * small[0][1])
         elif small:
-            crm = np.concatenate([r.crm for r, _ in small], 1)
-            col = np.concatenate([r.col for r, _ in small], 1)
-            w = np.concatenate([a * r.w for r, a in small])
-            rows = np.concatenate([r.fresh for r, _ in small], 1) if all(r.fresh is not None for r, _ in small) \
-                else None
-            add_grams(H, rows, (crm, col), w, sign)
+            _add_stacked(H, small, sign)
 
     def _remap(self, cols, remap) -> None:
         old = {k: i for i, k in enumerate(self.cols)}
