@@ -9,7 +9,7 @@ File format (exactly what MERL's reference reader ``BRDFRead.cpp`` reads; little
 * nothing else: a valid file is exactly ``12 + 3 * 8 * 1,458,000 = 34,992,012`` bytes.
 
 Values are scaled by RED 1/1500, GREEN 1.15/1500, BLUE 1.66/1500 to give the BRDF in 1/sr,
-cosine EXCLUDED (the convention of :mod:`ibrush.materials`).
+cosine EXCLUDED (the convention of :mod:`ibrush.brdftable`).
 
 Index convention. The reference reader looks a pair of directions up by truncation
 (:func:`reference_lookup`)::
@@ -75,7 +75,7 @@ def grid_angles():
 
 def grid_directions():
     """Local-frame ``(wi, wo)``, each ``(90, 90, 180, 3)`` float64, of every grid sample (``phi_h = 0``)."""
-    from .materials import local_from_half_diff
+    from .brdftable import local_from_half_diff
 
     TH, TD, PD = np.meshgrid(*grid_angles(), indexing="ij")
     return local_from_half_diff(TH, TD, PD)
@@ -207,9 +207,9 @@ def _cache_key(path: Path, clamp_negative: bool):
 
 
 def load_merl_table(filename, clamp_negative: bool = False, *, file=None, field=None):
-    """The :class:`ibrush.materials.BRDFTable` of a MERL file (``cell_centred=False``), cached per
+    """The :class:`ibrush.brdftable.BRDFTable` of a MERL file (``cell_centred=False``), cached per
     (path, size, mtime, clamp_negative) in this process. Raises :class:`IbrushError` naming the file."""
-    from .materials import BRDFTable
+    from .brdftable import BRDFTable
 
     path = Path(filename)
     key = _cache_key(path, clamp_negative)
@@ -296,10 +296,14 @@ def tabulate_grid(brdf) -> tuple[np.ndarray, np.ndarray]:
     wo = wo.reshape(-1, 3)
     above = (wi[:, 2] > 0) & (wo[:, 2] > 0)
     vals = np.zeros((N_SAMPLES, 3))
-    if isinstance(brdf, dict):
-        from .materials import eval_bsdf
+    if isinstance(brdf, dict):  # a Mitsuba BSDF dict (this module's 'merl' plugin registered)
+        import copy
 
-        f = eval_bsdf(brdf, wi[above], wo[above])
+        from .backend import mitsuba
+        from .brdftable import eval_mitsuba
+
+        register_plugin()
+        f = eval_mitsuba(mitsuba().load_dict(copy.deepcopy(brdf)), wi[above], wo[above])
         vals[above] = f / wo[above, 2:3]
     else:
         v = np.asarray(brdf(wi[above], wo[above]), np.float64)
@@ -340,7 +344,7 @@ def lookup_error(table, brdf, n: int = 200_000, seed: int = 0, min_cos: float = 
     random hemisphere pairs with both cosines above ``min_cos``: L1 relative error (sum over pairs
     and channels of ``|table - f| cos_o`` over the sum of ``f cos_o``, what integrated radiance
     sees), RMS relative error over pairs above 1 % of the maximum, and the max relative error there."""
-    from .materials import random_hemisphere_pairs
+    from .brdftable import random_hemisphere_pairs
 
     wi, wo = random_hemisphere_pairs(n, seed, min_cos)
     ref = np.asarray(brdf(wi, wo), np.float64) * wo[:, 2:3]
@@ -385,7 +389,7 @@ class SamplingTables:
 
     @classmethod
     def from_table(cls, data, samples: int = 2048, seed: int = 0) -> "SamplingTables":
-        from .materials import BRDFTable
+        from .brdftable import BRDFTable
 
         nh, nd = data.shape[:2]
         lum = np.asarray(data, np.float64)[..., :3] @ np.array([0.2126, 0.7152, 0.0722])
@@ -435,7 +439,7 @@ class SamplingTables:
         return np.interp(t, np.arange(self.N_VIEW), self.p_view)
 
     def _fit_mixture(self, table, m, seed):
-        from .materials import half_diff_from_local
+        from .brdftable import half_diff_from_local
 
         rng = np.random.default_rng(seed)
         cand = np.array(self.P_CANDIDATES)
@@ -567,7 +571,7 @@ def _plugin_class():
         def _brdf(self, light, view):
             """Table value (no cosine) for local light / view directions: the coordinates of
             ibrush.transfer._JitLookup (light plays 'wi'), theta_h by atan2 (exact near 0)."""
-            from .materials import table_coords_dr
+            from .brdftable import table_coords_dr
 
             v = self.tex.eval(table_coords_dr(light, view, self.shape, cell_centred=False))
             return mi.Color3f(v[0], v[1], v[2])
