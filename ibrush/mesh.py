@@ -21,6 +21,7 @@ class PrepReport:
     degenerate_faces: int = 0
     duplicate_faces: int = 0
     unreferenced_vertices: int = 0
+    reoriented_faces: int = 0
     decimated_to: int | None = None
     vertices_out: int = 0
     faces_out: int = 0
@@ -36,6 +37,8 @@ class PrepReport:
             out.append(f"dropped {self.degenerate_faces} degenerate faces")
         if self.duplicate_faces:
             out.append(f"dropped {self.duplicate_faces} duplicate faces")
+        if self.reoriented_faces:
+            out.append(f"flipped {self.reoriented_faces} faces wound against their neighbours or inside out")
         if self.decimated_to is not None:
             out.append(f"decimated toward {self.decimated_to} vertices")
         out.append(f"{self.vertices_out} vertices / {self.faces_out} faces out")
@@ -68,6 +71,90 @@ def _drop_unreferenced(v, f):
     used[f.ravel()] = True
     remap = np.cumsum(used) - 1
     return v[used], remap[f], int((~used).sum())
+
+
+def orient_consistently(faces, vertices=None):
+    """Make the winding of ``faces (m, 3)`` agree across every edge shared by exactly two faces.
+
+    Returns ``(faces, n_flipped)``. Faces are joined through their manifold edges (non-manifold
+    edges, with three or more faces, join nothing); in each such patch one face's winding is
+    propagated along a breadth-first spanning tree, then the patch keeps the orientation of the
+    majority of its area as given (so a well-wound mesh with a few flipped faces is repaired, not
+    turned inside out); a closed patch (no boundary or non-manifold edge) whose signed volume
+    is negative is then turned outward. A non-orientable patch (a Moebius band) keeps the tree's
+    choice.
+
+    Inconsistent winding is common in scans (Stanford's decimated dragon: 58 faces of 46,540);
+    each flipped face turns its vertices' area-weighted normals partly inward, which renders as
+    dark or black dots.
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+    F = np.asarray(faces, np.int64).copy()
+    m = len(F)
+    if m == 0:
+        return F, 0
+    a = F.ravel()
+    b = F[:, [1, 2, 0]].ravel()
+    fid = np.repeat(np.arange(m), 3)
+    n = int(F.max()) + 1
+    key = np.minimum(a, b) * n + np.maximum(a, b)
+    fwd = a < b  # the edge's direction in this face, relative to (min, max)
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    start = np.r_[0, np.nonzero(np.diff(ks))[0] + 1]
+    count = np.diff(np.r_[start, len(ks)])
+    two = start[count == 2]
+    f1, f2 = fid[order[two]], fid[order[two + 1]]
+    ok = f1 != f2
+    f1, f2 = f1[ok], f2[ok]
+    # the same direction in both faces means one of them is wound the other way
+    odd = (fwd[order[two]] == fwd[order[two + 1]])[ok].astype(np.int8)
+    G = sp.coo_matrix((np.r_[odd, odd] + 1, (np.r_[f1, f2], np.r_[f2, f1])), shape=(m, m)).tocsr()
+    n_comp, label = connected_components(G, directed=False)
+    # one breadth-first search from a virtual face m joined to one face of every patch
+    roots = np.unique(label, return_index=True)[1]
+    link = sp.coo_matrix((np.ones(len(roots)), (roots, np.zeros(len(roots), int))), shape=(m, 1))
+    H = sp.bmat([[G, link], [link.T, None]]).tocsr()
+    _, pred = breadth_first_order(H, m, directed=False, return_predecessors=True)
+    pred = pred[:m].copy()
+    pred[roots] = np.arange(m)[roots]
+    pk = np.minimum(f1, f2) * m + np.maximum(f1, f2)
+    po = np.argsort(pk)
+    pk, podd = pk[po], odd[po].astype(bool)
+    q = np.minimum(np.arange(m), pred) * m + np.maximum(np.arange(m), pred)
+    at = np.minimum(np.searchsorted(pk, q), max(len(pk) - 1, 0))
+    parity = podd[at] & (pk[at] == q) if len(pk) else np.zeros(m, bool)  # the edge to the predecessor is odd
+    parity[roots] = False
+    anc = pred
+    while True:  # pointer doubling: parity of the path to the patch's root
+        nxt = anc[anc]
+        if np.array_equal(nxt, anc):
+            break
+        parity = parity ^ parity[anc]
+        anc = nxt
+    flip = parity
+    if vertices is not None:
+        V = np.asarray(vertices, np.float64)
+        area = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    else:
+        area = np.ones(m)
+    flipped_area = np.bincount(label, weights=area * flip, minlength=n_comp)
+    total = np.bincount(label, weights=area, minlength=n_comp)
+    flip ^= (flipped_area > 0.5 * total)[label]  # keep the majority's orientation
+    F[flip] = F[flip][:, ::-1]
+    if vertices is not None:  # a closed patch wound inside out (negative volume) is turned outward
+        boundary = np.zeros(n_comp, bool)
+        boundary[label[fid[order[start[count == 1]]]]] = True
+        boundary[label[fid[order[start[count > 2]]]]] = True  # non-manifold: no inside to speak of
+        c = V.mean(0)
+        vol = np.einsum("ij,ij->i", V[F[:, 0]] - c, np.cross(V[F[:, 1]] - c, V[F[:, 2]] - c))
+        inside_out = ~boundary & (np.bincount(label, weights=vol, minlength=n_comp) < 0)
+        turn = inside_out[label]
+        F[turn] = F[turn][:, ::-1]
+        flip ^= turn
+    return F, int(flip.sum())
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -104,7 +191,8 @@ def decimate(vertices, faces, target_vertices: int):
 
 def prepare(vertices, faces, *, merge_tolerance: float | None = None, target_vertices: int | None = None):
     """Clean a triangle mesh: merge duplicate vertices, drop degenerate, duplicate faces
-    and unreferenced vertices, optionally decimate. Returns ``(vertices, faces, report)``.
+    and unreferenced vertices, make the winding consistent (:func:`orient_consistently`),
+    optionally decimate. Returns ``(vertices, faces, report)``.
 
     ``merge_tolerance`` defaults to 1e-7 of the bounding-box diagonal.
     """
@@ -128,12 +216,19 @@ def prepare(vertices, faces, *, merge_tolerance: float | None = None, target_ver
     if len(f) == 0:
         raise ValueError("every face of the mesh is degenerate")
     v, f, rep.unreferenced_vertices = _drop_unreferenced(v, f)
+    f, rep.reoriented_faces = orient_consistently(f, v)
     if target_vertices:
         v, f = decimate(v, f, int(target_vertices))
         f, _, _ = _drop_bad_faces(v, f)
         v, f, _ = _drop_unreferenced(v, f)
         rep.decimated_to = int(target_vertices)
     rep.vertices_out, rep.faces_out = len(v), len(f)
+    edge = float(np.median(np.linalg.norm(v[f[:, 1]] - v[f[:, 0]], axis=1)))
+    steps = edge / float(np.spacing(np.float32(np.abs(v).max())))
+    if steps < 4096:
+        rep.notes.append(f"warning: the mesh lies far from the origin for its size ({np.abs(v).max():.3g} vs "
+                         f"edges of {edge:.3g}): float32 positions resolve an edge in only {steps:.0f} steps, "
+                         "so shading and shadows can be noisy; move it near the origin")
     return v, f, rep
 
 

@@ -36,6 +36,20 @@ and by default raises ``ValueError`` for them; passing ``max_display`` (a displa
 (0, 1)) clamps ``Ld`` to it instead, keeping the chromaticity. :func:`display_to_hdr_color`, the
 UI's entry point, clamps by default with ``max_display=0.999``, so that picking pure white means
 "as bright as the tone map can show" (``Lw = 999 * log_average / key``).
+
+The paint rule (what a brush asks for)
+--------------------------------------
+That inverse explodes near white: ``Lr = Ld / (1 - Ld)`` is 999 at ``Ld = 0.999``, so pure white
+picked at +2 EV asked for ~2,000 times the scene's mid level and one stroke blew the whole model
+out. Strokes therefore use :func:`paint_color_to_hdr`: **a picked display luminance is capped at**
+:data:`PAINT_MAX_DISPLAY` ``= 16 / 17`` (``Lr <= 16``), **so white and every near-white ask for at
+most** ``16 * log_average / key`` **(4 EV above the tone map's mid grey), times** ``2**EV`` **of the
+intensity slider** (itself bounded to +-12 EV by the web API). White then displays as sRGB 248 of
+255 -- the difference a user sees is small, the radiance asked for is bounded. Darker picks are
+inverted exactly. :func:`brightness_warning` says, *before* a stroke is solved, when it asks for a
+brightness an order of magnitude or more away from what the model shows there now, and
+:func:`readable_delta` writes a stroke's residual so that a person can read it ("12 %", or
+"4.3x too bright (+2.1 EV)") instead of "112,567 %".
 """
 
 from __future__ import annotations
@@ -61,6 +75,12 @@ __all__ = [
     "srgb_decode",
     "to_uint8",
     "display_to_hdr_color",
+    "PAINT_MAX_RELATIVE",
+    "PAINT_MAX_DISPLAY",
+    "paint_color_to_hdr",
+    "brightness_ratio",
+    "brightness_warning",
+    "readable_delta",
 ]
 
 #: Rec.709 / sRGB-primaries luminance weights (R, G, B); the one luminance of ibrush.
@@ -529,3 +549,74 @@ vec3 ibrushToneMap(vec3 hdr, float key, float logAvg, float sat) {
   return ibrushSrgbEncode(cd);
 }
 """
+
+
+#: Brightest relative luminance ``Lr`` a painted color asks for (paint rule, module docstring).
+PAINT_MAX_RELATIVE: float = 16.0
+#: Display-luminance cap of painted colors: ``Lr / (1 + Lr)`` at :data:`PAINT_MAX_RELATIVE`.
+PAINT_MAX_DISPLAY: float = PAINT_MAX_RELATIVE / (1.0 + PAINT_MAX_RELATIVE)
+
+
+def paint_color_to_hdr(tm: ToneMap, color: Any, intensity_ev: float = 0.0) -> np.ndarray:
+    """The HDR radiance ``(..., 3)`` float64 a brush asks for: picked sRGB ``color`` (0-255 ints or
+    0-1 floats) under ``tm``, display luminance capped at :data:`PAINT_MAX_DISPLAY`, times
+    ``2**intensity_ev``. Bounded: at most ``16 * 2**EV * log_average / key`` in luminance.
+
+    >>> tm = ToneMap(key=2.0, log_average=1.0)
+    >>> round(float(luminance(paint_color_to_hdr(tm, [255, 255, 255]))), 6)
+    8.0
+    """
+    ev = float(intensity_ev)
+    if not math.isfinite(ev):
+        raise ValueError("intensity_ev must be finite")
+    return display_to_hdr_color(tm, color, max_display=PAINT_MAX_DISPLAY) * 2.0**ev
+
+
+def brightness_ratio(target: Any, current: Any) -> float:
+    """Luminance of ``target`` over that of ``current`` (RGB ``(3,)`` each); ``inf`` when only
+    the current one is black, 1 when both are."""
+    lt = float(luminance(np.asarray(target, np.float64)))
+    lc = float(luminance(np.asarray(current, np.float64)))
+    if lc <= 0.0:
+        return 1.0 if lt <= 0.0 else math.inf
+    return lt / lc
+
+
+def _factor(r: float) -> str:
+    return f"{r:,.0f}" if r >= 100 else f"{r:.2g}"
+
+
+def brightness_warning(target: Any, current: Any, threshold: float = 10.0) -> str | None:
+    """A sentence when painting ``target`` (HDR RGB) where the model now shows ``current`` changes
+    the brightness there ``threshold`` times (default 10, an order of magnitude) or more; else
+    ``None``. Shown before the stroke is solved, so the user can pick a darker color."""
+    r = brightness_ratio(target, current)
+    if not math.isfinite(r):
+        return "this stroke asks for light where the model is black now: the lighting may change a lot"
+    if r >= threshold:
+        return (f"this color is {_factor(r)}x as bright as the model is there now ({math.log2(r):+.1f} EV): "
+                "the lighting will brighten by about that much")
+    if r <= 1.0 / threshold:
+        return (f"this color is {_factor(1 / max(r, 1e-300))}x darker than the model is there now "
+                f"({math.log2(max(r, 1e-300)):+.1f} EV): the lighting will darken by about that much")
+    return None
+
+
+def readable_delta(target: Any, rendered: Any, relative: float | None = None) -> str:
+    """A stroke's residual for people: ``"12 %"`` (relative RMS error, when the rendered
+    luminance is within a factor 2 of the target's), else ``"4.3x too bright (+2.1 EV)"`` or
+    ``"20x too dark (-4.3 EV)"``; ``"-"`` when unknown."""
+    r = brightness_ratio(rendered, target)
+    if relative is None or not math.isfinite(relative):
+        if not math.isfinite(r):
+            return "-"
+        relative = abs(r - 1.0)
+    if not math.isfinite(r):
+        return "lit where black was asked"
+    if 0.5 <= r <= 2.0:
+        return f"{100 * relative:.0f} %"
+    if r > 2.0:
+        return f"{_factor(r)}x too bright ({math.log2(r):+.1f} EV)"
+    if r <= 0.0:
+        return "black (unreachable)"
+    return f"{_factor(1 / r)}x too dark ({math.log2(r):+.1f} EV)"

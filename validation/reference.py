@@ -124,7 +124,8 @@ def render_reference(scene, lighting_or_image, camera=None, *, integrator: str =
 
 # --------------------------------------------------------------------------- per vertex
 def vertex_aim_points(scene) -> np.ndarray:
-    """``P' = P + 1e-3 (centroid(f) - P)`` for one adjacent face ``f`` of every vertex, ``(n, 3)``.
+    """``P' = P + t (centroid(f) - P)`` for one adjacent face ``f`` of every vertex, ``(n, 3)``:
+    ``t = 1e-3``, or more (up to 0.3) where that is under 64 float32 steps of the position.
 
     Vertices used by no face keep ``P``.
     """
@@ -139,7 +140,12 @@ def vertex_aim_points(scene) -> np.ndarray:
     P = V.copy()
     ok = face_of >= 0
     cen = V[F[face_of[ok]]].mean(1)
-    P[ok] = V[ok] + 1e-3 * (cen - V[ok])
+    # at least 64 float32 steps of the position, so the point is inside the triangle in Mitsuba too
+    # (a mesh far from the origin: 1e-3 of an edge rounds back onto the vertex there)
+    d = np.linalg.norm(cen - V[ok], axis=1)
+    ulp = np.spacing(np.abs(V[ok]).max(1).astype(np.float32)).astype(np.float64)
+    t = np.clip(64 * ulp / np.maximum(d, 1e-300), 1e-3, 0.3)
+    P[ok] = V[ok] + t[:, None] * (cen - V[ok])
     return P
 
 
@@ -225,7 +231,8 @@ def _trace_vertex_radiance(scene, lighting_or_image, cam, *, spp, seed, ids, int
     mi, dr = mitsuba(), drjit()
     P = vertex_aim_points(scene)[ids]
     wo = cam.view_directions(P)
-    eps = 1e-4 * scene.bbox_diagonal()
+    # off the surface by 1e-4 of the diagonal, and by at least 256 float32 steps of the position
+    eps = np.maximum(1e-4 * scene.bbox_diagonal(), 256 * np.spacing(np.abs(P).max(1).astype(np.float32)))[:, None]
     o = (P + eps * wo).astype(np.float32)
     d = (-wo).astype(np.float32)
     ms = mi.load_dict(reference_dict(scene, lighting_or_image, cam, integrator=integrator, spp=spp, seed=seed,

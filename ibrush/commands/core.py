@@ -45,6 +45,13 @@ def cmd_render(args):
     return 0
 
 
+def _edge_counts(faces) -> dict:
+    """Boundary edges (one face) and non-manifold edges (three or more faces) of a mesh."""
+    e = np.sort(np.asarray(faces, np.int64)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, count = np.unique(e[:, 0] * (int(e.max()) + 1) + e[:, 1], return_counts=True)
+    return {"boundary_edges": int((count == 1).sum()), "non_manifold_edges": int((count > 2).sum())}
+
+
 def cmd_info(args):
     import trimesh
 
@@ -55,7 +62,7 @@ def cmd_info(args):
     info = {
         "scene": sc.name, "source": sc.source, "vertices": sc.n_vertices, "faces": int(len(sc.faces)),
         "components": int(len(tm.split(only_watertight=False))) if len(sc.faces) < 400_000 else None,
-        "watertight": bool(tm.is_watertight),
+        "watertight": bool(tm.is_watertight), **_edge_counts(sc.faces),
         "parts": [{"name": p.name, "vertices": p.vertex_count, "material": p.bsdf.get("type")} for p in sc.parts],
         "bbox_min": sc.vertices.min(0).round(5).tolist(), "bbox_max": sc.vertices.max(0).round(5).tolist(),
         "camera": sc.camera.to_dict(),
