@@ -10,13 +10,15 @@ so they are stored as blocked, which halves the work.
 
 Stored bit-packed (``np.packbits`` along directions, ``(n, 6 res^2 / 8)`` uint8) in an ``.npz``
 in the cache folder, keyed by a hash of the mesh content and the settings. A cache file is
-trusted only if its stored key, shape and SHA-256 of the bits match; otherwise it is rebuilt.
+trusted only if its stored key, shape and SHA-256 of the bits match; otherwise (truncated,
+overwritten, another format) it is rebuilt and replaced, and :attr:`Visibility.note` says what was
+wrong (also logged; ``ibrush precompute`` prints it as a warning).
 """
 from __future__ import annotations
 
 import hashlib
+import logging
 import time
-import zipfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +29,7 @@ from .cache import atomic_path, cache_dir
 from .sphere import cubemap_directions
 
 FORMAT_VERSION = 2
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -37,6 +40,8 @@ class Visibility:
     key: str
     seconds: float = 0.0
     from_cache: bool = False
+    #: set when a cache file existed but could not be used and was rebuilt: what was wrong
+    note: str | None = None
 
     @property
     def n_directions(self) -> int:
@@ -79,18 +84,19 @@ def cache_key(scene, resolution: int, eps: float) -> str:
 
 
 def _load_cached(path, key, n, D):
+    """``(bits, problem)``: the cached bits, or ``None`` and what is wrong with the file."""
     try:
         with np.load(path, allow_pickle=False) as z:
             if str(z["key"]) != key:
-                return None
+                return None, "for other settings (key mismatch)"
             bits = z["bits"]
             if bits.shape != (n, (D + 7) // 8) or bits.dtype != np.uint8:
-                return None
+                return None, f"of the wrong shape {bits.shape}"
             if hashlib.sha256(bits.tobytes()).hexdigest() != str(z["sha256"]):
-                return None
-            return bits
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError):
-        return None
+                return None, "corrupt (checksum mismatch)"
+            return bits, None
+    except Exception as exc:  # truncated or overwritten: any failure to read means rebuild
+        return None, f"unreadable ({type(exc).__name__}: {exc})"
 
 
 def cast(vertices, normals, scene_mi, directions, eps, *, chunk_rays=1 << 24, progress=True, desc="visibility",
@@ -143,10 +149,13 @@ def compute_visibility(scene, resolution: int = 32, eps: float | None = None, *,
     key = cache_key(scene, resolution, eps)
     D = 6 * resolution**2
     path = cache_dir("visibility") / f"{key}.npz"
+    note = None
     if use_cache and path.exists():
-        bits = _load_cached(path, key, scene.n_vertices, D)
+        bits, problem = _load_cached(path, key, scene.n_vertices, D)
         if bits is not None:
             return Visibility(bits, resolution, eps, key, 0.0, True)
+        note = f"the visibility cache {path} was {problem}; rebuilt it"
+        log.warning(note)
     t0 = time.perf_counter()
     dirs, _ = cubemap_directions(resolution)
     bits = cast(scene.vertices, scene.normals, scene_for(scene), dirs, eps, progress=progress, callback=callback)
@@ -156,7 +165,7 @@ def compute_visibility(scene, resolution: int = 32, eps: float | None = None, *,
             with open(tmp, "wb") as fh:
                 np.savez(fh, bits=bits, key=np.array(key), sha256=np.array(hashlib.sha256(bits.tobytes()).hexdigest()),
                          resolution=np.array(resolution), eps=np.array(eps))
-    return Visibility(bits, resolution, eps, key, seconds, False)
+    return Visibility(bits, resolution, eps, key, seconds, False, note)
 
 
 def cache_state(scene, resolution: int = 32, eps: float | None = None) -> str:
@@ -166,4 +175,4 @@ def cache_state(scene, resolution: int = 32, eps: float | None = None) -> str:
     path = cache_dir("visibility") / f"{key}.npz"
     if not path.exists():
         return "missing"
-    return "cached" if _load_cached(path, key, scene.n_vertices, 6 * resolution**2) is not None else "corrupt"
+    return "cached" if _load_cached(path, key, scene.n_vertices, 6 * resolution**2)[0] is not None else "corrupt"

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -21,6 +22,8 @@ def cmd_precompute(args):
     t0 = time.perf_counter()
     eng = engine_for(sc)
     vis = eng.visibility
+    if vis.note:
+        print(f"warning: {vis.note}", file=sys.stderr)
     state = "loaded from cache" if vis.from_cache else f"computed in {vis.seconds:.2f} s"
     print(f"{sc.name}: {sc.n_vertices} vertices, visibility 6x{vis.resolution}x{vis.resolution} {state}; "
           f"engine ready in {time.perf_counter() - t0:.2f} s")
