@@ -342,6 +342,25 @@ def _closest_on_triangles(p, tri):
 
 
 # --------------------------------------------------------------------------- coverage
+def check_on_surface(scene, points, *, field: str = "points", tolerance: float = 0.01, what: str = "point"):
+    """Closest surface points ``(p, face, bary)`` of ``points (n, 3)`` (world units), or an
+    :class:`IbrushError` naming the first point farther than ``tolerance`` x the bounding-box
+    diagonal from the surface (a point the browser did not ray cast onto the model, such as
+    ``(1e5, 1e5, 1e5)``, is refused rather than silently moved onto the model)."""
+    q = np.asarray(points, np.float64).reshape(-1, 3)
+    if not np.isfinite(q).all():
+        raise IbrushError(f"every {what} must be finite", field=field)
+    p, f, b = surface_index(scene).closest_points(q)
+    d = np.linalg.norm(p - q, axis=1)
+    far = np.nonzero((d > tolerance * scene.bbox_diagonal()) | (f < 0))[0]
+    if len(far):
+        i = int(far[0])
+        raise IbrushError(f"{what} {i} ({', '.join(f'{x:.6g}' for x in q[i])}) is not on the model's surface "
+                          f"({d[i]:.3g} world units from it; at most {tolerance * scene.bbox_diagonal():.3g})",
+                          field=f"{field}[{i}]" if len(q) > 1 else field)
+    return p, f, b
+
+
 def world_radii(points, camera: Camera, radius: float, units: str) -> np.ndarray:
     """Brush radius in world units at each point ``(m, 3)``: ``radius`` itself for ``"world"``;
     for ``"pixels"``, the world size of ``radius`` pixels at the point's depth in ``camera``."""

@@ -145,5 +145,10 @@ def sanitize_image(data: bytes, max_side: int = 4096, max_pixels: int = MAX_IMAG
             return out.getvalue()
     except IbrushError:
         raise
-    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as exc:
-        raise IbrushError(f"not a readable image ({exc})", field="file") from None
+    except UnidentifiedImageError:
+        raise IbrushError("not a readable image (not a PNG, JPEG or WebP file, or a damaged one)", field="file") from None
+    except (OSError, ValueError, Image.DecompressionBombError) as exc:
+        import re
+
+        text = re.sub(r"<_io\.BytesIO object at 0x[0-9a-fA-F]+>", "the upload", str(exc))
+        raise IbrushError(f"not a readable image ({text})", field="file") from None

@@ -61,6 +61,17 @@ class EnvRef:
         return cls(key, tuple(tuple(float(x) for x in row) for row in np.asarray(scales, float).reshape(-1, 3)))
 
 
+def _without_path(msg: str, path, name: str) -> str:
+    """An error message about the temporary copy ``path`` of the upload ``name`` with neither the
+    path nor the name in it (the caller puts the name in front, once)."""
+    import re
+
+    for s in (str(path), name):
+        msg = re.sub("['\"]?" + re.escape(s) + "['\"]?", "the file", msg)
+    msg = re.sub(r"^(field '[^']*': )?the file: ", "", msg)
+    return msg
+
+
 def import_map(data: bytes, suffix: str, name: str, max_pixels: int):
     """An uploaded EXR/HDR map, validated and fitted: ``(GroupedEnvironment, info)`` (one group)."""
     from ..envimport import import_environment
@@ -81,10 +92,11 @@ def import_map(data: bytes, suffix: str, name: str, max_pixels: int):
         try:
             env, info = run(p)
         except IbrushError as exc:
-            msg = str(exc).replace(str(p), name).replace(f"{p}: ", "")
-            raise IbrushError(f"{name}: {msg}" if name not in msg else msg, field="file") from None
+            raise IbrushError(f"{name}: {_without_path(str(exc), p, name)}",
+                              field="file") from None
         except (OSError, ValueError) as exc:
-            raise IbrushError(f"{name}: not a readable EXR / HDR image ({exc})", field="file") from None
+            raise IbrushError(f"{name}: not a readable EXR / HDR image ({_without_path(str(exc), p, name)})",
+                              field="file") from None
     env.source = name
     env.base.name = Path(name).stem
     return env, info

@@ -56,7 +56,10 @@ def stroke_public(s, tonemap, result=None, scene=None) -> dict:
            **_stroke_geometry(s, scene), "n_vertices": s.n_vertices,
            "radius": float(s.radius), "radius_units": s.radius_units, "camera": camera_to_request(s.camera)}
     if result is not None:
+        from ..tonemap import readable_delta
+
         out["residual"] = None if not np.isfinite(result.relative) else float(result.relative)
+        out["delta"] = readable_delta(s.color, result.rendered, result.relative)
         out["status"] = result.status
         out["rendered"] = [float(x) for x in result.rendered]
         out["unreachable"] = result.status == "unreachable"
@@ -67,8 +70,9 @@ def stroke_public(s, tonemap, result=None, scene=None) -> dict:
 def new_stroke(scene, sid: str, brush: str, color, radius_px: float, points, camera, screen=None):
     """A stroke from surface points ``(m, 3)`` the browser ray cast, painted from ``camera``
     (an ibrush Camera) with a brush of ``radius_px`` canvas pixels."""
-    from ..strokes import from_world_points
+    from ..strokes import check_on_surface, from_world_points
 
+    check_on_surface(scene, points)
     s = from_world_points(scene, np.asarray(points, np.float64), np.asarray(color, np.float64), brush,
                           camera=camera, radius=float(radius_px), radius_units="pixels", id=sid)
     if screen is not None:
@@ -76,13 +80,26 @@ def new_stroke(scene, sid: str, brush: str, color, radius_px: float, points, cam
     return s
 
 
+def brightness_warning(stroke, radiance) -> str | None:
+    """:func:`ibrush.tonemap.brightness_warning` for a new stroke against the display radiance
+    ``(n, 3)`` it is painted on (brush-weighted mean over its vertices), before it is solved."""
+    from ..tonemap import brightness_warning as warn
+
+    ids = np.asarray(stroke.vertex_ids)
+    if len(ids) == 0:
+        return None
+    w = np.asarray(stroke.weights, np.float64)
+    now = (np.asarray(radiance, np.float64)[ids] * w[:, None]).sum(0) / max(w.sum(), 1e-300)
+    return warn(stroke.color, now)
+
+
 def extend_stroke(scene, stroke, points, screen=None):
     """``stroke`` with surface points appended; only the new segment is covered and merged."""
-    from ..strokes import cover, densify, surface_index, world_radii
+    from ..strokes import check_on_surface, cover, densify, surface_index, world_radii
 
     idx = surface_index(scene)
     q = np.asarray(points, np.float64).reshape(-1, 3)
-    p, f, _ = idx.closest_points(q)
+    p, f, _ = check_on_surface(scene, q)
     seg = np.vstack([stroke.points[-1:], p]) if len(stroke.points) else p
     radii = world_radii(seg, stroke.camera, stroke.radius, stroke.radius_units)
     dense, _ = densify(seg, 0.5 * radii)
@@ -104,7 +121,8 @@ def extend_stroke(scene, stroke, points, screen=None):
 def move(scene, stroke, grab_point, target, camera):
     """The stroke dragged along the surface (§4.3): the edge nearest ``grab_point`` follows
     ``target``, the rest walks the surface (``ibrush.strokes.move_stroke``)."""
-    from ..strokes import move_stroke, nearest_edge
+    from ..strokes import check_on_surface, move_stroke, nearest_edge
 
+    check_on_surface(scene, [target], field="to", what="target")
     edge = nearest_edge(stroke, np.asarray(grab_point, np.float64))
     return move_stroke(scene, stroke, edge, np.asarray(target, np.float64), camera=camera)

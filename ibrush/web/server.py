@@ -59,20 +59,36 @@ class BodyLimit:
                 if n > limit:
                     return await _too_large(send, limit)
         seen = 0
+        over = False  # a body without Content-Length (chunked) went past the limit
+        answered = False
 
         async def limited():
-            nonlocal seen
+            nonlocal seen, over
             msg = await receive()
             if msg["type"] == "http.request":
                 seen += len(msg.get("body", b""))
                 if seen > limit:
+                    over = True
                     raise _TooLarge()
             return msg
 
+        async def guarded(msg):
+            # the form parser turns any failure of receive() into its own 400 "error parsing the
+            # body": once the limit is passed, whatever the app answers becomes the 413
+            nonlocal answered
+            if over:
+                if msg["type"] == "http.response.start" and not answered:
+                    answered = True
+                    await _too_large(send, limit)
+                return
+            answered = answered or msg["type"] == "http.response.start"
+            await send(msg)
+
         try:
-            await self.app(scope, limited, send)
+            await self.app(scope, limited, guarded)
         except _TooLarge:
-            await _too_large(send, limit)
+            if not answered:
+                await _too_large(send, limit)
 
 
 class _TooLarge(Exception):
@@ -130,4 +146,13 @@ def create_app(catalog: SceneCatalog | None = None, session_root=None, default_s
     api.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     for router in ROUTERS:
         api.include_router(router)
+    _openapi = api.openapi
+
+    def openapi_with_links():  # links from a painted stroke to its edits (stateful fuzzing)
+        if api.openapi_schema is None:
+            from .openapi_links import add_links
+
+            api.openapi_schema = add_links(_openapi())
+        return api.openapi_schema
+    api.openapi = openapi_with_links
     return api

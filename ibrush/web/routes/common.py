@@ -57,10 +57,11 @@ async def read_upload(file: UploadFile, limit: int) -> bytes:
 
 def hdr(s: WebSession, c) -> np.ndarray:
     """A :class:`~ibrush.web.models.ColorIn` (picked sRGB + exposure stops) as linear HDR RGB
-    under the session's tone map."""
-    from ...tonemap import display_to_hdr_color
+    under the session's tone map, by the paint rule (:func:`ibrush.tonemap.paint_color_to_hdr`:
+    white and near-white ask for at most 16 x the tone map's mid level x 2^EV)."""
+    from ...tonemap import paint_color_to_hdr
 
-    return display_to_hdr_color(s.doc.tonemap, np.array(c.srgb, float)) * 2.0 ** c.intensity
+    return paint_color_to_hdr(s.doc.tonemap, np.array(c.srgb, float), c.intensity)
 
 
 def find_stroke(doc, stroke_id: str) -> int:

@@ -55,11 +55,12 @@ async def vendor(path: str):
 
 @router.get("/gen/tonemap.js", include_in_schema=False)
 async def tonemap_js():
-    from ...tonemap import DEFAULT_MAX_DISPLAY, GLSL_TONEMAP, LUMINANCE_WEIGHTS
+    from ...tonemap import DEFAULT_MAX_DISPLAY, GLSL_TONEMAP, LUMINANCE_WEIGHTS, PAINT_MAX_DISPLAY
 
     body = (f"// generated from ibrush/tonemap.py\nexport const GLSL_TONEMAP = {json.dumps(GLSL_TONEMAP)};\n"
             f"export const LUMINANCE = {json.dumps(LUMINANCE_WEIGHTS.tolist())};\n"
-            f"export const MAX_DISPLAY = {DEFAULT_MAX_DISPLAY};\n")
+            f"export const MAX_DISPLAY = {DEFAULT_MAX_DISPLAY};\n"
+            f"export const PAINT_MAX_DISPLAY = {PAINT_MAX_DISPLAY!r};\n")
     return Response(body, media_type="text/javascript", headers={"Cache-Control": "no-cache"})
 
 

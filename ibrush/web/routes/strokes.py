@@ -30,6 +30,7 @@ async def stroke_new(state: AppDep, sid: str, body: StrokeIn):
         pts = np.array([q.p for q in body.points])
         xy = [q.xy for q in body.points] if all(q.xy is not None for q in body.points) else None
         st = painting.new_stroke(s.loaded.scene, sid_, body.brush, color, body.radius, pts, camera, xy)
+        warning = painting.brightness_warning(st, s.radiance())  # before the solve changes it
         s.set_camera(cam, save=False)
 
         def edit(doc: Document):
@@ -37,7 +38,7 @@ async def stroke_new(state: AppDep, sid: str, body: StrokeIn):
             s.solve(doc)
         s.apply(f"paint {body.brush} stroke", edit, body.gesture)
         return {"stroke": painting.stroke_public(st, s.doc.tonemap, s.results().get(st.id), s.loaded.scene),
-                "solve": s.last_solve}
+                "solve": s.last_solve, "warning": warning}
 
     return await state.run(sid, fn)
 

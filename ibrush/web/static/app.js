@@ -1,7 +1,7 @@
 // The Illumination Brush page: session, WebSocket stream, tools, panels, shortcuts.
 import { Viewer } from "./viewer.js";
 import { ColorPicker, EnvPreview, halfToFloat, hexToRgb, rgbToHex } from "./panels.js";
-import { displayToHdr, toneMap, toCss } from "./tonemap.js";
+import { brightnessWarning, paintToHdr, toneMap, toCss } from "./tonemap.js";
 
 const $ = (id) => document.getElementById(id);
 const stats = { frames: 0, lastFrame: 0, refreshMs: null, paintFrames: [], viewSeconds: null, solveMs: null, errors: [] };
@@ -25,12 +25,22 @@ const app = {
 window.ibrushApp = app;
 
 // ------------------------------------------------------------------ helpers
+const shownToasts = new Map(); // message -> {el, n, timer}: a message already on screen is not stacked again
 function toast(msg, kind = "info", ms = 3800) {
+  const same = shownToasts.get(msg);
+  if (same) { // the same failure per mouse move: one toast, a count, a longer life
+    same.n += 1;
+    same.el.textContent = `${msg} (x${same.n})`;
+    clearTimeout(same.timer);
+    same.timer = setTimeout(() => { same.el.remove(); shownToasts.delete(msg); }, ms);
+    return;
+  }
   const el = document.createElement("div");
   el.className = `toast ${kind}`;
   el.textContent = msg;
   $("toasts").appendChild(el);
-  setTimeout(() => el.remove(), ms);
+  const rec = { el, n: 1, timer: setTimeout(() => { el.remove(); shownToasts.delete(msg); }, ms) };
+  shownToasts.set(msg, rec);
   if (kind === "error") stats.errors.push(msg);
 }
 
@@ -376,6 +386,7 @@ function paintGesture(e, hit) {
       if (strokeId === null) {
         const r = await sapi("POST", "/strokes", { brush, color: brushColor(), radius: radiusPx, points: batch, camera, gesture });
         strokeId = r.stroke.id;
+        if (r.warning) toast(`${r.warning} (Undo: Ctrl+Z)`, "warn", 8000);
       } else {
         await sapi("POST", `/strokes/${strokeId}/points`, { points: batch, gesture });
       }
@@ -497,8 +508,12 @@ function onColorChange(rgb, final) {
 }
 function updateReadout() {
   const rgb = picker.rgb;
-  const h = displayToHdr(tm(), rgb[0], rgb[1], rgb[2]).map((v) => v * Math.pow(2, app.intensity));
+  const h = paintToHdr(tm(), rgb[0], rgb[1], rgb[2], app.intensity);
   $("hdr-readout").textContent = `HDR  ${h.map((v) => v.toPrecision(3)).join("  ")}`;
+  // before painting: compare with the exposure's level (the log-average the tone map shows as mid grey)
+  const w = brightnessWarning(h, tm().log_average);
+  $("hdr-warning").hidden = !w;
+  $("hdr-warning").textContent = w ? `Warning: ${w}` : "";
   $("intensity-out").textContent = `${app.intensity >= 0 ? "+" : ""}${app.intensity.toFixed(1)} EV`;
 }
 $("hex").addEventListener("keydown", (e) => { if (e.key === "Enter" || e.key === "Escape") $("hex").blur(); });
@@ -570,7 +585,7 @@ function renderStrokes() {
     const li = document.createElement("li");
     li.dataset.id = s.id;
     li.className = (s.id === app.selected ? "selected " : "") + (s.enabled ? "" : "off");
-    const res = s.residual !== undefined && s.residual !== null ? `<small>Δ ${(100 * s.residual).toFixed(0)}%</small>` : "";
+    const res = s.delta ? `<small title="rendered vs painted">Δ ${s.delta}</small>` : (s.residual !== undefined && s.residual !== null ? `<small>Δ ${(100 * s.residual).toFixed(0)}%</small>` : "");
     li.innerHTML = `<span class="sw" style="background:${css}"></span><span class="name">${s.brush === "specular" ? "Specular" : "Diffuse"} ${s.id}${res}${s.unreachable ? ' <small title="no lighting can reach these vertices">unreachable</small>' : ""}</span>` +
       `<button class="tog" title="${s.enabled ? "Turn off (E)" : "Turn on (E)"}">${s.enabled ? ICON_EYE : ICON_EYE_OFF}</button><button class="del" title="Delete (Del)">${ICON_DEL}</button>`;
     li.onclick = (ev) => {

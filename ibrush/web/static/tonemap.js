@@ -1,7 +1,7 @@
 // The tone map of ibrush/tonemap.py in JavaScript, for the 2-D previews (env map, light sphere,
 // swatches) and the HDR readout. The 3-D view uses GLSL_TONEMAP (served from tonemap.py itself).
 // Formulas: Reinhard global operator, Okabe et al. 2007 eqs. 15-17, then the sRGB curve.
-import { GLSL_TONEMAP, LUMINANCE, MAX_DISPLAY } from "/gen/tonemap.js";
+import { GLSL_TONEMAP, LUMINANCE, MAX_DISPLAY, PAINT_MAX_DISPLAY } from "/gen/tonemap.js";
 
 export { GLSL_TONEMAP };
 const [WR, WG, WB] = LUMINANCE;
@@ -44,6 +44,24 @@ export function displayToHdr(tm, er, eg, eb, maxDisplay = MAX_DISPLAY) {
   const lrel = ld / (1 - ld);
   const lw = lrel * tm.log_average / tm.key;
   return s.map((v) => lw * v / ls);
+}
+
+/** A picked colour at ``ev`` stops as the HDR a stroke asks for (tonemap.paint_color_to_hdr:
+ * display luminance capped at PAINT_MAX_DISPLAY, so white is bounded). */
+export function paintToHdr(tm, er, eg, eb, ev = 0) {
+  return displayToHdr(tm, er, eg, eb, PAINT_MAX_DISPLAY).map((v) => v * Math.pow(2, ev));
+}
+
+/** The warning of tonemap.brightness_warning for a colour asked for where the model shows
+ * luminance ``now``: null within a factor of 10. */
+export function brightnessWarning(hdr, now) {
+  const lt = luminance(hdr[0], hdr[1], hdr[2]);
+  if (!(now > 0)) return null;
+  const r = lt / now;
+  const f = (x) => (x >= 100 ? Math.round(x).toLocaleString("en-US") : x.toPrecision(2));
+  if (r >= 10) return `this color is ${f(r)}x as bright as the model now (${Math.log2(r) >= 0 ? "+" : ""}${Math.log2(r).toFixed(1)} EV): the lighting will brighten by about that much`;
+  if (r > 0 && r <= 0.1) return `this color is ${f(1 / r)}x darker than the model now (${Math.log2(r).toFixed(1)} EV): the lighting will darken by about that much`;
+  return null;
 }
 
 export function toCss(rgb) {
