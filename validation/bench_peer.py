@@ -178,10 +178,135 @@ def compare(scene_spec="statue", n=200, budget_s=60.0, count=162, resolution=(12
     }
 
 
-if __name__ == "__main__":
-    import json
-    import sys
+def compare_painted(n=200, budget_s=60.0, peer_spp=1024, judge_spp=4096, classic=(162,), log=print):
+    """The painted-point task of issue 13 (:mod:`validation.painted_task`), both methods in one run.
 
-    r = compare(budget_s=float(sys.argv[1]) if len(sys.argv) > 1 else 60.0)
-    r.pop("curve")
-    print(json.dumps(r, indent=2))
+    ibrush: :class:`ibrush.multiscale.MultiscaleSolver` on one one-point stroke per painted point,
+    with dictionaries of 1-4 icosphere levels (162 ... 10,242 lobes) as points of its error-vs-time
+    curve; timed: the one-time per-stroke rows (exact transfer by ray casting + dictionary rows) and the
+    solve (median of 3, cold), and a recolour re-solve (warm start). ``classic``: the paper's solver
+    (:class:`ibrush.solve.Solver`) at those uniform grid sizes, on the same strokes, for reference.
+    Peer: :func:`validation.painted_task.adam_peer` (Adam, lr 3, 1,024 spp per point, 256 x 128
+    texels) for ``budget_s`` seconds. Judge: Mitsuba ``direct`` at the painted and held-out points,
+    ``judge_spp`` samples, one seed (:meth:`validation.painted_task.Task.judge`)."""
+    from ibrush.multiscale import LEVELS, MultiscaleSolver
+    from validation import painted_task as PT
+
+    task = PT.load_task(n, log=log)
+    noise = task.judge(task.env, spp=judge_spp)
+    log(f"[painted] {task.scene.n_vertices} vertices, {len(task.painted)} painted + {len(task.held)} held-out "
+        f"points; judge noise (true map) {noise[0]:.4f} / {noise[1]:.4f}")
+    strokes = task.strokes()
+    ib = []
+    for k in range(1, len(LEVELS) + 1):
+        solver = MultiscaleSolver(task.scene, levels=LEVELS[:k])
+        t0 = time.perf_counter()
+        solver.rows(strokes)
+        t_rows = time.perf_counter() - t0
+        ts = []
+        for _ in range(3):
+            t1 = time.perf_counter()
+            sol = solver.solve(strokes, warm=False)
+            ts.append(time.perf_counter() - t1)
+        recol = [s.recolored(np.asarray(s.color) * 1.1) for s in strokes]
+        t1 = time.perf_counter()
+        solver.solve(recol, warm=True)
+        t_recolor = time.perf_counter() - t1
+        e = task.judge(sol.lighting.to_latlong(512), spp=judge_spp)
+        row = {"levels": list(LEVELS[:k]), "dictionary": int(solver.dict.size), "rows_s": t_rows,
+               "solve_s": float(np.median(ts)), "recolor_s": t_recolor, "painted": e[0], "held": e[1],
+               "lobes": int(sol.lighting.n), "per_level": sol.per_level}
+        ib.append(row)
+        log(f"[painted] ibrush multiscale {LEVELS[:k]}: {e[0]:.4f} / {e[1]:.4f} in {row['solve_s']:.3f} s "
+            f"(+ {t_rows:.2f} s one-time rows; recolour re-solve {t_recolor:.3f} s), {sol.lighting.n} lobes")
+    cl = []
+    for count in classic:
+        from ibrush.solve import Solver
+
+        t0 = time.perf_counter()
+        solver = Solver(task.scene, count=count)
+        solver.view(np.array(task.scene.camera.origin))
+        t_view = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        sol = solver.solve(strokes, warm=False)
+        t_solve = time.perf_counter() - t1
+        e = task.judge(sol.lighting.to_latlong(256), spp=judge_spp)
+        cl.append({"count": count, "view_s": t_view, "solve_s": t_solve, "painted": e[0], "held": e[1]})
+        log(f"[painted] ibrush paper solver {count}: {e[0]:.4f} / {e[1]:.4f} in {t_solve:.3f} s (+ {t_view:.1f} s precompute + view)")
+    snaps, iters = PT.adam_peer(task, budget_s=budget_s, spp=peer_spp, lr=3.0, height=128, log=None)
+    curve = [(t, *task.judge(img, spp=judge_spp)) for t, img in snaps]
+    log(f"[painted] Mitsuba Adam: {iters} steps in {budget_s:.0f} s; final {curve[-1][1]:.4f} / {curve[-1][2]:.4f}")
+    best = ib[-1]
+    t_ib = best["solve_s"]
+    t_ib_all = best["solve_s"] + best["rows_s"]
+    peer_final = curve[-1][1]
+    reach = next((t for t, e, _ in curve if e <= best["painted"]), None)
+    # ibrush's time to the peer's final error: the first curve point at or below it
+    ib_to_peer = next((r["solve_s"] for r in ib if r["painted"] <= peer_final), None)
+    ib_to_peer_all = next((r["solve_s"] + r["rows_s"] for r in ib if r["painted"] <= peer_final), None)
+    return {"task": "painted-point bunny on a plane, studio_small_03", "vertices": int(task.scene.n_vertices),
+            "painted": int(len(task.painted)), "held": int(len(task.held)), "target_spp": task.spp,
+            "judge_spp": judge_spp, "judge_noise": noise, "ibrush": ib, "classic": cl,
+            "peer": {"iterations": iters, "budget_s": budget_s, "spp": peer_spp, "lr": 3.0, "texels": [256, 128],
+                     "final": curve[-1][1:], "curve": curve},
+            "peer_time_to_ibrush_error_s": reach,
+            "ibrush_time_to_peer_final_s": ib_to_peer, "ibrush_time_to_peer_final_with_rows_s": ib_to_peer_all,
+            "speedup_solve": (budget_s / ib_to_peer) if ib_to_peer else None,
+            "speedup_with_rows": (budget_s / ib_to_peer_all) if ib_to_peer_all else None,
+            "ibrush_best_s": t_ib, "ibrush_best_with_rows_s": t_ib_all}
+
+
+def plot_painted(r, path):
+    """Error against time (log) for the peer (painted and held-out) and ibrush's levels."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    c = np.array(r["peer"]["curve"])
+    ax.plot(c[:, 0], 100 * c[:, 1], "o-", color="C1", label="Mitsuba Adam (painted)")
+    ax.plot(c[:, 0], 100 * c[:, 2], "--", color="C1", alpha=0.6, label="Mitsuba Adam (held-out)")
+    t = [x["solve_s"] for x in r["ibrush"]]
+    ta = [x["solve_s"] + x["rows_s"] for x in r["ibrush"]]
+    ax.plot(t, [100 * x["painted"] for x in r["ibrush"]], "s-", color="C0", label="ibrush multiscale solve (painted)")
+    ax.plot(t, [100 * x["held"] for x in r["ibrush"]], "s--", color="C0", alpha=0.6, label="ibrush (held-out)")
+    ax.plot(ta, [100 * x["painted"] for x in r["ibrush"]], "^:", color="C2", label="ibrush incl. one-time rows")
+    for x, tt in zip(r["ibrush"], t):
+        ax.annotate(str(x["dictionary"]), (tt, 100 * x["painted"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    for x in r.get("classic", []):
+        ax.plot([x["solve_s"]], [100 * x["painted"]], "x", color="k")
+        ax.annotate(f"paper solver {x['count']}", (x["solve_s"], 100 * x["painted"]), fontsize=7, xytext=(3, -9),
+                    textcoords="offset points")
+    ax.axhline(100 * r["judge_noise"][0], color="gray", lw=0.8, ls=":", label="judge noise")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("seconds of compute (2-core machine, shared)")
+    ax.set_ylabel("relative RMSE vs Mitsuba targets (%)")
+    ax.set_title("painted-point task: 55k-vertex bunny on a plane, studio_small_03")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    import argparse
+    import json
+    from pathlib import Path
+
+    ap = argparse.ArgumentParser(description="ibrush against Mitsuba's differentiable rendering")
+    ap.add_argument("task", nargs="?", default="painted", choices=["painted", "statue"])
+    ap.add_argument("--budget", type=float, default=60.0, help="seconds of Mitsuba optimisation")
+    ap.add_argument("--out", default="out/bench_peer", help="folder for JSON and plot")
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.task == "statue":
+        r = compare(budget_s=args.budget)
+        r.pop("curve")
+    else:
+        r = compare_painted(budget_s=args.budget)
+        plot_painted(r, out / "peer_painted.png")
+    (out / f"peer_{args.task}.json").write_text(json.dumps(r, indent=2))
+    print(json.dumps({k: v for k, v in r.items() if k not in ("peer",)}, indent=2))

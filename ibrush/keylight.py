@@ -1,0 +1,228 @@
+"""Key-light search: one sharp light (a sun) set by its effect, then the smooth part.
+
+The user paints where the light should fall (``lit`` strokes) and where its shadow should be
+(``shadow`` strokes), with the colours they want there, plus any other strokes; this module finds
+the sun's direction and power and the smooth L-SRBF part that, together, give those colours:
+
+1. **search**: every candidate direction of an icosphere (default 10,242, ~2 degrees apart) is
+   scored by ray-cast visibility (:func:`ibrush.visibility.cast` against the scene's mesh, from each
+   painted vertex): the fraction of lit-stroke vertices the direction reaches (facing it and
+   unoccluded) plus the fraction of shadow-stroke vertices it does not reach, brush-weighted and
+   averaged over the strokes. The best-scoring directions are the consistent ones.
+2. **fit**: for each consistent candidate, the colours of *all* strokes are fitted by a
+   non-negative least squares over ``[sun column, smooth columns]`` (the sun's column: each stroke's
+   brush-weighted ``f_r cos V`` toward the direction times the disc's solid angle, so its
+   coefficient is the disc's radiance; the smooth columns: the 162 L-SRBFs through the exact
+   per-stroke transfer of :class:`ibrush.pointtransfer.StrokeTransfer`); the residual ranks them.
+3. **refinement**: a local search on finer and finer rings of directions around the best
+   (steps halving from the candidate spacing down to ``refine_to`` radians) with the same fit.
+
+The disc's angular radius is the user's (default :data:`ibrush.sharplight.SUN_RADIUS`). The result
+is a :class:`ibrush.lighting.Lighting` whose lobes are the smooth part and whose ``sharp`` list holds
+the sun (:class:`ibrush.sharplight.SharpLight`, kind ``"disc"``).
+
+Frames: world space, +Y up; directions point *toward* the light; colours linear HDR radiance.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import sphere, srbf
+from .errors import IbrushError
+from .lighting import Lighting
+from .sharplight import SUN_RADIUS, SharpLight, cap_solid_angle
+
+
+@dataclass
+class KeyLightResult:
+    lighting: Lighting            # smooth lobes + the sun in ``sharp``
+    direction: np.ndarray         # (3,) unit, toward the sun
+    radiance: np.ndarray          # (3,) the disc's radiance
+    radius: float                 # angular radius, radians
+    score: float                  # visibility agreement of the search, in [0, 1]
+    residual: float               # relative RMS of the fit over all strokes
+    rendered: np.ndarray          # (m, 3) what each stroke renders under `lighting`
+    seconds: float
+    timings: dict = field(default_factory=dict)
+
+
+class KeyLightSearch:
+    """Find a key light from ``lit`` / ``shadow`` strokes (module docstring).
+
+    ``scene``: :class:`ibrush.scene.Scene`; ``candidates``: icosphere size of the search;
+    ``count``: smooth L-SRBFs; ``resolution``: cube-map resolution of the exact stroke transfer."""
+
+    def __init__(self, scene, *, candidates: int = 10242, count: int = 162, resolution: int = 32):
+        from .pointtransfer import StrokeTransfer
+
+        self.scene = scene
+        self.candidates = sphere.icosphere_directions(candidates)
+        self.spacing = float(np.arccos(np.clip(np.sort(self.candidates @ self.candidates[0])[-2], -1, 1)))
+        self.transfer = StrokeTransfer(scene, resolution)
+        self.smooth = Lighting.uniform(count)
+        B = srbf.evaluate(self.transfer.directions, self.smooth.centres, self.smooth.bandwidths)
+        self._B = B.astype(np.float32)
+
+    # ------------------------------------------------------------------ pieces
+    def _vertices(self, strokes):
+        ids = np.unique(np.concatenate([s.vertex_ids for s in strokes])) if strokes else np.zeros(0, np.int64)
+        return ids
+
+    def reach(self, vertex_ids, directions) -> np.ndarray:
+        """``(n, k)`` float: ``max(0, n . d)`` where direction ``d`` is unoccluded from the vertex, else 0."""
+        from .raycast import scene_for
+        from .visibility import cast
+
+        sc = self.scene
+        ids = np.asarray(vertex_ids, np.int64)
+        D = np.asarray(directions, np.float64).reshape(-1, 3)
+        N = sc.normals[ids].astype(np.float64)
+        eps = 1e-4 * sc.bbox_diagonal()
+        bits = cast(sc.vertices[ids], N, scene_for(sc), D, eps, progress=False)
+        vis = 1.0 - np.unpackbits(bits, axis=1, count=len(D)).astype(np.float64)
+        return vis * np.maximum(N @ D.T, 0.0)
+
+    def _brdf_scale(self, strokes, ids):
+        """Per vertex ``f_r`` toward the light for a Lambertian part: albedo / pi ``(n, 3)``
+        (the key light's column; glossy parts use their diffuse albedo approximation)."""
+        from .pointtransfer import _diffuse_albedo
+
+        out = np.zeros((len(ids), 3))
+        part = self.scene.vertex_part[ids]
+        for p in np.unique(part):
+            a = _diffuse_albedo(self.scene.parts[int(p)].bsdf)
+            out[part == p] = (a if a is not None else np.full(3, 0.5)) / np.pi
+        return out
+
+    def _stroke_mean(self, strokes, ids, per_vertex):
+        """Brush-weighted mean over each stroke's vertices of ``per_vertex (n, ...)``: ``(m, ...)``."""
+        pos = {int(v): i for i, v in enumerate(ids)}
+        out = []
+        for s in strokes:
+            w = np.asarray(s.weights, np.float64)
+            rows = per_vertex[[pos[int(v)] for v in s.vertex_ids]]
+            out.append(np.tensordot(w / w.sum(), rows, axes=(0, 0)))
+        return np.array(out)
+
+    def score(self, lit, shadow, directions) -> np.ndarray:
+        """Visibility agreement ``(k,)`` in [0, 1] of each direction with the lit / shadow strokes."""
+        groups = [(s, True) for s in lit] + [(s, False) for s in shadow]
+        ids = self._vertices([s for s, _ in groups])
+        R = self.reach(ids, directions) > 0                       # (n, k)
+        pos = {int(v): i for i, v in enumerate(ids)}
+        total = np.zeros(len(directions))
+        for s, want in groups:
+            w = np.asarray(s.weights, np.float64)
+            hit = R[[pos[int(v)] for v in s.vertex_ids]]
+            frac = (w[:, None] * hit).sum(0) / w.sum()
+            total += frac if want else 1.0 - frac
+        return total / max(len(groups), 1)
+
+    def fit(self, strokes, direction, radius):
+        """NNLS of all strokes' colours on ``[sun, smooth lobes]`` for one direction.
+        Returns ``(relative residual, sun radiance (3,), smooth coeffs (count, 3), rendered (m, 3))``."""
+        ids = self._vertices(strokes)
+        f = self._brdf_scale(strokes, ids)
+        sun = self._stroke_mean(strokes, ids, f * self.reach(ids, direction[None])[:, :1]) * cap_solid_angle(radius)
+        return self._fit_with(strokes, sun)
+
+    def _smooth_rows(self, strokes):
+        R = self.transfer.rows(strokes)                                   # (3, m, D)
+        return np.einsum("cmd,dj->cmj", R, self._B).astype(np.float64)   # (3, m, count)
+
+    def _fit_with(self, strokes, sun, smooth=None):
+        from .multiscale import nnls_gram_lh
+
+        A = self._smooth_rows(strokes) if smooth is None else smooth
+        Y = np.array([s.color for s in strokes], np.float64)
+        m = len(strokes)
+        coeffs = np.zeros((A.shape[2], 3))
+        sun_rad = np.zeros(3)
+        rendered = np.zeros((m, 3))
+        P = srbf.single_integral(self.smooth.bandwidths)
+        for c in range(3):
+            a = np.concatenate([sun[:, c:c + 1], A[c]], 1)
+            abar = float((A[c].mean(0) / P).max()) + 1e-30
+            quad = np.concatenate([[0.0], 1e-6 * (abar * P) ** 2])
+            H = a.T @ a / m + np.diag(quad)
+            x = nnls_gram_lh(H, a.T @ Y[:, c] / m)
+            sun_rad[c], coeffs[:, c] = x[0], x[1:]
+            rendered[:, c] = a @ x
+        res = float(np.linalg.norm(rendered - Y) / max(np.linalg.norm(Y), 1e-30))
+        return res, sun_rad, coeffs, rendered
+
+    # ------------------------------------------------------------------ search
+    def search(self, lit, shadow, others=(), **kw) -> KeyLightResult:
+        """The key light for ``lit`` and ``shadow`` strokes (lists of :class:`ibrush.strokes.Stroke`,
+        each with its target colour) and the smooth part for those and ``others``. Keywords:
+        ``radius`` (the disc's angular radius, radians), ``keep`` (score margin of the candidates
+        that are fitted), ``max_fit``, ``refine_to`` (final step, radians)."""
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(1):   # many tiny products: threads only add overhead
+            return self._search(lit, shadow, others, **kw)
+
+    def _search(self, lit, shadow, others=(), *, radius: float = SUN_RADIUS, keep: float = 0.02,
+                max_fit: int = 400, refine_to: float = np.deg2rad(0.1)) -> KeyLightResult:
+        t0 = time.perf_counter()
+        lit, shadow, others = [s for s in lit if s.enabled], [s for s in shadow if s.enabled], list(others)
+        if not lit or not shadow:
+            raise IbrushError("the key light needs at least one lit stroke and one shadow stroke", field="strokes")
+        strokes = lit + shadow + [s for s in others if s.enabled]
+        sc = self.score(lit, shadow, self.candidates)
+        best = float(sc.max())
+        cand = np.nonzero(sc >= best - keep)[0]
+        if len(cand) > max_fit:
+            cand = cand[np.argsort(sc[cand])[::-1][:max_fit]]
+        t1 = time.perf_counter()
+        ids = self._vertices(strokes)
+        f = self._brdf_scale(strokes, ids)
+        omega = cap_solid_angle(radius)
+        smooth = self._smooth_rows(strokes)
+
+        def evaluate(dirs):
+            reach = self.reach(ids, dirs)                                   # (n, k)
+            cols = self._stroke_mean(strokes, ids, f[:, :, None] * reach[:, None, :]) * omega  # (m, 3, k)
+            return [self._fit_with(strokes, cols[:, :, k], smooth) for k in range(len(dirs))]
+
+        fits = evaluate(self.candidates[cand])
+        k = int(np.argmin([r[0] for r in fits]))
+        d, fbest = self.candidates[cand[k]], fits[k]
+        t2 = time.perf_counter()
+        step = self.spacing / 2
+        while step >= refine_to:
+            ring = _ring(d, step)
+            fr = evaluate(ring)
+            j = int(np.argmin([r[0] for r in fr]))
+            if fr[j][0] < fbest[0]:
+                d, fbest = ring[j], fr[j]
+            else:
+                step /= 2
+        t3 = time.perf_counter()
+        res, sun_rad, coeffs, rendered = fbest
+        L = Lighting(self.smooth.centres, self.smooth.bandwidths, coeffs, name="key light",
+                     sharp=[SharpLight("disc", direction=d, radius=radius, radiance=sun_rad, name="key")])
+        return KeyLightResult(L, d, sun_rad, float(radius), float(self.score(lit, shadow, d[None])[0]), res,
+                              rendered, t3 - t0, {"search": t1 - t0, "fit": t2 - t1, "refine": t3 - t2,
+                                                  "candidates": int(len(cand))})
+
+
+def _ring(d, step, n=8) -> np.ndarray:
+    """``n`` directions at angle ``step`` around ``d`` plus ``n`` at ``step / 2`` (``(2n, 3)``)."""
+    t, b = sphere.tangent_frame(np.asarray(d, np.float64))
+    t, b = np.asarray(t).reshape(3), np.asarray(b).reshape(3)
+    out = []
+    for a in (step, step / 2):
+        for k in range(n):
+            phi = 2 * np.pi * (k + 0.5 * (a != step)) / n
+            out.append(np.cos(a) * d + np.sin(a) * (np.cos(phi) * t + np.sin(phi) * b))
+    return np.array(out)
+
+
+def find_key_light(scene, lit, shadow, others=(), **kw) -> KeyLightResult:
+    """One-call form of :meth:`KeyLightSearch.search` (``kw``: its keywords and the constructor's)."""
+    ctor = {k: kw.pop(k) for k in ("candidates", "count", "resolution") if k in kw}
+    return KeyLightSearch(scene, **ctor).search(lit, shadow, others, **kw)

@@ -1,0 +1,276 @@
+"""Multi-scale, sparsity-promoting lighting solve: fine lobes only where the strokes ask for them.
+
+The paper's basis is one uniform grid of equal-width L-SRBFs; 162 lobes are ~32 degrees wide and a
+finer uniform grid only overfits (issue 13). This solver's basis is a *dictionary* of several icosphere
+levels (default 162, 642, 2,562 and 10,242 lobes: ~32, 16, 8 and 4 degrees wide, bandwidths from
+:func:`ibrush.srbf.lighting_bandwidth`), and the solve picks a sparse, non-negative combination:
+
+    min_{x >= 0}  1/2 sum_s (a_s . x - y_s)^2 / m  +  mu' sum_j P_j x_j  +  kappa'/2 sum_j (P_j x_j)^2
+
+per RGB channel, over the enabled strokes ``s`` (``m`` of them): ``a_s`` is the stroke's row
+(radiance per unit coefficient of every dictionary lobe, from the exact per-stroke transfer of
+:class:`ibrush.pointtransfer.StrokeTransfer` on a cube map of ``resolution``), ``y_s`` its painted
+colour, ``P_j = int G_j`` the lobe's power per unit coefficient (steradian). ``mu`` and ``kappa`` are
+dimensionless: the linear term is ``mu ybar abar P_j x_j`` and the quadratic ``kappa/2 (abar P_j x_j)^2``,
+``ybar`` the mean painted radiance, ``abar = max_j mean_s a_sj / P_j`` the radiance per unit power of
+the best-seen lobe. The linear
+term is an L1 penalty on the lighting's total power (the coefficients are non-negative), so it
+promotes sparsity without preferring coarse or fine lobes; the small quadratic term keeps lobes
+that a stroke barely sees (grazing, seen past an occluder's edge) from taking huge coefficients.
+
+Solve by column generation (a residual-driven refinement over the whole dictionary): start from
+the coarsest level, solve the NNLS on the working set (:func:`ibrush.solve.nnls_gram`, normal
+equations of the working columns only), compute every dictionary lobe's dual ``d_j = a_j . r - mu'
+P_j`` from the residual ``r``, add the ``batch`` lobes with the largest positive duals, repeat until
+no lobe has a positive dual. That is the KKT condition of the full convex problem, so the result is
+its exact minimiser, while the linear systems only ever hold the working set (tens to hundreds of
+lobes). The returned :class:`~ibrush.lighting.Lighting` holds the lobes with non-zero coefficients.
+
+Frames and units: world space, +Y up; colours linear HDR radiance; coefficients as
+:class:`~ibrush.lighting.Lighting` (radiance at a lobe's centre).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import sphere, srbf
+from .lighting import Lighting
+from .pointtransfer import DEFAULT_RESOLUTION, StrokeTransfer
+
+LEVELS = (162, 642, 2562, 10242)
+#: weight of the L1 (total power) penalty, relative to the scale s0 (module docstring)
+MU = 1e-4
+#: weight of the quadratic power penalty
+KAPPA = 1e-6
+#: SRBF values below this are dropped from the sparse dictionary matrix
+THRESHOLD = 1e-4
+
+
+@dataclass
+class Dictionary:
+    """Lobes of several icosphere levels: ``centres (J, 3)``, ``bandwidths (J,)``, ``level (J,)``
+    (index into ``levels``), ``power (J,)`` = ``int G_j`` (sr), and ``B`` the sparse ``(D, J)`` matrix of
+    ``G_j`` at the cube-map texel directions ``(D, 3)``."""
+
+    levels: tuple
+    centres: np.ndarray
+    bandwidths: np.ndarray
+    level: np.ndarray
+    power: np.ndarray
+    B: object
+
+    @classmethod
+    def build(cls, directions, levels=LEVELS, threshold=THRESHOLD) -> "Dictionary":
+        import scipy.sparse as sp
+        from scipy.spatial import cKDTree
+
+        cs, bw, lv = [], [], []
+        for i, count in enumerate(levels):
+            c = sphere.icosphere_directions(count)
+            cs.append(c)
+            bw.append(np.full(len(c), srbf.lighting_bandwidth(count)))
+            lv.append(np.full(len(c), i))
+        C, BW, LV = np.concatenate(cs), np.concatenate(bw), np.concatenate(lv)
+        D = np.asarray(directions, np.float64)
+        tree = cKDTree(D)
+        rows, cols, vals = [], [], []
+        for i in range(len(levels)):
+            js = np.nonzero(LV == i)[0]
+            lam = float(BW[js[0]])
+            chord = np.sqrt(2.0 * -np.log(threshold) / lam)       # |d - c| where G = threshold
+            near = (tree.query_ball_point(C[js], chord) if chord < 2.0 else [np.arange(len(D))] * len(js))
+            for j, ii in zip(js, near):
+                ii = np.asarray(ii, np.int64)
+                rows.append(ii)
+                cols.append(np.full(len(ii), j))
+                vals.append(np.exp(lam * (D[ii] @ C[j] - 1.0)))
+        B = sp.csc_matrix((np.concatenate(vals).astype(np.float32), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(len(D), len(C)))
+        return cls(tuple(levels), C, BW, LV, srbf.single_integral(BW), B)
+
+    @property
+    def size(self) -> int:
+        return len(self.centres)
+
+
+_dicts: dict = {}
+
+
+def dictionary(resolution=DEFAULT_RESOLUTION, levels=LEVELS) -> Dictionary:
+    """The (process-cached) dictionary on the cube map of ``resolution``."""
+    key = (int(resolution), tuple(levels))
+    if key not in _dicts:
+        d, _ = sphere.cubemap_directions(int(resolution))
+        _dicts[key] = Dictionary.build(d, levels)
+    return _dicts[key]
+
+
+@dataclass
+class MultiscaleSolution:
+    lighting: Lighting
+    rendered: np.ndarray          # (m, 3) what each enabled stroke renders under `lighting`
+    seconds: float                # the solve (rows cached)
+    rows_seconds: float           # transfer + dictionary rows of strokes not seen before
+    rounds: int
+    working: int                  # size of the final working set
+    per_level: dict = field(default_factory=dict)  # lobes with non-zero coefficient per level
+
+    def relative_error(self, targets) -> float:
+        return float(np.linalg.norm(self.rendered - targets) / max(np.linalg.norm(targets), 1e-30))
+
+
+class MultiscaleSolver:
+    """Painted strokes -> a sparse multi-scale lighting (module docstring).
+
+    ``scene``: an :class:`ibrush.scene.Scene`; ``levels``: icosphere counts of the dictionary;
+    ``resolution``: cube-map resolution of the exact transfer; ``mu``, ``kappa``: penalties;
+    ``batch``: lobes added per column-generation round. Stroke rows are cached by geometry and
+    camera position, so a recolour re-solves from cached rows (:meth:`solve` on changed colours)."""
+
+    def __init__(self, scene, *, levels=LEVELS, resolution: int = DEFAULT_RESOLUTION, mu: float = MU,
+                 kappa: float = KAPPA, batch: int = 64, max_rounds: int = 60):
+        self.scene = scene
+        self.dict = dictionary(resolution, levels)
+        self.transfer = StrokeTransfer(scene, resolution)
+        self.mu, self.kappa, self.batch, self.max_rounds = float(mu), float(kappa), int(batch), int(max_rounds)
+        self._rows: dict[str, np.ndarray] = {}
+        self._working: list[np.ndarray] = [None, None, None]
+
+    def _bt(self):
+        if getattr(self, "_Bt", None) is None:
+            self._Bt = self.dict.B.T.tocsr()
+        return self._Bt
+
+    def rows(self, strokes) -> np.ndarray:
+        """``(3, m, J)`` float64 dictionary rows of the strokes (cached per stroke geometry and eye)."""
+        keys = [s.geometry_key() + np.asarray(s.eye, np.float64).tobytes().hex() for s in strokes]
+        new = [i for i, k in enumerate(keys) if k not in self._rows]
+        if new:
+            R = self.transfer.rows([strokes[i] for i in new])            # (3, n_new, D) float32
+            Bt = self._bt()
+            for c in range(3):                                            # one sparse x dense product
+                rows_c = np.asarray(Bt @ R[c].T, np.float64).T                # (n_new, J)
+                for c_i, i in enumerate(new):
+                    self._rows.setdefault(keys[i], np.empty((3, self.dict.size)))[c] = rows_c[c_i]
+        return np.stack([self._rows[k] for k in keys], 1)
+
+    def solve(self, strokes, *, warm: bool = True) -> MultiscaleSolution:
+        t0 = time.perf_counter()
+        active = [s for s in strokes if s.enabled]
+        A = self.rows(active) if active else np.zeros((3, 0, self.dict.size))
+        t1 = time.perf_counter()
+        Y = np.array([s.color for s in active], np.float64).reshape(-1, 3)
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(1):   # small products: BLAS threads only add overhead on a busy machine
+            X, rounds, working = self.solve_rows(A, Y, warm=warm)
+        t2 = time.perf_counter()
+        nz = X.max(1) > 0
+        L = Lighting(self.dict.centres[nz], self.dict.bandwidths[nz], X[nz], name="multiscale")
+        rendered = np.stack([A[c] @ X[:, c] for c in range(3)], 1) if len(active) else np.zeros((0, 3))
+        per = {int(self.dict.levels[lv]): int((self.dict.level[nz] == lv).sum()) for lv in range(len(self.dict.levels))}
+        return MultiscaleSolution(L, rendered, t2 - t1, t1 - t0, rounds, working, per)
+
+    def solve_rows(self, A, Y, *, warm: bool = True):
+        """Active-set solve on rows ``A (3, m, J)`` and targets ``Y (m, 3)``; returns
+        ``(X (J, 3), outer iterations, final passive-set size)``."""
+        J = A.shape[2]
+        X = np.zeros((J, 3))
+        P = self.dict.power
+        rounds = working = 0
+        for c in range(3):
+            a, y = A[c], Y[:, c]
+            abar = max(float((a.mean(0) / P).max()), 1e-30)   # radiance per unit power, best-seen lobe
+            lin = self.mu * float(np.abs(y).mean()) * abar * P   # L1 on the total power
+            quad = self.kappa * (abar * P) ** 2                 # quadratic power penalty
+            prev = self._working[c] if warm else None
+            if prev is None or not len(prev):
+                prev = np.nonzero(self.dict.level == 0)[0]   # start from the coarse grid
+            x, it = lawson_hanson(a, y, lin, quad, passive=prev, batch=self.batch, max_iter=self.max_rounds)
+            X[:, c] = x
+            self._working[c] = np.nonzero(x > 0)[0]
+            rounds += it
+            working = max(working, len(self._working[c]))
+        return X, rounds, working
+
+
+def lawson_hanson(a, y, lin, quad, *, passive=None, batch: int = 64, max_iter: int = 60, rtol: float = 1e-7):
+    """``argmin_{x >= 0} |a x - y|^2 / (2 m) + lin . x + sum quad x^2 / 2`` for a wide ``a (m, J)``.
+
+    Column generation: a working set ``W`` (warm: ``passive``; else the ``J`` columns' first level is
+    not known here, so the ``batch`` best columns) is solved exactly by Lawson-Hanson on its own
+    normal equations (:func:`nnls_gram_lh`), then every column's gradient at the solution is
+    computed once (one pass over ``a``) and the ``batch`` columns with the largest positive ones
+    join ``W``, which keeps only its non-zero members. Ends when no gradient exceeds ``rtol`` of the
+    largest initial one: the KKT condition of the whole problem. Returns ``(x (J,), outer rounds)``."""
+    m, J = a.shape
+    m = max(m, 1)
+    at = np.ascontiguousarray(a.T, np.float32)   # (J, m): each gradient pass streams this once
+    g_all = (at @ y.astype(np.float32)).astype(np.float64) / m - lin
+    tol = rtol * (float(np.abs(g_all).max()) + 1e-300)
+    W = np.asarray(passive, np.int64) if passive is not None and len(passive) else np.zeros(0, np.int64)
+    x = np.zeros(J)
+    it = 0
+    while it < max_iter:
+        it += 1
+        x[:] = 0.0
+        if len(W):
+            aw = a[:, W]
+            H = aw.T @ aw / m + np.diag(quad[W])
+            xw = nnls_gram_lh(H, g_all[W])
+            x[W] = xw
+            r = (y - aw @ xw).astype(np.float32)
+        else:
+            r = y.astype(np.float32)
+        w = (at @ r).astype(np.float64) / m - lin - quad * x
+        w[W] = -np.inf
+        cand = np.nonzero(w > tol)[0]
+        if len(cand) == 0:
+            break
+        top = cand[np.argsort(w[cand])[::-1][:batch]]
+        W = np.union1d(W[x[W] > 0] if len(W) else W, top)
+    return x, it
+
+
+def nnls_gram_lh(H, g, max_iter: int | None = None) -> np.ndarray:
+    """Lawson-Hanson for ``argmin_{x >= 0} x^T H x / 2 - g^T x`` (``H (k, k)`` symmetric positive
+    semi-definite; a tiny ridge is added when a passive block is singular). ``(k,)`` float64."""
+    from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
+    k = len(g)
+    x = np.zeros(k)
+    F = np.zeros(k, bool)
+    tol = 1e-10 * (float(np.abs(g).max()) + 1e-300)
+    ridge = 1e-12 * (float(np.abs(np.diag(H)).max()) + 1e-300)
+
+    def ls(idx):
+        Hf = H[np.ix_(idx, idx)]
+        try:
+            return cho_solve(cho_factor(Hf, check_finite=False), g[idx], check_finite=False)
+        except LinAlgError:
+            return np.linalg.solve(Hf + ridge * np.eye(len(idx)), g[idx])
+
+    for _ in range(max_iter or 3 * k + 10):
+        w = g - H @ x
+        w[F] = -np.inf
+        j = int(np.argmax(w))
+        if w[j] <= tol:
+            break
+        F[j] = True
+        while True:
+            idx = np.nonzero(F)[0]
+            z = ls(idx)
+            if (z > 0).all():
+                x[:] = 0.0
+                x[idx] = z
+                break
+            neg = z <= 0
+            xi = x[idx]
+            alpha = np.min(xi[neg] / np.maximum(xi[neg] - z[neg], 1e-300))
+            x[idx] = xi + alpha * (z - xi)
+            F[idx[x[idx] <= 1e-14 * max(float(x.max()), 1e-300)]] = False
+            x[~F] = 0.0
+    return x

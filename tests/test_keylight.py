@@ -1,0 +1,71 @@
+"""Key-light search (ibrush.keylight): direction, power and the smooth part from lit / shadow strokes."""
+import numpy as np
+import pytest
+
+from ibrush import strokes as S
+from ibrush.errors import IbrushError
+from ibrush.keylight import KeyLightSearch
+from ibrush.scene import load_scene
+from ibrush.sharplight import SUN_RADIUS, cap_solid_angle
+
+
+@pytest.fixture(scope="module")
+def setup():
+    sc = load_scene("builtin:sphere_above_plane")
+    ks = KeyLightSearch(sc, candidates=2562, resolution=16)
+    return sc, ks
+
+
+def _paint(sc, ks, sun_dir, sun_rad, sky):
+    """Strokes coloured by the search's own model: sun column x radiance + smooth rows x sky."""
+    rng = np.random.default_rng(1)
+    plane = np.nonzero(sc.vertex_part == 1)[0]
+    P = sc.vertices
+    reach = ks.reach(plane, sun_dir[None])[:, 0]
+    near = np.linalg.norm(P[plane][:, [0, 2]], axis=1) < 2.5
+    shadow_v, lit_v = plane[(reach == 0) & near], plane[(reach > 0) & near]
+    sph = np.nonzero(sc.vertex_part == 0)[0]
+    lit_s = sph[ks.reach(sph, sun_dir[None])[:, 0] > 0.3]
+
+    def patch(pool, k):
+        c = rng.choice(pool)
+        return pool[np.argsort(np.linalg.norm(P[pool] - P[c], axis=1))[:k]]
+
+    groups = [("shadow", patch(shadow_v, 5)) for _ in range(2)] + [("lit", patch(lit_v, 5)) for _ in range(2)] \
+        + [("lit", patch(lit_s, 5)) for _ in range(2)] + [("other", np.array([v])) for v in rng.choice(plane, 12)]
+    strokes = [S.from_vertices(sc, g, [1, 1, 1], id=f"{n}{i}") for i, (n, g) in enumerate(groups)]
+    ids = ks._vertices(strokes)
+    f = ks._brdf_scale(strokes, ids)
+    sun = ks._stroke_mean(strokes, ids, f * ks.reach(ids, sun_dir[None])[:, :1]) * cap_solid_angle(SUN_RADIUS)
+    A = ks._smooth_rows(strokes)
+    Y = sun * sun_rad + np.stack([A[c] @ sky[:, c] for c in range(3)], 1)
+    strokes = [s.recolored(Y[k]) for k, s in enumerate(strokes)]
+    kinds = [n for n, _ in groups]
+    pick = lambda k: [s for s, n in zip(strokes, kinds) if n == k]  # noqa: E731
+    return pick("lit"), pick("shadow"), pick("other")
+
+
+def test_key_light_direction_and_power(setup):
+    sc, ks = setup
+    d = np.array([0.45, 0.8, 0.3])
+    d /= np.linalg.norm(d)
+    rad = np.array([1.0, 0.9, 0.8]) * 2.0 / cap_solid_angle(SUN_RADIUS)
+    sky = np.zeros((162, 3))
+    sky[ks.smooth.centres[:, 1] > 0.3] = 0.2
+    lit, shadow, others = _paint(sc, ks, d, rad, sky)
+    res = ks.search(lit, shadow, others)
+    angle = np.degrees(np.arccos(np.clip(res.direction @ d, -1, 1)))
+    assert angle < 1.5
+    np.testing.assert_allclose(res.radiance, rad, rtol=0.1)
+    assert res.residual < 0.05
+    assert res.score == 1.0
+    L = res.lighting
+    assert len(L.sharp) == 1 and L.sharp[0].kind == "disc" and L.n == 162
+    np.testing.assert_allclose(L.sharp[0].direction, res.direction)
+
+
+def test_key_light_needs_lit_and_shadow(setup):
+    sc, ks = setup
+    s = S.from_vertices(sc, [0], [1, 1, 1])
+    with pytest.raises(IbrushError, match="lit stroke and one shadow stroke"):
+        ks.search([s], [])
