@@ -197,6 +197,7 @@ def test_the_web_scene_chooser_lists_and_opens_a_multi_part_scene(tmp_path):
 
     (tmp_path / "t.obj").write_text("v 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\n")
     _write(tmp_path, f'[[parts]]\n{SPHERE}[[parts]]\nfile = "t.obj"\ntranslate = [0, 2, 0]\n[ground]\n', "multi.toml")
+    (tmp_path / "checks.toml").write_text('[[case]]\nscene = "multi.toml"\n')  # not a scene file: not listed
     cat = SceneCatalog(folders=[tmp_path])
     mine = [e for e in cat.entries() if e.group == tmp_path.name]
     assert [e.name for e in mine] == ["multi"]  # the mesh it uses is not listed on its own

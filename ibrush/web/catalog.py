@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import IbrushError
-from ..scene import MESH_SUFFIXES, SCENES_DIR, builtin_scene_names
+from ..scene import MESH_SUFFIXES, SCENES_DIR, builtin_scene_names, is_scene_file
 
 #: files a scenes folder may contribute (scene files and bare meshes)
 SCENE_SUFFIXES = {".toml"} | MESH_SUFFIXES
@@ -68,6 +68,8 @@ class SceneCatalog:
             if len(rel.parts) > MAX_DEPTH or any(part.startswith(".") for part in rel.parts):
                 continue
             if not p.is_file() or p.suffix.lower() not in SCENE_SUFFIXES:
+                continue
+            if p.suffix.lower() == ".toml" and not is_scene_file(p):  # e.g. an 'ibrush check' file
                 continue
             real = p.resolve()
             if root not in real.parents:  # a symlink out of the folder
