@@ -321,3 +321,28 @@ def test_summary_table_rows_keep_their_columns(tmp_path):
     root = ET.fromstring(junit_xml([r], "t"))
     assert [tc.get("name") for tc in root.iter("testcase")] == ["rel_rmse", "shadow_ratio"]
     assert root.find(".//failure").get("message").startswith("statue: ")
+
+
+def test_case_that_cannot_run_is_a_junit_error_and_the_others_run(tmp_path, monkeypatch, capsys):
+    from validation import report
+
+    real = report.evaluate
+
+    def evaluate(scene, *a, **k):
+        if scene.name == "statue":
+            raise RuntimeError("Mitsuba ran out of memory")
+        return real(scene, *a, **k)
+
+    monkeypatch.setattr(report, "evaluate", evaluate)
+    checks = _write(tmp_path, PASSING + '\n[[case]]\nname = "broken"\nscene = "validation:statue"\n'
+                                        '[case.bounds]\nrel_rmse = "10%"\n')
+    rc, _ = _run(checks, tmp_path / "out", tmp_path / "refs")
+    stdout = capsys.readouterr().out
+    assert rc == 1
+    assert "ERROR broken: could not run the case: RuntimeError: Mitsuba ran out of memory" in stdout
+    assert stdout.splitlines()[0].startswith("PASS  sphere")
+    root = ET.parse(tmp_path / "out" / "junit.xml").getroot()
+    assert root.get("errors") == "1" and root.get("failures") == "0"
+    err = [tc for tc in root.iter("testcase") if tc.get("classname") == "broken"][0].find("error")
+    assert "out of memory" in err.get("message")
+    assert "💥 error" in (tmp_path / "out" / "summary.md").read_text()

@@ -82,7 +82,8 @@ class Bound:
 @dataclass
 class Verdict:
     """One bound checked: ``status`` is ``pass``, ``fail``, ``noisy`` (reference too noisy to
-    decide) or ``unmeasured`` (the measure does not apply, e.g. no shadow region)."""
+    decide), ``unmeasured`` (the measure does not apply, e.g. no shadow region) or ``error`` (the
+    case could not be run: :func:`error_verdict`)."""
 
     bound: str
     label: str
@@ -324,6 +325,14 @@ def check_bounds(ev, bounds: list[Bound], strokes: dict | None = None) -> list[V
         out.append(Verdict(b.name, b.label, u, b.limit, measured, noise, status, msg, need,
                            {k: v for k, v in details.items() if isinstance(v, (int, float, str, bool, list))}))
     return out
+
+
+def error_verdict(exc: BaseException) -> Verdict:
+    """The verdict of a case that raised ``exc`` instead of running (bound name ``run``)."""
+    msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else ""
+    return Verdict("run", "case run", "", float("nan"), None, None, "error",
+                   f"could not run the case: {type(exc).__name__}" + (f": {msg}" if msg else ""),
+                   details={"exception": type(exc).__name__})
 
 
 def own_check_verdicts(summary: dict) -> list[Verdict]:

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from .bounds import fmt
 
-FAILURE_TYPES = {"fail": "bound-exceeded", "noisy": "noisy-reference", "unmeasured": "unmeasured"}
+FAILURE_TYPES = {"fail": "bound-exceeded", "noisy": "noisy-reference", "unmeasured": "unmeasured", "error": "error"}
 
 
 @dataclass
@@ -38,24 +38,28 @@ class CaseResult:
     @property
     def status(self) -> str:
         st = [v.status for v in self.verdicts]
+        if "error" in st:
+            return "error"
         return "pass" if all(s == "pass" for s in st) else "noisy" if "fail" not in st and "noisy" in st else "fail"
 
 
 def junit_xml(results: list[CaseResult], suite_name: str) -> bytes:
     """JUnit XML of ``results`` (module docstring), UTF-8 bytes."""
     n = sum(len(r.verdicts) for r in results)
-    nfail = sum(not v.holds for r in results for v in r.verdicts)
+    nfail = sum(not v.holds and v.status != "error" for r in results for v in r.verdicts)
+    nerr = sum(v.status == "error" for r in results for v in r.verdicts)
     total = sum(r.seconds for r in results)
-    root = ET.Element("testsuites", name="ibrush check", tests=str(n), failures=str(nfail), errors="0",
+    root = ET.Element("testsuites", name="ibrush check", tests=str(n), failures=str(nfail), errors=str(nerr),
                       time=f"{total:.3f}")
-    suite = ET.SubElement(root, "testsuite", name=suite_name, tests=str(n), failures=str(nfail), errors="0",
+    suite = ET.SubElement(root, "testsuite", name=suite_name, tests=str(n), failures=str(nfail), errors=str(nerr),
                           skipped="0", time=f"{total:.3f}")
     for r in results:
         share = r.seconds / max(len(r.verdicts), 1)
         for v in r.verdicts:
             tc = ET.SubElement(suite, "testcase", classname=r.name, name=v.bound, time=f"{share:.3f}")
             if not v.holds:
-                f = ET.SubElement(tc, "failure", type=FAILURE_TYPES[v.status], message=f"{r.name}: {v.message}")
+                f = ET.SubElement(tc, "error" if v.status == "error" else "failure", type=FAILURE_TYPES[v.status],
+                                  message=f"{r.name}: {v.message}")
                 f.text = (f"case {r.name} ({r.scene} under {r.lighting}): {v.message}\n"
                           f"measured {fmt(v.measured, v.unit)}, bound {fmt(v.limit, v.unit)}, reference noise "
                           f"{fmt(v.noise, v.unit)}\nreport: {r.folder / 'report.json'}")
@@ -80,7 +84,8 @@ def _rel(path: Path, start: Path) -> str:
 def summary_markdown(results: list[CaseResult], *, title: str, summary_dir: Path, cache_line: str = "") -> str:
     """The markdown summary (module docstring); image links relative to ``summary_dir``."""
     npass = sum(r.status == "pass" for r in results)
-    mark = {"pass": "✅ pass", "fail": "❌ FAIL", "noisy": "⚠️ noisy", "unmeasured": "❌ unmeasured"}
+    mark = {"pass": "✅ pass", "fail": "❌ FAIL", "noisy": "⚠️ noisy", "unmeasured": "❌ unmeasured",
+            "error": "💥 error"}
     lines = [f"# ibrush check: {title}", "",
              f"**{npass} of {len(results)} cases pass** ({sum(r.seconds for r in results):.1f} s"
              + (f"; Mitsuba references: {cache_line}" if cache_line else "") + ").", "",
@@ -102,5 +107,7 @@ def summary_markdown(results: list[CaseResult], *, title: str, summary_dir: Path
         for v in r.verdicts:
             if not v.holds:
                 lines.append(f"- {v.message}")
-        lines += ["", f"![{r.name}: PRT, Mitsuba, error]({_rel(r.folder / 'compare.png', summary_dir)})", ""]
+        if r.status != "error":
+            lines += ["", f"![{r.name}: PRT, Mitsuba, error]({_rel(r.folder / 'compare.png', summary_dir)})"]
+        lines.append("")
     return "\n".join(lines)

@@ -7,7 +7,8 @@ Each case (:mod:`validation.checkfile`) is validated like ``ibrush validate`` (P
 (:mod:`validation.cireport`); prints one line per case.
 
 Exit codes: 0 every bound holds; 1 a bound is exceeded, not measurable, or the reference is too
-noisy to decide it; 2 bad input (nothing rendered, nothing written).
+noisy to decide it, or a case could not be run (reported as a JUnit ``<error>``; the other cases
+still run); 2 bad input (nothing rendered, nothing written).
 
 Mitsuba references are cached by content (:mod:`validation.refcache`) in ``--cache``, else
 ``$IBRUSH_REFERENCE_CACHE``, else ``references/`` under the ibrush cache folder.
@@ -102,11 +103,22 @@ def cmd_check(args):
             raise IbrushError(f"cannot use the reference cache ({exc})", file=args.cache, field="--cache") from None
     results = []
     for case in cases:
-        ev, verdicts, seconds, made = run_case(case, cache, out)
+        light = case.inputs.lighting.name or case.inputs.source
+        t_case = time.perf_counter()
+        try:
+            ev, verdicts, seconds, made = run_case(case, cache, out)
+        except Exception as exc:  # a case that cannot run is reported (JUnit <error>), the others still run
+            from validation.bounds import error_verdict
+
+            seconds = time.perf_counter() - t_case
+            v = error_verdict(exc)
+            print(f"ERROR {case.name}: {v.message}  [{seconds:.1f} s]", flush=True)
+            results.append(CaseResult(case.name, [v], seconds, out / case.name, case.description, case.scene_spec,
+                                      light))
+            continue
         print(_line(case, verdicts, seconds, made), flush=True)
         results.append(CaseResult(case.name, verdicts, seconds, out / case.name, case.description, case.scene_spec,
-                                  case.inputs.lighting.name or case.inputs.source, made,
-                                  ev.summary["reference"]["noise"]))
+                                  light, made, ev.summary["reference"]["noise"]))
     junit = Path(args.junit) if args.junit else out / "junit.xml"
     summary = Path(args.summary) if args.summary else out / "summary.md"
     title = Path(args.checks).name
