@@ -17,6 +17,15 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
+def bounded_cache(maxsize: int):
+    """The one in-memory bounded cache of ibrush: a dict-like :class:`cachetools.LRUCache` of at
+    most ``maxsize`` entries, the least recently used dropped first. Not thread-safe: callers that
+    share one across threads hold a lock."""
+    from cachetools import LRUCache
+
+    return LRUCache(maxsize=int(maxsize))
+
+
 def cache_dir(*sub: str) -> Path:
     root = Path(os.environ.get("IBRUSH_CACHE", Path.home() / ".cache" / "ibrush"))
     p = root.joinpath(*sub)

@@ -52,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .cache import bounded_cache
 from .errors import IbrushError
 
 DIMS = (90, 90, 180)  # theta_h, theta_d, phi_d
@@ -192,10 +193,8 @@ def merl_table_data(path, *, clamp_negative: bool = False, file=None, field=None
     return data, MerlInfo(str(path), n_marker, n_neg, float(data.max()))
 
 
-_cache: dict = {}
-_info: dict = {}
+_cache = bounded_cache(4)  # key -> (BRDFTable, MerlInfo)
 _lock = threading.Lock()
-_CACHE_MAX = 4
 
 
 def _cache_key(path: Path, clamp_negative: bool):
@@ -215,23 +214,20 @@ def load_merl_table(filename, clamp_negative: bool = False, *, file=None, field=
     key = _cache_key(path, clamp_negative)
     with _lock:
         if key is not None and key in _cache:
-            return _cache[key]
+            return _cache[key][0]
     data, info = merl_table_data(path, clamp_negative=clamp_negative, file=file, field=field)
     table = BRDFTable(data, cell_centred=False, lambertian=False)
     with _lock:
         if key is not None:
-            while len(_cache) >= _CACHE_MAX:
-                old = next(iter(_cache))
-                _cache.pop(old)
-                _info.pop(old, None)
-            _cache[key] = table
-            _info[key] = info
+            _cache[key] = (table, info)
     return table
 
 
 def table_info(filename, clamp_negative: bool = False) -> MerlInfo | None:
     """The :class:`MerlInfo` of a file loaded by :func:`load_merl_table` (None if not loaded)."""
-    return _info.get(_cache_key(Path(filename), clamp_negative))
+    with _lock:
+        hit = _cache.get(_cache_key(Path(filename), clamp_negative))
+    return None if hit is None else hit[1]
 
 
 # --------------------------------------------------------------------------- validation
@@ -466,7 +462,7 @@ class SamplingTables:
         return out
 
 
-_sampling: dict = {}
+_sampling = bounded_cache(4)  # id(table) -> (table, SamplingTables)
 
 
 def _sampling_for(table) -> SamplingTables:
@@ -477,8 +473,6 @@ def _sampling_for(table) -> SamplingTables:
             return hit[1]
     st = SamplingTables.from_table(table.data)
     with _lock:
-        while len(_sampling) >= _CACHE_MAX:
-            _sampling.pop(next(iter(_sampling)))
         _sampling[id(table)] = (table, st)
     return st
 

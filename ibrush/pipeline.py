@@ -10,11 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .cache import bounded_cache
 from .errors import IbrushError
 from .lighting import Lighting
 from .tonemap import ToneMap
 
-_engines: dict = {}
+_engines = bounded_cache(5)
 
 
 def engine_for(scene, *, t_count=None, transfer_resolution=None, projection=None, visibility_resolution=None,
@@ -31,8 +32,6 @@ def engine_for(scene, *, t_count=None, transfer_resolution=None, projection=None
     key = (scene.mesh_hash, tuple(sorted(map(str, (p.bsdf for p in scene.parts)))), t_count, transfer_resolution,
            projection, visibility_resolution)
     if key not in _engines:
-        if len(_engines) > 4:
-            _engines.pop(next(iter(_engines)))
         vis = compute_visibility(scene, visibility_resolution, progress=progress)
         _engines[key] = TransferEngine(scene, vis, t_count=t_count, transfer_resolution=transfer_resolution,
                                        projection=projection)

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .cache import bounded_cache
 from .lighting import Lighting
 from .sphere import rotation_matrix
 from .tonemap import LUMINANCE_WEIGHTS
@@ -179,15 +180,13 @@ class RotationDrag:
         self.step = step
         self.iterations = iterations
         self.J = np.zeros(3)
-        self._cache: dict = {}
+        self._cache = bounded_cache(257)
         pt = self._transfer(grabbed)
         _, self.target, _ = radiance_and_gradient(engine, pt, self.base, self.J)
 
     def _transfer(self, point) -> PointTransfer:
         key = point if isinstance(point, (int, np.integer)) else (int(point[0]), tuple(np.round(point[1], 6)))
         if key not in self._cache:
-            if len(self._cache) > 256:
-                self._cache.pop(next(iter(self._cache)))
             self._cache[key] = point_transfer(self.engine, self.eye, point)
         return self._cache[key]
 

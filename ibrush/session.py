@@ -57,7 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Camera
-from .cache import atomic_write
+from .cache import atomic_write, bounded_cache
 from .errors import IbrushError
 from .lighting import Lighting
 from .strokes import Stroke
@@ -142,7 +142,8 @@ class Session:
         self.app = dict(app or {})
         self.max_views = int(max_views)
         self._engine = engine
-        self._solvers: dict = {}  # base-grid key -> Solver, most recently used last
+        self._solvers = bounded_cache(2)  # base-grid key -> Solver
+        self._last_solver = None  # the solver used last (view_transfer shows any lighting with it)
         self.last_solution = None
         self._rotation = None
         self._rotation_base = None
@@ -221,7 +222,7 @@ class Session:
         else:
             nb = base.n_base if 0 < base.n_base <= base.n else base.n
             key = (base.centres[:nb].tobytes(), base.bandwidths[:nb].tobytes())
-        sv = self._solvers.pop(key, None)
+        sv = self._solvers.get(key)
         if sv is None:
             if base is None:
                 sv = Solver(self.scene, self.engine, count=self.count, diffuse_exponent=self.diffuse_exponent,
@@ -229,9 +230,8 @@ class Session:
             else:
                 sv = Solver(self.scene, self.engine, base=base, count=nb, diffuse_exponent=self.diffuse_exponent,
                             max_views=self.max_views)
-            while len(self._solvers) >= 2:
-                self._solvers.pop(next(iter(self._solvers)))
-        self._solvers[key] = sv
+            self._solvers[key] = sv
+        self._last_solver = sv
         return sv
 
     @property
@@ -253,7 +253,7 @@ class Session:
         L = lighting or self._lighting
         nb = L.n_base if 0 < L.n_base <= L.n else L.n
         key = (L.centres[:nb].tobytes(), L.bandwidths[:nb].tobytes())
-        sv = self._solvers.get(key) or (self._solvers[next(reversed(self._solvers))] if self._solvers else self.solver)
+        sv = self._solvers.get(key) or self._last_solver or self.solver
         return sv.view_transfer(np.asarray(eye, np.float64), L)
 
     def radiance(self, camera=None) -> np.ndarray:

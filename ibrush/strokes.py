@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Camera
-from .cache import atomic_write
+from .cache import atomic_write, bounded_cache
 from .errors import IbrushError
 
 BRUSHES = ("diffuse", "specular")
@@ -283,7 +283,7 @@ class SurfaceIndex:
         return self.tracer().trace(face, bary, direction)[0]
 
 
-_index_cache: dict = {}
+_index_cache = bounded_cache(5)
 _index_lock = threading.Lock()
 
 
@@ -292,8 +292,6 @@ def surface_index(scene) -> SurfaceIndex:
     key = scene.mesh_hash
     with _index_lock:
         if key not in _index_cache:
-            if len(_index_cache) > 4:
-                _index_cache.pop(next(iter(_index_cache)))
             _index_cache[key] = SurfaceIndex(scene)
         return _index_cache[key]
 

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cache import atomic_write, bounded_cache
 from ..errors import IbrushError
 
 #: the web app's fit: 642 L-SRBFs on a 64 x 128 resampling (0.8 s for a 1k map on this machine;
@@ -146,7 +147,7 @@ class EnvStore:
 
     def __init__(self, folder: Path):
         self.folder = Path(folder)
-        self._cache: dict = {}
+        self._cache = bounded_cache(5)
 
     def add(self, env, meta: dict) -> str:
         from ..envimport import save_environment
@@ -159,7 +160,7 @@ class EnvStore:
         if not (sub / "web.json").exists():
             env1 = replace(env, scales=np.ones((env.n_groups, 3)))
             save_environment(env1, sub)
-            (sub / "web.json").write_text(json.dumps(meta))
+            atomic_write(sub / "web.json", json.dumps(meta))
         self._cache[key] = (replace(env, scales=np.ones((env.n_groups, 3))), dict(meta))
         return key
 
@@ -179,8 +180,6 @@ class EnvStore:
             except (OSError, ValueError):
                 meta = {"name": env.source, "masked": env.n_groups > 1, "colours": PALETTE[:env.n_groups]}
             self._cache[ref.key] = (replace(env, scales=np.ones((env.n_groups, 3))), meta)
-            while len(self._cache) > 4:
-                self._cache.pop(next(iter(self._cache)))
         env, meta = self._cache[ref.key]
         sc = ref.array()
         if sc.shape != (env.n_groups, 3):
@@ -222,12 +221,3 @@ def overlay_png(env, meta: dict) -> bytes:
     buf = io.BytesIO()
     Image.fromarray(out, "RGBA").save(buf, format="PNG")
     return buf.getvalue()
-
-
-def exr_bytes(img) -> bytes:
-    from ..io.images import write_exr
-
-    with tempfile.TemporaryDirectory() as d:
-        p = Path(d) / "env.exr"
-        write_exr(p, img)
-        return p.read_bytes()

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cache import bounded_cache
 from ..camera import from_request as camera_from_request  # noqa: F401  (re-exported)
 from ..camera import to_request as camera_to_request
 from ..errors import IbrushError
@@ -536,7 +537,7 @@ def read_session_header(path: Path) -> dict:
             "strokes": len(cur.get("strokes", [])) if cur else 0, "has_state": cur is not None}
 
 
-_preview_basis: dict = {}
+_preview_basis = bounded_cache(7)
 
 
 def preview_latlong(L: Lighting, height: int = PREVIEW_HEIGHT) -> np.ndarray:
@@ -548,8 +549,6 @@ def preview_latlong(L: Lighting, height: int = PREVIEW_HEIGHT) -> np.ndarray:
     key = (L.centres.tobytes(), L.bandwidths.tobytes(), height)
     G = _preview_basis.get(key)
     if G is None:
-        if len(_preview_basis) > 6:
-            _preview_basis.pop(next(iter(_preview_basis)))
         d = sphere.latlong_pixel_directions(height, 2 * height).reshape(-1, 3)
         G = srbf.evaluate(d, L.centres, L.bandwidths).astype(np.float32)
         _preview_basis[key] = G
