@@ -82,3 +82,21 @@ def test_env_exr_is_the_standard_equirectangular_map(exported):
     d = np.array([np.cos(phi) * np.sin(theta), np.cos(theta), np.sin(phi) * np.sin(theta)])
     lobe = np.array([1.0, 0.6, 0.2]) / np.linalg.norm([1.0, 0.6, 0.2])
     assert d @ lobe > np.cos(np.radians(8))
+
+
+@pytest.mark.skipif(not __import__("ibrush.io.blender", fromlist=["x"]).has_blender(),
+                    reason="Blender's bpy is not installed (make blender)")
+def test_blender_imports_the_glb(exported):
+    from ibrush.io import blender
+
+    sc, L, tm, out, _ = exported
+    got = {m["name"]: m for m in blender.inspect_gltf(out / "model.glb")}
+    assert sorted(got) == sorted(p.name for p in sc.parts)
+    I = gltf.baked_radiance(sc, L)
+    for p in sc.parts:
+        m = got[p.name]
+        vs = slice(p.vertex_start, p.vertex_start + p.vertex_count)
+        assert m["vertices"] == p.vertex_count and "_RADIANCE" in m["attributes"] and m["color_attributes"]
+        assert all(m["unlit"])
+        # the same colours (Blender may keep them as 8-bit sRGB: a mean within 2e-3)
+        np.testing.assert_allclose(m["mean_color"], np.clip(apply(tm, I[vs]), 0, 1).mean(0), atol=2e-3)

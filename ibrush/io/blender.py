@@ -271,5 +271,17 @@ def render_blend(path, *, samples: int | None = None, transparent: bool = True) 
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-__all__ = ["BLENDER_FROM_IBRUSH", "blender_python", "has_blender", "principled_inputs", "conductor_f0",
+def inspect_gltf(path) -> list[dict]:
+    """Open a glTF with Blender's own importer: per mesh object ``name``, ``vertices``, ``attributes``,
+    ``color_attributes``, ``unlit`` (per material), ``mean_color`` (of its first colour attribute)."""
+    path = Path(path).resolve()
+    tmp = Path(tempfile.mkdtemp(prefix=".gltf-inspect.")).resolve()
+    try:
+        _run(["inspect-gltf", path, tmp / "out.json"], f"importing {path}")
+        return json.loads((tmp / "out.json").read_text())
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+__all__ = ["inspect_gltf", "BLENDER_FROM_IBRUSH", "blender_python", "has_blender", "principled_inputs", "conductor_f0",
            "camera_job", "sun_jobs", "export_blend", "render_blend"]

@@ -5,7 +5,9 @@ own interpreter, so it imports only ``bpy``, ``mathutils``, ``numpy`` and the st
 ``python blender_build.py build JOB.json``  writes the ``.blend`` that ``JOB.json`` describes;
 ``python blender_build.py render FILE.blend OUT.npy SAMPLES TRANSPARENT``  renders a ``.blend`` with
 Cycles on the CPU (SAMPLES 0: the file's own; TRANSPARENT 1: no background) and saves the linear
-RGBA image ``(H, W, 4)`` float32, top row first.
+RGBA image ``(H, W, 4)`` float32, top row first;
+``python blender_build.py inspect-gltf FILE.glb OUT.json``  imports a glTF with Blender's importer and
+says what it made.
 
 Everything in the job is already in Blender's frame (+Z up) and units (:mod:`ibrush.io.blender`
 prepares it): meshes as ``.npz`` (``vertices (n, 3)``, ``faces (m, 3)``, ``normals (n, 3)``), the
@@ -150,10 +152,46 @@ def render(blend_path, out_path, samples=None, transparent=True):
     np.save(out_path, px.reshape(h, w, 4)[::-1].copy())  # Blender's buffer is bottom-up
 
 
+def inspect_gltf(glb_path, out_path):
+    """Import a glTF with Blender's own importer and write what it made (JSON): per mesh object its
+    name, vertex count, attribute names and the mean of its colour attribute (Blender-frame data)."""
+    import bpy
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.import_scene.gltf(filepath=glb_path)
+    out = []
+    for ob in bpy.data.objects:
+        if ob.type != "MESH":
+            continue
+        me = ob.data
+        item = {"name": ob.name, "vertices": len(me.vertices), "attributes": sorted(a.name for a in me.attributes),
+                "color_attributes": [a.name for a in me.color_attributes],
+                "unlit": [bool(m.node_tree and any(n.type == "BSDF_PRINCIPLED" for n in m.node_tree.nodes)) is False
+                          for m in me.materials]}
+        if me.color_attributes:
+            ca = me.color_attributes[0]
+            buf = np.empty(len(ca.data) * 4, np.float32)
+            ca.data.foreach_get("color", buf)
+            col = buf.reshape(-1, 4)[:, :3]
+            if ca.domain == "CORNER":  # one colour per loop: back to one per vertex
+                vi = np.empty(len(me.loops), np.int32)
+                me.loops.foreach_get("vertex_index", vi)
+                per_vertex = np.zeros((len(me.vertices), 3), np.float32)
+                per_vertex[vi] = col
+                col = per_vertex
+            item["color_domain"] = ca.domain
+            item["mean_color"] = col.mean(0).tolist()
+        out.append(item)
+    with open(out_path, "w") as fh:
+        json.dump(out, fh)
+
+
 if __name__ == "__main__":
     if sys.argv[1] == "build":
         build(sys.argv[2])
     elif sys.argv[1] == "render":
         render(sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5] == "1")
+    elif sys.argv[1] == "inspect-gltf":
+        inspect_gltf(sys.argv[2], sys.argv[3])
     else:
         raise SystemExit(f"unknown mode {sys.argv[1]!r}")
