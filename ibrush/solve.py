@@ -227,7 +227,7 @@ class Solver:
     def __init__(self, scene, engine=None, *, count: int = 162, base: Lighting | None = None, kappa: float = KAPPA,
                  epsilon: float = EPSILON, diffuse_exponent: float = DIFFUSE_EXPONENT, invisible: float = INVISIBLE,
                  specular_lobes: bool = True, normalize: str = "mean", max_views: int = 4, keep_samples: bool = True,
-                 blas_threads: int | None = 1, gram_threads: int | None = None):
+                 blas_threads: int | None = 1, gram_threads: int | None = None, specular_width: str = "grid"):
         if normalize not in NORMALIZE:
             raise ValueError(f"normalize must be one of {NORMALIZE}")
         if not np.isfinite(diffuse_exponent) or diffuse_exponent < 0:
@@ -253,6 +253,9 @@ class Solver:
         self.invisible = float(invisible)
         self.specular_lobes = bool(specular_lobes)
         self.spec_bandwidth = specular_bandwidth(nb)
+        if specular_width not in ("grid", "brdf"):
+            raise ValueError("specular_width must be 'grid' (the next grid level) or 'brdf' (the material's lobe)")
+        self.specular_width = specular_width
         self.keep_samples = keep_samples
         self._base_S = srbf.single_integral(self.base_bandwidths)
         self._views_cache = ViewCache(engine, self.base_centres, self.base_bandwidths, max_views)
@@ -299,7 +302,13 @@ class Solver:
     def _lobes(self, active) -> list:
         if not self.specular_lobes:
             return []
-        return [(s.id, s.weighted_reflection(self.scene), self.spec_bandwidth) for s in active if s.brush == "specular"]
+        if self.specular_width == "brdf":  # the material's own lobe width (ibrush.specwidth)
+            from .specwidth import stroke_bandwidth
+
+            bw = lambda s: stroke_bandwidth(self.scene, s, self.spec_bandwidth, self.base_bandwidths.max())  # noqa: E731
+        else:
+            bw = lambda s: self.spec_bandwidth  # noqa: E731
+        return [(s.id, s.weighted_reflection(self.scene), bw(s)) for s in active if s.brush == "specular"]
 
     def _base_matches(self, lighting) -> bool:
         nb = self.n_base

@@ -1,0 +1,78 @@
+"""The width of a specular stroke's lobe from the material's BRDF lobe (issue 13, sharp specular strokes).
+
+The paper's adaptive control adds, per specular stroke, one L-SRBF at the mirror direction; its width
+was the next icosphere level's (:func:`ibrush.solve.specular_bandwidth`, lambda 12.6 on the 162 grid:
+16 degrees whatever the material). A highlight cannot be sharper than the BRDF's lobe, and a light
+wider than it blurs the highlight; so here the lobe takes the BRDF's own width:
+
+* the BRDF's specular profile ``f(theta_h)`` is read from its table (:func:`ibrush.materials.tabulate`,
+  Mitsuba's own ``bsdf.eval``; MERL tables too): luminance, ``theta_d`` below 5 degrees, averaged over
+  ``phi_d``; its floor is the value at ``theta_h`` = 60 degrees (the diffuse part);
+* ``h`` = the half-angle ``theta_h`` where ``f - floor`` falls to half its peak (half width at half
+  maximum, linear interpolation between table cells);
+* the reflected lobe is twice as wide (``2 h``: mirroring doubles angles); an SRBF
+  ``exp(lam (cos t - 1))`` has its half maximum at ``t = sqrt(2 ln 2 / lam)``, so
+  ``lam = 2 ln 2 / (2 h)^2``. GGX alpha 0.3 gives lam ~ 9 (wider than the grid rule), alpha 0.05 ~ 330.
+
+A BRDF without a peak (diffuse: peak - floor below 5 % of the floor) has no lobe: ``None``, and the
+caller keeps its grid rule. Bandwidths are clamped to ``[min_bandwidth, MAX_BANDWIDTH]``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+#: the sharpest lobe a stroke may add (lambda 4000: ~1.1 degrees half width at half maximum)
+MAX_BANDWIDTH = 4000.0
+_cache: dict[str, float | None] = {}
+
+
+def lobe_half_width(bsdf: dict) -> float | None:
+    """Half width at half maximum (radians, in ``theta_h``) of the BRDF's specular peak, or None."""
+    from .materials import bsdf_key, tabulate
+
+    key = bsdf_key(bsdf)
+    if key in _cache:
+        return _cache[key]
+    if bsdf.get("type") == "diffuse":
+        _cache[key] = None
+        return None
+    t = tabulate(bsdf).data                                   # (90, 90, 180, 3) in (theta_h, theta_d, phi_d)
+    nh, nd = t.shape[:2]
+    th = ((np.arange(nh) + 0.5) / nh) ** 2 * (np.pi / 2)
+    td = (np.arange(nd) + 0.5) / nd * (np.pi / 2)
+    lum = t[..., 0] * 0.2126 + t[..., 1] * 0.7152 + t[..., 2] * 0.0722
+    prof = lum[:, td < np.deg2rad(5.0)].mean(axis=(1, 2)).astype(np.float64)
+    floor = float(np.interp(np.deg2rad(60.0), th, prof))
+    peak = float(prof[0]) - floor
+    if not np.isfinite(peak) or peak <= 0.05 * max(floor, 1e-12):
+        _cache[key] = None
+        return None
+    above = prof - floor >= 0.5 * peak
+    k = int(np.argmin(above)) if not above.all() else nh - 1   # first cell below half maximum
+    if k == 0:
+        h = float(th[0])
+    else:
+        y0, y1 = prof[k - 1] - floor, prof[k] - floor
+        h = float(th[k - 1] + (th[k] - th[k - 1]) * (y0 - 0.5 * peak) / max(y0 - y1, 1e-30))
+    _cache[key] = h
+    return h
+
+
+def brdf_bandwidth(bsdf: dict, min_bandwidth: float = 0.0) -> float | None:
+    """The SRBF bandwidth of the lighting lobe that matches the BRDF's lobe, or None (no peak)."""
+    h = lobe_half_width(bsdf)
+    if h is None:
+        return None
+    lam = 2.0 * np.log(2.0) / (2.0 * h) ** 2
+    return float(np.clip(lam, min_bandwidth, MAX_BANDWIDTH))
+
+
+def stroke_bandwidth(scene, stroke, fallback: float, min_bandwidth: float = 0.0) -> float:
+    """The lobe bandwidth for a specular ``stroke``: from the BRDF of the part holding most of its
+    brush weight (:func:`brdf_bandwidth`), else ``fallback`` (the grid rule)."""
+    parts = scene.vertex_part[np.asarray(stroke.vertex_ids)]
+    if len(parts) == 0:
+        return float(fallback)
+    w = np.bincount(parts, weights=np.asarray(stroke.weights, np.float64), minlength=len(scene.parts))
+    lam = brdf_bandwidth(scene.parts[int(np.argmax(w))].bsdf, min_bandwidth)
+    return float(fallback) if lam is None else lam
