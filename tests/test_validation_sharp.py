@@ -81,3 +81,16 @@ def test_report_compares_with_the_original_map(tmp_path):
     paths = write_report(ev, tmp_path / "r")
     assert "PRT vs the reference under the original env map" in paths["markdown"].read_text()
     assert paths["compare"].stat().st_size > 1000
+
+
+def test_study_lighting_cases(tmp_path):
+    from validation import study
+
+    cfg = study.configurations(("statue",), {}, ("sunsky",))
+    assert cfg == [("statue", "lighting", "sunsky", dict(study.DEFAULTS))]
+    assert study.configurations(("statue",), {"l_srbfs": [162, 642]})[0][1] == "default"
+    rows = study.run(tmp_path, scenes=["sphere"], spp=4, vertex_spp=2, sweep={}, progress=False,
+                     lightings=("sunsky",))
+    assert [(r["parameter"], r["value"]) for r in rows] == [("lighting", "sunsky")]
+    assert float(rows[0]["original_rel_rmse"]) > 0 and float(rows[0]["original_fit_rel_rmse"]) >= 0
+    assert "Lighting cases" in (tmp_path / "results.md").read_text()

@@ -5,8 +5,11 @@
 For each scene and each known target environment:
 
 1. the **target**: Mitsuba ``direct`` renders the scene under the target environment (an L-SRBF
-   preset, and the real HDR map ``../shared/data/envmaps/studio_small_03_1k.hdr`` when present,
-   read with :func:`ibrush.io.images.read_hdr_image`);
+   preset, the real HDR map ``../shared/data/envmaps/studio_small_03_1k.hdr`` when present,
+   read with :func:`ibrush.io.images.read_hdr_image`, and the generated sun + sky map
+   (:mod:`validation.sunsky`, sun 40 deg up; ``--no-sunsky`` skips it). A sun is beyond what the
+   lobe solver can recover from diffuse dabs (the key-light tool is issue 11's): this target shows
+   by how much;
 2. **strokes**: ``N`` diffuse-brush dabs (:func:`ibrush.strokes.from_screen`, radius
    ``radius_px`` pixels) at random object pixels of the target (away from the silhouette, spread
    out by rejection sampling), each painted with the target's color there: the brush-weighted
@@ -138,10 +141,15 @@ def recover(scene, camera, target_ref, obj, strokes, tm, *, engine=None, count: 
 
 
 # --------------------------------------------------------------------------- targets
-def targets(hdr: Path | None = HDR_MAP) -> dict:
+def targets(hdr: Path | None = HDR_MAP, sunsky: bool = False) -> dict:
     """``name -> (environment, env image for pictures)``: the scene's preset lighting is added per
-    scene in :func:`run`; here the real HDR map when present."""
+    scene in :func:`run`; here the real HDR map when present and, with ``sunsky``, the generated
+    sun + sky map."""
     out = {}
+    if sunsky:
+        from .sunsky import sunsky_latlong
+
+        out["sunsky"] = sunsky_latlong()
     if hdr is not None and Path(hdr).exists():
         from .reference import read_envmap
 
@@ -203,7 +211,8 @@ COLUMNS = ["scene", "target", "n", "repeat", "n_strokes", "n_consistent", "rel_r
 
 
 def run(out, *, scenes=("statue", "teapot"), ns=NS, spp: int = 1024, solved_spp: int = 256, stroke_spp: int = 512,
-        seed: int = 0, repeats: int = 3, hdr: Path | None = HDR_MAP, progress: bool = True) -> list[dict]:
+        seed: int = 0, repeats: int = 3, hdr: Path | None = HDR_MAP, progress: bool = True,
+        sunsky: bool = False) -> list[dict]:
     """Run the study into ``out`` (see the module docstring); returns the rows (one per scene,
     target, N and repeat; repeat ``r`` draws its stroke sites with seed ``seed + r``)."""
     from tqdm import tqdm
@@ -222,7 +231,7 @@ def run(out, *, scenes=("statue", "teapot"), ns=NS, spp: int = 1024, solved_spp:
     jobs = []
     for name in scenes:
         tg = {f"preset {scene_lighting(name).name}": scene_lighting(name)}
-        tg.update(targets(hdr=hdr))
+        tg.update(targets(hdr=hdr, sunsky=sunsky))
         for tname, env in tg.items():
             jobs.append((name, tname, env))
     bar = tqdm(total=len(jobs) * len(ns) * repeats, desc="recovery study", unit="solve", disable=not progress, file=sys.stderr)
@@ -292,10 +301,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeats", type=int, default=3, help="stroke-site draws per N (seeds seed, seed+1, ...)")
     ap.add_argument("--no-hdr", action="store_true", help="skip the real HDR map target")
+    ap.add_argument("--no-sunsky", action="store_true", help="skip the generated sun + sky target")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     rows = run(args.out, scenes=args.scenes, ns=tuple(sorted(args.n)), spp=args.spp, solved_spp=args.solved_spp,
-               seed=args.seed, repeats=args.repeats, hdr=None if args.no_hdr else HDR_MAP)
+               seed=args.seed, repeats=args.repeats, hdr=None if args.no_hdr else HDR_MAP,
+               sunsky=not args.no_sunsky)
     print(markdown(rows))
     print(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s)")
     return 0

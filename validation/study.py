@@ -18,6 +18,14 @@ parameter                   values                                     scenes
 ``roughness`` (GGX alpha)   0.1, 0.2, 0.3, 0.5                         glossy ones
 ==========================  =========================================  ==================
 
+Lighting cases (issue 12, parameter ``lighting``, at the default settings): each scene under
+``studio_small_03`` (``../shared/data``, when present) and under the generated ``sunsky`` map
+(:mod:`validation.sunsky`), both imported as ibrush does (sharp regions split off, the rest on
+the L-SRBFs, :func:`validation.inputs.envmap_inputs`); these rows also hold
+``original_rel_rmse`` (PRT against Mitsuba under the *original* map) and
+``original_fit_rel_rmse`` (Mitsuba under the approximation against Mitsuba under the original),
+with the original reference's noise. ``--only lighting`` runs just these.
+
 Each row holds the object-pixel relative RMSE (measured and with the reference's noise taken
 out), its per-pixel percentiles, the relative RMSE over the visible vertices, in the shadow and
 highlight regions, the reference noise, and times: precomputation (visibility cast + tables;
@@ -53,20 +61,41 @@ SWEEP = {
     "roughness": [0.1, 0.2, 0.3, 0.5],
 }
 SCENES = ("statue", "teapot", "gold_teapot")
+#: the env-map lighting cases (``parameter = "lighting"``), see the module docstring
+LIGHTINGS = ("studio_small_03", "sunsky")
 COLUMNS = ["scene", "parameter", "value", "t_srbfs", "projection", "visibility_resolution", "transfer_resolution",
            "l_srbfs", "roughness", "rel_rmse", "rel_rmse_noise_corrected", "p50", "p95", "p99", "vertex_rel_rmse",
            "shadow_rel_rmse", "highlight_rel_rmse", "reference_noise", "vertex_reference_noise", "spp",
-           "precompute_s", "view_s", "lighting_s", "n_vertices"]
+           "precompute_s", "view_s", "lighting_s", "n_vertices", "original_rel_rmse", "original_fit_rel_rmse",
+           "original_noise"]
 
 
-def configurations(scenes=SCENES, sweep=SWEEP):
+def lighting_image(name: str):
+    """The original map of a lighting case, or None where it is not available."""
+    if name == "sunsky":
+        from .sunsky import sunsky_latlong
+
+        return sunsky_latlong()
+    if name == "studio_small_03":
+        from .recovery import HDR_MAP
+        from .reference import read_envmap
+
+        return read_envmap(HDR_MAP) if HDR_MAP.exists() else None
+    raise ValueError(f"unknown lighting case {name!r}")
+
+
+def configurations(scenes=SCENES, sweep=SWEEP, lightings=()):
     """``(scene, parameter, value, settings)`` for the one-at-a-time sweep; the default setting
-    appears once per scene, as parameter ``"default"``."""
+    appears once per scene, as parameter ``"default"``; then one row per lighting case of
+    ``lightings`` (``python -m validation.study`` runs :data:`LIGHTINGS`)."""
     from .scenes import is_rough
 
     out = []
     for sc in scenes:
-        out.append((sc, "default", "", dict(DEFAULTS)))
+        if sweep:
+            out.append((sc, "default", "", dict(DEFAULTS)))
+        for name in lightings:
+            out.append((sc, "lighting", name, dict(DEFAULTS)))
         for p, values in sweep.items():
             if p == "roughness" and not is_rough(sc):
                 continue
@@ -94,6 +123,9 @@ def _ref_path(refs: Path, scene_name, lighting, roughness, spp, seeds, camera) -
     h.update(np.ascontiguousarray(lighting.centres).tobytes())
     h.update(np.ascontiguousarray(lighting.coeffs).tobytes())
     h.update(np.ascontiguousarray(lighting.bandwidths).tobytes())
+    for x in getattr(lighting, "sharp", []) or []:
+        h.update(np.ascontiguousarray(x.radiance).tobytes())
+        h.update(np.ascontiguousarray(x.direction).tobytes())
     h.update(repr((scene_name, roughness, spp, tuple(seeds), camera.to_dict())).encode())
     return refs / f"{scene_name}_L{lighting.n}_a{roughness}_{spp}spp_{h.hexdigest()[:10]}.npz"
 
@@ -148,7 +180,9 @@ def _engine(scene, st):
     return eng, t_vis + time.perf_counter() - t0
 
 
-def run_one(scene, lighting, st, ref, vref, geometry, blocked, *, compare_path=None) -> dict:
+def run_one(scene, lighting, st, ref, vref, geometry, blocked, *, compare_path=None, original=None) -> dict:
+    """One setting: PRT against the references (and against ``original``, the reference under a
+    lighting case's original map, when given)."""
     from .report import compare_figure, evaluate
 
     eng, pre = _engine(scene, st)
@@ -166,7 +200,15 @@ def run_one(scene, lighting, st, ref, vref, geometry, blocked, *, compare_path=N
     if compare_path is not None:
         compare_figure(ev, compare_path)
     im = ev.summary["image"]
-    return {"rel_rmse": im["rel_rmse"], "rel_rmse_noise_corrected": im["rel_rmse_noise_corrected"],
+    extra = {}
+    if original is not None:
+        from . import metrics
+
+        original.measure_noise(ev.obj)
+        extra = {"original_rel_rmse": metrics.rel_rmse(ev.prt_rgb, original.rgb, ev.obj),
+                 "original_fit_rel_rmse": metrics.rel_rmse(ref.rgb, original.rgb, ev.obj),
+                 "original_noise": original.noise}
+    return {**extra, "rel_rmse": im["rel_rmse"], "rel_rmse_noise_corrected": im["rel_rmse_noise_corrected"],
             **im["pixel_rel_error"], "vertex_rel_rmse": ev.summary["vertices"]["rel_rmse"],
             "shadow_rel_rmse": im.get("shadow", {}).get("rel_rmse", float("nan")),
             "highlight_rel_rmse": im.get("highlight", {}).get("rel_rmse", float("nan")),
@@ -174,8 +216,33 @@ def run_one(scene, lighting, st, ref, vref, geometry, blocked, *, compare_path=N
             "precompute_s": pre, "view_s": t_view, "lighting_s": t_light, "n_vertices": scene.n_vertices}
 
 
+def cached_original(refs: Path, scene, name: str, img, *, spp, seeds):
+    """The reference image under a lighting case's original map, from ``refs`` or rendered and saved."""
+    from .reference import ReferenceImage, render_reference
+
+    h = hashlib.sha1(np.ascontiguousarray(img).tobytes())
+    h.update(repr((scene.name, spp, tuple(seeds), scene.camera.to_dict())).encode())
+    path = refs / f"{scene.name}_orig_{name}_{spp}spp_{h.hexdigest()[:10]}.npz"
+    if path.exists():
+        try:
+            z = np.load(path)
+            return ReferenceImage(z["rgb"], z["alpha"], [z["r0"], z["r1"]], "direct", int(z["spp"]), tuple(seeds),
+                                  float(z["seconds"]))
+        except (OSError, KeyError, ValueError):
+            pass
+    ref = render_reference(scene, img, spp=spp, seeds=seeds)
+    from ibrush.cache import atomic_path
+
+    refs.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, rgb=ref.rgb, alpha=ref.alpha, r0=ref.renders[0], r1=ref.renders[1], spp=ref.spp,
+                                seconds=ref.seconds)
+    return ref
+
+
 def run(out: Path, *, scenes=SCENES, spp: int = 1024, vertex_spp: int = 512, seeds=(1, 2), sweep=SWEEP,
-        progress: bool = True, fresh: bool = False) -> list[dict]:
+        progress: bool = True, fresh: bool = False, lightings=()) -> list[dict]:
     """Run (or resume) the sweep into ``out``; returns all rows."""
     from tqdm import tqdm
 
@@ -189,7 +256,15 @@ def run(out: Path, *, scenes=SCENES, spp: int = 1024, vertex_spp: int = 512, see
         csv_path.unlink()
     rows = read_rows(csv_path)
     done = {_row_key(r["scene"], r["parameter"], r["value"]) for r in rows}
-    todo = [c for c in configurations(scenes, sweep) if _row_key(*c[:3]) not in done]
+    todo = [c for c in configurations(scenes, sweep, lightings) if _row_key(*c[:3]) not in done]
+    images = {}
+    for name in lightings:
+        img = lighting_image(name)
+        if img is None:
+            print(f"[study] lighting case {name}: map not available, skipped", file=sys.stderr)
+            todo = [c for c in todo if not (c[1] == "lighting" and c[2] == name)]
+        else:
+            images[name] = img
     new_file = not csv_path.exists()
     geo_cache: dict = {}
     with open(csv_path, "a", newline="") as fh:
@@ -201,16 +276,24 @@ def run(out: Path, *, scenes=SCENES, spp: int = 1024, vertex_spp: int = 512, see
         for name, param, value, st in bar:
             bar.set_postfix_str(f"{name} {param}={value}")
             sc = small_scene(name, roughness=st["roughness"] if _is_rough(name) else None)
-            L = scene_lighting(name, st["l_srbfs"])
+            if param == "lighting":
+                from .inputs import envmap_inputs
+
+                L = envmap_inputs(images[value], st["l_srbfs"], name=value).lighting
+            else:
+                L = scene_lighting(name, st["l_srbfs"])
             ref, vref = cached_reference(out / "refs", sc, L, roughness=st["roughness"], spp=spp, seeds=seeds,
                                          vertex_spp=vertex_spp)
-            gkey = (name, st["l_srbfs"])
+            gkey = (name, st["l_srbfs"], value if param == "lighting" else "")
             if gkey not in geo_cache:
                 geo = metrics.pixel_geometry(sc, sc.camera)
                 geo_cache[gkey] = (geo, metrics.blocked_light(sc, L, geo))
             geo, blocked = geo_cache[gkey]
-            res = run_one(sc, L, st, ref, vref, geo, blocked,
-                          compare_path=out / f"compare_{name}.png" if param == "default" else None)
+            oref = cached_original(out / "refs", sc, value, images[value], spp=spp, seeds=seeds) \
+                if param == "lighting" else None
+            res = run_one(sc, L, st, ref, vref, geo, blocked, original=oref,
+                          compare_path=out / f"compare_{name}.png" if param == "default" else
+                          out / f"compare_{name}_{value}.png" if param == "lighting" else None)
             row = {"scene": name, "parameter": param, "value": value, **st, **res}
             w.writerow({k: _fmt(row.get(k)) for k in COLUMNS})
             fh.flush()
@@ -256,6 +339,17 @@ def markdown_tables(rows) -> str:
                      f"{_pct(_f(r, 'highlight_rel_rmse'))} | {_f(r, 'view_s') * 1e3:.0f} ms | "
                      f"{_f(r, 'lighting_s') * 1e3:.2f} ms |")
     scenes = list(dict.fromkeys(r["scene"] for r in rows))
+    lit = [r for r in rows if r["parameter"] == "lighting"]
+    if lit:
+        lines += ["", "## Lighting cases (env maps imported with their sharp lights split off)", "",
+                  "| scene | lighting | PRT vs Mitsuba under ibrush's lighting (noise-corr.) | PRT vs Mitsuba under "
+                  "the original map | the lighting alone | original ref. noise | shadow |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in lit:
+            lines.append(f"| {r['scene']} | {r['value']} | {_pct(_f(r, 'rel_rmse'))} "
+                         f"({_pct(_f(r, 'rel_rmse_noise_corrected'))}) | {_pct(_f(r, 'original_rel_rmse'))} | "
+                         f"{_pct(_f(r, 'original_fit_rel_rmse'))} | {_pct(_f(r, 'original_noise'))} | "
+                         f"{_pct(_f(r, 'shadow_rel_rmse'))} |")
     for p in SWEEP:
         lines += ["", f"## {p}", "", "object-pixel relRMSE (noise-corrected in brackets); view change time", "",
                   "| value | " + " | ".join(scenes) + " |", "|---|" + "---|" * len(scenes)]
@@ -362,12 +456,14 @@ def main(argv=None) -> int:
     ap.add_argument("--vertex-spp", type=int, default=512)
     ap.add_argument("--seeds", type=int, nargs=2, default=(1, 2))
     ap.add_argument("--fresh", action="store_true", help="start over (ignore rows already in results.csv)")
-    ap.add_argument("--only", nargs="+", choices=list(SWEEP), help="sweep only these parameters")
+    ap.add_argument("--only", nargs="+", choices=list(SWEEP) + ["lighting"],
+                    help="sweep only these parameters ('lighting': the env-map lighting cases)")
     args = ap.parse_args(argv)
     sweep = {k: v for k, v in SWEEP.items() if not args.only or k in args.only}
+    lightings = LIGHTINGS if not args.only or "lighting" in args.only else ()
     t0 = time.perf_counter()
     rows = run(Path(args.out), scenes=args.scenes, spp=args.spp, vertex_spp=args.vertex_spp, seeds=tuple(args.seeds),
-               sweep=sweep, fresh=args.fresh)
+               sweep=sweep, fresh=args.fresh, lightings=lightings)
     print(markdown_tables(rows))
     print(f"wrote {args.out}/results.csv, results.md, error_vs_parameter.png, time_vs_error.png "
           f"({time.perf_counter() - t0:.0f} s)")
