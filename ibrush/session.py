@@ -695,13 +695,10 @@ class Session:
     def load(cls, path, scene=None, *, engine=None, autosave=None) -> "Session":
         """Load a saved session. ``scene`` defaults to loading the session's scene reference;
         either way its mesh hash must match. Raises :class:`IbrushError` on any problem."""
+        from .errors import read_user_text
+
         jpath = _json_path(path)
-        try:
-            text = jpath.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise IbrushError("session file does not exist", file=jpath) from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise IbrushError(f"session file is unreadable ({exc})", file=jpath) from None
+        text = read_user_text(jpath, "session")
         try:
             d = json.loads(text)
         except json.JSONDecodeError as exc:

@@ -21,7 +21,6 @@ Bad input raises :class:`ibrush.errors.IbrushError` (the CLI prints it and exits
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -88,10 +87,9 @@ def resolve(scene, spec=None, count: int = 162, split: bool = True) -> Inputs:
 
         return envmap_inputs(read_envmap(p), count, name=p.stem, source=str(p), split=split)
     if suffix == ".json":
-        try:
-            d = json.loads(p.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise IbrushError(f"malformed JSON ({exc})", file=p) from None
+        from ibrush.errors import read_user_json
+
+        d = read_user_json(p, "lighting")
         fmt = d.get("format") if isinstance(d, dict) else None
         if fmt == "ibrush-lighting":
             return Inputs(Lighting.from_dict(d, file=p), str(p), "lighting")
