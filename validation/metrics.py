@@ -32,6 +32,11 @@ import numpy as np
 from ibrush.tonemap import luminance
 
 SHADOW_THRESHOLD = 0.3
+#: Grazing view: cos(shading normal, direction to the camera) below this. Mitsuba's BSDFs return
+#: black where the interpolated normal faces away (MITSUBA.md, "Shading normals at silhouettes")
+#: and the per-vertex PRT does not model that, so these points are reported on their own and
+#: left out of the ``*_without_grazing`` numbers.
+GRAZING_COS = 0.2
 HIGHLIGHT_PERCENTILE = 95
 PERCENTILES = (50, 95, 99)
 
@@ -187,16 +192,37 @@ def highlight_mask(ref_rgb, obj_mask, q: float = HIGHLIGHT_PERCENTILE) -> np.nda
     return obj_mask & (Y >= np.percentile(Y[obj_mask], q))
 
 
-def image_metrics(prt_rgb, ref_rgb, obj, *, shadow=None, highlight=None, noise=0.0) -> dict:
+def grazing_mask(geometry: PixelGeometry, camera, obj_mask, cos_max: float = GRAZING_COS) -> np.ndarray:
+    """Object pixels whose surface point is seen at ``cos(n, v) < cos_max`` (interpolated shading
+    normal ``n`` of :func:`pixel_geometry`, ``v`` toward the camera), ``(H, W) bool``."""
+    v = np.asarray(camera.origin, np.float64) - geometry.points
+    v /= np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-30)
+    cos = np.einsum("...i,...i->...", geometry.normals, v)
+    return obj_mask & geometry.hit & (cos < cos_max)
+
+
+def grazing_vertices(scene, camera, visible, cos_max: float = GRAZING_COS) -> np.ndarray:
+    """Visible vertices seen at ``cos(n, v) < cos_max``, ``(n,) bool``."""
+    P = scene.vertices.astype(np.float64)
+    v = np.asarray(camera.origin, np.float64) - P
+    v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-30)
+    return np.asarray(visible, bool) & (np.einsum("ij,ij->i", scene.normals.astype(np.float64), v) < cos_max)
+
+
+def image_metrics(prt_rgb, ref_rgb, obj, *, shadow=None, highlight=None, noise=0.0, grazing=None) -> dict:
     """The image numbers of a report: relRMSE (measured and noise-corrected), per-pixel
-    percentiles, and relRMSE inside the shadow and highlight masks."""
+    percentiles, and relRMSE inside the shadow and highlight masks; with a ``grazing`` mask also
+    relRMSE inside it and ``rel_rmse_without_grazing`` (the object pixels outside it)."""
     e = rel_rmse(prt_rgb, ref_rgb, obj)
     out = {"n_pixels": int(obj.sum()), "rel_rmse": e, "rel_rmse_noise_corrected": noise_corrected(e, noise),
            "pixel_rel_error": percentiles(pixel_errors(prt_rgb, ref_rgb, obj)),
            "mean_ratio": float(np.asarray(prt_rgb, np.float64)[obj].sum() / max(np.asarray(ref_rgb, np.float64)[obj].sum(), 1e-30))}
-    for name, m in (("shadow", shadow), ("highlight", highlight)):
+    for name, m in (("shadow", shadow), ("highlight", highlight), ("grazing", grazing)):
         if m is None:
             continue
         out[name] = {"n_pixels": int(m.sum()), "fraction": float(m.sum() / max(obj.sum(), 1)),
                      "rel_rmse": rel_rmse(prt_rgb, ref_rgb, m) if m.any() else float("nan")}
+    if grazing is not None:
+        rest = obj & ~grazing
+        out["rel_rmse_without_grazing"] = rel_rmse(prt_rgb, ref_rgb, rest) if rest.any() else float("nan")
     return out

@@ -99,7 +99,8 @@ def evaluate(scene, lighting, *, camera=None, engine=None, spp: int = 1024, seed
     blocked = blocked if blocked is not None else metrics.blocked_light(scene, lighting, geo)
     shadow = metrics.shadow_mask(blocked, obj)
     high = metrics.highlight_mask(ref.rgb, obj)
-    img = metrics.image_metrics(prt.rgb, ref.rgb, obj, shadow=shadow, highlight=high, noise=ref.noise)
+    grazing = metrics.grazing_mask(geo, cam, obj)
+    img = metrics.image_metrics(prt.rgb, ref.rgb, obj, shadow=shadow, highlight=high, noise=ref.noise, grazing=grazing)
     for name, m in (("shadow", shadow), ("highlight", high)):
         if m.any():
             img[name]["reference_noise"] = float(ReferenceNoise.of(ref, m))
@@ -116,6 +117,9 @@ def evaluate(scene, lighting, *, camera=None, engine=None, spp: int = 1024, seed
                       "env light blocked (Mitsuba ray casts from the surface point seen through the pixel centre)",
             "highlight": f"the brightest {100 - metrics.HIGHLIGHT_PERCENTILE}% of the object pixels (reference "
                          "luminance)",
+            "grazing": f"object pixels / visible vertices seen at cos(shading normal, view) < {metrics.GRAZING_COS}: "
+                       "Mitsuba renders black where the interpolated normal faces away from the camera and PRT "
+                       "does not model that; reported on their own and excluded from the *_without_grazing numbers",
         },
         "timings": {"prt_seconds": round(t_prt, 3), "reference_seconds": round(ref.seconds, 3)},
     }
@@ -126,7 +130,14 @@ def evaluate(scene, lighting, *, camera=None, engine=None, spp: int = 1024, seed
         vref = vertex_reference or render_vertex_reference(scene, lighting, cam, spp=vspp, seeds=seeds)
         vis = vref.visible
         ev = metrics.rel_rmse(prt.radiance[vis], vref.radiance[vis])
+        gv = metrics.grazing_vertices(scene, cam, vis)
+        facing = vis & ~gv
         summary["vertices"] = {"rel_rmse": ev, "rel_rmse_noise_corrected": metrics.noise_corrected(ev, vref.noise),
+                               "grazing": {"n_vertices": int(gv.sum()),
+                                           "rel_rmse": metrics.rel_rmse(prt.radiance[gv], vref.radiance[gv])
+                                           if gv.any() else float("nan")},
+                               "rel_rmse_without_grazing": metrics.rel_rmse(prt.radiance[facing], vref.radiance[facing])
+                               if facing.any() else float("nan"),
                                "pixel_free_percentiles": metrics.percentiles(
                                    metrics.pixel_errors(prt.radiance[vis], vref.radiance[vis],
                                                         np.ones(int(vis.sum()), bool))),
@@ -407,8 +418,17 @@ def markdown(summary: dict) -> str:
         v = s["vertices"]
         lines.append(f"| vertex relRMSE ({v['reference']['n_visible']} visible vertices, "
                      f"2 x {v['reference']['spp']} spp) | {_pct(v['rel_rmse'])} (noise {_pct(v['reference']['noise'])}) |")
+        if "grazing" in v:
+            lines.append(f"| … without the {v['grazing']['n_vertices']} vertices seen at cos(n, v) < "
+                         f"{metrics.GRAZING_COS} / at those alone | {_pct(v['rel_rmse_without_grazing'])} / "
+                         f"{_pct(v['grazing']['rel_rmse'])} |")
     p = im["pixel_rel_error"]
     lines.append(f"| per-pixel relative error p50 / p95 / p99 | {_pct(p['p50'])} / {_pct(p['p95'])} / {_pct(p['p99'])} |")
+    if "grazing" in im:
+        g = im["grazing"]
+        lines.append(f"| object pixels without the grazing ones (cos(n, v) < {metrics.GRAZING_COS}, "
+                     f"{g['fraction']:.1%} of the pixels, where Mitsuba renders the interpolated normal black) / "
+                     f"the grazing ones alone | {_pct(im['rel_rmse_without_grazing'])} / {_pct(g['rel_rmse'])} |")
     for name in ("shadow", "highlight"):
         if name in im:
             m = im[name]
