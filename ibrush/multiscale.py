@@ -131,9 +131,17 @@ class MultiscaleSolver:
     camera position, so a recolour re-solves from cached rows (:meth:`solve` on changed colours)."""
 
     def __init__(self, scene, *, levels=LEVELS, resolution: int = DEFAULT_RESOLUTION, mu: float = MU,
-                 kappa: float = KAPPA, batch: int = 64, max_rounds: int = 60):
+                 kappa: float = KAPPA, batch: int = 64, max_rounds: int = 60, suns: int = 0,
+                 sun_radius: float | None = None):
+        from .sharplight import SUN_RADIUS, cap_solid_angle
+
         self.scene = scene
         self.dict = dictionary(resolution, levels)
+        #: sharp-light candidates: sun discs (angular radius ``sun_radius``) at ``suns`` icosphere
+        #: directions, extra dictionary columns (exact ray-cast visibility toward each centre)
+        self.suns = sphere.icosphere_directions(suns) if suns else np.zeros((0, 3))
+        self.sun_radius = float(SUN_RADIUS if sun_radius is None else sun_radius)
+        self.sun_omega = cap_solid_angle(self.sun_radius)
         self.transfer = StrokeTransfer(scene, resolution)
         self.mu, self.kappa, self.batch, self.max_rounds = float(mu), float(kappa), int(batch), int(max_rounds)
         self._rows: dict[str, np.ndarray] = {}
@@ -151,16 +159,22 @@ class MultiscaleSolver:
         if new:
             R = self.transfer.rows([strokes[i] for i in new])            # (3, n_new, D) float32
             Bt = self._bt()
+            K = len(self.suns)
+            S = (self.transfer.directional_rows([strokes[i] for i in new], self.suns, self.sun_omega)
+                 if K else None)                                          # (3, n_new, K)
             for c in range(3):                                            # one sparse x dense product
                 rows_c = np.asarray(Bt @ R[c].T, np.float64).T                # (n_new, J)
                 for c_i, i in enumerate(new):
-                    self._rows.setdefault(keys[i], np.empty((3, self.dict.size)))[c] = rows_c[c_i]
+                    row = self._rows.setdefault(keys[i], np.empty((3, self.dict.size + K)))
+                    row[c, : self.dict.size] = rows_c[c_i]
+                    if K:
+                        row[c, self.dict.size:] = S[c, c_i]
         return np.stack([self._rows[k] for k in keys], 1)
 
     def solve(self, strokes, *, warm: bool = True) -> MultiscaleSolution:
         t0 = time.perf_counter()
         active = [s for s in strokes if s.enabled]
-        A = self.rows(active) if active else np.zeros((3, 0, self.dict.size))
+        A = self.rows(active) if active else np.zeros((3, 0, self.dict.size + len(self.suns)))
         t1 = time.perf_counter()
         Y = np.array([s.color for s in active], np.float64).reshape(-1, 3)
         from threadpoolctl import threadpool_limits
@@ -168,10 +182,16 @@ class MultiscaleSolver:
         with threadpool_limits(1):   # small products: BLAS threads only add overhead on a busy machine
             X, rounds, working = self.solve_rows(A, Y, warm=warm)
         t2 = time.perf_counter()
-        nz = X.max(1) > 0
-        L = Lighting(self.dict.centres[nz], self.dict.bandwidths[nz], X[nz], name="multiscale")
+        J = self.dict.size
+        nz = X[:J].max(1) > 0
+        from .sharplight import SharpLight
+
+        sharp = [SharpLight("disc", direction=self.suns[k], radius=self.sun_radius, radiance=X[J + k], name=f"sun{k}")
+                 for k in np.nonzero(X[J:].max(1) > 0)[0]]
+        L = Lighting(self.dict.centres[nz], self.dict.bandwidths[nz], X[:J][nz], name="multiscale", sharp=sharp)
         rendered = np.stack([A[c] @ X[:, c] for c in range(3)], 1) if len(active) else np.zeros((0, 3))
         per = {int(self.dict.levels[lv]): int((self.dict.level[nz] == lv).sum()) for lv in range(len(self.dict.levels))}
+        per["suns"] = len(sharp)
         return MultiscaleSolution(L, rendered, t2 - t1, t1 - t0, rounds, working, per)
 
     def solve_rows(self, A, Y, *, warm: bool = True):
@@ -179,11 +199,11 @@ class MultiscaleSolver:
         ``(X (J, 3), outer iterations, final passive-set size)``."""
         J = A.shape[2]
         X = np.zeros((J, 3))
-        P = self.dict.power
+        P = np.concatenate([self.dict.power, np.full(len(self.suns), self.sun_omega)])
         rounds = working = 0
         for c in range(3):
             a, y = A[c], Y[:, c]
-            abar = max(float((a.mean(0) / P).max()), 1e-30)   # radiance per unit power, best-seen lobe
+            abar = max(float((a[:, : self.dict.size].mean(0) / P[: self.dict.size]).max()), 1e-30)  # per unit power
             lin = self.mu * float(np.abs(y).mean()) * abar * P   # L1 on the total power
             quad = self.kappa * (abar * P) ** 2                 # quadratic power penalty
             prev = self._working[c] if warm else None

@@ -57,18 +57,22 @@ class StrokeTransfer:
     def n_directions(self) -> int:
         return len(self.directions)
 
-    def vertex_rows(self, vertex_ids, eye) -> np.ndarray:
-        """``(3, len(ids), D)`` float32 transfer of the given vertices seen from ``eye (3,)``."""
+    def vertex_rows(self, vertex_ids, eye, directions=None, solid_angles=None) -> np.ndarray:
+        """``(3, len(ids), D)`` float32 transfer of the given vertices seen from ``eye (3,)``, on the
+        cube-map texels or on the given ``directions (D, 3)`` with ``solid_angles (D,)`` (sr)."""
         from .materials import load_bsdf
         from .raycast import scene_for
         from .visibility import cast
 
         sc = self.scene
+        dirs = self.directions if directions is None else np.asarray(directions, np.float64).reshape(-1, 3)
+        omega = self.solid_angles if solid_angles is None else np.broadcast_to(
+            np.asarray(solid_angles, np.float64), (len(dirs),))
         ids = np.asarray(vertex_ids, np.int64)
-        D = self.n_directions
+        D = len(dirs)
         P = sc.vertices[ids].astype(np.float64)
         N = sc.normals[ids].astype(np.float64)
-        bits = cast(P, N, scene_for(sc), self.directions, self.eps, progress=False)
+        bits = cast(P, N, scene_for(sc), dirs, self.eps, progress=False)
         vis = 1.0 - np.unpackbits(bits, axis=1, count=D).astype(np.float32)
         wo = np.asarray(eye, np.float64)[None] - P
         wo /= np.linalg.norm(wo, axis=1, keepdims=True)
@@ -79,27 +83,42 @@ class StrokeTransfer:
             bsdf_dict = sc.parts[int(part_idx)].bsdf
             albedo = _diffuse_albedo(bsdf_dict)
             if albedo is not None:          # Lambertian: f cos = rho / pi max(0, n . w)
-                cos = np.maximum(N[sel] @ self.directions.T, 0.0) * vis[sel]
-                fw = cos * self.solid_angles[None] / np.pi
+                cos = np.maximum(N[sel] @ dirs.T, 0.0) * vis[sel]
+                fw = cos * omega[None] / np.pi
                 out[:, sel] = (albedo[:, None, None] * fw[None]).astype(np.float32)
                 continue
-            out[:, sel] = self._glossy(load_bsdf(bsdf_dict), N[sel], wo[sel], vis[sel])
+            out[:, sel] = self._glossy(load_bsdf(bsdf_dict), N[sel], wo[sel], vis[sel], dirs, omega)
         return out
 
-    def _glossy(self, bsdf, N, wo, vis, chunk=1 << 21):
+    def _glossy(self, bsdf, N, wo, vis, dirs, omega, chunk=1 << 21):
         """Mitsuba ``bsdf.eval`` (includes cos) times dOmega at the visible pairs: ``(3, n, D)``."""
         from .materials import _eval_mitsuba
 
         s, t = tangent_frame(N)
         frames = np.stack([s, t, N], 1)                      # (n, 3, 3): rows = local axes in world
         wi_l = np.einsum("nij,nj->ni", frames, wo)
-        out = np.zeros((3, len(N), self.n_directions), np.float32)
+        out = np.zeros((3, len(N), len(dirs)), np.float32)
         vi, di = np.nonzero((vis > 0) & (wi_l[:, 2:3] > 0))
         for a in range(0, len(vi), chunk):
             v, d = vi[a:a + chunk], di[a:a + chunk]
-            wl = np.einsum("nij,nj->ni", frames[v], self.directions[d])
+            wl = np.einsum("nij,nj->ni", frames[v], dirs[d])
             f = _eval_mitsuba(bsdf, wi_l[v], wl)
-            out[:, v, d] = (f * self.solid_angles[d, None]).T
+            out[:, v, d] = (f * omega[d, None]).T
+        return out
+
+    def directional_rows(self, strokes, directions, solid_angle: float) -> np.ndarray:
+        """``(3, m, k)``: each stroke's brush-weighted ``f_r cos V`` toward each of ``directions (k, 3)``
+        times ``solid_angle`` (sr): the radiance a small disc of unit radiance there gives the stroke."""
+        out = np.zeros((3, len(strokes), len(directions)), np.float32)
+        by_eye: dict[bytes, list] = {}
+        for i, s in enumerate(strokes):
+            by_eye.setdefault(np.asarray(s.eye, np.float64).tobytes(), []).append((i, s))
+        for items in by_eye.values():
+            ids = np.unique(np.concatenate([s.vertex_ids for _, s in items]))
+            vr = self.vertex_rows(ids, items[0][1].eye, directions, solid_angle)
+            for i, s in items:
+                w = np.asarray(s.weights, np.float64)
+                out[:, i] = np.einsum("cvd,v->cd", vr[:, np.searchsorted(ids, s.vertex_ids)], w / w.sum())
         return out
 
     def rows(self, strokes) -> np.ndarray:

@@ -92,3 +92,27 @@ def test_multiscale_recovers_a_sharp_lobe(sphere_plane):
     again = solver.solve([s.recolored(np.asarray(s.color) * 2) for s in strokes])
     np.testing.assert_allclose(again.rendered, 2 * sol.rendered, rtol=0.05, atol=1e-3 * Y.max())
     assert again.rows_seconds < 0.05
+
+
+def test_sun_candidates_recover_a_sun(sphere_plane):
+    """Truth = a sun disc (one of the candidates) + a dim constant sky; colours from the same rows."""
+    sc = sphere_plane
+    solver = M.MultiscaleSolver(sc, levels=(162, 642), resolution=16, suns=642)
+    K = len(solver.suns)
+    J = solver.dict.size
+    k = int(np.argmax(solver.suns @ (np.array([0.4, 0.85, 0.2]) / np.linalg.norm([0.4, 0.85, 0.2]))))
+    truth = np.zeros((J + K, 3))
+    truth[J + k] = 3.0 / solver.sun_omega
+    truth[np.nonzero(solver.dict.level == 0)[0]] = 0.05
+    rng = np.random.default_rng(2)
+    eye = np.array(sc.camera.origin)
+    cand = np.nonzero(np.einsum("ij,ij->i", sc.normals, eye - sc.vertices) > 0)[0]
+    strokes = [S.from_vertices(sc, [int(v)], [1, 1, 1], id=f"s{i}") for i, v in enumerate(rng.choice(cand, 60, replace=False))]
+    A = solver.rows(strokes)
+    Y = np.stack([A[c] @ truth[:, c] for c in range(3)], 1)
+    sol = solver.solve([s.recolored(Y[i]) for i, s in enumerate(strokes)])
+    assert sol.relative_error(Y) < 0.02
+    assert sol.per_level["suns"] >= 1
+    best = max(sol.lighting.sharp, key=lambda x: x.power().sum())
+    assert np.degrees(np.arccos(np.clip(best.direction @ solver.suns[k], -1, 1))) < 10.0
+    assert best.power().sum() == pytest.approx(9.0, rel=0.3)

@@ -1,0 +1,64 @@
+"""Recovery study under a generated sun + sky (issue 13): N painted points -> lighting -> Mitsuba.
+
+Scene: the statue on its plane; truth: :func:`validation.sunsky.sunsky_latlong` (sun 40 deg up,
+azimuth 30 deg). For N = 5 / 20 / 100 painted points (seen from the camera with cos(n, v) >= 0.3,
+one one-vertex stroke each, colours = Mitsuba ``direct`` radiance there), the lighting is solved by
+:class:`ibrush.multiscale.MultiscaleSolver` with sun-disc candidates (``suns``), then Mitsuba renders
+the camera image under the result and under the truth (``direct``, ``spp``, two seeds for the truth's
+own noise); reported: object-pixel relative RMSE of result vs truth, raw and noise-corrected.
+
+    python -m validation.recovery_sharp [--spp 512] [--n 5,20,100]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+
+def run(ns=(5, 20, 100), spp=512, res=128, suns=10242, seed=0, log=print):
+    from ibrush import strokes as S
+    from ibrush.camera import Camera
+    from ibrush.io.mitsuba_scene import reference_dict, render
+    from ibrush.multiscale import MultiscaleSolver
+    from ibrush.scene import load_scene
+    from validation.metrics import noise_corrected, object_mask, rel_rmse
+    from validation.painted_task import point_radiance, seen_points
+    from validation.sunsky import sunsky_latlong
+
+    sc = load_scene("statue")
+    sc = sc.with_camera(Camera(**{**sc.camera.__dict__, "resolution": (res, res)}))
+    truth = sunsky_latlong(1024, 40.0, 30.0)
+    ref = render(reference_dict(sc, truth, spp=spp, seed=1, env_height=1024))
+    ref2 = render(reference_dict(sc, truth, spp=spp, seed=2, env_height=1024))
+    obj = object_mask(ref[..., 3])
+    noise = rel_rmse(ref2[..., :3], ref[..., :3], obj)
+    pool = seen_points(sc, sc.camera, max(ns) * 3, seed=seed)
+    colours = point_radiance(sc, truth, pool[: max(ns)], sc.camera, spp=8192, seed=3)
+    out = {"noise": noise, "spp": spp, "cases": []}
+    for n in ns:
+        strokes = [S.from_vertices(sc, [int(v)], colours[k], id=f"p{k}") for k, v in enumerate(pool[:n])]
+        t0 = time.perf_counter()
+        solver = MultiscaleSolver(sc, suns=suns)
+        sol = solver.solve(strokes)
+        t = time.perf_counter() - t0
+        img = render(reference_dict(sc, sol.lighting, spp=spp, seed=1, env_height=512))
+        e = rel_rmse(img[..., :3], ref[..., :3], obj)
+        case = {"n": n, "error": e, "error_noise_corrected": noise_corrected(e, noise), "seconds": t,
+                "solve_s": sol.seconds, "lobes": sol.lighting.n, "per_level": sol.per_level,
+                "painted_fit": sol.relative_error(colours[:n])}
+        out["cases"].append(case)
+        log(f"[recovery-sharp] N={n}: object-pixel error {e:.4f} (noise-corrected "
+            f"{case['error_noise_corrected']:.4f}, reference noise {noise:.4f}); {sol.lighting.n} lobes + "
+            f"{sol.per_level['suns']} suns; {t:.1f} s")
+    return out
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--spp", type=int, default=512)
+    ap.add_argument("--n", default="5,20,100")
+    a = ap.parse_args()
+    print(json.dumps(run(tuple(int(x) for x in a.n.split(",")), a.spp), indent=2))
