@@ -209,7 +209,13 @@ class TransferEngine:
                     self._cache[key].set_weights(self.weights)
                 for s in range(0, len(sel), 16384):
                     ss = sel[s:s + 16384]
-                    out[: len(tabs), ss] = self._cache[key](vid[s:s + 16384], N[fidx[ss]], wo[fidx[ss]], self.dirs)
+                    vals = self._cache[key](vid[s:s + 16384], N[fidx[ss]], wo[fidx[ss]], self.dirs, as_list=True)
+                    contiguous = len(ss) == 0 or ss[-1] - ss[0] == len(ss) - 1
+                    for c, v in enumerate(vals):  # one copy out of Dr.Jit's memory per component
+                        if contiguous:
+                            out[c, ss[0]:ss[0] + len(ss)] = v
+                        else:
+                            out[c, ss] = v
                 continue
             for s in range(0, len(sel), 2048):
                 ss = sel[s:s + 2048]
@@ -362,7 +368,9 @@ class _JitLookup:
         self.D = weights.shape[1]
         self.Wt = self.mi.Float(np.ascontiguousarray(weights, np.float32).ravel())
 
-    def __call__(self, rows, normals, wo, dirs) -> np.ndarray:
+    def __call__(self, rows, normals, wo, dirs, as_list: bool = False):
+        """``(k, m, D)`` float32 component values times the weights (``as_list``: k arrays
+        ``(m, D)`` that may be views of Dr.Jit's memory, valid until the next call)."""
         mi, dr = self.mi, self.dr
         m, D = len(normals), len(dirs)
         assert D == self.D
@@ -394,4 +402,5 @@ class _JitLookup:
             dr.scatter(full, vals[c] * w, i)
             res.append(full)
         dr.eval(*res)
-        return np.stack([np.array(r, np.float32).reshape(m, D) for r in res])
+        arrs = [np.asarray(r.numpy(), np.float32).reshape(m, D) for r in res]
+        return arrs if as_list else np.stack(arrs)

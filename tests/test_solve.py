@@ -370,3 +370,70 @@ def test_bad_stroke_lists(sphere):
     big = a.replace(vertex_ids=[sphere.n_vertices + 3], weights=[1.0])
     with pytest.raises(IbrushError, match="outside the mesh"):
         Solver(sphere).solve([big])
+
+
+# --------------------------------------------------------------------------- at scale (issue 10)
+def test_memory_is_rows_of_the_painted_vertices_plus_one_system(sphere):
+    """Per-stroke data are rows, never n_l x n_l matrices: 60 one-vertex strokes at 642 lobes hold
+    one (3, n, n) system and 60 x (k x n) rows, and the view computed rows only for them."""
+    rng = np.random.default_rng(0)
+    eye = np.array(sphere.camera.origin)
+    front = np.nonzero(np.einsum("ij,ij->i", eye - sphere.vertices, sphere.normals) > 0.2)[0]
+    ids = rng.choice(front, 60, replace=False)
+    st = [S.from_vertices(sphere, [v], rng.uniform(0.1, 0.9, 3), id=f"p{i}") for i, v in enumerate(ids)]
+    sv = Solver(sphere, count=642)
+    sol = sv.solve(st)
+    n = sol.n_lights
+    assert sv.system.nbytes == 3 * n * n * 8  # one system (no hot stroke: nothing grew)
+    rec_bytes = sum(r.nbytes for r in sv._rows.values())
+    assert rec_bytes < 60 * (sv.engine.k * n * 8 + 8 * 5 * n + 64)
+    assert sv.view(eye).n_rows == 60 < sphere.n_vertices
+    # and the solution is the one of the paper's objective: KKT of the assembled system
+    assert all(r.status == "ok" for r in sol.results)
+
+
+def test_many_edits_stay_equal_to_a_fresh_solve(sphere):
+    """Grow, re-weight, recolour and remove strokes more than MAX_SUBTRACTIONS times: the system
+    kept by differences (and rebuilt from the rows when due) gives a fresh solve's result."""
+    from ibrush.solver import system
+
+    rng = np.random.default_rng(1)
+    sv = Solver(sphere)
+    eye = np.array(sphere.camera.origin)
+    front = np.nonzero(np.einsum("ij,ij->i", eye - sphere.vertices, sphere.normals) > 0.3)[0]
+    strokes = {}
+    nid = 0
+    for step in range(system.MAX_SUBTRACTIONS + 30):
+        op = rng.integers(4) if strokes else 0
+        if op == 0 or len(strokes) < 3:
+            ids = np.unique(rng.choice(front, rng.integers(1, 40)))
+            strokes[f"s{nid}"] = S.from_vertices(sphere, ids, rng.uniform(0.1, 0.9, 3), id=f"s{nid}")
+            nid += 1
+        else:
+            k = list(strokes)[rng.integers(len(strokes))]
+            s = strokes[k]
+            if op == 1:  # grow and re-weight
+                ids = np.unique(np.concatenate([s.vertex_ids, rng.choice(front, 5)]))
+                strokes[k] = s.replace(vertex_ids=ids, weights=rng.uniform(0.2, 1.0, len(ids)))
+            elif op == 2:
+                strokes[k] = s.recolored(rng.uniform(0.1, 0.9, 3))
+            else:
+                del strokes[k]
+        sol = sv.solve(list(strokes.values()))
+    assert sv.system.stats["rebuilds"] >= 1
+    ref = Solver(sphere).solve(list(strokes.values()), warm=False)
+    np.testing.assert_allclose(sol.lighting.coeffs, ref.lighting.coeffs, rtol=1e-6,
+                               atol=1e-9 * max(1.0, ref.lighting.coeffs.max()))
+    for a, b in zip(sol.results, ref.results):
+        np.testing.assert_allclose(a.rms, b.rms, rtol=1e-6, atol=1e-9)
+
+
+def test_stroke_residual_is_the_brush_weighted_mean_and_rms_over_reachable_vertices():
+    from ibrush.solve import stroke_residual
+
+    I = np.array([[1.0, 0.0, 0.0], [3.0, 0.0, 0.0], [9.0, 9.0, 9.0]])
+    rendered, rms, rel, n, status = stroke_residual([2.0, 0.0, 0.0], [1.0, 3.0, 5.0], I, [True, True, False])
+    np.testing.assert_allclose(rendered, [2.5, 0, 0])
+    np.testing.assert_allclose(rms, [np.sqrt((1 * 1 + 3 * 1) / 4), 0, 0])
+    assert rel == pytest.approx(1.0 / 2.0) and n == 2 and status == "partial"
+    assert stroke_residual([1, 1, 1], [1.0], [[0, 0, 0]], [False])[4] == "unreachable"

@@ -389,7 +389,8 @@ def main(argv=None):
         grid = bs.strokes_by_lobes(strokes=(20, 200) if args.quick else (20, 200, 800),
                                    log=lambda m: print(m, flush=True))
         plot = bs.plot_grid(grid, out)
-        md += bs.markdown(grid, bs.dragon_targets(runs), bs.web_view_rebuild(), f"img/{plot.name}")
+        md += bs.markdown(grid, bs.dragon_targets(runs), bs.web_view_rebuild(), f"img/{plot.name}",
+                          bs.display_view_change())
     if "peer" in sections:
         from validation.bench_peer import compare
 

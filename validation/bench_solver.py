@@ -200,7 +200,16 @@ def dragon_targets(runs: int = 7) -> dict:
         solver.reset()
         return solver.solve(st, warm=False)
 
+    def cpu(fn, runs):
+        ts = []
+        for _ in range(runs):
+            c = time.process_time()
+            fn()
+            ts.append(time.process_time() - c)
+        return float(np.median(ts))
+
     cold = timed(scratch, runs=runs)
+    cold_cpu = cpu(scratch, runs)
     k = [0]
 
     def edit():
@@ -209,7 +218,9 @@ def dragon_targets(runs: int = 7) -> dict:
         return solver.solve(st)
 
     warm = timed(edit, runs=max(runs, 15), warmup=2)
-    return {"scene": label, "vertices": scene.n_vertices, "cold": cold, "edit": warm}
+    warm_cpu = cpu(edit, max(runs, 15))
+    return {"scene": label, "vertices": scene.n_vertices, "cold": cold, "edit": warm, "cold_cpu": cold_cpu,
+            "edit_cpu": warm_cpu, "load_average": os.getloadavg()[0]}
 
 
 def scan_spec(tmp: Path) -> tuple[str, str]:
@@ -239,7 +250,43 @@ def web_view_rebuild() -> dict:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def markdown(grid, dragon, web, plot: str | None) -> list:
+def display_view_change(runs: int = 5) -> dict:
+    """The display's part of a camera move on the 32k scan, alone: ``Solver.radiance`` from a new
+    camera position (transfer samples, T' of the base grid, the radiance), wall and CPU time."""
+    from ibrush.lighting import preset
+    from ibrush.pipeline import engine_for
+    from ibrush.scene import load_scene
+    from ibrush.solve import Solver
+    from threadpoolctl import threadpool_limits
+
+    tmp = Path(tempfile.mkdtemp(prefix="ibrush-bench-"))
+    try:
+        spec, label = scan_spec(tmp)
+        sc = load_scene(spec)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    eng = engine_for(sc, progress=False)
+    L = preset(sc.default_lighting, 162)
+    sv = Solver(sc, eng)
+    o, t = np.array(sc.camera.origin), np.array(sc.camera.target)
+
+    def eye(a):
+        R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        return t + R @ (o - t)
+
+    walls, cpus = [], []
+    with threadpool_limits(1):
+        sv.radiance(eye(0.0), L)
+        for k in range(runs):
+            w, c = time.perf_counter(), time.process_time()
+            sv.radiance(eye(0.15 * (k + 1)), L)
+            walls.append(time.perf_counter() - w)
+            cpus.append(time.process_time() - c)
+    return {"scene": label, "vertices": sc.n_vertices, "wall_ms": 1e3 * float(np.median(walls)),
+            "cpu_ms": 1e3 * float(np.median(cpus)), "load_average": os.getloadavg()[0]}
+
+
+def markdown(grid, dragon, web, plot: str | None, display=None) -> list:
     md = ["## The solver at scale", "",
           "`python -m validation.bench --sections solver` (`validation/bench_solver.py`). Strokes of one painted "
           f"point each (`strokes.from_world_points`, default radius) on {grid[0].get('scene', 'the bunny')} "
@@ -248,26 +295,33 @@ def markdown(grid, dragon, web, plot: str | None) -> list:
           "process (scene, engine, solve). Median of 3 solves.", ""]
     if plot:
         md += [f"![solver at scale]({plot})", ""]
-    md += ["| strokes | painted vertices | L-SRBFs | solve | recolour all + re-solve | peak RSS | target |",
-           "|---:|---:|---:|---:|---:|---:|---|"]
+    md += ["| strokes | painted vertices | L-SRBFs | solve (wall / CPU) | recolour all + re-solve (wall / CPU) | "
+           "peak RSS | load average | target |", "|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in grid:
         t = TARGETS.get((r["n_l"], r["strokes"]))
         tt = f"≤ {t[0]} s / ≤ {t[1]} GB" if t else ""
         if "error" in r:
-            md.append(f"| {r['strokes']} | | {r['n_l']} | {r['error']} | | | {tt} |")
+            md.append(f"| {r['strokes']} | | {r['n_l']} | {r['error']} | | | | {tt} |")
             continue
-        md.append(f"| {r['strokes']} | {r['painted']} | {r['n_l']} | {r['solve_s']:.3f} s | "
-                  f"{1e3 * r['recolour_all_s']:.1f} ms | {r['peak_rss_mb'] / 1024:.2f} GB | {tt} |")
+        md.append(f"| {r['strokes']} | {r['painted']} | {r['n_l']} | {r['solve_s']:.3f} s / "
+                  f"{r.get('solve_cpu_s', float('nan')):.3f} s | {1e3 * r['recolour_all_s']:.1f} ms / "
+                  f"{1e3 * r.get('recolour_all_cpu_s', float('nan')):.1f} ms | {r['peak_rss_mb'] / 1024:.2f} GB | "
+                  f"{r.get('load_average', float('nan')):.1f} | {tt} |")
     md.append("")
     if dragon:
         md += [f"On the {dragon['scene']} ({dragon['vertices']} vertices), 642 L-SRBFs, 10 strokes covering 2,000 "
                "vertices:", "", "| case | measured | target |", "|---|---:|---:|",
-               f"| from scratch | {dragon['cold'].fmt()} | ≤ 100 ms |",
-               f"| recolour one stroke + re-solve | {dragon['edit'].fmt()} | ≤ 10 ms |", ""]
+               f"| from scratch | {dragon['cold'].fmt()} (CPU {1e3 * dragon['cold_cpu']:.1f} ms) | ≤ 100 ms |",
+               f"| recolour one stroke + re-solve | {dragon['edit'].fmt()} (CPU {1e3 * dragon['edit_cpu']:.1f} ms) | "
+               "≤ 10 ms |", "", f"(load average {dragon['load_average']:.1f} on 2 cores while measured)", ""]
     if web:
         md += [f"The web app's view rebuild after a camera move (`ibrush.web.bench`, server side) on the {web['scene']} "
                f"(rough plastic): **{web['view_rebuild_ms_median']} ms** median of 5 (target ≤ 150 ms); one painting "
                f"update {web['update_ms_median']} ms.", ""]
+    if display:
+        md += [f"Of which the display's transfer and radiance from a new camera position (`Solver.radiance`, 162 "
+               f"L-SRBFs, {display['vertices']} vertices): {display['wall_ms']:.0f} ms wall, {display['cpu_ms']:.0f} ms "
+               f"CPU (load average {display['load_average']:.1f}).", ""]
     return md
 
 
@@ -284,7 +338,8 @@ def main(argv=None) -> int:
     out = Path(a.out)
     grid = strokes_by_lobes(tuple(map(int, a.strokes.split(","))), tuple(map(int, a.lobes.split(","))))
     plot = plot_grid(grid, out)
-    md = markdown(grid, dragon_targets(), web_view_rebuild(), plot.name)
+    (out / "solver_grid.json").write_text(json.dumps(grid, indent=1))
+    md = markdown(grid, dragon_targets(), web_view_rebuild(), plot.name, display_view_change())
     (out / "solver.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
     return 0

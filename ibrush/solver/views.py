@@ -107,9 +107,9 @@ class RowView:
         fs = slots[front]
         self._samples[:, fs] = samples
         for k in range(samples.shape[0]):
-            self._base[k, fs] = samples[k] @ self.K
+            self._base[k, fs] = _product(samples[k], self.K)
         for key, col in self.extra.items():
-            col[:, fs] = samples @ self._kvec(key)
+            col[:, fs] = _product(samples, self._kvec(key))
         self._slot[missing] = slots
         self._count += len(missing)
         self.row_seconds += time.perf_counter() - t0
@@ -136,7 +136,7 @@ class RowView:
                 self._lobes.pop(old, None)
             cap = self._samples.shape[1]
             col = np.zeros((self._samples.shape[0], cap), np.float32)
-            col[:, :self._count] = self._samples[:, :self._count] @ kvec
+            col[:, :self._count] = _product(self._samples[:, :self._count], kvec)
             self.extra[key] = col
         return self.extra[key]
 
@@ -165,6 +165,26 @@ class RowView:
             for k in range(self._base.shape[0]):
                 out += np.abs(self._base[k, sl]).max(1) * cabs[k]
         return out
+
+
+#: a float32 product of fewer rows is padded to this many (see :func:`_product`)
+MIN_PRODUCT_ROWS = 64
+
+
+def _product(A, B) -> np.ndarray:
+    """``A @ B`` in float32 for ``A (..., m, D)`` and ``B (D, c)`` or ``(D,)``, with fewer than
+    :data:`MIN_PRODUCT_ROWS` rows padded with zero rows: BLAS then takes its general kernel, whose
+    value for a row does not depend on the other rows (its small-size and matrix-vector paths
+    round differently). So a row equals the one the display's full ``T'`` has (the same product
+    over every vertex, measured bit for bit), and the solver's result does not depend on the
+    order in which vertices were first painted."""
+    m = A.shape[-2]
+    if m >= MIN_PRODUCT_ROWS:
+        return A @ B
+    pad = np.zeros(A.shape[:-2] + (MIN_PRODUCT_ROWS, A.shape[-1]), np.float32)
+    pad[..., :m, :] = A
+    out = pad @ B
+    return out[..., :m, :] if np.ndim(B) == 2 else out[..., :m]
 
 
 def transfer_bound(engine, K) -> float:
@@ -270,11 +290,15 @@ class DisplayViews:
         nb = min(max(int(n_base), 0), lighting.n) or lighting.n
         budget.require(2 * 4 * eng.k * n * lighting.n, "the display's T' of a view")
         t0 = time.perf_counter()
+        fresh = eye_key(eye) not in self._eyes
         e = self._eye(eye)
-        parts = [self._block(e, lighting.centres[:nb], lighting.bandwidths[:nb])]
-        for j in range(nb, lighting.n):
-            parts.append(self._block(e, lighting.centres[j:j + 1], lighting.bandwidths[j:j + 1]))
-        comps = list(parts[0]) if len(parts) == 1 else [np.concatenate([b[k] for b in parts], 1) for k in range(eng.k)]
+        if fresh or nb == lighting.n:  # a new camera position: the whole basis in one product
+            comps = list(self._block(e, lighting.centres, lighting.bandwidths))
+        else:  # the same camera, another basis: the base block and one column per added lobe, kept
+            parts = [self._block(e, lighting.centres[:nb], lighting.bandwidths[:nb])]
+            for j in range(nb, lighting.n):
+                parts.append(self._block(e, lighting.centres[j:j + 1], lighting.bandwidths[j:j + 1]))
+            comps = [np.concatenate([b[k] for b in parts], 1) for k in range(eng.k)]
         vt = ViewTransfer(comps, e["colors"], e["front"], eye, e["seconds"] + time.perf_counter() - t0)
         while len(self._vts) >= self.max_transfers:
             self._vts.pop(next(iter(self._vts)))
