@@ -234,6 +234,16 @@ class Session:
         self._last_solver = sv
         return sv
 
+    def solver_settings(self) -> dict:
+        """What reproduces this session's solves elsewhere (the stroke file's ``solver``): the
+        lobe count, the diffuse exponent and, with a base lighting, its grid."""
+        out = {"count": self.count, "diffuse_exponent": self.diffuse_exponent}
+        if self._base is not None:
+            nb = self._base.n_base if 0 < self._base.n_base <= self._base.n else self._base.n
+            out["count"] = nb
+            out["base"] = {"centres": self._base.centres[:nb].tolist(), "bandwidths": self._base.bandwidths[:nb].tolist()}
+        return out
+
     @property
     def solver(self):
         """The solver of the current base grid (:meth:`solver_for`)."""

@@ -758,20 +758,25 @@ def validate_dict(d, file=None) -> None:
         raise IbrushError(f"{_stroke_label(d, path)}: {e.message}", file=file, field=_path_str(path) or "(root)")
 
 
-def strokes_to_dict(strokes, scene, *, tonemap=None) -> dict:
-    """The stroke-file dict of ``strokes`` painted on ``scene``."""
+def strokes_to_dict(strokes, scene, *, tonemap=None, solver=None) -> dict:
+    """The stroke-file dict of ``strokes`` painted on ``scene``; ``solver`` (``{"count",
+    "diffuse_exponent", "base": {"centres", "bandwidths"}}``, see the schema) records the settings
+    they were solved with."""
     d = {"format": FORMAT, "version": VERSION,
          "scene": {"name": scene.name, "mesh_hash": scene.mesh_hash, "n_vertices": scene.n_vertices},
          "strokes": [s.to_dict() for s in strokes]}
     if tonemap is not None:
         d["tonemap"] = tonemap.to_dict()
+    if solver is not None:
+        d["solver"] = solver
     return d
 
 
 def strokes_from_dict(d, scene, file=None) -> tuple[list[Stroke], dict]:
     """Validate and build the strokes of a stroke-file dict for ``scene``.
 
-    Returns ``(strokes, meta)`` with ``meta = {"tonemap": ToneMap | None, "scene": {...}}``.
+    Returns ``(strokes, meta)`` with ``meta = {"tonemap": ToneMap | None, "scene": {...}, "solver":
+    {"count", "diffuse_exponent", "base": Lighting (lobes only) | None} | None}``.
     Raises :class:`IbrushError` for a malformed file, an unknown version, a stroke of another
     mesh (``mesh_hash`` mismatch), vertex ids outside the mesh, non-finite or negative colours.
     """
@@ -835,7 +840,21 @@ def strokes_from_dict(d, scene, file=None) -> tuple[list[Stroke], dict]:
             tm = ToneMap.from_dict(d["tonemap"])
         except (TypeError, ValueError) as exc:
             raise IbrushError(f"bad tone-map settings ({exc})", file=file, field="tonemap") from None
-    return out, {"tonemap": tm, "scene": dict(sd)}
+    solver = None
+    if "solver" in d:
+        sv = d["solver"]
+        base = None
+        if "base" in sv:
+            c = np.asarray(sv["base"]["centres"], np.float64)
+            b = np.asarray(sv["base"]["bandwidths"], np.float64)
+            if len(c) != len(b) or not np.isfinite(c).all() or not np.isfinite(b).all() \
+                    or np.abs(np.linalg.norm(c, axis=1) - 1).max() > 1e-6:
+                raise IbrushError("the base grid needs one unit centre per bandwidth", file=file, field="solver.base")
+            from .lighting import Lighting
+
+            base = Lighting(c, b, np.zeros((len(c), 3)), name="base", n_base=len(c))
+        solver = {"count": sv.get("count"), "diffuse_exponent": sv.get("diffuse_exponent"), "base": base}
+    return out, {"tonemap": tm, "scene": dict(sd), "solver": solver}
 
 
 def load_strokes(path, scene) -> tuple[list[Stroke], dict]:

@@ -119,6 +119,8 @@ def test_the_cli_gives_the_apps_lighting_results_and_image(tmp_path):
         st = c.get(f"/api/sessions/{sid}").json()
         L_app = Lighting.from_dict(c.get(f"/api/sessions/{sid}/lighting").json())
         png_app = c.get(f"/api/sessions/{sid}/export/render.png").content
+        strokes_file = tmp_path / "app.strokes.json"
+        strokes_file.write_bytes(c.get(f"/api/sessions/{sid}/export/strokes.json").content)
     assert L_app.n_base == 642 and L_app.n == 643
     folder = root / sid
     # the saved session: the same lighting
@@ -142,6 +144,17 @@ def test_the_cli_gives_the_apps_lighting_results_and_image(tmp_path):
         assert r["status"] == x["status"]
         np.testing.assert_allclose(r["relative"], x["residual"], rtol=1e-6)
         np.testing.assert_allclose(r["rendered"], x["rendered"], rtol=1e-6, atol=1e-9)
+    # the app's exported strokes: `ibrush solve SCENE STROKES` takes the grid they were solved on
+    out2 = tmp_path / "out2"
+    assert main(["solve", "sphere", str(strokes_file), "--out", str(out2), "--env-height", "32", "--spp", "4",
+                 "--quiet"]) == 0
+    L_str = Lighting.load(out2 / "lighting.json")
+    np.testing.assert_allclose(L_str.centres, L_app.centres, rtol=0, atol=1e-12)
+    assert np.abs(L_str.coeffs - L_app.coeffs).max() <= 1e-6 * scale
+    rep2 = {r["id"]: r for r in json.loads((out2 / "report.json").read_text())["strokes"]}
+    for x in st["strokes"]:
+        np.testing.assert_allclose(rep2[x["id"]]["relative"], x["residual"], rtol=1e-6)
+        np.testing.assert_allclose(rep2[x["id"]]["rendered"], x["rendered"], rtol=1e-6, atol=1e-9)
     a = np.asarray(Image.open(out / "render.png"), np.int16)
     b = np.asarray(Image.open(__import__("io").BytesIO(png_app)), np.int16)
     assert a.shape == b.shape and np.abs(a - b).max() <= 1

@@ -20,6 +20,7 @@ mesh, vertex ids outside the mesh, NaN / infinite / negative colours) is an ``Ib
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -44,7 +45,7 @@ def _solve(args):
     from ..pipeline import engine_for, render_prt, write_image
     from ..render import auto_tonemap
     from ..scene import load_scene
-    from ..solve import Solver
+    from ..solve import DIFFUSE_EXPONENT, Solver
     from ..strokes import load_strokes
 
     session = session_path(args.scene)
@@ -63,23 +64,34 @@ def _solve(args):
         if load_environment(session.parent) is not None or args.strokes is not None:
             return solve_session(args, session.parent)  # (without a map: its error says what to do)
         return solve_saved_session(args, session)  # a saved session alone: as the app solves it
-    if not (args.diffuse_exponent >= 0 and args.diffuse_exponent < 1e3):
-        raise IbrushError("must be a finite number >= 0", field="--diffuse-exponent")
     sc = inferred or load_scene(args.scene)
     strokes, meta = load_strokes(args.strokes, sc)
+    # the options win; else the settings the stroke file was solved with (the web app writes them)
+    saved = meta.get("solver") or {}
+    base = saved.get("base") if args.l_srbfs is None else None
+    if args.l_srbfs is None:
+        args.l_srbfs = int(saved.get("count") or 162) if base is None else base.n
+    if args.diffuse_exponent is None:
+        args.diffuse_exponent = saved.get("diffuse_exponent", DIFFUSE_EXPONENT)
+    if not (args.diffuse_exponent >= 0 and args.diffuse_exponent < 1e3):
+        raise IbrushError("must be a finite number >= 0", field="--diffuse-exponent")
     if args.env_height < 2 or args.env_height > 8192:
         raise IbrushError("must be an integer in [2, 8192]", field="--env-height")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise IbrushError("exists and is not a folder", file=out, field="--out")
     engine = engine_for(sc, progress=not args.quiet)
-    solver = Solver(sc, engine, count=args.l_srbfs, diffuse_exponent=args.diffuse_exponent)
+    solver = Solver(sc, engine, count=args.l_srbfs, base=base, diffuse_exponent=args.diffuse_exponent)
     t0 = time.perf_counter()
     sol = solver.solve(strokes)
     for w in sol.warnings:
         print(f"warning: {w}", file=sys.stderr)
     L = sol.lighting
     cam = strokes[0].camera if strokes else sc.camera
+    # per-stroke results by the app's rule (Solver.result: what the lighting renders at the reachable
+    # vertices), so the table and report.json say what the web app's stroke list says
+    lobes = {r.id: r.lobe for r in sol.results}
+    results = [dataclasses.replace(solver.result(s, L), lobe=lobes.get(s.id)) for s in strokes]
 
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
@@ -94,7 +106,7 @@ def _solve(args):
         export.export_mitsuba(sc, L, tmp / "mitsuba", camera=cam, env_height=args.env_height, spp=args.spp)
         report = {"scene": sc.name, "scene_file": str(args.scene), "strokes_file": str(args.strokes),
                   "mesh_hash": sc.mesh_hash, "n_vertices": sc.n_vertices, "diffuse_exponent": args.diffuse_exponent,
-                  "camera": cam.to_dict(), **sol.to_dict()}
+                  "camera": cam.to_dict(), **sol.to_dict(), "strokes": [r.to_dict() for r in results]}
         (tmp / "report.json").write_text(json.dumps(report, indent=2))
         # move into place
         out.mkdir(parents=True, exist_ok=True)
@@ -105,7 +117,7 @@ def _solve(args):
             os.replace(src, dst)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    _print_table(sol, time.perf_counter() - t0)
+    _print_results(results, L, time.perf_counter() - t0)
     print(f"wrote {', '.join(OUTPUTS)} to {out}")
     return 0
 
@@ -235,17 +247,6 @@ def scene_of_strokes(path):
                       file=path, field="scene.file")
 
 
-def _print_table(sol, total):
-    print(f"{'stroke':<14} {'brush':<8} {'verts':>6} {'target (linear RGB)':<24} {'rendered':<24} {'rel.err':>7}  status")
-    for r in sol.results:
-        t = " ".join(f"{x:6.3f}" for x in r.target)
-        g = " ".join(f"{x:6.3f}" for x in r.rendered)
-        rel = "   -   " if r.relative != r.relative else f"{100 * r.relative:6.1f}%"
-        print(f"{r.id[:14]:<14} {r.brush:<8} {r.n_vertices:>6} {t:<24} {g:<24} {rel:>7}  {r.status}")
-    print(f"{sol.n_lights} L-SRBFs ({sol.lighting.n_base} base + {sol.n_added} added), "
-          f"{sol.n_painted} painted vertices, solved in {1000 * sol.seconds:.1f} ms")
-
-
 def register(sub):
     from ..solve import DIFFUSE_EXPONENT
 
@@ -256,10 +257,11 @@ def register(sub):
     p.add_argument("strokes", nargs="?", default=None, help="stroke file (.json, format 'ibrush-strokes'); "
                    "optional after a session (its own strokes)")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--l-srbfs", type=int, default=162, choices=(162, 642, 2562), help="base L-SRBFs (default 162)")
-    p.add_argument("--diffuse-exponent", type=float, default=DIFFUSE_EXPONENT,
-                   help=f"exponent p of the diffuse brush's weights w = (t'/max t')^p (default {DIFFUSE_EXPONENT}; "
-                        "1 is the paper's rule exactly)")
+    p.add_argument("--l-srbfs", type=int, default=None, choices=(162, 642, 2562),
+                   help="base L-SRBFs (default: the grid the stroke file was solved on, else 162)")
+    p.add_argument("--diffuse-exponent", type=float, default=None,
+                   help=f"exponent p of the diffuse brush's weights w = (t'/max t')^p (default: the stroke file's, "
+                        f"else {DIFFUSE_EXPONENT}; 1 is the paper's rule exactly)")
     p.add_argument("--env-height", type=int, default=512, help="lat-long env map height (width = 2 x height)")
     p.add_argument("--spp", type=int, default=256, help="samples per pixel in the exported Mitsuba scene")
     p.add_argument("--memory-budget", metavar="SIZE", default=None,

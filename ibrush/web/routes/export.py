@@ -83,7 +83,7 @@ async def export_strokes(state: AppDep, sid: str):
     s = ready(state, sid)
     from ...strokes import strokes_to_dict
 
-    d = strokes_to_dict(s.doc.strokes, s.loaded.scene, tonemap=s.doc.tonemap)
+    d = strokes_to_dict(s.doc.strokes, s.loaded.scene, tonemap=s.doc.tonemap, solver=s.session.solver_settings())
     return Response(json.dumps(d, indent=1), media_type="application/json",
                     headers=attachment(f"{stem(s)}.strokes.json"))
 
