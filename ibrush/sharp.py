@@ -18,7 +18,8 @@ the PRT kernel, :class:`ibrush.transfer._JitLookup`), exact constants for Lamber
 What is cached (per :class:`~ibrush.transfer.TransferEngine`, LRU): the view-independent
 ``W = V max(0, n . w_q)`` ``(n_vertices, Q)`` float32 per light *geometry* (kind, direction,
 radius or pixels + rotation, ``Q``) -- changing a light's power or colour reuses it; the
-region clustering per pixel set. Per view, glossy parts need one BRDF lookup per
+region clustering per pixel set. The coarse quadrature of a drag casts only the rows of the
+vertices facing the camera (the others render black anyway) and is cached per eye. Per view, glossy parts need one BRDF lookup per
 ``(vertex, q)``; Lambertian parts need none.
 
 Quality: ``"full"`` (default) and ``"coarse"`` (fewer directions, for interactive drags: the
@@ -41,7 +42,7 @@ from .sharplight import SharpLight, cap_directions
 DISC_Q = {"full": 16, "coarse": 4}
 DISC_WIDE_Q = {"full": 64, "coarse": 12}
 DISC_WIDE = np.deg2rad(1.0)
-REGION_Q = {"full": 128, "coarse": 24}
+REGION_Q = {"full": 128, "coarse": 12}
 QUALITIES = ("full", "coarse")
 
 
@@ -141,18 +142,24 @@ class SharpEngine:
         self.max_cache = int(max_cache)
         self._W: OrderedDict = OrderedDict()
         self._lookups: dict = {}
+        self._mi_scene = None
         self.last_seconds: dict = {}
 
     # ------------------------------------------------------------------ view independent
-    def weights(self, light: SharpLight, quality: str = "full") -> tuple[np.ndarray, np.ndarray]:
+    def weights(self, light: SharpLight, quality: str = "full", rows=None, eye=None) -> tuple[np.ndarray, np.ndarray]:
         """``(dirs (Q, 3), W (n_vertices, Q) float32)`` with ``W = V(x, w_q) max(0, n . w_q)``,
-        cached per light geometry (see module docstring)."""
-        key = _geometry_key(light, quality)
+        cached per light geometry (see module docstring). With ``rows`` only those vertices are
+        cast (the other rows are 0) and the entry is keyed by ``eye`` too."""
+        key = _geometry_key(light, quality) + (() if rows is None else (np.asarray(eye, float).tobytes(),))
         if key in self._W:
             self._W.move_to_end(key)
             return self._W[key]
         dirs, _ = quadrature(light, quality)
-        W = cast_weights(self.scene, dirs, self.eps)
+        if self._mi_scene is None:
+            from .raycast import scene_for
+
+            self._mi_scene = scene_for(self.scene)
+        W = cast_weights(self.scene, dirs, self.eps, rows=rows, mi_scene=self._mi_scene)
         self._W[key] = (dirs, W)
         while len(self._W) > self.max_cache:
             self._W.popitem(last=False)
@@ -181,7 +188,7 @@ class SharpEngine:
         t_rays = 0.0
         for light in lights:
             tr = time.perf_counter()
-            dirs, W = self.weights(light, quality)
+            dirs, W = self.weights(light, quality, *((np.nonzero(front)[0], eye) if quality == "coarse" else ()))
             t_rays += time.perf_counter() - tr
             _, power = quadrature(light, quality)
             for pi, (table, (tabs, cols)) in enumerate(zip(eng.tables, eng.components_per_part)):
@@ -221,18 +228,42 @@ class SharpEngine:
         return brdf_components(tabs, table, normals, wo, dirs) * W[rows][None]
 
 
-def cast_weights(scene, dirs, eps: float) -> np.ndarray:
-    """``V(x, d) max(0, n . d)`` for every vertex and direction: ``(n_vertices, len(dirs))`` float32,
-    rays from ``x + eps n`` cast with Mitsuba ``ray_test`` (only those above the tangent plane)."""
+def cast_weights(scene, dirs, eps: float, rows=None, mi_scene=None) -> np.ndarray:
+    """``V(x, d) max(0, n . d)`` for every vertex (or only ``rows``; the others are 0) and direction:
+    ``(n_vertices, len(dirs))`` float32. Rays from ``x + eps n`` are cast with Mitsuba ``ray_test``
+    (only those above the tangent plane), built and reduced inside Dr.Jit (MITSUBA.md section 1)."""
+    from .backend import drjit, mitsuba
     from .raycast import scene_for
-    from .visibility import cast
 
-    bits = cast(scene.vertices, scene.normals, scene_for(scene), np.asarray(dirs, np.float32), eps, progress=False,
-                desc="sharp light")
-    blocked = np.unpackbits(bits, axis=1, count=len(dirs)).astype(bool)
-    cos = np.maximum(scene.normals.astype(np.float32) @ np.asarray(dirs, np.float32).T, 0.0)
-    cos[blocked] = 0.0
-    return cos
+    mi, dr = mitsuba(), drjit()
+    ms = mi_scene if mi_scene is not None else scene_for(scene)
+    D = np.ascontiguousarray(dirs, np.float32)
+    nd = len(D)
+    n = scene.n_vertices
+    rows = np.arange(n) if rows is None else np.asarray(rows, np.int64)
+    out = np.zeros((n, nd), np.float32)
+    if len(rows) == 0 or nd == 0:
+        return out
+    V = mi.Point3f(np.ascontiguousarray(scene.vertices[rows], np.float32).T)
+    N = mi.Vector3f(np.ascontiguousarray(scene.normals[rows], np.float32).T)
+    Dd = mi.Vector3f(D.T)
+    per = max(1, (1 << 24) // nd)
+    for s in range(0, len(rows), per):
+        e = min(len(rows), s + per)
+        i = dr.arange(mi.UInt32, (e - s) * nd)
+        vi = i // nd + dr.opaque(mi.UInt32, s)
+        di = i % nd
+        nn = dr.gather(mi.Vector3f, N, vi)
+        d = dr.gather(mi.Vector3f, Dd, di)
+        cos = dr.dot(nn, d)
+        idx = dr.compress(cos > 0)
+        o = dr.gather(mi.Point3f, V, dr.gather(mi.UInt32, vi, idx))
+        dc = dr.gather(mi.Vector3f, d, idx)
+        hit = ms.ray_test(mi.Ray3f(o + dr.opaque(mi.Float, eps) * dr.gather(mi.Vector3f, nn, idx), dc))
+        w = dr.zeros(mi.Float, (e - s) * nd)
+        dr.scatter(w, dr.select(hit, 0.0, dr.gather(mi.Float, cos, idx)), idx)
+        out[rows[s:e]] = np.array(w, np.float32).reshape(e - s, nd)
+    return out
 
 
 def for_engine(engine) -> SharpEngine:

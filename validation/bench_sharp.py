@@ -44,6 +44,22 @@ def scene_55k():
     return sc, label
 
 
+def _region():
+    from ibrush.lighting import SharpLight
+
+    hdr = ROOT.parent / "shared" / "data" / "envmaps" / "studio_small_03_1k.hdr"
+    if hdr.exists():
+        from ibrush.envimport import load_envmap, split_sharp
+
+        lights, _, _ = split_sharp(load_envmap(hdr))
+        return max(lights, key=lambda x: x.pixels.size)
+    img = np.zeros((512, 1024, 3))
+    mask = np.zeros((512, 1024), bool)
+    mask[100:130, 300:340] = True
+    img[mask] = 50.0
+    return SharpLight.region_from_mask(img, mask)
+
+
 def run(runs: int = 7, log=print) -> dict:
     from ibrush import sharp, sphere
     from ibrush.lighting import SharpLight, SUN_RADIUS, preset
@@ -85,6 +101,16 @@ def run(runs: int = 7, log=print) -> dict:
         res[f"drag_{kind}"] = timed(lambda: add(kind, "coarse"), runs=max(runs, 10), warmup=0)
         log(f"[sharp] {name}: add (full) {res[f'add_{kind}'].fmt()}; drag update (coarse) "
             f"{res[f'drag_{kind}'].fmt()} = {1.0 / res[f'drag_{kind}'].median:.1f} updates/s")
+    # a lamp region: studio_small_03's larger softbox (9,549 pixels) when present, else a 40 x 30 px patch
+    region = _region()
+    R = [sphere.rotation_matrix(0.0, 0.05 * k, 0.0) for k in range(1, 200)]
+    rot = iter(R)
+    res["add_region"] = timed(lambda: se.radiance(eye, [region.rotated(next(rot))], "full"), runs=runs, warmup=0)
+    res["drag_region"] = timed(lambda: se.radiance(eye, [region.rotated(next(rot))], "coarse"), runs=max(runs, 10),
+                               warmup=0)
+    res["region_pixels"] = int(region.pixels.size)
+    log(f"[sharp] region ({region.pixels.size} pixels): add (full) {res['add_region'].fmt()}; drag update (coarse) "
+        f"{res['drag_region'].fmt()} = {1.0 / res['drag_region'].median:.1f} updates/s")
     # a power change reuses the cached rays
     sun = SharpLight.disc(fresh_dir(), SUN_RADIUS, power=(1.0, 1.0, 1.0))
     se.radiance(eye, [sun])
