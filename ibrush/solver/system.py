@@ -71,20 +71,25 @@ def vertex_terms(view, ids, lobes, base_S, lobe_S, n_base: int, invisible: float
 
     ``lobes``: ``[(centre (3,), bandwidth)]`` added after the ``n_base`` base lobes; ``base_S``,
     ``lobe_S``: the lobes' integrals ``int G``; ``reach (m,)`` bool. Returns ``(rows (3, m, n_l)
-    float64, Wv = (diffuse, specular) weight rows ``(m, n_l)`` each, reach (m,), (crm (k, m, n_l), col
+    float64 or None with one colour component, Wv = (diffuse, specular) weight rows ``(m, n_l)`` each, reach (m,), (crm (k, m, n_l), col
     (k, m, 3)))``: rows of light ``j`` with relative transfer ``r <= invisible`` (or of an
     unreachable vertex) are 0, ``crm`` the masked component rows (``rows = sum_k col_k crm_k``).
     """
     cr = view.component_rows(ids, lobes)  # (k, m, n_l)
     col = view.colors[:, ids, :]  # (k, m, 3)
-    rows = channel_rows(col, cr)  # (3, m, n_l)
-    tsum = rows.sum(0)  # (m, n_l)
+    if cr.shape[0] == 1:  # one colour component: no channel rows needed (rows[c] = col_c crm)
+        rows = None
+        tsum = cr[0] * col[0].astype(np.float64).sum(1)[:, None]
+    else:
+        rows = channel_rows(col, cr)  # (3, m, n_l)
+        tsum = rows.sum(0)  # (m, n_l)
     S = np.concatenate([base_S, lobe_S]) if len(lobe_S) else base_S
     per = tsum / S[None, :]
     mx = per[:, :n_base].max(1) if len(ids) else np.zeros(0)
     rel = np.clip(per / np.where(mx > 0, mx, 1.0)[:, None], 0.0, 1.0)
     vis = (rel > invisible) & reach[:, None]
-    rows *= vis[None]
+    if rows is not None:
+        rows *= vis[None]
     Wd = _power(rel, diffuse_exponent)
     Wd *= vis
     Ws = np.subtract(1.0, rel, out=rel)
@@ -125,6 +130,14 @@ class StrokeRows:
         return out
 
 
+def _msum(w, rows, crm, col) -> np.ndarray:
+    """``m_c = sum_v w_v r_vc`` ``(3, n_l)`` from channel rows, or from the component rows when
+    ``rows`` is None (one colour component)."""
+    if rows is not None:
+        return np.stack([w @ rows[c] for c in range(3)])
+    return (w[:, None] * col[0].astype(np.float64)).T @ crm[0]
+
+
 def build_rows(terms, ids, w, cols, eye=None) -> StrokeRows:
     """A :class:`StrokeRows` from :func:`vertex_terms` of all its vertices."""
     rows, Wv, reach, (crm, col) = terms
@@ -133,7 +146,7 @@ def build_rows(terms, ids, w, cols, eye=None) -> StrokeRows:
     r.fresh = rows
     r.ids, r.w, r.cols = np.asarray(ids, np.int64), np.asarray(w, np.float64), cols
     r.crm, r.col, r.reach = crm, col, reach
-    r.msum = np.stack([w @ rows[c] for c in range(3)]) if len(ids) else np.zeros((3, len(cols)))
+    r.msum = _msum(w, rows, crm, col) if len(ids) else np.zeros((3, len(cols)))
     r.Wd, r.Ws = w @ Wv[0], w @ Wv[1]
     r.sum_w = float(w.sum())
     r.reach_w = float(w[reach].sum())
@@ -159,7 +172,7 @@ def update_rows(old: StrokeRows, ids, w, terms_of) -> tuple[StrokeRows, np.ndarr
     r = StrokeRows()
     r.eye, r.fresh = old.eye, None
     r.ids, r.w, r.cols = ids, w, old.cols
-    r.msum = old.msum + np.stack([dws @ rows[c] for c in range(3)])
+    r.msum = old.msum + _msum(dws, rows, crm_v, col_v)
     r.Wd, r.Ws = old.Wd + dws @ Wv[0], old.Ws + dws @ Wv[1]
     r.sum_w = old.sum_w + float(dws.sum())
     # per-vertex arrays of the new vertex list: changed vertices from the fresh terms, the others
