@@ -132,7 +132,8 @@ class MultiscaleSolver:
 
     def __init__(self, scene, *, levels=LEVELS, resolution: int = DEFAULT_RESOLUTION, mu: float = MU,
                  kappa: float = KAPPA, batch: int = 64, max_rounds: int = 60, suns: int = 0,
-                 sun_radius: float | None = None):
+                 sun_radius: float | None = None, max_suns: int = 1, sun_cost: float = 1.0,
+                 refine_to: float = np.deg2rad(0.1)):
         from .sharplight import SUN_RADIUS, cap_solid_angle
 
         self.scene = scene
@@ -142,6 +143,11 @@ class MultiscaleSolver:
         self.suns = sphere.icosphere_directions(suns) if suns else np.zeros((0, 3))
         self.sun_radius = float(SUN_RADIUS if sun_radius is None else sun_radius)
         self.sun_omega = cap_solid_angle(self.sun_radius)
+        #: at most ``max_suns`` suns are kept (the strongest of a first solve, then a re-solve without
+        #: the other candidates); ``sun_cost`` multiplies their L1 price per unit power
+        self.max_suns, self.sun_cost = int(max_suns), float(sun_cost)
+        #: a single kept sun's direction is refined by a ring search down to ``refine_to`` radians
+        self.refine_to = float(refine_to)
         self.transfer = StrokeTransfer(scene, resolution)
         self.mu, self.kappa, self.batch, self.max_rounds = float(mu), float(kappa), int(batch), int(max_rounds)
         self._rows: dict[str, np.ndarray] = {}
@@ -181,35 +187,105 @@ class MultiscaleSolver:
 
         with threadpool_limits(1):   # small products: BLAS threads only add overhead on a busy machine
             X, rounds, working = self.solve_rows(A, Y, warm=warm)
-        t2 = time.perf_counter()
         J = self.dict.size
+        sun_dirs = {int(k): self.suns[k] for k in np.nonzero(X[J:].max(1) > 0)[0]}
+        if len(sun_dirs) == 1 and self.refine_to > 0:
+            with threadpool_limits(1):
+                k = next(iter(sun_dirs))
+                sun_dirs[k], X, A = self._refine_sun(active, A, Y, X, k)
+        t2 = time.perf_counter()
         nz = X[:J].max(1) > 0
         from .sharplight import SharpLight
 
-        sharp = [SharpLight("disc", direction=self.suns[k], radius=self.sun_radius, radiance=X[J + k], name=f"sun{k}")
-                 for k in np.nonzero(X[J:].max(1) > 0)[0]]
+        sharp = [SharpLight("disc", direction=d, radius=self.sun_radius, radiance=X[J + k], name=f"sun{k}")
+                 for k, d in sun_dirs.items()]
         L = Lighting(self.dict.centres[nz], self.dict.bandwidths[nz], X[:J][nz], name="multiscale", sharp=sharp)
         rendered = np.stack([A[c] @ X[:, c] for c in range(3)], 1) if len(active) else np.zeros((0, 3))
         per = {int(self.dict.levels[lv]): int((self.dict.level[nz] == lv).sum()) for lv in range(len(self.dict.levels))}
         per["suns"] = len(sharp)
         return MultiscaleSolution(L, rendered, t2 - t1, t1 - t0, rounds, working, per)
 
+    def _refine_sun(self, strokes, A, Y, X, k):
+        """Ring search around sun candidate ``k`` (steps halving from the candidate spacing to
+        ``refine_to`` radians): for each direction its exact column replaces the candidate's and the
+        non-zero lobes plus the sun are re-fitted (Lawson-Hanson on that working set); the direction
+        with the smallest residual wins. Returns ``(direction, X, A)`` with the sun's column updated."""
+        from .keylight import _ring
+
+        J0 = self.dict.size
+        m = max(len(strokes), 1)
+        lobes = [np.nonzero(X[:J0, c] > 0)[0] for c in range(3)]
+
+        P = np.concatenate([self.dict.power, [self.sun_omega * self.sun_cost]])
+        pen = []
+        for c in range(3):                   # the same L1 price per unit power as the solve
+            abar = max(float((A[c][:, :J0].mean(0) / self.dict.power).max()), 1e-30)
+            pen.append(self.mu * float(np.abs(Y[:, c]).mean()) * abar)
+
+        def fit(col):                        # col (3, m): the sun's column for one direction
+            xs, res = [], 0.0
+            for c in range(3):
+                a = np.concatenate([A[c][:, lobes[c]], col[c][:, None]], 1)
+                lin = pen[c] * np.concatenate([P[lobes[c]], P[-1:]])
+                x = nnls_gram_lh(a.T @ a / m, a.T @ Y[:, c] / m - lin)
+                res += float(np.sum((a @ x - Y[:, c]) ** 2) / (2 * m) + lin @ x)
+                xs.append(x)
+            return res, xs
+
+        d = self.suns[k]
+        col = A[:, :, J0 + k]
+        best, xs = fit(col)
+        step = 0.5 * float(np.arccos(np.clip(np.sort(self.suns @ d)[-2], -1, 1))) if len(self.suns) > 1 else 0.01
+        while step >= self.refine_to:
+            ring = _ring(d, step)
+            cols = self.transfer.directional_rows(strokes, ring, self.sun_omega).astype(np.float64)  # (3, m, r)
+            fits = [fit(cols[:, :, i]) for i in range(len(ring))]
+            i = int(np.argmin([f[0] for f in fits]))
+            if fits[i][0] < best:
+                best, xs, d, col = fits[i][0], fits[i][1], ring[i], cols[:, :, i]
+            else:
+                step /= 2
+        X = X.copy()
+        A = A.copy()
+        A[:, :, J0 + k] = col
+        for c in range(3):
+            X[:J0, c] = 0.0
+            X[lobes[c], c] = xs[c][:-1]
+            X[J0 + k, c] = xs[c][-1]
+        return d, X, A
+
     def solve_rows(self, A, Y, *, warm: bool = True):
         """Active-set solve on rows ``A (3, m, J)`` and targets ``Y (m, 3)``; returns
         ``(X (J, 3), outer iterations, final passive-set size)``."""
+        X, rounds, working = self._solve_rows(A, Y, warm, None)
+        K, J0 = len(self.suns), self.dict.size
+        if K and self.max_suns >= 0:
+            found = np.nonzero(X[J0:].max(1) > 0)[0]
+            if len(found) > self.max_suns:
+                keep = found[np.argsort(X[J0 + found].sum(1))[::-1][: self.max_suns]]
+                allowed = np.zeros(A.shape[2], bool)
+                allowed[:J0] = True
+                allowed[J0 + keep] = True
+                X, r2, working = self._solve_rows(A, Y, False, allowed)
+                rounds += r2
+        return X, rounds, working
+
+    def _solve_rows(self, A, Y, warm, allowed):
         J = A.shape[2]
         X = np.zeros((J, 3))
         P = np.concatenate([self.dict.power, np.full(len(self.suns), self.sun_omega)])
+        price = np.concatenate([np.ones(self.dict.size), np.full(len(self.suns), self.sun_cost)])
         rounds = working = 0
         for c in range(3):
             a, y = A[c], Y[:, c]
             abar = max(float((a[:, : self.dict.size].mean(0) / P[: self.dict.size]).max()), 1e-30)  # per unit power
-            lin = self.mu * float(np.abs(y).mean()) * abar * P   # L1 on the total power
+            lin = self.mu * float(np.abs(y).mean()) * abar * P * price   # L1 on the total power
             quad = self.kappa * (abar * P) ** 2                 # quadratic power penalty
             prev = self._working[c] if warm else None
             if prev is None or not len(prev):
                 prev = np.nonzero(self.dict.level == 0)[0]   # start from the coarse grid
-            x, it = lawson_hanson(a, y, lin, quad, passive=prev, batch=self.batch, max_iter=self.max_rounds)
+            x, it = lawson_hanson(a, y, lin, quad, passive=prev, batch=self.batch, max_iter=self.max_rounds, scale=P,
+                                  allowed=allowed)
             X[:, c] = x
             self._working[c] = np.nonzero(x > 0)[0]
             rounds += it
@@ -217,7 +293,8 @@ class MultiscaleSolver:
         return X, rounds, working
 
 
-def lawson_hanson(a, y, lin, quad, *, passive=None, batch: int = 64, max_iter: int = 60, rtol: float = 1e-7):
+def lawson_hanson(a, y, lin, quad, *, passive=None, batch: int = 64, max_iter: int = 60, rtol: float = 1e-7,
+                  scale=None, allowed=None):
     """``argmin_{x >= 0} |a x - y|^2 / (2 m) + lin . x + sum quad x^2 / 2`` for a wide ``a (m, J)``.
 
     Column generation: a working set ``W`` (warm: ``passive``; else the ``J`` columns' first level is
@@ -225,12 +302,17 @@ def lawson_hanson(a, y, lin, quad, *, passive=None, batch: int = 64, max_iter: i
     normal equations (:func:`nnls_gram_lh`), then every column's gradient at the solution is
     computed once (one pass over ``a``) and the ``batch`` columns with the largest positive ones
     join ``W``, which keeps only its non-zero members. Ends when no gradient exceeds ``rtol`` of the
-    largest initial one: the KKT condition of the whole problem. Returns ``(x (J,), outer rounds)``."""
+    largest initial one: the KKT condition of the whole problem. ``scale (J,)``: columns are ranked and
+    the tolerance applied per unit of ``scale`` (the solver passes each lobe's power, so a sun disc's
+    tiny column competes with wide lobes per watt, not per coefficient). ``allowed (J,)`` bool: only
+    those columns may enter. Returns ``(x (J,), rounds)``."""
     m, J = a.shape
     m = max(m, 1)
     at = np.ascontiguousarray(a.T, np.float32)   # (J, m): each gradient pass streams this once
     g_all = (at @ y.astype(np.float32)).astype(np.float64) / m - lin
-    tol = rtol * (float(np.abs(g_all).max()) + 1e-300)
+    sc = np.ones(J) if scale is None else np.asarray(scale, np.float64)
+    ok = np.ones(J, bool) if allowed is None else np.asarray(allowed, bool)
+    tol = rtol * (float(np.abs(g_all / sc)[ok].max()) + 1e-300)
     W = np.asarray(passive, np.int64) if passive is not None and len(passive) else np.zeros(0, np.int64)
     x = np.zeros(J)
     it = 0
@@ -245,8 +327,9 @@ def lawson_hanson(a, y, lin, quad, *, passive=None, batch: int = 64, max_iter: i
             r = (y - aw @ xw).astype(np.float32)
         else:
             r = y.astype(np.float32)
-        w = (at @ r).astype(np.float64) / m - lin - quad * x
+        w = ((at @ r).astype(np.float64) / m - lin - quad * x) / sc
         w[W] = -np.inf
+        w[~ok] = -np.inf
         cand = np.nonzero(w > tol)[0]
         if len(cand) == 0:
             break

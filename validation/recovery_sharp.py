@@ -37,6 +37,12 @@ def run(ns=(5, 20, 100), spp=512, res=128, suns=10242, seed=0, log=print):
     noise = rel_rmse(ref2[..., :3], ref[..., :3], obj)
     pool = seen_points(sc, sc.camera, max(ns) * 3, seed=seed)
     colours = point_radiance(sc, truth, pool[: max(ns)], sc.camera, spp=8192, seed=3)
+    from ibrush import sphere as SP
+    from validation.sunsky import sun_direction
+
+    dpx = SP.latlong_pixel_directions(*truth.shape[:2]).reshape(-1, 3)
+    near = dpx @ sun_direction(40.0, 30.0) > np.cos(np.deg2rad(1.0))
+    truth_sun = (truth.reshape(-1, 3)[near] * SP.latlong_pixel_solid_angles(*truth.shape[:2]).ravel()[near, None]).sum(0)
     out = {"noise": noise, "spp": spp, "cases": []}
     for n in ns:
         strokes = [S.from_vertices(sc, [int(v)], colours[k], id=f"p{k}") for k, v in enumerate(pool[:n])]
@@ -46,7 +52,13 @@ def run(ns=(5, 20, 100), spp=512, res=128, suns=10242, seed=0, log=print):
         t = time.perf_counter() - t0
         img = render(reference_dict(sc, sol.lighting, spp=spp, seed=1, env_height=512))
         e = rel_rmse(img[..., :3], ref[..., :3], obj)
-        case = {"n": n, "error": e, "error_noise_corrected": noise_corrected(e, noise), "seconds": t,
+        sun = max(sol.lighting.sharp, key=lambda x: x.power().sum()) if sol.lighting.sharp else None
+        from validation.sunsky import sun_direction
+
+        sd = sun_direction(40.0, 30.0)
+        case_sun = ({"sun_angle_deg": float(np.degrees(np.arccos(np.clip(sun.direction @ sd, -1, 1)))),
+                     "sun_power": sun.power().tolist(), "sun_power_truth": truth_sun.tolist()} if sun else {})
+        case = {**case_sun, "n": n, "error": e, "error_noise_corrected": noise_corrected(e, noise), "seconds": t,
                 "solve_s": sol.seconds, "lobes": sol.lighting.n, "per_level": sol.per_level,
                 "painted_fit": sol.relative_error(colours[:n])}
         out["cases"].append(case)
