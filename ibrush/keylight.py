@@ -226,3 +226,25 @@ def find_key_light(scene, lit, shadow, others=(), **kw) -> KeyLightResult:
     """One-call form of :meth:`KeyLightSearch.search` (``kw``: its keywords and the constructor's)."""
     ctor = {k: kw.pop(k) for k in ("candidates", "count", "resolution") if k in kw}
     return KeyLightSearch(scene, **ctor).search(lit, shadow, others, **kw)
+
+
+def set_key_light(session, lit_ids, shadow_ids, *, search: KeyLightSearch | None = None, commit: bool = True,
+                  **kw) -> KeyLightResult:
+    """The key-light tool on a :class:`ibrush.session.Session`: strokes ``lit_ids`` / ``shadow_ids``
+    (stroke ids of the session) mark where the sun should and should not reach; every other enabled
+    stroke feeds the smooth part. The result becomes the session's lighting as one history state
+    (``"key light"``: undoable; saved with the session and exported like every sharp light, since it
+    is a :class:`ibrush.sharplight.SharpLight` disc), and later solves keep the sun and refit the lobes.
+    ``kw``: :meth:`KeyLightSearch.search` keywords. Unknown ids raise :class:`IbrushError`."""
+    by_id = {s.id: s for s in session.strokes}
+    for sid in list(lit_ids) + list(shadow_ids):
+        if sid not in by_id:
+            raise IbrushError(f"no stroke with id '{sid}'", field="id")
+    lit = [by_id[i] for i in lit_ids]
+    shadow = [by_id[i] for i in shadow_ids]
+    marked = set(lit_ids) | set(shadow_ids)
+    others = [s for s in session.strokes if s.id not in marked]
+    ks = search or KeyLightSearch(session.scene, count=session.count)
+    res = ks.search(lit, shadow, others, **kw)
+    session.set_lighting(res.lighting, "key light", commit=commit)
+    return res

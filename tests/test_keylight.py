@@ -69,3 +69,28 @@ def test_key_light_needs_lit_and_shadow(setup):
     s = S.from_vertices(sc, [0], [1, 1, 1])
     with pytest.raises(IbrushError, match="lit stroke and one shadow stroke"):
         ks.search([s], [])
+
+
+def test_key_light_in_a_session_is_undoable_and_saved(setup, tmp_path):
+    from ibrush.keylight import set_key_light
+    from ibrush.session import Session
+
+    sc, ks = setup
+    d = np.array([0.45, 0.8, 0.3])
+    d /= np.linalg.norm(d)
+    rad = np.array([1.0, 0.9, 0.8]) * 2.0 / cap_solid_angle(SUN_RADIUS)
+    lit, shadow, others = _paint(sc, ks, d, rad, np.zeros((162, 3)))
+    sess = Session(sc)
+    for s in lit + shadow + others:
+        sess.add_stroke(s, solve=False)
+    n_hist = len(sess.history_labels())
+    res = set_key_light(sess, [s.id for s in lit], [s.id for s in shadow], search=ks)
+    assert len(sess.lighting.sharp) == 1
+    assert sess.history_labels()[-1] == "key light" and len(sess.history_labels()) == n_hist + 1
+    path = sess.save(tmp_path / "sess")
+    back = Session.load(path, scene=sc)
+    np.testing.assert_allclose(back.lighting.sharp[0].direction, res.direction, atol=1e-12)
+    sess.undo()
+    assert len(sess.lighting.sharp) == 0
+    with pytest.raises(IbrushError, match="no stroke with id 'nope'"):
+        set_key_light(sess, ["nope"], [shadow[0].id], search=ks)
