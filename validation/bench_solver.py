@@ -165,18 +165,27 @@ def plot_grid(rows, out: Path) -> Path:
         if not rr:
             continue
         x = [r["strokes"] for r in rr]
-        ax[0].loglog(x, [r["solve_s"] for r in rr], marker=m, label=f"{n_l} L-SRBFs")
+        line, = ax[0].loglog(x, [r["solve_s"] for r in rr], marker=m, label=f"{n_l} L-SRBFs, wall")
+        if all("solve_cpu_s" in r for r in rr):
+            ax[0].loglog(x, [r["solve_cpu_s"] for r in rr], marker=m, ls="--", color=line.get_color(),
+                         label=f"{n_l} L-SRBFs, CPU")
         ax[1].semilogx(x, [r["peak_rss_mb"] / 1024 for r in rr], marker=m, label=f"{n_l} L-SRBFs")
     for (n_l, n), (ts, rs) in TARGETS.items():
         ax[0].plot([n], [ts], "k_", ms=18, mew=2)
         ax[1].plot([n], [rs], "k_", ms=18, mew=2)
     ax[0].set_ylabel("solve from scratch (s)")
     ax[1].set_ylabel("peak RSS of the process (GB)")
+    xs = sorted({r["strokes"] for r in rows})
+    load = [r["load_average"] for r in rows if "load_average" in r]
     for a in ax:
         a.set_xlabel("one-point strokes")
+        a.set_xticks(xs)
+        a.set_xticklabels([str(x) for x in xs])
+        a.minorticks_off()
         a.grid(True, which="both", alpha=0.3)
-        a.legend(fontsize=8)
-    fig.suptitle("Solver at scale: 55k-vertex bunny on a plane (bars: the issue's targets)")
+        a.legend(fontsize=7)
+    fig.suptitle("Solver at scale: 55k-vertex bunny on a plane (bars: the issue's targets"
+                 + (f"; load average {np.median(load):.0f} on 2 cores)" if load else ")"))
     fig.tight_layout()
     fig.savefig(out / "solver_scale.png", dpi=110)
     plt.close(fig)

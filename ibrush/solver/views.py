@@ -233,6 +233,20 @@ class ViewCache:
         return v, dropped
 
 
+def _display_threads(macs: float):
+    """Up to two BLAS threads for a large display product when the machine has a core free (the
+    web app runs its small algebra on one)."""
+    import contextlib
+
+    if macs < 1e8:
+        return contextlib.nullcontext()
+    from ..solve import _idle_cores
+    from .nnls import blas_controller
+
+    n = _idle_cores()
+    return blas_controller().limit(limits=n, user_api="blas") if n > 1 else contextlib.nullcontext()
+
+
 class DisplayViews:
     """Full ``T'`` of the current view for display (every vertex, buried vertices filled), built
     through :meth:`ibrush.transfer.TransferEngine.display_transfer`: the transfer samples of the
@@ -272,7 +286,9 @@ class DisplayViews:
             if len(blocks) > MAX_LOBE_COLUMNS:
                 blocks.pop(next(iter(blocks)))
             K = self.engine.kernel(centres, bandwidths)
-            blocks[key] = self.engine.display_columns(e["samples"], e["front"], K)
+            macs = e["samples"].shape[0] * e["samples"].shape[1] * K.shape[0] * K.shape[1]
+            with _display_threads(macs):
+                blocks[key] = self.engine.display_columns(e["samples"], e["front"], K)
         return blocks[key]
 
     def transfer(self, eye, lighting, n_base: int):
