@@ -121,8 +121,17 @@ def test_the_cli_gives_the_apps_lighting_results_and_image(tmp_path):
         png_app = c.get(f"/api/sessions/{sid}/export/render.png").content
         strokes_file = tmp_path / "app.strokes.json"
         strokes_file.write_bytes(c.get(f"/api/sessions/{sid}/export/strokes.json").content)
+        zipped = c.get(f"/api/sessions/{sid}/export/session.zip")
+        assert zipped.status_code == 200 and zipped.headers["content-type"] == "application/zip"
     assert L_app.n_base == 642 and L_app.n == 643
     folder = root / sid
+    # the downloaded session folder opens in the CLI with the same lighting
+    import io
+    import zipfile
+
+    zipfile.ZipFile(io.BytesIO(zipped.content)).extractall(tmp_path / "unzipped")
+    (down,) = list((tmp_path / "unzipped").iterdir())
+    np.testing.assert_array_equal(Session.load(down).lighting.coeffs, L_app.coeffs)
     # the saved session: the same lighting
     ses = Session.load(folder)
     np.testing.assert_allclose(ses.lighting.coeffs, L_app.coeffs, rtol=1e-6, atol=1e-12)

@@ -234,3 +234,20 @@ def mitsuba_zip_bytes(scene, lighting, tonemap, stem: str, env_image=None) -> by
                 if f.is_file():
                     z.write(f, f"{stem}/{f.relative_to(out).as_posix()}")
         return buf.getvalue()
+
+
+def folder_zip_bytes(folder, stem: str, skip=lambda name: name.startswith(".")) -> bytes:
+    """Every file under ``folder`` (names for which ``skip`` is false, at any depth) as a zip whose
+    entries lie under ``stem/`` (a saved session folder as one download)."""
+    import io
+    import zipfile
+
+    folder = Path(folder)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        for f in sorted(folder.rglob("*")):
+            rel = f.relative_to(folder)
+            if f.is_file() and not any(skip(part) for part in rel.parts):
+                z.write(f, f"{stem}/{rel.as_posix()}")
+    return buf.getvalue()
+

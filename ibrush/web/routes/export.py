@@ -93,3 +93,17 @@ async def export_session(state: AppDep, sid: str):
     s = state.get(sid)
     return Response(s.path.read_bytes(), media_type="application/json",
                     headers=attachment(f"{stem(s)}_session.json"))
+
+
+@router.get("/api/sessions/{sid}/export/session.zip",
+            summary="The session folder (session.json, its arrays, background, imported maps) as a zip")
+async def export_session_zip(state: AppDep, sid: str):
+    from ...io.export import folder_zip_bytes
+
+    s = state.get(sid)
+    async with state.lock(sid):  # no save in between: the JSON and the arrays it names travel together
+        data = await anyio.to_thread.run_sync(
+            lambda: folder_zip_bytes(s.folder, f"{stem(s)}_session",
+                                     skip=lambda n: n.startswith(".") or ".unreadable-" in n))
+    return Response(data, media_type="application/zip", headers=attachment(f"{stem(s)}_session.zip"))
+

@@ -847,7 +847,7 @@ $("export-button").onclick = () => menu($("export-button"), [
   "-",
   { label: "View as image (PNG)", note: "over the backdrop", run: () => saveViewImage() },
   { label: "Strokes (JSON)", note: "for ibrush solve", run: () => download("/export/strokes.json") },
-  { label: "Session file (JSON)", note: "strokes, lighting, history", run: () => download("/export/session.json") },
+  { label: "Session folder (zip)", note: "strokes, lighting, history: ibrush solve / validate read it", run: () => download("/export/session.zip") },
 ]);
 async function saveViewImage() {
   await viewer.nextFrame();
