@@ -569,7 +569,12 @@ def paint_color_to_hdr(tm: ToneMap, color: Any, intensity_ev: float = 0.0) -> np
     ev = float(intensity_ev)
     if not math.isfinite(ev):
         raise ValueError("intensity_ev must be finite")
-    return display_to_hdr_color(tm, color, max_display=PAINT_MAX_DISPLAY) * 2.0**ev
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = display_to_hdr_color(tm, color, max_display=PAINT_MAX_DISPLAY) * 2.0**ev
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"the color is not finite under this tone map (key {tm.key:g}, log-average "
+                         f"{tm.log_average:g}): choose another exposure")
+    return out
 
 
 def brightness_ratio(target: Any, current: Any) -> float:

@@ -49,7 +49,7 @@ class ViewIn(Strict):
 
 
 class ToneIn(Strict):
-    key: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=100.0)] | None = None
+    key: Annotated[float, Field(allow_inf_nan=False, ge=1e-4, le=100.0)] | None = None
     log_average: Annotated[float, Field(allow_inf_nan=False, ge=1e-9, le=1e9)] | None = None
     saturation: Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=1.0)] | None = None
     gesture: Gesture | None = None

@@ -61,7 +61,10 @@ def hdr(s: WebSession, c) -> np.ndarray:
     white and near-white ask for at most 16 x the tone map's mid level x 2^EV)."""
     from ...tonemap import paint_color_to_hdr
 
-    return paint_color_to_hdr(s.doc.tonemap, np.array(c.srgb, float), c.intensity)
+    try:
+        return paint_color_to_hdr(s.doc.tonemap, np.array(c.srgb, float), c.intensity)
+    except ValueError as exc:
+        raise IbrushError(str(exc), field="color") from None
 
 
 def find_stroke(doc, stroke_id: str) -> int:

@@ -1,0 +1,150 @@
+"""API fuzzing (issue 16): schemathesis over every operation of ``/openapi.json`` (bounded
+examples), stateful through the schema's OpenAPI links (paint, then extend / recolour / move /
+delete that stroke), and a hypothesis fuzz of the session WebSocket's messages. Zero 5xx, zero
+server exceptions, and the session unchanged after every refused request."""
+from __future__ import annotations
+
+import json
+import time
+import warnings
+
+import pytest
+
+schemathesis = pytest.importorskip("schemathesis")
+hypothesis = pytest.importorskip("hypothesis")
+from hypothesis import HealthCheck, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    from fastapi.testclient import TestClient  # noqa: E402
+
+from ibrush.web.catalog import SceneCatalog  # noqa: E402
+from ibrush.web.server import create_app  # noqa: E402
+
+SCENE = "builtin:sphere"
+EXAMPLES = 4  # per operation: bounded, the whole file stays well under a minute on 2 cores
+# left out: a Mitsuba render, loading a new scene, and env-map exports up to 4096 x 8192 (seconds each)
+SLOW = [("GET", "/api/sessions/{sid}/export/mitsuba.zip"), ("POST", "/api/sessions"),
+        ("GET", "/api/sessions/{sid}/export/env.exr"), ("GET", "/api/sessions/{sid}/export/env.png"),
+        ("GET", "/api/sessions/{sid}/export/render.png")]  # the last renders at the page camera, up to 8192^2
+
+_tmp = None
+APP = None
+CLIENT = None
+SID = None
+
+
+def _setup():
+    global APP, CLIENT, SID, _tmp
+    if APP is not None:
+        return
+    import tempfile
+
+    _tmp = tempfile.TemporaryDirectory()
+    APP = create_app(SceneCatalog(), _tmp.name, SCENE)
+    CLIENT = TestClient(APP, raise_server_exceptions=True)
+    CLIENT.__enter__()
+    SID = CLIENT.post("/api/sessions", json={"scene": SCENE}).json()["id"]
+    t0 = time.time()
+    while not CLIENT.get(f"/api/sessions/{SID}").json().get("ready"):
+        assert time.time() - t0 < 240
+        time.sleep(0.1)
+
+
+_setup()
+
+
+def _state():
+    st_ = CLIENT.get(f"/api/sessions/{SID}").json()
+    return {k: st_[k] for k in ("tonemap", "lighting", "strokes", "camera", "can_undo", "background")}
+
+
+schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
+for method, path in SLOW:
+    schema = schema.exclude(method=method, path=path)
+
+
+def test_the_schema_links_a_painted_stroke_to_its_edits():
+    s = APP.openapi()
+    links = s["paths"]["/api/sessions/{sid}/strokes"]["post"]["responses"]["200"]["links"]
+    assert set(links) == {"ExtendStroke", "RecolorStroke", "MoveStroke", "DeleteStroke"}
+    for link in links.values():
+        assert link["parameters"]["stroke_id"] == "$response.body#/stroke/id"
+
+
+def _check(case, response, before):
+    assert response.status_code < 500, (case.method, case.path, response.status_code, response.text[:300])
+    if 400 <= response.status_code < 500:
+        if "application/json" in response.headers.get("content-type", ""):
+            assert "error" in response.json()
+        assert _state() == before, (case.method, case.path, response.status_code, response.text[:200])
+
+
+@schema.parametrize()
+@settings(max_examples=EXAMPLES, deadline=None, derandomize=True,
+          suppress_health_check=list(HealthCheck), phases=[hypothesis.Phase.explicit, hypothesis.Phase.generate])
+def test_every_operation_answers_without_5xx(case):
+    if "sid" in (case.path_parameters or {}):
+        case.path_parameters["sid"] = SID
+    before = _state()
+    response = case.call()
+    _check(case, response, before)
+
+
+class Workflow(schema.as_state_machine()):
+    """Paint strokes on the one ready session, then act on them through the links."""
+
+    def before_call(self, case):
+        if "sid" in (case.path_parameters or {}):
+            case.path_parameters["sid"] = SID
+        self._before = _state()
+
+    def validate_response(self, response, case, additional_checks=None, **kwargs):
+        _check(case, response, self._before)
+
+
+TestStatefulWorkflow = Workflow.TestCase
+TestStatefulWorkflow.settings = settings(max_examples=6, stateful_step_count=6, deadline=None, derandomize=True,
+                                         suppress_health_check=list(HealthCheck))
+
+
+# ----------------------------------------------------------------------------- the WebSocket
+_json = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(max_size=20),
+                     lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8), c, max_size=4),
+                     max_leaves=12)
+_messages = st.one_of(
+    st.builds(lambda d: json.dumps(d), st.fixed_dictionaries({"type": st.sampled_from(["ping", "dtype", "view", "x"])},
+                                                             optional={"value": st.sampled_from(["f32", "f16", "f64", 3]),
+                                                                       "t": _json})),
+    st.builds(json.dumps, _json),
+    st.text(max_size=200),
+    st.binary(max_size=300),
+    st.just("x" * 5000),  # over the message limit
+)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@hypothesis.given(msgs=st.lists(_messages, min_size=1, max_size=6))
+def test_websocket_messages_never_break_the_server(msgs):
+    before = _state()
+    with CLIENT.websocket_connect(f"/api/sessions/{SID}/ws") as ws:
+        first = json.loads(ws.receive_text())
+        assert first["type"] == "state"
+        ws.receive_bytes()  # the first radiance frame
+        for m in msgs:
+            if isinstance(m, bytes):
+                ws.send_bytes(m)
+            else:
+                ws.send_text(m)
+        ws.send_text(json.dumps({"type": "ping", "t": 1}))
+        for _ in range(len(msgs) + 2):  # replies (errors or pongs) until the pong of our ping
+            msg = ws.receive()
+            if msg.get("text") is None:
+                continue
+            reply = json.loads(msg["text"])
+            assert reply.get("type") in ("pong", "error", "state", "dtype", "solve", "progress"), reply
+            if reply.get("type") == "pong" and reply.get("t") == 1:
+                break
+    assert _state() == before
+    assert CLIENT.get(f"/api/sessions/{SID}").status_code == 200
