@@ -130,6 +130,16 @@ class SurfacePointIn(Strict):
                     Field(min_length=3, max_length=3)]
 
 
+class KeyLightIn(Strict):
+    """The key-light tool (issue 13): the strokes where the sun should reach and where its shadow
+    should be; every other stroke feeds the smooth part (:func:`ibrush.keylight.set_key_light`)."""
+
+    lit: Annotated[list[StrokeId], Field(min_length=1, max_length=64)]
+    shadow: Annotated[list[StrokeId], Field(min_length=1, max_length=64)]
+    radius_deg: float = Field(0.25, allow_inf_nan=False, ge=0.05, le=20.0,
+                              description="the sun disc's angular radius, degrees")
+
+
 class RotateToolIn(Strict):
     grab: SurfacePointIn
     to: SurfacePointIn

@@ -12,7 +12,8 @@ from fastapi.responses import Response
 
 from ...errors import IbrushError
 from ..app import NotFound, NotReady
-from ..models import MAX_BACKGROUND_BYTES, MAX_ENVMAP_BYTES, MAX_IMAGE_PIXELS, PresetIn, RotateIn, RotateToolIn
+from ..models import (MAX_BACKGROUND_BYTES, MAX_ENVMAP_BYTES, MAX_IMAGE_PIXELS, KeyLightIn, PresetIn, RotateIn,
+                      RotateToolIn)
 from ..state import Document
 from .common import AppDep, read_upload, ready
 
@@ -139,6 +140,34 @@ async def lighting_groups_png(state: AppDep, sid: str):
     env, meta = s.envs.get(s.doc.env)
     data = await anyio.to_thread.run_sync(lambda: overlay_png(env, meta))
     return Response(data, media_type="image/png", headers={"Cache-Control": "max-age=3600"})
+
+
+@router.post("/api/sessions/{sid}/lighting/keylight", summary="Key light: one sun from lit and shadow strokes")
+async def lighting_keylight(state: AppDep, sid: str, body: KeyLightIn):
+    """Search the sun's direction (ray-cast visibility over 10,242 directions, then refinement), its
+    power and the smooth lobes (:mod:`ibrush.keylight`); the result is one undoable history state."""
+    from ...keylight import KeyLightSearch
+
+    def fn(s):
+        by_id = {st.id: st for st in s.doc.strokes}
+        for i in body.lit + body.shadow:
+            if i not in by_id:
+                raise IbrushError(f"no stroke with id '{i}'", field="lit" if i in body.lit else "shadow")
+        if set(body.lit) & set(body.shadow):
+            raise IbrushError("a stroke cannot be both lit and shadow", field="shadow")
+        marked = set(body.lit) | set(body.shadow)
+        ks = KeyLightSearch(s.loaded.scene, count=s.session.count)
+        res = ks.search([by_id[i] for i in body.lit], [by_id[i] for i in body.shadow],
+                        [st for st in s.doc.strokes if st.id not in marked], radius=float(np.deg2rad(body.radius_deg)))
+
+        def edit(doc: Document):
+            doc.lighting = res.lighting.copy()
+        s.apply("key light", edit)
+        return {"direction": res.direction.tolist(), "radiance": res.radiance.tolist(),
+                "radius_deg": float(np.rad2deg(res.radius)), "score": res.score, "residual": res.residual,
+                "seconds": res.seconds}
+
+    return await state.run(sid, fn)
 
 
 @router.post("/api/sessions/{sid}/rotate", summary="Rotation tool: keep the radiance under the cursor (§4.4)")

@@ -1,0 +1,66 @@
+"""The key-light tool through the web API: POST /api/sessions/{sid}/lighting/keylight."""
+from __future__ import annotations
+
+import time
+import warnings
+
+import pytest
+
+pytest.importorskip("fastapi")
+pytest.importorskip("httpx")
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    from fastapi.testclient import TestClient  # noqa: E402
+
+from ibrush.web.catalog import SceneCatalog  # noqa: E402
+from ibrush.web.server import create_app  # noqa: E402
+
+SCENE = "builtin:statue"
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    app = create_app(SceneCatalog(), tmp_path_factory.mktemp("sessions"), SCENE)
+    with TestClient(app) as c:
+        yield c
+
+
+def _ready(client, sid, timeout=240):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        st = client.get(f"/api/sessions/{sid}").json()
+        if st.get("ready"):
+            return st
+        time.sleep(0.1)
+    raise AssertionError("scene did not load")
+
+
+def _paint(client, sid, st, p, srgb):
+    r = client.post(f"/api/sessions/{sid}/strokes", json={
+        "brush": "diffuse", "color": {"srgb": list(srgb)}, "radius": 12, "points": [{"p": list(p)}],
+        "camera": st["camera"]})
+    assert r.status_code == 200, r.text
+    return r.json()["stroke"]["id"]
+
+
+def test_key_light_endpoint_sets_an_undoable_sun(client):
+    sid = client.post("/api/sessions", json={"scene": SCENE}).json()["id"]
+    st = _ready(client, sid)
+    shadow = _paint(client, sid, st, (0.35, 0.0, -0.35), (0.05, 0.05, 0.05))     # next to the statue base
+    lit = [_paint(client, sid, st, p, (0.9, 0.85, 0.8)) for p in ((1.6, 0.0, 1.2), (-1.5, 0.0, 1.4))]
+    r = client.post(f"/api/sessions/{sid}/lighting/keylight", json={"lit": lit, "shadow": [shadow]})
+    assert r.status_code == 200, r.text
+    out = r.json()
+    d = out["direction"]
+    assert abs(sum(x * x for x in d) - 1) < 1e-6
+    assert d[1] > 0.0                       # above the horizon: it lights the ground strokes
+    assert out["score"] == 1.0
+    L = client.get(f"/api/sessions/{sid}/lighting").json()
+    assert len(L["sharp"]) == 1 and L["sharp"][0]["kind"] == "disc"
+    assert client.post(f"/api/sessions/{sid}/undo").status_code == 200
+    assert len(client.get(f"/api/sessions/{sid}/lighting").json().get("sharp", [])) == 0
+    bad = client.post(f"/api/sessions/{sid}/lighting/keylight", json={"lit": ["nope"], "shadow": [shadow]})
+    assert bad.status_code in (400, 404, 422) and "no stroke with id 'nope'" in bad.text
+    both = client.post(f"/api/sessions/{sid}/lighting/keylight", json={"lit": [shadow], "shadow": [shadow]})
+    assert both.status_code in (400, 422) and "both lit and shadow" in both.text
