@@ -401,10 +401,12 @@ def main(argv=None) -> int:
     a.add_argument("--out")
     c = sub.add_parser("crash")
     c.add_argument("--kills", type=int, default=100)
+    c.add_argument("--max-minutes", type=float, default=60.0, help="stop earlier (the kills done are reported)")
     c.add_argument("--scene", default=SCENE)
     c.add_argument("--out")
     args = ap.parse_args(argv)
-    res = run_load(args.tabs, args.minutes, args.scene) if args.cmd == "load" else run_crash(args.kills, args.scene)
+    res = (run_load(args.tabs, args.minutes, args.scene) if args.cmd == "load"
+           else run_crash(args.kills, args.scene, max_seconds=60 * args.max_minutes))
     text = json.dumps(res, indent=1)
     print(text)
     if args.out:
