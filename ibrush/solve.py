@@ -97,7 +97,7 @@ from . import budget, srbf
 from .errors import IbrushError
 from .lighting import Lighting
 from .solver import residuals as _res
-from .solver.nnls import NNLSInfo, blas_controller, nnls_gram
+from .solver.nnls import NNLSInfo, blas_controller, idle_cores as _idle_cores, nnls_gram
 from .solver.residuals import StrokeResult, stroke_residual
 from .solver.system import NormalSystem, StrokeRows, build_rows, gram_threads, update_rows, vertex_terms
 from .solver.views import DisplayViews, RowView, ViewCache, eye_key, lobe_key
@@ -120,16 +120,6 @@ NORMALIZE = ("mean", "sum")
 #: a vertex is unreachable when its largest transfer is below this fraction of the view's scale
 #: (:func:`ibrush.solver.views.transfer_bound`: 0 in practice, back-facing or fully occluded)
 UNREACHABLE = 1e-9
-
-
-def _idle_cores() -> int:
-    """BLAS threads worth using for a large product now: min(2, cores) on an idle machine, else 1."""
-    n = os.cpu_count() or 1
-    try:
-        load = os.getloadavg()[0]
-    except OSError:
-        return 1
-    return max(1, min(2, n, int(n - load))) if load + 1 <= n else 1
 
 
 def specular_bandwidth(n_base: int) -> float:

@@ -120,3 +120,17 @@ def blas_controller():
 
         _controller = ThreadpoolController()
     return _controller
+
+
+def idle_cores() -> int:
+    """BLAS threads worth using for one large product now: ``min(2, cores)`` when the 1-minute load
+    average leaves a core free, else 1 (on a busy machine a second BLAS thread made the solver's
+    products slower, not faster)."""
+    import os
+
+    n = os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        return 1
+    return max(1, min(2, n, int(n - load))) if load + 1 <= n else 1

@@ -240,10 +240,9 @@ def _display_threads(macs: float):
 
     if macs < 1e8:
         return contextlib.nullcontext()
-    from ..solve import _idle_cores
-    from .nnls import blas_controller
+    from .nnls import blas_controller, idle_cores
 
-    n = _idle_cores()
+    n = idle_cores()
     return blas_controller().limit(limits=n, user_api="blas") if n > 1 else contextlib.nullcontext()
 
 
