@@ -669,6 +669,36 @@ $("envmap-file").addEventListener("change", () => envUpload("envmap-file", "/lig
 $("mask-button").onclick = () => $("mask-file").click();
 $("mask-file").addEventListener("change", () => envUpload("mask-file", "/lighting/mask", (n) => `Grouping by ${n}…`));
 
+// key light (issue 13): dark enabled strokes (luminance below a third of the brightest) mark the
+// shadow, the others the lit side; the server searches the sun (POST /lighting/keylight)
+$("keylight-button").onclick = async () => {
+  const lum = (c) => 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2];
+  const strokes = (app.st?.strokes || []).filter((s) => s.enabled);
+  const top = Math.max(0, ...strokes.map((s) => lum(s.hdr)));
+  const shadow = strokes.filter((s) => lum(s.hdr) < top / 3).map((s) => s.id);
+  const lit = strokes.filter((s) => lum(s.hdr) >= top / 3).map((s) => s.id);
+  $("env-msg").hidden = true;
+  if (!lit.length || !shadow.length) {
+    $("env-msg").textContent = "Key light: paint at least one bright stroke where the sun should fall and one dark stroke where its shadow should be.";
+    $("env-msg").hidden = false;
+    return;
+  }
+  $("env-busy-text").textContent = "Searching the key light…";
+  $("env-busy").hidden = false;
+  $("keylight-button").disabled = true;
+  try {
+    const r = await sapi("POST", "/lighting/keylight", { lit: lit.slice(0, 64), shadow: shadow.slice(0, 64) }, { quiet: true });
+    const d = r.direction, el = (Math.asin(Math.max(-1, Math.min(1, d[1]))) * 180 / Math.PI).toFixed(1);
+    toast(`Key light ${el}° up, found in ${r.seconds.toFixed(1)} s (fit ${(100 * r.residual).toFixed(1)} %)`);
+  } catch (e) {
+    $("env-msg").textContent = `Key light: ${e.message}`; $("env-msg").hidden = false;
+    toast(e.message, "error", 7000);
+  } finally {
+    $("env-busy").hidden = true;
+    $("keylight-button").disabled = false;
+  }
+};
+
 function renderEnvGroups(e) {
   $("mask-button").disabled = !e || !$("env-busy").hidden;
   const box = $("env-groups");

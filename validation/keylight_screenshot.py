@@ -1,0 +1,79 @@
+"""Screenshot of the web app's key-light tool (docs/img/web-keylight.png): ``ibrush serve statue`` in a
+subprocess, headless Chromium (Playwright) on the page; lit and shadow strokes painted through the API
+into the page's own session (ground points next to the statue), then the real "Key light" button clicked.
+
+    python -m validation.keylight_screenshot [--out docs/img/web-keylight.png]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _post(url, body):
+    req = urllib.request.Request(url, json.dumps(body).encode(), {"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=300) as r:
+        return json.loads(r.read())
+
+
+def main(argv=None) -> int:
+    from playwright.sync_api import sync_playwright
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(ROOT / "docs" / "img" / "web-keylight.png"))
+    a = ap.parse_args(argv)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    tmp = Path(tempfile.mkdtemp())
+    proc = subprocess.Popen([sys.executable, "-m", "ibrush", "serve", "statue", "--port", str(port), "--no-browser",
+                             "--sessions", str(tmp)], cwd=ROOT, stdout=open(tmp / "serve.log", "wb"),
+                            stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(600):
+            try:
+                urllib.request.urlopen(url + "/", timeout=2)
+                break
+            except OSError:
+                time.sleep(0.2)
+        with sync_playwright() as pw:
+            b = pw.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
+                                   args=["--no-sandbox", "--disable-gpu"])
+            pg = b.new_context(viewport={"width": 1280, "height": 800}).new_page()
+            pg.goto(url + "/")
+            pg.wait_for_function("window.ibrushStats && window.ibrushStats.ready", timeout=300_000)
+            sid = pg.evaluate("window.ibrushApp.sid")
+            cam = pg.evaluate("JSON.parse(JSON.stringify(window.ibrushApp.st.camera))")
+            api = f"{url}/api/sessions/{sid}"
+            for p, c in (((0.35, 0.0, -0.35), (0.2, 0.2, 0.24)), ((-0.45, 0.0, -0.15), (0.2, 0.2, 0.24)),
+                         ((1.4, 0.0, 1.0), (0.95, 0.85, 0.7)), ((-1.3, 0.0, 1.2), (0.95, 0.85, 0.7)),
+                         ((0.6, 0.0, 1.5), (0.95, 0.85, 0.7))):
+                _post(api + "/strokes", {"brush": "diffuse", "color": {"srgb": list(c)}, "radius": 14,
+                                         "points": [{"p": list(p)}], "camera": cam})
+            pg.wait_for_function("window.ibrushApp.st.strokes.length === 5", timeout=60_000)
+            pg.click("#keylight-button")
+            pg.wait_for_function("(window.ibrushApp.st.undo || []).includes('key light')", timeout=300_000)
+            pg.wait_for_timeout(1000)
+            pg.click("#auto-exposure")
+            pg.wait_for_timeout(2000)
+            pg.screenshot(path=a.out)
+            b.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
