@@ -1,11 +1,14 @@
-"""Accuracy study: PRT error against Mitsuba ``direct`` while one engine setting changes at a time.
+"""Accuracy study: PRT error against Mitsuba ``direct`` while the engine settings change.
 
-``python -m validation.study [--out results/study] [--spp 1024] [--scenes statue teapot gold_teapot]``
+``python -m validation.study [--study FILE.toml] [--out results/study] [--scheduler tcp://HOST:8786 | local | serial]
+[--workers N] [--store URL]``
 
-Scenes (:mod:`validation.scenes`, about 3.5k vertices, 128 x 128): ``statue`` (diffuse statue on
-a plane, cast shadows), ``teapot`` (roughplastic GGX), ``gold_teapot`` (roughconductor GGX, Au).
-Around the defaults (642 T-SRBFs, least squares, visibility 6 x 32², transfer 6 x 8², 162
-L-SRBFs, GGX alpha 0.3) one parameter at a time takes each of its values:
+The study is described by a study file (:mod:`validation.studyfile`); without ``--study`` it is
+the built-in sweep, ``validation/studies/accuracy.toml``: scenes (:mod:`validation.scenes`,
+about 3.5k vertices, 128 x 128) ``statue`` (diffuse statue on a plane, cast shadows), ``teapot``
+(roughplastic GGX), ``gold_teapot`` (roughconductor GGX, Au); around the defaults (642 T-SRBFs,
+least squares, visibility 6 x 32², transfer 6 x 8², 162 L-SRBFs, GGX alpha 0.3) one parameter at
+a time takes each of its values:
 
 ==========================  =========================================  ==================
 parameter                   values                                     scenes
@@ -18,40 +21,39 @@ parameter                   values                                     scenes
 ``roughness`` (GGX alpha)   0.1, 0.2, 0.3, 0.5                         glossy ones
 ==========================  =========================================  ==================
 
-Lighting cases (issue 12, parameter ``lighting``, at the default settings): each scene under
-``studio_small_03`` (``../shared/data``, when present) and under the generated ``sunsky`` map
-(:mod:`validation.sunsky`), both imported as ibrush does (sharp regions split off, the rest on
-the L-SRBFs, :func:`validation.inputs.envmap_inputs`); these rows also hold
-``original_rel_rmse`` (PRT against Mitsuba under the *original* map) and
-``original_fit_rel_rmse`` (Mitsuba under the approximation against Mitsuba under the original),
-with the original reference's noise. ``--only lighting`` runs just these.
+It runs as a graph of tasks (:mod:`validation.distributed`) on a Dask ``LocalCluster`` sized to
+this machine by default, on an existing cluster with ``--scheduler tcp://HOST:8786``, or in this
+process with ``--scheduler serial``: one **reference** task per scene, lighting, roughness and
+seed pair (two Mitsuba ``direct`` renders, the per-vertex reference, the pixel geometry and the
+blocked-light fractions for the shadow mask), one **visibility** task per mesh and visibility
+resolution (the engine precomputation), and one **cell** per (scene, lighting, seeds, setting)
+that needs both. Each writes its result to the store (:mod:`validation.store`, content-hash
+keyed; ``--store``, by default ``--out`` itself), so a rerun computes only missing cells.
 
-Each row holds the object-pixel relative RMSE (measured and with the reference's noise taken
-out), its per-pixel percentiles, the relative RMSE over the visible vertices, in the shadow and
-highlight regions, the reference noise, and times: precomputation (visibility cast + tables;
-the visibility cast is timed without the disk cache), one view change (``engine.view``, after a warm-up
-call) and one lighting change (``T' L``). All times are wall-clock on whatever machine runs it
-(2 shared cores here): rough.
-
-Written into ``--out``: ``results.csv`` (one row per setting, appended as each finishes, so an
-interrupted run resumes where it stopped: rows already there are skipped), ``refs/`` (the
-Mitsuba references, cached as ``.npz`` per scene, lighting and roughness), ``results.md`` (the
-tables), ``error_vs_parameter.png``, ``time_vs_error.png`` and ``compare_<scene>.png`` (the
-report figure at the default settings).
+Each row of ``results.csv`` holds the object-pixel relative RMSE (measured and with the
+reference's noise taken out), its per-pixel percentiles, the relative RMSE over the visible
+vertices, in the shadow and highlight regions, the reference noise, and whether the study file's
+bounds hold. Rows are sorted and numbers formatted (6 significant digits), so the same study
+file gives the same ``results.csv``, ``results.md``, ``error_vs_parameter.png`` and
+``compare_<scene>.png`` however it was scheduled. Times are kept apart, in ``timings.csv``,
+``timings.md`` and ``time_vs_error.png``: precomputation (visibility cast + tables), one view
+change (``engine.view``, after a warm-up call), one lighting change (``T' L``), each cell's
+compute time, and the sweep's total compute and wall time. All times are wall-clock on whatever
+machine runs it (2 shared cores here): rough.
 """
 from __future__ import annotations
 
 import argparse
 import csv
-import hashlib
+import io
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-DEFAULTS = {"t_srbfs": 642, "projection": "least_squares", "visibility_resolution": 32, "transfer_resolution": 8,
-            "l_srbfs": 162, "roughness": 0.3}
+from .studyfile import DEFAULTS
+
 SWEEP = {
     "t_srbfs": [162, 642, 2562],
     "projection": ["independent", "least_squares", "direct"],
@@ -61,53 +63,22 @@ SWEEP = {
     "roughness": [0.1, 0.2, 0.3, 0.5],
 }
 SCENES = ("statue", "teapot", "gold_teapot")
-#: the env-map lighting cases (``parameter = "lighting"``), see the module docstring
-LIGHTINGS = ("studio_small_03", "sunsky")
-COLUMNS = ["scene", "parameter", "value", "t_srbfs", "projection", "visibility_resolution", "transfer_resolution",
-           "l_srbfs", "roughness", "rel_rmse", "rel_rmse_noise_corrected", "p50", "p95", "p99", "vertex_rel_rmse",
-           "shadow_rel_rmse", "highlight_rel_rmse", "reference_noise", "vertex_reference_noise", "spp",
-           "precompute_s", "view_s", "lighting_s", "n_vertices", "original_rel_rmse", "original_fit_rel_rmse",
-           "original_noise"]
+KEY_COLUMNS = ["scene", "lighting", "seeds", "parameter", "value"]
+SETTING_COLUMNS = ["t_srbfs", "projection", "visibility_resolution", "transfer_resolution", "l_srbfs", "roughness"]
+METRIC_COLUMNS = ["rel_rmse", "rel_rmse_noise_corrected", "p50", "p95", "p99", "vertex_rel_rmse", "shadow_rel_rmse",
+                  "highlight_rel_rmse", "reference_noise", "vertex_reference_noise"]
+COLUMNS = KEY_COLUMNS + SETTING_COLUMNS + METRIC_COLUMNS + ["spp", "n_vertices", "bounds"]
+TIMING_COLUMNS = KEY_COLUMNS + ["precompute_s", "view_s", "lighting_s", "cell_s", "reference_s", "visibility_s"]
 
 
-def lighting_image(name: str):
-    """The original map of a lighting case, or None where it is not available."""
-    if name == "sunsky":
-        from .sunsky import sunsky_latlong
-
-        return sunsky_latlong()
-    if name == "studio_small_03":
-        from .recovery import HDR_MAP
-        from .reference import read_envmap
-
-        return read_envmap(HDR_MAP) if HDR_MAP.exists() else None
-    raise ValueError(f"unknown lighting case {name!r}")
-
-
-def configurations(scenes=SCENES, sweep=SWEEP, lightings=()):
+def configurations(scenes=SCENES, sweep=SWEEP):
     """``(scene, parameter, value, settings)`` for the one-at-a-time sweep; the default setting
-    appears once per scene, as parameter ``"default"``; then one row per lighting case of
-    ``lightings`` (``python -m validation.study`` runs :data:`LIGHTINGS`)."""
-    from .scenes import is_rough
+    appears once per scene, as parameter ``"default"``."""
+    from .cases import is_rough
+    from .studyfile import Study
 
-    out = []
-    for sc in scenes:
-        if sweep:
-            out.append((sc, "default", "", dict(DEFAULTS)))
-        for name in lightings:
-            out.append((sc, "lighting", name, dict(DEFAULTS)))
-        for p, values in sweep.items():
-            if p == "roughness" and not is_rough(sc):
-                continue
-            for v in values:
-                if v == DEFAULTS[p]:
-                    continue
-                out.append((sc, p, v, {**DEFAULTS, p: v}))
-    return out
-
-
-def _row_key(scene, parameter, value) -> tuple:
-    return (str(scene), str(parameter), str(value))
+    st = Study(kind="accuracy", name="", scenes=list(scenes), lightings=[], seeds=[(1, 2)], spp=1, sweep=dict(sweep))
+    return [(sc, p, v, s) for sc in scenes for p, v, s in st.settings(is_rough(sc))]
 
 
 def read_rows(path: Path) -> list[dict]:
@@ -117,195 +88,223 @@ def read_rows(path: Path) -> list[dict]:
         return [r for r in csv.DictReader(fh) if r.get("scene")]
 
 
-# --------------------------------------------------------------------------- references
-def _ref_path(refs: Path, scene_name, lighting, roughness, spp, seeds, camera) -> Path:
-    h = hashlib.sha1()
-    h.update(np.ascontiguousarray(lighting.centres).tobytes())
-    h.update(np.ascontiguousarray(lighting.coeffs).tobytes())
-    h.update(np.ascontiguousarray(lighting.bandwidths).tobytes())
-    for x in getattr(lighting, "sharp", []) or []:
-        h.update(np.ascontiguousarray(x.radiance).tobytes())
-        h.update(np.ascontiguousarray(x.direction).tobytes())
-    h.update(repr((scene_name, roughness, spp, tuple(seeds), camera.to_dict())).encode())
-    return refs / f"{scene_name}_L{lighting.n}_a{roughness}_{spp}spp_{h.hexdigest()[:10]}.npz"
+# --------------------------------------------------------------------------- the graph
+def _seeds_label(seeds) -> str:
+    return f"{seeds[0]}-{seeds[1]}"
 
 
-def cached_reference(refs: Path, scene, lighting, *, roughness, spp, seeds, vertex_spp):
-    """The image and vertex references of a scene + lighting, from ``refs`` or rendered and saved."""
-    from .reference import ReferenceImage, ReferenceVertices, render_reference, render_vertex_reference
+def build_tasks(study) -> list:
+    """The task graph of an accuracy ``study`` (module docstring), references and visibility
+    casts first, then the cells in row order."""
+    from . import cases
+    from .distributed import Task
+    from .store import content_key
 
-    path = _ref_path(refs, scene.name, lighting, roughness, spp, seeds, scene.camera)
-    if path.exists():
-        try:
-            z = np.load(path)
-            ref = ReferenceImage(z["rgb"], z["alpha"], [z["r0"], z["r1"]], "direct", int(z["spp"]), tuple(seeds),
-                                 float(z["seconds"]))
-            vref = ReferenceVertices(z["vrad"], z["vvis"], int(z["vspp"]), tuple(seeds), float(z["vseconds"]),
-                                     float(z["vnoise"]), float(z["vnoise"]) * np.sqrt(2))
-            return ref, vref
-        except (OSError, KeyError, ValueError):
-            pass  # rebuild a damaged cache file
-    ref = render_reference(scene, lighting, spp=spp, seeds=seeds)
-    vref = render_vertex_reference(scene, lighting, spp=vertex_spp, seeds=seeds)
-    from ibrush.cache import atomic_path
+    tasks, seen, cells = [], set(), []
 
-    refs.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path, suffix=".npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, rgb=ref.rgb, alpha=ref.alpha, r0=ref.renders[0], r1=ref.renders[1], spp=ref.spp,
-                                seconds=ref.seconds, vrad=vref.radiance, vvis=vref.visible, vspp=vref.spp,
-                                vseconds=vref.seconds, vnoise=vref.noise)
-    return ref, vref
+    def add(t):
+        if t.key not in seen:
+            seen.add(t.key)
+            tasks.append(t)
+        return t.key
+
+    for name in study.scenes:
+        rough = cases.is_rough(name)
+        for lspec in study.lightings:
+            for seeds in study.seeds:
+                for param, value, st in study.settings(rough):
+                    sspec = cases.scene_spec(name, roughness=st["roughness"] if rough else None,
+                                             resolution=study.resolution)
+                    sc = cases.build_scene(sspec)
+                    L = cases.build_lighting(lspec.spec, name, st["l_srbfs"])
+                    ref_desc = {"what": "accuracy reference", "scene": cases.scene_description(sc),
+                                "lighting": cases.lighting_key(L), "spp": study.spp, "vertex_spp": study.vertex_spp,
+                                "seeds": list(seeds), "integrator": "direct", "mitsuba": _mitsuba_version()}
+                    rkey = add(Task(content_key(ref_desc), "refs", "npz", "validation.study:reference_task",
+                                    {"scene": sspec, "lighting": lspec.spec, "scene_name": name,
+                                     "l_srbfs": st["l_srbfs"], "spp": study.spp, "vertex_spp": study.vertex_spp,
+                                     "seeds": list(seeds)}, (), f"reference {name} / {lspec.label} / {st['l_srbfs']}"))
+                    vkey = add(Task(cases.visibility_key(sc, st["visibility_resolution"]), "visibility", "npz",
+                                    "validation.cases:visibility_task",
+                                    {"scene": sspec, "resolution": st["visibility_resolution"]}, (),
+                                    f"visibility {name} / {st['visibility_resolution']}"))
+                    row_key = {"scene": name, "lighting": lspec.label, "seeds": _seeds_label(seeds),
+                               "parameter": param, "value": _fmt(value)}
+                    cdesc = {"what": "accuracy cell", "ref": rkey, "vis": vkey, "settings": st, "row": row_key,
+                             "compare": param == "default"}
+                    ckey = content_key(cdesc)
+                    if ckey in seen:
+                        continue
+                    seen.add(ckey)
+                    cells.append(Task(ckey, "cells", "json", "validation.study:cell_task",
+                                      {"scene": sspec, "lighting": lspec.spec, "scene_name": name, "settings": st,
+                                       "row": row_key, "ref": rkey, "vis": vkey, "compare": param == "default"},
+                                      (rkey, vkey), f"{name} {param}={value}", True))
+    return tasks + cells
 
 
-# --------------------------------------------------------------------------- one setting
-_visibility: dict = {}
+def _mitsuba_version() -> str:
+    from importlib.metadata import version
+
+    return version("mitsuba")
 
 
-def _engine(scene, st):
-    """The engine of one setting and its precomputation time: the visibility cast (timed once per
-    scene and resolution in this process, without the disk cache) plus the engine's tables."""
-    from ibrush.transfer import TransferEngine
-    from ibrush.visibility import compute_visibility
+# --------------------------------------------------------------------------- tasks
+def reference_task(store, task) -> dict:
+    """Image + per-vertex reference, pixel geometry and blocked light of one scene and lighting."""
+    from . import cases, metrics
+    from .reference import render_reference, render_vertex_reference
 
-    key = (scene.mesh_hash, st["visibility_resolution"])
-    if key not in _visibility:
-        t0 = time.perf_counter()
-        vis = compute_visibility(scene, st["visibility_resolution"], use_cache=False, progress=False)
-        _visibility[key] = (vis, time.perf_counter() - t0)
-    vis, t_vis = _visibility[key]
+    s = task.spec
+    sc = cases.build_scene(s["scene"])
+    L = cases.build_lighting(s["lighting"], s["scene_name"], s["l_srbfs"])
+    seeds = tuple(s["seeds"])
+    ref = render_reference(sc, L, spp=s["spp"], seeds=seeds)
+    vref = render_vertex_reference(sc, L, spp=s["vertex_spp"], seeds=seeds)
     t0 = time.perf_counter()
-    eng = TransferEngine(scene, vis, t_count=st["t_srbfs"], transfer_resolution=st["transfer_resolution"],
-                         projection=st["projection"])
-    return eng, t_vis + time.perf_counter() - t0
+    geo = metrics.pixel_geometry(sc, sc.camera)
+    blocked = metrics.blocked_light(sc, L, geo)
+    t_geo = time.perf_counter() - t0
+    store.put_npz("refs", task.key, rgb=ref.rgb, alpha=ref.alpha, r0=ref.renders[0], r1=ref.renders[1], spp=ref.spp,
+                  seconds=ref.seconds, vrad=vref.radiance, vvis=vref.visible, vspp=vref.spp, vseconds=vref.seconds,
+                  vnoise=vref.noise, seeds=np.array(seeds), geo_hit=geo.hit, geo_points=geo.points,
+                  geo_normals=geo.normals, geo_part=geo.part, geo_face=geo.face, blocked=blocked, geo_seconds=t_geo)
+    return {}
 
 
-def run_one(scene, lighting, st, ref, vref, geometry, blocked, *, compare_path=None, original=None) -> dict:
-    """One setting: PRT against the references (and against ``original``, the reference under a
-    lighting case's original map, when given)."""
+def load_reference(store, key):
+    """``(ReferenceImage, ReferenceVertices, PixelGeometry, blocked, seconds)`` stored under ``key``."""
+    from .metrics import PixelGeometry
+    from .reference import ReferenceImage, ReferenceVertices
+
+    z = store.get_npz("refs", key)
+    seeds = tuple(int(x) for x in z["seeds"])
+    ref = ReferenceImage(z["rgb"], z["alpha"], [z["r0"], z["r1"]], "direct", int(z["spp"]), seeds, float(z["seconds"]))
+    vref = ReferenceVertices(z["vrad"], z["vvis"], int(z["vspp"]), seeds, float(z["vseconds"]), float(z["vnoise"]),
+                             float(z["vnoise"]) * np.sqrt(2))
+    geo = PixelGeometry(z["geo_hit"], z["geo_points"], z["geo_normals"], z["geo_part"], z["geo_face"])
+    seconds = float(z["seconds"]) + float(z["vseconds"]) + float(z["geo_seconds"])
+    return ref, vref, geo, z["blocked"], seconds
+
+
+def cell_task(store, task) -> dict:
+    """One row: the engine of one setting against the stored reference (and, for the default
+    setting, the comparison figure, stored as ``figures/<key>.png``)."""
+    from ibrush.transfer import TransferEngine
+
+    from . import cases
     from .report import compare_figure, evaluate
 
-    eng, pre = _engine(scene, st)
-    eye = np.array(scene.camera.origin)
-    eng.view(eye, lighting.centres, lighting.bandwidths)  # warm-up (kernel compile, caches)
+    s = task.spec
+    st = s["settings"]
+    sc = cases.build_scene(s["scene"])
+    L = cases.build_lighting(s["lighting"], s["scene_name"], st["l_srbfs"])
+    ref, vref, geo, blocked, t_ref = load_reference(store, s["ref"])
+    vis, t_vis = cases.load_visibility(store, s["vis"], sc)
     t0 = time.perf_counter()
-    view = eng.view(eye + 1e-6, lighting.centres, lighting.bandwidths)
+    eng = TransferEngine(sc, vis, t_count=st["t_srbfs"], transfer_resolution=st["transfer_resolution"],
+                         projection=st["projection"])
+    pre = t_vis + time.perf_counter() - t0
+    eye = np.array(sc.camera.origin)
+    eng.view(eye, L.centres, L.bandwidths)  # warm-up (kernel compile, caches)
+    t0 = time.perf_counter()
+    view = eng.view(eye + 1e-6, L.centres, L.bandwidths)
     t_view = time.perf_counter() - t0
     t0 = time.perf_counter()
     for _ in range(5):
-        view.radiance(lighting.coeffs)
+        view.radiance(L.coeffs)
     t_light = (time.perf_counter() - t0) / 5
-    ev = evaluate(scene, lighting, engine=eng, reference=ref, vertex_reference=vref, geometry=geometry,
-                  blocked=blocked, seeds=ref.seeds, checks_on=False)
-    if compare_path is not None:
-        compare_figure(ev, compare_path)
+    ev = evaluate(sc, L, engine=eng, reference=ref, vertex_reference=vref, geometry=geo, blocked=blocked,
+                  seeds=ref.seeds, checks_on=False)
+    if s["compare"]:
+        store.put_bytes("figures", task.key, "png", compare_figure(ev))
     im = ev.summary["image"]
-    extra = {}
-    if original is not None:
-        from . import metrics
-
-        original.measure_noise(ev.obj)
-        extra = {"original_rel_rmse": metrics.rel_rmse(ev.prt_rgb, original.rgb, ev.obj),
-                 "original_fit_rel_rmse": metrics.rel_rmse(ref.rgb, original.rgb, ev.obj),
-                 "original_noise": original.noise}
-    return {**extra, "rel_rmse": im["rel_rmse"], "rel_rmse_noise_corrected": im["rel_rmse_noise_corrected"],
-            **im["pixel_rel_error"], "vertex_rel_rmse": ev.summary["vertices"]["rel_rmse"],
-            "shadow_rel_rmse": im.get("shadow", {}).get("rel_rmse", float("nan")),
-            "highlight_rel_rmse": im.get("highlight", {}).get("rel_rmse", float("nan")),
-            "reference_noise": ref.noise, "vertex_reference_noise": vref.noise, "spp": ref.spp,
-            "precompute_s": pre, "view_s": t_view, "lighting_s": t_light, "n_vertices": scene.n_vertices}
+    metrics_ = {"rel_rmse": im["rel_rmse"], "rel_rmse_noise_corrected": im["rel_rmse_noise_corrected"],
+                **im["pixel_rel_error"], "vertex_rel_rmse": ev.summary["vertices"]["rel_rmse"],
+                "shadow_rel_rmse": im.get("shadow", {}).get("rel_rmse", float("nan")),
+                "highlight_rel_rmse": im.get("highlight", {}).get("rel_rmse", float("nan")),
+                "reference_noise": ref.noise, "vertex_reference_noise": vref.noise, "spp": ref.spp,
+                "n_vertices": sc.n_vertices}
+    row = {**s["row"], **{k: st[k] for k in SETTING_COLUMNS}, **metrics_}
+    timings = {**s["row"], "precompute_s": pre, "view_s": t_view, "lighting_s": t_light, "reference_s": t_ref,
+               "visibility_s": t_vis}
+    store.put_json("cells", task.key, {"row": row, "timings": timings, "figure": bool(s["compare"])})
+    return {}
 
 
-def cached_original(refs: Path, scene, name: str, img, *, spp, seeds):
-    """The reference image under a lighting case's original map, from ``refs`` or rendered and saved."""
-    from .reference import ReferenceImage, render_reference
-
-    h = hashlib.sha1(np.ascontiguousarray(img).tobytes())
-    h.update(repr((scene.name, spp, tuple(seeds), scene.camera.to_dict())).encode())
-    path = refs / f"{scene.name}_orig_{name}_{spp}spp_{h.hexdigest()[:10]}.npz"
-    if path.exists():
-        try:
-            z = np.load(path)
-            return ReferenceImage(z["rgb"], z["alpha"], [z["r0"], z["r1"]], "direct", int(z["spp"]), tuple(seeds),
-                                  float(z["seconds"]))
-        except (OSError, KeyError, ValueError):
-            pass
-    ref = render_reference(scene, img, spp=spp, seeds=seeds)
-    from ibrush.cache import atomic_path
-
-    refs.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path, suffix=".npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, rgb=ref.rgb, alpha=ref.alpha, r0=ref.renders[0], r1=ref.renders[1], spp=ref.spp,
-                                seconds=ref.seconds)
-    return ref
-
-
-def run(out: Path, *, scenes=SCENES, spp: int = 1024, vertex_spp: int = 512, seeds=(1, 2), sweep=SWEEP,
-        progress: bool = True, fresh: bool = False, lightings=()) -> list[dict]:
-    """Run (or resume) the sweep into ``out``; returns all rows."""
-    from tqdm import tqdm
-
-    from . import metrics
-    from .scenes import scene_lighting, small_scene
+# --------------------------------------------------------------------------- running
+def run_study(study, out, *, store=None, scheduler="serial", n_workers=None, progress=True, client=None,
+              log=print) -> tuple[list[dict], object]:
+    """Run (or resume) ``study`` into ``out``; returns ``(rows, RunStats)``."""
+    from .distributed import run_graph
+    from .store import Store
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    csv_path = out / "results.csv"
-    if fresh and csv_path.exists():
-        csv_path.unlink()
-    rows = read_rows(csv_path)
-    done = {_row_key(r["scene"], r["parameter"], r["value"]) for r in rows}
-    todo = [c for c in configurations(scenes, sweep, lightings) if _row_key(*c[:3]) not in done]
-    images = {}
-    for name in lightings:
-        img = lighting_image(name)
-        if img is None:
-            print(f"[study] lighting case {name}: map not available, skipped", file=sys.stderr)
-            todo = [c for c in todo if not (c[1] == "lighting" and c[2] == name)]
-        else:
-            images[name] = img
-    new_file = not csv_path.exists()
-    geo_cache: dict = {}
-    with open(csv_path, "a", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=COLUMNS)
-        if new_file:
-            w.writeheader()
-            fh.flush()
-        bar = tqdm(todo, desc="accuracy study", unit="setting", disable=not progress, file=sys.stderr)
-        for name, param, value, st in bar:
-            bar.set_postfix_str(f"{name} {param}={value}")
-            sc = small_scene(name, roughness=st["roughness"] if _is_rough(name) else None)
-            if param == "lighting":
-                from .inputs import envmap_inputs
+    store = Store(store or out)
+    tasks = build_tasks(study)
+    stats = run_graph(tasks, store, scheduler=scheduler, n_workers=n_workers, progress=progress, client=client,
+                      desc="accuracy study", log=log)
+    rows, timings = collect(study, tasks, store, stats)
+    write_outputs(out, rows, timings=timings, stats=stats, store=store, tasks=tasks, study=study)
+    return rows, stats
 
-                L = envmap_inputs(images[value], st["l_srbfs"], name=value).lighting
-            else:
-                L = scene_lighting(name, st["l_srbfs"])
-            ref, vref = cached_reference(out / "refs", sc, L, roughness=st["roughness"], spp=spp, seeds=seeds,
-                                         vertex_spp=vertex_spp)
-            gkey = (name, st["l_srbfs"], value if param == "lighting" else "")
-            if gkey not in geo_cache:
-                geo = metrics.pixel_geometry(sc, sc.camera)
-                geo_cache[gkey] = (geo, metrics.blocked_light(sc, L, geo))
-            geo, blocked = geo_cache[gkey]
-            oref = cached_original(out / "refs", sc, value, images[value], spp=spp, seeds=seeds) \
-                if param == "lighting" else None
-            res = run_one(sc, L, st, ref, vref, geo, blocked, original=oref,
-                          compare_path=out / f"compare_{name}.png" if param == "default" else
-                          out / f"compare_{name}_{value}.png" if param == "lighting" else None)
-            row = {"scene": name, "parameter": param, "value": value, **st, **res}
-            w.writerow({k: _fmt(row.get(k)) for k in COLUMNS})
-            fh.flush()
-            rows.append({k: _fmt(row.get(k)) for k in COLUMNS})
-        bar.close()
-    write_outputs(out, rows)
+
+def collect(study, tasks, store, stats) -> tuple[list[dict], list[dict]]:
+    """The formatted rows and timing rows of every cell, in the study's order."""
+    rows, timings = [], []
+    for t in tasks:
+        if not t.is_cell:
+            continue
+        c = store.get_json("cells", t.key)
+        row = dict(c["row"])
+        row["bounds"] = bounds_status(row, study.bound(row["scene"]))
+        rows.append({k: _fmt(row.get(k)) for k in COLUMNS})
+        tm = dict(c["timings"])
+        tm["cell_s"] = stats.seconds.get(t.key, float("nan"))
+        timings.append({k: _fmt(tm.get(k)) for k in TIMING_COLUMNS})
+    return rows, timings
+
+
+def bounds_status(row: dict, bounds: dict) -> str:
+    """``""`` (no bound), ``"ok"`` or ``"over: rel_rmse 0.0712 > 0.06; ..."``."""
+    if not bounds:
+        return ""
+    over = []
+    for m, b in sorted(bounds.items()):
+        try:
+            v = float(row.get(m))
+        except (TypeError, ValueError):
+            continue
+        if np.isfinite(v) and v > b:
+            over.append(f"{m} {v:.4g} > {b:g}")
+    return "ok" if not over else "over: " + "; ".join(over)
+
+
+def run(out: Path, *, scenes=SCENES, spp: int = 1024, vertex_spp: int = 512, seeds=(1, 2), sweep=SWEEP,
+        progress: bool = True, fresh: bool = False, scheduler: str = "serial", n_workers=None, store=None,
+        study=None) -> list[dict]:
+    """Run (or resume) the one-at-a-time sweep of ``scenes`` into ``out``; returns all rows.
+
+    ``fresh`` forgets the cells already in the store (the references and visibility casts are
+    kept: they are content-keyed, so they are still right)."""
+    from .studyfile import LightingSpec, Study
+
+    if study is None:
+        study = Study(kind="accuracy", name="accuracy study", scenes=list(scenes),
+                      lightings=[LightingSpec("scene", "scene")], seeds=[tuple(seeds)], spp=spp,
+                      vertex_spp=vertex_spp, sweep=dict(sweep))
+    out = Path(out)
+    if fresh:
+        _forget_cells(study, store or out)
+    rows, _ = run_study(study, out, store=store, scheduler=scheduler, n_workers=n_workers, progress=progress,
+                        log=None)
     return rows
 
 
 def _fmt(v):
-    if isinstance(v, float):
-        return f"{v:.6g}"
+    if isinstance(v, (float, np.floating)):
+        return f"{float(v):.6g}"
     return "" if v is None else str(v)
 
 
@@ -321,113 +320,184 @@ def _pct(x):
     return "–" if not np.isfinite(x) else f"{x:.2%}"
 
 
-def markdown_tables(rows) -> str:
-    """The default-settings table and one table per swept parameter."""
+def _cases(rows) -> list:
+    """The (scene, lighting, seeds) cases of ``rows`` in order, with their display labels."""
+    keys = list(dict.fromkeys((r["scene"], r.get("lighting", "scene"), r.get("seeds", "")) for r in rows))
+    many_l = len({k[1] for k in keys}) > 1
+    many_s = len({k[2] for k in keys}) > 1
+    out = []
+    for k in keys:
+        lab = k[0]
+        if many_l:
+            lab += f" / {k[1]}"
+        if many_s:
+            lab += f" (seeds {k[2]})"
+        out.append((k, lab))
+    return out
+
+
+def _case_of(r) -> tuple:
+    return (r["scene"], r.get("lighting", "scene"), r.get("seeds", ""))
+
+
+def markdown_tables(rows, study=None) -> str:
+    """The default-settings table, one table per swept parameter, and the rows over a bound."""
+    defaults = study.defaults if study is not None else DEFAULTS
+    sweep = study.sweep if study is not None else SWEEP
     lines = ["## Default settings", "",
-             "642 T-SRBFs (least squares), 162 L-SRBFs, visibility 6 x 32², transfer 6 x 8², GGX alpha 0.3; "
-             "128 x 128, Mitsuba `direct` 2 x {} spp.".format(rows[0]["spp"] if rows else "?"), "",
-             "| scene | vertices | object-pixel relRMSE | noise-corrected | ref. noise | p50 / p95 / p99 | "
-             "vertex relRMSE | shadow | highlight | view change | lighting change |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "{t_srbfs} T-SRBFs ({projection}), {l_srbfs} L-SRBFs, visibility 6 x {visibility_resolution}², "
+             "transfer 6 x {transfer_resolution}², GGX alpha {roughness}; ".format(**defaults) +
+             "Mitsuba `direct` 2 x {} spp.".format(rows[0]["spp"] if rows else "?"), "",
+             "| case | vertices | object-pixel relRMSE | noise-corrected | ref. noise | p50 / p95 / p99 | "
+             "vertex relRMSE | shadow | highlight |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    cases = _cases(rows)
+    label = dict(cases)
     for r in rows:
         if r["parameter"] != "default":
             continue
-        lines.append(f"| {r['scene']} | {r['n_vertices']} | {_pct(_f(r, 'rel_rmse'))} | "
+        lines.append(f"| {label[_case_of(r)]} | {r['n_vertices']} | {_pct(_f(r, 'rel_rmse'))} | "
                      f"{_pct(_f(r, 'rel_rmse_noise_corrected'))} | {_pct(_f(r, 'reference_noise'))} | "
                      f"{_pct(_f(r, 'p50'))} / {_pct(_f(r, 'p95'))} / {_pct(_f(r, 'p99'))} | "
                      f"{_pct(_f(r, 'vertex_rel_rmse'))} | {_pct(_f(r, 'shadow_rel_rmse'))} | "
-                     f"{_pct(_f(r, 'highlight_rel_rmse'))} | {_f(r, 'view_s') * 1e3:.0f} ms | "
-                     f"{_f(r, 'lighting_s') * 1e3:.2f} ms |")
-    scenes = list(dict.fromkeys(r["scene"] for r in rows))
-    lit = [r for r in rows if r["parameter"] == "lighting"]
-    if lit:
-        lines += ["", "## Lighting cases (env maps imported with their sharp lights split off)", "",
-                  "| scene | lighting | PRT vs Mitsuba under ibrush's lighting (noise-corr.) | PRT vs Mitsuba under "
-                  "the original map | the lighting alone | original ref. noise | shadow |",
-                  "|---|---|---|---|---|---|---|"]
-        for r in lit:
-            lines.append(f"| {r['scene']} | {r['value']} | {_pct(_f(r, 'rel_rmse'))} "
-                         f"({_pct(_f(r, 'rel_rmse_noise_corrected'))}) | {_pct(_f(r, 'original_rel_rmse'))} | "
-                         f"{_pct(_f(r, 'original_fit_rel_rmse'))} | {_pct(_f(r, 'original_noise'))} | "
-                         f"{_pct(_f(r, 'shadow_rel_rmse'))} |")
-    for p in SWEEP:
-        lines += ["", f"## {p}", "", "object-pixel relRMSE (noise-corrected in brackets); view change time", "",
-                  "| value | " + " | ".join(scenes) + " |", "|---|" + "---|" * len(scenes)]
-        for v in SWEEP[p]:
-            cells = []
-            for s in scenes:
-                r = _find(rows, s, p, v)
-                cells.append("n/a" if r is None else f"{_pct(_f(r, 'rel_rmse'))} ({_pct(_f(r, 'rel_rmse_noise_corrected'))}); "
-                             f"{_f(r, 'view_s') * 1e3:.0f} ms")
-            mark = " (default)" if v == DEFAULTS[p] else ""
-            lines.append(f"| {v}{mark} | " + " | ".join(cells) + " |")
+                     f"{_pct(_f(r, 'highlight_rel_rmse'))} |")
+    if any(r["parameter"] == "grid" for r in rows):
+        lines += ["", "## Grid", "", "| case | settings | object-pixel relRMSE | noise-corrected |", "|---|---|---|---|"]
+        for r in rows:
+            if r["parameter"] in ("grid", "default"):
+                lines.append(f"| {label[_case_of(r)]} | {r['value'] or 'defaults'} | {_pct(_f(r, 'rel_rmse'))} | "
+                             f"{_pct(_f(r, 'rel_rmse_noise_corrected'))} |")
+    else:
+        for p in sweep:
+            lines += ["", f"## {p}", "", "object-pixel relRMSE (noise-corrected in brackets)", "",
+                      "| value | " + " | ".join(lab for _, lab in cases) + " |", "|---|" + "---|" * len(cases)]
+            for v in sweep[p]:
+                cells = []
+                for case, _ in cases:
+                    r = _find(rows, case, p, v, defaults)
+                    cells.append("n/a" if r is None else
+                                 f"{_pct(_f(r, 'rel_rmse'))} ({_pct(_f(r, 'rel_rmse_noise_corrected'))})")
+                mark = " (default)" if v == defaults[p] else ""
+                lines.append(f"| {v}{mark} | " + " | ".join(cells) + " |")
+    bounded = [r for r in rows if r.get("bounds")]
+    if bounded:
+        over = [r for r in bounded if r["bounds"] != "ok"]
+        lines += ["", "## Bounds of interest", "", f"{len(bounded) - len(over)} of {len(bounded)} rows within "
+                  "the study file's bounds."]
+        if over:
+            lines += ["", "| case | parameter | value | over |", "|---|---|---|---|"]
+            lines += [f"| {label[_case_of(r)]} | {r['parameter']} | {r['value']} | {r['bounds'][6:]} |" for r in over]
     return "\n".join(lines) + "\n"
 
 
-def _find(rows, scene, param, value):
+def timings_markdown(rows, timings, stats=None) -> str:
+    """Times per cell and in total (rough wall-clock; not part of the reproducible outputs)."""
+    label = dict(_cases(rows))
+    lines = ["# ibrush accuracy study: times", "",
+             "Wall-clock on whatever ran each task (shared cores: rough). `cell` is the compute time of the cell "
+             "task in this run (blank when it came from the store); precomputation = visibility cast + engine tables.",
+             ""]
+    if stats is not None:
+        n_cells = stats.computed.get("cells", 0)
+        lines += [f"- scheduler: {stats.scheduler}, {stats.n_workers} worker(s)",
+                  f"- tasks computed: " + (", ".join(f"{v} {k}" for k, v in sorted(stats.computed.items())) or "none")
+                  + "; found in the store: " + (", ".join(f"{v} {k}" for k, v in sorted(stats.cached.items()))
+                                                or "none"),
+                  f"- total compute {stats.total_compute_s:.1f} s, wall {stats.wall_s:.1f} s"
+                  + (f", {n_cells / (stats.wall_s / 60):.2f} cells per minute" if n_cells and stats.wall_s > 0 else ""),
+                  ""]
+    lines += ["| case | parameter | value | precompute | view change | lighting change | cell |",
+              "|---|---|---|---|---|---|---|"]
+    for r, t in zip(rows, timings):
+        cell = _f(t, "cell_s")
+        lines.append(f"| {label[_case_of(r)]} | {r['parameter']} | {r['value']} | {_f(t, 'precompute_s'):.2f} s | "
+                     f"{_f(t, 'view_s') * 1e3:.0f} ms | {_f(t, 'lighting_s') * 1e3:.2f} ms | "
+                     + (f"{cell:.1f} s" if np.isfinite(cell) else "") + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _find(rows, case, param, value, defaults=DEFAULTS):
     for r in rows:
-        if r["scene"] != scene:
+        if _case_of(r) != case:
             continue
-        if r["parameter"] == param and str(r["value"]) == str(value):
+        if r["parameter"] == param and str(r["value"]) == _fmt(value):
             return r
-        if value == DEFAULTS[param] and r["parameter"] == "default":
-            if param == "roughness" and not _is_rough(scene):
+        if value == defaults[param] and r["parameter"] == "default":
+            if param == "roughness" and not _is_rough(case[0]):
                 return None
             return r
     return None
 
 
 def _is_rough(scene):
-    from .scenes import is_rough
+    from .cases import is_rough
 
     return is_rough(scene)
 
 
-def plots(out: Path, rows) -> None:
+def _savefig(fig, path) -> None:
+    from ibrush.cache import atomic_write
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90, metadata={"Software": None})
+    atomic_write(path, buf.getvalue())
+
+
+def plots(out: Path, rows, timings=None, study=None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    scenes = list(dict.fromkeys(r["scene"] for r in rows))
-    params = list(SWEEP)
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7.5))
-    for ax, p in zip(axes.ravel(), params):
-        vals = SWEEP[p]
-        x = np.arange(len(vals))
-        for si, s in enumerate(scenes):
-            y = [(_f(r, "rel_rmse") if (r := _find(rows, s, p, v)) is not None else np.nan) for v in vals]
-            yc = [(_f(r, "rel_rmse_noise_corrected") if (r := _find(rows, s, p, v)) is not None else np.nan) for v in vals]
-            if np.all(np.isnan(y)):
-                continue
-            ax.plot(x, np.array(y) * 100, "o-", label=s, color=f"C{si}")
-            ax.plot(x, np.array(yc) * 100, "x--", color=f"C{si}", alpha=0.6)
-        ax.set_xticks(x, [str(v) for v in vals])
-        ax.set_title(p)
-        ax.set_ylabel("object-pixel relRMSE (%)")
-        ax.set_ylim(bottom=0)
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8)
-    fig.suptitle("PRT vs Mitsuba direct, one setting changed at a time (solid: measured, dashed: noise-corrected)")
-    fig.tight_layout()
-    fig.savefig(out / "error_vs_parameter.png", dpi=90)
-    plt.close(fig)
-
+    defaults = study.defaults if study is not None else DEFAULTS
+    sweep = study.sweep if study is not None else SWEEP
+    cases = _cases(rows)
+    params = list(sweep)
+    if params and not any(r["parameter"] == "grid" for r in rows):
+        ncol = min(3, len(params))
+        nrow = -(-len(params) // ncol)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(4.4 * ncol, 3.75 * nrow), squeeze=False)
+        for ax, p in zip(axes.ravel(), params):
+            vals = sweep[p]
+            x = np.arange(len(vals))
+            for si, (case, lab) in enumerate(cases):
+                rs = [_find(rows, case, p, v, defaults) for v in vals]
+                y = [_f(r, "rel_rmse") if r is not None else np.nan for r in rs]
+                yc = [_f(r, "rel_rmse_noise_corrected") if r is not None else np.nan for r in rs]
+                if np.all(np.isnan(y)):
+                    continue
+                ax.plot(x, np.array(y) * 100, "o-", label=lab, color=f"C{si}")
+                ax.plot(x, np.array(yc) * 100, "x--", color=f"C{si}", alpha=0.6)
+            ax.set_xticks(x, [str(v) for v in vals])
+            ax.set_title(p)
+            ax.set_ylabel("object-pixel relRMSE (%)")
+            ax.set_ylim(bottom=0)
+            ax.grid(alpha=0.3)
+        for ax in axes.ravel()[len(params):]:
+            ax.axis("off")
+        axes[0, 0].legend(fontsize=8)
+        fig.suptitle("PRT vs Mitsuba direct, one setting changed at a time (solid: measured, dashed: noise-corrected)")
+        fig.tight_layout()
+        _savefig(fig, out / "error_vs_parameter.png")
+        plt.close(fig)
+    if not timings:
+        return
     fig, ax = plt.subplots(1, 2, figsize=(12, 4.8))
-    markers = dict(zip(params + ["default"], "os^vDP*"))
-    for si, s in enumerate(scenes):
+    markers = dict(zip(params + ["default", "grid"], "os^vDP*hH"))
+    label = dict(cases)
+    for si, (case, lab) in enumerate(cases):
         color = f"C{si}"
-        for r in rows:
-            if r["scene"] != s:
+        for r, t in zip(rows, timings):
+            if _case_of(r) != case:
                 continue
-            for k, (col, lab) in enumerate((("view_s", "view change (s)"), ("precompute_s", "precomputation (s)"))):
-                ax[k].scatter(_f(r, col), _f(r, "rel_rmse") * 100, marker=markers.get(r["parameter"], "o"),
+            for k, (col, xl) in enumerate((("view_s", "view change (s)"), ("precompute_s", "precomputation (s)"))):
+                ax[k].scatter(_f(t, col), _f(r, "rel_rmse") * 100, marker=markers.get(r["parameter"], "o"),
                               color=color, s=30)
                 if r["parameter"] != "default":
-                    ax[k].annotate(f"{r['parameter'][:4]}={r['value']}", (_f(r, col), _f(r, "rel_rmse") * 100),
+                    ax[k].annotate(f"{r['parameter'][:4]}={r['value']}", (_f(t, col), _f(r, "rel_rmse") * 100),
                                    fontsize=6, alpha=0.7)
-                ax[k].set_xlabel(lab)
-        ax[0].scatter([], [], color=color, label=s)
+                ax[k].set_xlabel(xl)
+        ax[0].scatter([], [], color=color, label=label[case])
     for a in ax:
         a.set_xscale("log")
         a.set_ylabel("object-pixel relRMSE (%)")
@@ -435,39 +505,118 @@ def plots(out: Path, rows) -> None:
     ax[0].legend(fontsize=8)
     fig.suptitle("time versus error (rough wall-clock times on 2 shared cores)")
     fig.tight_layout()
-    fig.savefig(out / "time_vs_error.png", dpi=90)
+    _savefig(fig, out / "time_vs_error.png")
     plt.close(fig)
 
 
-def write_outputs(out: Path, rows) -> None:
+def _write_csv(path, rows, columns) -> None:
     from ibrush.cache import atomic_write
 
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: r.get(k, "") for k in columns})
+    atomic_write(Path(path), buf.getvalue())
+
+
+def write_outputs(out: Path, rows, *, timings=None, stats=None, store=None, tasks=None, study=None) -> None:
+    """``results.csv``, ``results.md``, ``error_vs_parameter.png``, ``compare_*.png`` (identical for the
+    same study file and seeds however it ran) and ``timings.csv``, ``timings.md``, ``time_vs_error.png``."""
+    from ibrush.cache import atomic_write
+
+    out = Path(out)
     if not rows:
         return
-    atomic_write(out / "results.md", "# ibrush accuracy study\n\n" + markdown_tables(rows))
-    plots(out, rows)
+    _write_csv(out / "results.csv", rows, COLUMNS)
+    atomic_write(out / "results.md", "# ibrush accuracy study\n\n" + markdown_tables(rows, study))
+    if timings is not None:
+        _write_csv(out / "timings.csv", timings, TIMING_COLUMNS)
+        atomic_write(out / "timings.md", timings_markdown(rows, timings, stats))
+    plots(out, rows, timings, study)
+    if store is not None and tasks is not None:
+        label = dict(_cases(rows))
+        first = {}
+        for t, r in zip([t for t in tasks if t.is_cell], rows):
+            if t.spec.get("compare") and store.exists("figures", t.key, "png"):
+                case = _case_of(r)
+                name = r["scene"] if not first.get(r["scene"]) else \
+                    "".join(ch if ch.isalnum() else "_" for ch in label[case])
+                first[r["scene"]] = True
+                atomic_write(out / f"compare_{name}.png", store.get_bytes("figures", t.key, "png"))
 
 
 def main(argv=None) -> int:
+    from ibrush.errors import IbrushError
+
+    from .studyfile import builtin, load_study
+
     ap = argparse.ArgumentParser(prog="python -m validation.study", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--study", help="study file (TOML); default: the built-in sweep, validation/studies/accuracy.toml")
     ap.add_argument("--out", default="results/study")
-    ap.add_argument("--scenes", nargs="+", default=list(SCENES))
-    ap.add_argument("--spp", type=int, default=1024, help="samples per pixel of each of the two reference renders")
-    ap.add_argument("--vertex-spp", type=int, default=512)
-    ap.add_argument("--seeds", type=int, nargs=2, default=(1, 2))
-    ap.add_argument("--fresh", action="store_true", help="start over (ignore rows already in results.csv)")
-    ap.add_argument("--only", nargs="+", choices=list(SWEEP) + ["lighting"],
-                    help="sweep only these parameters ('lighting': the env-map lighting cases)")
+    ap.add_argument("--store", help="result store: a folder or any fsspec URL the workers reach (default: --out)")
+    ap.add_argument("--scheduler", default="local",
+                    help="'local' (a LocalCluster on this machine, default), 'serial' (this process) or the address "
+                         "of a running Dask scheduler, tcp://HOST:8786")
+    ap.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
+    ap.add_argument("--scenes", nargs="+", help="only these scenes of the study file")
+    ap.add_argument("--spp", type=int, help="override the study file's samples per pixel (each of two renders)")
+    ap.add_argument("--vertex-spp", type=int)
+    ap.add_argument("--seeds", type=int, nargs=2, help="override the study file's seed pairs with one pair")
+    ap.add_argument("--fresh", action="store_true", help="recompute every cell (references and casts stay cached)")
+    ap.add_argument("--only", nargs="+", help="sweep only these parameters")
     args = ap.parse_args(argv)
-    sweep = {k: v for k, v in SWEEP.items() if not args.only or k in args.only}
-    lightings = LIGHTINGS if not args.only or "lighting" in args.only else ()
+    try:
+        study = load_study(args.study or builtin("accuracy"))
+        if args.scenes:
+            unknown = [s for s in args.scenes if s not in study.scenes]
+            if unknown:
+                raise IbrushError(f"not a scene of the study file: {', '.join(unknown)}", field="--scenes")
+            study.scenes = [s for s in study.scenes if s in args.scenes]
+        if args.only:
+            unknown = [p for p in args.only if p not in study.sweep]
+            if unknown:
+                raise IbrushError(f"not a swept parameter of the study file: {', '.join(unknown)}", field="--only")
+            study.sweep = {k: v for k, v in study.sweep.items() if k in args.only}
+        for flag, attr in ((args.spp, "spp"), (args.vertex_spp, "vertex_spp")):
+            if flag is not None:
+                if flag < 1:
+                    raise IbrushError("must be at least 1", field=f"--{attr.replace('_', '-')}")
+                setattr(study, attr, flag)
+        if args.seeds:
+            if args.seeds[0] == args.seeds[1]:
+                raise IbrushError("give two different seeds", field="--seeds")
+            study.seeds = [tuple(args.seeds)]
+    except IbrushError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
-    rows = run(Path(args.out), scenes=args.scenes, spp=args.spp, vertex_spp=args.vertex_spp, seeds=tuple(args.seeds),
-               sweep=sweep, fresh=args.fresh, lightings=lightings)
-    print(markdown_tables(rows))
-    print(f"wrote {args.out}/results.csv, results.md, error_vs_parameter.png, time_vs_error.png "
-          f"({time.perf_counter() - t0:.0f} s)")
+    if args.fresh:
+        _forget_cells(study, args.store or args.out)
+    rows, stats = run_study(study, Path(args.out), store=args.store, scheduler=args.scheduler, n_workers=args.workers)
+    print(markdown_tables(rows, study))
+    print(summary_line(stats, len(rows)))
+    print(f"wrote {args.out}/results.csv, results.md, error_vs_parameter.png, compare_*.png, timings.csv, "
+          f"timings.md, time_vs_error.png ({time.perf_counter() - t0:.0f} s)")
     return 0
+
+
+def _forget_cells(study, store_url) -> None:
+    from .store import Store
+
+    st = Store(store_url)
+    for t in build_tasks(study):
+        if t.is_cell and st.exists(t.kind, t.key, t.ext):
+            st.fs.rm(st.path(t.kind, t.key, t.ext))
+
+
+def summary_line(stats, n_rows: int) -> str:
+    n = stats.computed.get("cells", 0)
+    per = stats.total_compute_s / n if n else float("nan")
+    return (f"{n} of {n_rows} cells computed ({stats.scheduler}, {stats.n_workers} worker(s)): "
+            f"{per:.1f} s compute per cell, {stats.total_compute_s:.0f} s total compute "
+            f"(references and casts included), {stats.wall_s:.0f} s wall"
+            + (f", {n / (stats.wall_s / 60):.2f} cells per minute" if n and stats.wall_s > 0 else ""))
 
 
 if __name__ == "__main__":

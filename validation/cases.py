@@ -1,0 +1,142 @@
+"""Scenes and lightings of a study file, their content descriptions, and the shared precomputation task.
+
+A study names scenes (validation scenes, scene files, meshes, ``builtin:NAME``) and lightings
+(``"scene"``, presets, lighting JSON, env maps); the functions here build them in whichever
+process runs a task (cached per process) and describe their *content* for the store keys:
+a scene by its mesh hash, BSDF dicts and camera, a lighting by its L-SRBF arrays. Two studies
+that render the same thing share the store objects.
+
+:func:`visibility_task` is the engine precomputation every cell of a scene and visibility
+resolution needs: the Mitsuba visibility cast (``ibrush.visibility``), stored as its bits and
+the seconds it took.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import functools
+import time
+
+import numpy as np
+
+from .store import content_key
+
+
+def scene_spec(name: str, *, roughness=None, resolution=None) -> dict:
+    return {"scene": name, "roughness": roughness, "resolution": list(resolution) if resolution else None}
+
+
+@functools.lru_cache(maxsize=32)
+def _scene(name: str, roughness, resolution):
+    from .scenes import SCENES, small_scene
+
+    if name in SCENES:
+        kw = {"resolution": resolution} if resolution else {}
+        return small_scene(name, roughness=roughness, **kw)
+    from ibrush.scene import load_scene
+
+    sc = load_scene(name)
+    if roughness is not None and is_rough(name):
+        for p in sc.parts:
+            p.bsdf = _with_alpha(p.bsdf, roughness)
+    if resolution:
+        sc.camera = dataclasses.replace(sc.camera, resolution=tuple(resolution))
+    return sc
+
+
+def _with_alpha(bsdf: dict, alpha: float) -> dict:
+    b = copy.deepcopy(bsdf)
+    if "alpha" in b:
+        b["alpha"] = float(alpha)
+    if isinstance(b.get("bsdf"), dict):
+        b["bsdf"] = _with_alpha(b["bsdf"], alpha)
+    return b
+
+
+def build_scene(spec: dict):
+    """The scene of a :func:`scene_spec` (cached per process)."""
+    res = tuple(spec["resolution"]) if spec.get("resolution") else None
+    return _scene(spec["scene"], spec.get("roughness"), res)
+
+
+@functools.lru_cache(maxsize=64)
+def is_rough(name: str) -> bool:
+    """Does the scene have a GGX material (so the roughness setting applies)?"""
+    from .scenes import SCENES
+    from .scenes import is_rough as small_is_rough
+
+    if name in SCENES:
+        return small_is_rough(name)
+    sc = _scene(name, None, None)
+
+    def rough(b):
+        return "alpha" in b or (isinstance(b.get("bsdf"), dict) and rough(b["bsdf"]))
+
+    return any(rough(p.bsdf) for p in sc.parts)
+
+
+def scene_description(sc) -> dict:
+    """What a render of ``sc`` depends on (mesh content, BSDFs, camera)."""
+    return {"mesh": sc.mesh_hash, "materials": [[p.name, p.bsdf] for p in sc.parts], "camera": sc.camera.to_dict()}
+
+
+def build_lighting(spec: str, scene_name: str, count: int):
+    """The lighting ``spec`` (``"scene"``, preset, JSON file, env map) on ``count`` L-SRBFs."""
+    return _lighting(spec, scene_name, int(count))
+
+
+@functools.lru_cache(maxsize=64)
+def _lighting(spec, scene_name, count):
+    from ibrush.lighting import Lighting, preset
+
+    from .scenes import SCENES, scene_lighting
+
+    if spec == "scene":
+        if scene_name in SCENES:
+            return scene_lighting(scene_name, count)
+        return preset(_scene(scene_name, None, None).default_lighting, count)
+    low = spec.lower()
+    if low.endswith(".json"):
+        return Lighting.load(spec)
+    if low.endswith((".exr", ".hdr")):
+        from .reference import lighting_from_envmap, read_envmap
+
+        from pathlib import Path
+
+        L, _ = lighting_from_envmap(read_envmap(spec), count, name=Path(spec).stem)
+        return L
+    return preset(spec, count)
+
+
+def lighting_key(L) -> str:
+    return content_key({"n": int(L.n)}, L.centres, L.bandwidths, L.coeffs)
+
+
+def visibility_key(sc, resolution: int) -> str:
+    from ibrush.visibility import cache_key
+
+    eps = 1e-4 * sc.bbox_diagonal()
+    return content_key({"visibility": cache_key(sc, int(resolution), eps)})
+
+
+def visibility_task(store, task) -> dict:
+    """Cast the visibility of ``task.spec['scene']`` at ``task.spec['resolution']`` (no disk cache:
+    the store is the cache, and the time is the cast's)."""
+    from ibrush.visibility import compute_visibility
+
+    sc = build_scene(task.spec["scene"])
+    t0 = time.perf_counter()
+    vis = compute_visibility(sc, int(task.spec["resolution"]), use_cache=False, progress=False)
+    seconds = time.perf_counter() - t0
+    store.put_npz("visibility", task.key, bits=vis.bits, resolution=np.array(vis.resolution), eps=np.array(vis.eps),
+                  seconds=np.array(seconds))
+    return {"cast_s": seconds}
+
+
+def load_visibility(store, key, sc):
+    """The :class:`ibrush.visibility.Visibility` stored under ``key`` and its cast seconds."""
+    from ibrush.visibility import Visibility, cache_key
+
+    z = store.get_npz("visibility", key)
+    res, eps = int(z["resolution"]), float(z["eps"])
+    return Visibility(z["bits"], res, eps, cache_key(sc, res, eps), float(z["seconds"]), True), float(z["seconds"])

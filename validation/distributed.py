@@ -1,0 +1,250 @@
+"""Running a study's task graph: in this process, on a ``LocalCluster``, or on a Dask cluster.
+
+A study (:mod:`validation.study`, :mod:`validation.recovery`) is a list of :class:`Task`:
+Mitsuba references, engine precomputations (visibility casts), stroke sets and cells. Each task
+names the store object it writes (:mod:`validation.store`, content-hash keyed) and the tasks it
+needs; tasks pass **store keys**, never arrays, so what a task computed lives in the store the
+client and the workers share, not in a worker's memory.
+
+:func:`run_graph` submits only what the store lacks (a rerun computes only missing cells), and
+every task first looks in the store: when Dask reruns a task because the worker holding its
+result died, or retries one whose worker died mid-task, a finished result is read, not computed
+again. Results are written as each task finishes, so an interrupted sweep resumes.
+
+Schedulers:
+
+* ``"serial"``: every task in this process, in order (the reference run for the identity check);
+* ``None`` / ``"local"``: a ``distributed.LocalCluster`` sized to this machine -- one process per
+  core (``n_workers`` to change), one thread each, started with ``spawn`` (Dr.Jit's LLVM thread
+  pool does not survive ``fork``);
+* ``"tcp://HOST:8786"``: an existing scheduler (``dask scheduler`` + ``dask worker`` processes);
+  the workers need this project installed (the same version) and the scene and mesh files at
+  the paths of the study file, and the store URL must be one they can reach.
+
+Threads: each task runs with BLAS limited to one thread (``threadpoolctl``, as the solver and
+the web server do; Dask's nanny also sets ``OMP/OPENBLAS/MKL_NUM_THREADS=1``) and Dr.Jit with
+``$IBRUSH_DRJIT_THREADS`` threads when set (a ``LocalCluster`` sets it to cores / workers, so two
+workers on two cores do not run four LLVM threads). Measured: results are bit-identical across
+these thread counts, so a serial run and a cluster run give the same numbers.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+from .store import Store
+
+
+@dataclass(frozen=True)
+class Task:
+    """One node of a study's graph.
+
+    ``fn`` is ``"module:function"``, called as ``fn(store, task)``; it writes the store object
+    ``kind/key.ext`` (last, once everything else it writes is there) and returns a small
+    JSON-able dict (its timings). ``deps`` are keys of tasks that must be done first.
+    """
+
+    key: str
+    kind: str
+    ext: str
+    fn: str
+    spec: dict = field(hash=False, compare=False)
+    deps: tuple = ()
+    label: str = ""
+    is_cell: bool = False
+
+    @property
+    def dask_key(self) -> str:
+        return f"{self.kind}-{self.key}"
+
+
+@dataclass
+class RunStats:
+    """What :func:`run_graph` did: tasks computed / found in the store per kind, the compute
+    seconds of each computed task (``seconds[key]``), the wall time, workers and scheduler."""
+
+    computed: dict = field(default_factory=dict)
+    cached: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=dict)
+    wall_s: float = 0.0
+    n_workers: int = 1
+    scheduler: str = "serial"
+    dashboard: str = ""
+
+    @property
+    def total_compute_s(self) -> float:
+        return float(sum(self.seconds.values()))
+
+
+_ready = False
+
+
+def setup_process() -> None:
+    """Thread limits for study tasks in this process (module docstring); idempotent."""
+    global _ready
+    if _ready:
+        return
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1, user_api="blas")
+    n = os.environ.get("IBRUSH_DRJIT_THREADS")
+    if n:
+        from ibrush.backend import drjit
+
+        drjit().set_thread_count(max(1, int(n)))
+    _ready = True
+
+
+def execute(store_url: str, task: Task, *deps) -> dict:
+    """Run ``task`` unless its result is in the store; ``deps`` only order the tasks."""
+    store = Store(store_url)
+    if store.exists(task.kind, task.key, task.ext):
+        return {"key": task.key, "cached": True}
+    setup_process()
+    mod, name = task.fn.split(":")
+    fn = getattr(importlib.import_module(mod), name)
+    t0 = time.perf_counter()
+    info = fn(store, task) or {}
+    return {"key": task.key, "cached": False, "seconds": time.perf_counter() - t0, **info}
+
+
+def _needed(tasks: list[Task], store: Store) -> tuple[list[Task], set]:
+    """Tasks to run (topological order) and keys already in the store."""
+    by_key = {t.key: t for t in tasks}
+    done = {t.key for t in tasks if store.exists(t.kind, t.key, t.ext)}
+    need: set = set()
+
+    def visit(k):
+        if k in need or k in done:
+            return
+        need.add(k)
+        for d in by_key[k].deps:
+            visit(d)
+
+    for t in tasks:
+        if t.is_cell:
+            visit(t.key)
+    order, seen = [], set()
+
+    def topo(k):
+        if k in seen:
+            return
+        seen.add(k)
+        for d in by_key[k].deps:
+            if d in need:
+                topo(d)
+        order.append(by_key[k])
+
+    for t in tasks:
+        if t.key in need:
+            topo(t.key)
+    return order, done
+
+
+def dashboard_line(client) -> str:
+    """The dashboard link, or why there is none."""
+    import importlib.util
+
+    if importlib.util.find_spec("bokeh") is None:
+        return "Dask dashboard: unavailable (bokeh is not installed: pip install bokeh)"
+    link = getattr(client, "dashboard_link", None)
+    return f"Dask dashboard: {link}" if link else "Dask dashboard: unavailable"
+
+
+def local_cluster(n_workers: int | None = None, *, dashboard: bool = True):
+    """A ``LocalCluster`` sized to this machine (module docstring)."""
+    from distributed import LocalCluster
+
+    cores = os.cpu_count() or 1
+    n = max(1, int(n_workers or cores))
+    env = {"IBRUSH_DRJIT_THREADS": str(max(1, cores // n))}
+    for k in ("PYTHONPATH", "IBRUSH_CACHE"):
+        if k in os.environ:
+            env[k] = os.environ[k]
+    import dask
+
+    with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
+        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=env,
+                            dashboard_address=":0" if dashboard else None, silence_logs=40)
+
+
+def run_graph(tasks: list[Task], store: Store, *, scheduler: str | None = None, n_workers: int | None = None,
+              progress: bool = True, desc: str = "study", client=None, log=print) -> RunStats:
+    """Compute every cell of ``tasks`` missing from ``store`` (module docstring)."""
+    from tqdm import tqdm
+
+    t_start = time.perf_counter()
+    order, done = _needed(tasks, store)
+    stats = RunStats()
+    for t in tasks:
+        if t.key in done:
+            stats.cached[t.kind] = stats.cached.get(t.kind, 0) + 1
+    n_cells = sum(t.is_cell for t in order)
+    total_cells = sum(t.is_cell for t in tasks)
+    bar = tqdm(total=total_cells, initial=total_cells - n_cells, desc=desc, unit="cell", disable=not progress,
+               file=sys.stderr, dynamic_ncols=True)
+
+    def finished(task, res):
+        if res.get("cached"):
+            stats.cached[task.kind] = stats.cached.get(task.kind, 0) + 1
+        else:
+            stats.computed[task.kind] = stats.computed.get(task.kind, 0) + 1
+            stats.seconds[task.key] = float(res.get("seconds", 0.0))
+        if task.is_cell:
+            bar.update(1)
+            bar.set_postfix_str(task.label[:60])
+
+    try:
+        if not order:
+            pass
+        elif scheduler == "serial" and client is None:
+            for task in order:
+                finished(task, execute(store.url, task))
+        else:
+            _run_dask(order, store, scheduler, n_workers, finished, stats, client, log)
+    finally:
+        bar.close()
+    stats.wall_s = time.perf_counter() - t_start
+    if scheduler == "serial" and client is None:
+        stats.scheduler, stats.n_workers = "serial", 1
+    return stats
+
+
+def _run_dask(order, store, scheduler, n_workers, finished, stats, client, log):
+    from distributed import Client, as_completed
+
+    own_cluster = own_client = None
+    try:
+        if client is None:
+            if scheduler in (None, "local"):
+                own_cluster = local_cluster(n_workers)
+                own_client = client = Client(own_cluster)
+            else:
+                own_client = client = Client(scheduler, timeout="30s")
+        stats.scheduler = scheduler or "local"
+        stats.dashboard = dashboard_line(client)
+        stats.n_workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+        if log:
+            log(f"{stats.dashboard} ({stats.n_workers} workers, scheduler {client.scheduler.address})")
+        futures, by_future = {}, {}
+        for task in order:
+            deps = [futures[d] for d in task.deps if d in futures]
+            f = client.submit(execute, store.url, task, *deps, key=task.dask_key, pure=False, retries=2)
+            futures[task.key] = f
+            by_future[f.key] = task
+        for f in as_completed(list(futures.values())):
+            task = by_future[f.key]
+            try:
+                res = f.result()
+            except Exception as exc:
+                raise RuntimeError(f"study task {task.kind} {task.label or task.key} failed: {exc}") from exc
+            finished(task, res)
+            f.release()
+    finally:
+        if own_client is not None:
+            own_client.close()
+        if own_cluster is not None:
+            own_cluster.close()
