@@ -33,9 +33,10 @@ import importlib
 import os
 import sys
 import time
+import uuid
 from dataclasses import dataclass, field
 
-from .store import Store
+from .store import Store, content_key
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,8 @@ class RunStats:
 
     computed: dict = field(default_factory=dict)
     cached: dict = field(default_factory=dict)
+    repeated: list = field(default_factory=list)  # keys computed more than once (should stay empty)
+    run_id: str = ""
     seconds: dict = field(default_factory=dict)
     wall_s: float = 0.0
     n_workers: int = 1
@@ -98,8 +101,12 @@ def setup_process() -> None:
     _ready = True
 
 
-def execute(store_url: str, task: Task, *deps) -> dict:
-    """Run ``task`` unless its result is in the store; ``deps`` only order the tasks."""
+def execute(store_url: str, task: Task, run_id: str = "", *deps) -> dict:
+    """Run ``task`` unless its result is in the store; ``deps`` only order the tasks.
+
+    A computed task also writes ``log/<run_id>/<key>-<random>.json`` (kind, seconds, process), so
+    the client counts what was computed, and how often, from the store: a task whose worker died
+    before the client heard of it still counts once, and a finished task computed twice would show."""
     store = Store(store_url)
     if store.exists(task.kind, task.key, task.ext):
         return {"key": task.key, "cached": True}
@@ -108,7 +115,19 @@ def execute(store_url: str, task: Task, *deps) -> dict:
     fn = getattr(importlib.import_module(mod), name)
     t0 = time.perf_counter()
     info = fn(store, task) or {}
-    return {"key": task.key, "cached": False, "seconds": time.perf_counter() - t0, **info}
+    seconds = time.perf_counter() - t0
+    if run_id:
+        import socket
+
+        store.put_json(f"log/{run_id}", f"{task.key}-{uuid.uuid4().hex[:8]}",
+                       {"key": task.key, "kind": task.kind, "seconds": seconds,
+                        "process": f"{socket.gethostname()}:{os.getpid()}", **info})
+    return {"key": task.key, "cached": False, "seconds": seconds, **info}
+
+
+def read_log(store: Store, run_id: str) -> list[dict]:
+    """The computations of run ``run_id`` (see :func:`execute`)."""
+    return [store.get_json(f"log/{run_id}", k) for k in sorted(store.keys(f"log/{run_id}", "json"))]
 
 
 def _needed(tasks: list[Task], store: Store) -> tuple[list[Task], set]:
@@ -178,7 +197,7 @@ def run_graph(tasks: list[Task], store: Store, *, scheduler: str | None = None, 
 
     t_start = time.perf_counter()
     order, done = _needed(tasks, store)
-    stats = RunStats()
+    stats = RunStats(run_id=time.strftime("%Y%m%dT%H%M%S") + "-" + uuid.uuid4().hex[:6])
     for t in tasks:
         if t.key in done:
             stats.cached[t.kind] = stats.cached.get(t.kind, 0) + 1
@@ -188,11 +207,6 @@ def run_graph(tasks: list[Task], store: Store, *, scheduler: str | None = None, 
                file=sys.stderr, dynamic_ncols=True)
 
     def finished(task, res):
-        if res.get("cached"):
-            stats.cached[task.kind] = stats.cached.get(task.kind, 0) + 1
-        else:
-            stats.computed[task.kind] = stats.computed.get(task.kind, 0) + 1
-            stats.seconds[task.key] = float(res.get("seconds", 0.0))
         if task.is_cell:
             bar.update(1)
             bar.set_postfix_str(task.label[:60])
@@ -202,12 +216,24 @@ def run_graph(tasks: list[Task], store: Store, *, scheduler: str | None = None, 
             pass
         elif scheduler == "serial" and client is None:
             for task in order:
-                finished(task, execute(store.url, task))
+                finished(task, execute(store.url, task, stats.run_id))
         else:
             _run_dask(order, store, scheduler, n_workers, finished, stats, client, log)
     finally:
         bar.close()
     stats.wall_s = time.perf_counter() - t_start
+    kinds = {t.key: t.kind for t in tasks}
+    times: dict = {}
+    for entry in read_log(store, stats.run_id) if order else []:
+        times.setdefault(entry["key"], []).append(float(entry["seconds"]))
+    for key, secs in times.items():
+        stats.computed[kinds.get(key, "?")] = stats.computed.get(kinds.get(key, "?"), 0) + 1
+        stats.seconds[key] = secs[-1]
+        if len(secs) > 1:
+            stats.repeated.append(key)
+    for t in order:
+        if t.key not in times:  # found in the store when it ran (another run made it meanwhile)
+            stats.cached[t.kind] = stats.cached.get(t.kind, 0) + 1
     if scheduler == "serial" and client is None:
         stats.scheduler, stats.n_workers = "serial", 1
     return stats
@@ -230,9 +256,11 @@ def _run_dask(order, store, scheduler, n_workers, finished, stats, client, log):
         if log:
             log(f"{stats.dashboard} ({stats.n_workers} workers, scheduler {client.scheduler.address})")
         futures, by_future = {}, {}
+        tag = content_key({"store": store.url})[:8]  # two stores never share a Dask key
         for task in order:
             deps = [futures[d] for d in task.deps if d in futures]
-            f = client.submit(execute, store.url, task, *deps, key=task.dask_key, pure=False, retries=2)
+            f = client.submit(execute, store.url, task, stats.run_id, *deps, key=f"{task.dask_key}-{tag}", pure=False,
+                              retries=2)
             futures[task.key] = f
             by_future[f.key] = task
         for f in as_completed(list(futures.values())):

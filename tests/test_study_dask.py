@@ -1,0 +1,183 @@
+"""The accuracy study on Dask: a two-worker LocalCluster gives the serial run's files byte for byte,
+a worker killed mid-run changes nothing (and nothing finished is computed twice), a rerun with
+everything in the store renders nothing, a rerun after losing one cell computes only that cell.
+
+A tiny study (2 scenes x 2 settings, 24 x 24 pixels, 2 spp, coarse visibility) keeps it fast.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+import time
+
+import pytest
+
+pytest.importorskip("distributed")
+import cloudpickle  # noqa: E402
+from distributed.diagnostics.plugin import WorkerPlugin  # noqa: E402
+
+cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers need not import this test module
+
+OUTPUTS = ("results.csv", "results.md", "error_vs_parameter.png", "compare_sphere.png", "compare_glossy_sphere.png")
+TASKS = {"refs": 2, "visibility": 1, "cells": 4}
+
+
+def tiny_study():
+    from validation.studyfile import parse_study
+
+    return parse_study({
+        "study": {"kind": "accuracy", "scenes": ["sphere", "glossy_sphere"], "lightings": ["scene"], "seeds": [[1, 2]],
+                  "spp": 2, "vertex_spp": 2, "resolution": [24, 24]},
+        "settings": {"defaults": {"visibility_resolution": 8, "transfer_resolution": 4, "t_srbfs": 162},
+                     "sweep": {"projection": ["least_squares", "direct"]}},
+        "bounds": {"rel_rmse": 0.5, "sphere": {"rel_rmse": 0.01}},
+    }, file="tiny.toml")
+
+
+def _same(a, b):
+    for f in OUTPUTS:
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    from validation.study import run_study
+
+    out = tmp_path_factory.mktemp("serial")
+    rows, stats = run_study(tiny_study(), out, scheduler="serial", progress=False, log=None)
+    assert stats.computed == TASKS
+    return out, rows
+
+
+@pytest.fixture(scope="module")
+def client():
+    from distributed import Client
+
+    from validation.distributed import local_cluster
+
+    cluster = local_cluster(2, dashboard=False)
+    c = Client(cluster)
+    yield c
+    c.close()
+    cluster.close()
+
+
+class CountRenders(WorkerPlugin):
+    """Worker plugin: counts Mitsuba image renders and per-vertex reference passes in each worker."""
+
+    name = "count-renders"
+
+    def setup(self, worker):
+        install_counter()
+
+
+def install_counter():
+    import validation.reference as reference
+    from ibrush.backend import mitsuba
+
+    mi = mitsuba()
+    if getattr(mi.render, "_counted", False):
+        return
+    counts = {"render": 0, "vertex": 0}
+    orig_render, orig_vertex = mi.render, reference.vertex_radiance
+
+    def render(*a, **k):
+        counts["render"] += 1
+        return orig_render(*a, **k)
+
+    def vertex(*a, **k):
+        counts["vertex"] += 1
+        return orig_vertex(*a, **k)
+
+    render._counted = True
+    render.counts = counts
+    mi.render, reference.vertex_radiance = render, vertex
+
+
+def render_counts() -> dict:
+    from ibrush.backend import mitsuba
+
+    return dict(mitsuba().render.counts)
+
+
+def test_tiny_study_shape(serial):
+    out, rows = serial
+    assert [(r["scene"], r["parameter"], r["value"]) for r in rows] == [
+        ("sphere", "default", ""), ("sphere", "projection", "direct"),
+        ("glossy_sphere", "default", ""), ("glossy_sphere", "projection", "direct")]
+    assert rows[0]["bounds"].startswith("over: rel_rmse") and rows[2]["bounds"] == "ok"
+    header = (out / "results.csv").read_text().splitlines()[0]
+    assert "view_s" not in header and "view_s" in (out / "timings.csv").read_text().splitlines()[0]
+
+
+def test_two_workers_equal_serial(serial, client, tmp_path):
+    from validation.study import run_study
+
+    rows, stats = run_study(tiny_study(), tmp_path, client=client, progress=False, log=None)
+    assert stats.computed == TASKS and stats.n_workers == 2
+    assert rows == serial[1]
+    _same(serial[0], tmp_path)
+
+
+def test_killed_worker_same_result(serial, client, tmp_path):
+    from validation.store import Store
+    from validation.study import run_study
+
+    done = {}
+
+    def go():
+        try:
+            done["result"] = run_study(tiny_study(), tmp_path, client=client, progress=False, log=None)
+        except BaseException as exc:  # surfaced below
+            done["error"] = exc
+
+    th = threading.Thread(target=go)
+    th.start()
+    store = Store(tmp_path)
+    killed = None
+    t_end = time.time() + 120
+    while time.time() < t_end and killed is None and th.is_alive():
+        busy = [w for w, keys in client.processing().items() if keys]
+        if store.keys("refs", "npz") or store.keys("visibility", "npz"):
+            if busy:  # a result is in the store and a worker is in the middle of another task: kill it
+                pid = client.run(os.getpid, workers=[busy[0]])[busy[0]]
+                os.kill(pid, signal.SIGKILL)
+                killed = busy[0]
+        time.sleep(0.05)
+    th.join(300)
+    assert killed is not None, "the run finished before a worker could be killed"
+    assert "error" not in done, done.get("error")
+    rows, stats = done["result"]
+    assert rows == serial[1]
+    _same(serial[0], tmp_path)
+    # every task finished exactly once (counted from the store's log, not from what the client heard):
+    # a task lost with the killed worker found its result in the store when Dask ran it again
+    assert stats.computed == TASKS and stats.repeated == []
+
+
+def test_cached_rerun_renders_nothing(serial, client, tmp_path):
+    from validation.store import Store
+    from validation.study import build_tasks, run_study
+
+    run_study(tiny_study(), tmp_path, client=client, progress=False, log=None)
+    client.register_plugin(CountRenders())
+    install_counter()
+    before = client.run(render_counts)
+    mine = render_counts()
+    rows, stats = run_study(tiny_study(), tmp_path, client=client, progress=False, log=None)
+    assert stats.computed == {} and stats.cached == TASKS
+    assert client.run(render_counts) == before and render_counts() == mine
+    _same(serial[0], tmp_path)
+    # lose one cell: only that cell is computed again, from the stored reference and visibility
+    cell = [t for t in build_tasks(tiny_study()) if t.is_cell][1]
+    st = Store(tmp_path)
+    st.fs.rm(st.path("cells", cell.key, "json"))
+    rows, stats = run_study(tiny_study(), tmp_path, client=client, progress=False, log=None)
+    assert stats.computed == {"cells": 1}
+    after = client.run(render_counts)
+    n_renders = sum(after[w]["render"] - before[w]["render"] for w in after)
+    n_vertex = sum(after[w]["vertex"] - before[w]["vertex"] for w in after)
+    assert n_renders == 1 and n_vertex == 0  # the cell's PRT image only; no reference render
+    _same(serial[0], tmp_path)
