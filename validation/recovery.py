@@ -5,11 +5,8 @@
 For each scene and each known target environment:
 
 1. the **target**: Mitsuba ``direct`` renders the scene under the target environment (an L-SRBF
-   preset, the real HDR map ``../shared/data/envmaps/studio_small_03_1k.hdr`` when present,
-   read with :func:`ibrush.io.images.read_hdr_image`, and the generated sun + sky map
-   (:mod:`validation.sunsky`, sun 40 deg up; ``--no-sunsky`` skips it). A sun is beyond what the
-   lobe solver can recover from diffuse dabs (the key-light tool is issue 11's): this target shows
-   by how much;
+   preset, and the real HDR map ``../shared/data/envmaps/studio_small_03_1k.hdr`` when present,
+   read with :func:`ibrush.io.images.read_hdr_image`);
 2. **strokes**: ``N`` diffuse-brush dabs (:func:`ibrush.strokes.from_screen`, radius
    ``radius_px`` pixels) at random object pixels of the target (away from the silhouette, spread
    out by rejection sampling), each painted with the target's color there: the brush-weighted
@@ -32,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import sys
 import time
 from dataclasses import dataclass
@@ -141,15 +139,10 @@ def recover(scene, camera, target_ref, obj, strokes, tm, *, engine=None, count: 
 
 
 # --------------------------------------------------------------------------- targets
-def targets(hdr: Path | None = HDR_MAP, sunsky: bool = False) -> dict:
+def targets(hdr: Path | None = HDR_MAP) -> dict:
     """``name -> (environment, env image for pictures)``: the scene's preset lighting is added per
-    scene in :func:`run`; here the real HDR map when present and, with ``sunsky``, the generated
-    sun + sky map."""
+    scene in :func:`run`; here the real HDR map when present."""
     out = {}
-    if sunsky:
-        from .sunsky import sunsky_latlong
-
-        out["sunsky"] = sunsky_latlong()
     if hdr is not None and Path(hdr).exists():
         from .reference import read_envmap
 
@@ -207,73 +200,292 @@ def figure(path, scene, camera, target_name, target_env, target_ref, recs, tm) -
 
 
 COLUMNS = ["scene", "target", "n", "repeat", "n_strokes", "n_consistent", "rel_rmse", "mean_delta_e", "p95_delta_e",
-           "stroke_max_delta_e", "stroke_mean_delta_e", "n_over_bound", "n_lights", "solve_s", "target_noise"]
+           "stroke_max_delta_e", "stroke_mean_delta_e", "n_over_bound", "n_lights", "target_noise", "bounds"]
+TIMING_COLUMNS = ["scene", "target", "n", "repeat", "solve_s", "cell_s", "target_s", "strokes_s"]
+
+
+# --------------------------------------------------------------------------- the graph
+def _target(spec: str, scene_name: str):
+    """``(label, environment)``: the scene's preset lighting (``"scene"``), a preset, a lighting
+    JSON, or an env-map image (``.exr`` / ``.hdr``, used as it is, not fitted)."""
+    from pathlib import Path as _P
+
+    from . import cases
+
+    low = spec.lower()
+    if low.endswith((".exr", ".hdr")):
+        from .reference import read_envmap
+
+        return _P(spec).stem, _envmap(spec)
+    if spec == "scene" or not low.endswith(".json"):
+        L = cases.build_lighting(spec, scene_name, 162)
+        return f"preset {L.name}", L
+    L = cases.build_lighting(spec, scene_name, 162)
+    return _P(spec).stem, L
+
+
+_envmaps: dict = {}
+
+
+def _envmap(path):
+    from .reference import read_envmap
+
+    if path not in _envmaps:
+        _envmaps[path] = read_envmap(path)
+    return _envmaps[path]
+
+
+def _env_key(env) -> str:
+    from . import cases
+    from .store import content_key
+
+    if hasattr(env, "centres"):
+        return cases.lighting_key(env)
+    return content_key({"envmap": True}, np.asarray(env, np.float32))
+
+
+def build_tasks(study, seed: int = 0) -> list:
+    """The recovery graph: per scene and target a **target** reference, per scene the
+    **visibility** cast, per repeat a **strokes** task (sites and colours), per N a **cell**."""
+    from . import cases
+    from .distributed import Task
+    from .studyfile import DEFAULTS
+    from .store import content_key
+
+    tasks, cells = [], []
+    for name in study.scenes:
+        sspec = cases.scene_spec(name, resolution=study.resolution)
+        sc = cases.build_scene(sspec)
+        vkey = cases.visibility_key(sc, DEFAULTS["visibility_resolution"])
+        tasks.append(Task(vkey, "visibility", "npz", "validation.cases:visibility_task",
+                          {"scene": sspec, "resolution": DEFAULTS["visibility_resolution"]}, (),
+                          f"visibility {name}"))
+        for lspec in study.lightings:
+            tname, env = _target(lspec.spec, name)
+            tdesc = {"what": "recovery target", "scene": cases.scene_description(sc), "env": _env_key(env),
+                     "spp": study.spp, "seeds": [1, 2], "mitsuba": _mitsuba_version()}
+            tkey = content_key(tdesc)
+            tasks.append(Task(tkey, "targets", "npz", "validation.recovery:target_task",
+                              {"scene": sspec, "scene_name": name, "target": lspec.spec, "spp": study.spp}, (),
+                              f"target {name} / {tname}"))
+            for rep in study.repeats:
+                sdesc = {"what": "recovery strokes", "target": tkey, "n": max(study.ns), "seed": seed + rep,
+                         "prefix": f"r{rep}s", "stroke_spp": study.stroke_spp, "radius": RADIUS_PX}
+                skey = content_key(sdesc)
+                tasks.append(Task(skey, "strokes", "json", "validation.recovery:strokes_task",
+                                  {"scene": sspec, "scene_name": name, "target": lspec.spec, "tkey": tkey,
+                                   "n": max(study.ns), "seed": seed + rep, "prefix": f"r{rep}s",
+                                   "stroke_spp": study.stroke_spp}, (tkey,), f"strokes {name} / {tname} / {rep}"))
+                for n in study.ns:
+                    row = {"scene": name, "target": tname, "n": n, "repeat": rep}
+                    cdesc = {"what": "recovery cell", "target": tkey, "strokes": skey, "vis": vkey, "n": n,
+                             "seeds": [2 * rep + 1, 2 * rep + 2], "solved_spp": study.solved_spp,
+                             "stroke_spp": study.stroke_spp, "l_srbfs": study.l_srbfs, "row": row}
+                    cells.append(Task(content_key(cdesc), "cells", "npz", "validation.recovery:cell_task",
+                                      {"scene": sspec, "scene_name": name, "target": lspec.spec, "tkey": tkey,
+                                       "skey": skey, "vkey": vkey, "n": n, "seeds": [2 * rep + 1, 2 * rep + 2],
+                                       "solved_spp": study.solved_spp, "stroke_spp": study.stroke_spp,
+                                       "l_srbfs": study.l_srbfs, "row": row}, (tkey, skey, vkey),
+                                      f"{name} / {tname} / N={n} / repeat {rep}", True))
+    return tasks + cells
+
+
+def _mitsuba_version() -> str:
+    from importlib.metadata import version
+
+    return version("mitsuba")
+
+
+def target_task(store, task) -> dict:
+    from . import cases
+    from .reference import render_reference
+
+    s = task.spec
+    sc = cases.build_scene(s["scene"])
+    _, env = _target(s["target"], s["scene_name"])
+    ref = render_reference(sc, env, sc.camera, spp=s["spp"])
+    store.put_npz("targets", task.key, rgb=ref.rgb, alpha=ref.alpha, r0=ref.renders[0], r1=ref.renders[1],
+                  spp=ref.spp, seconds=ref.seconds)
+    return {}
+
+
+def load_target(store, key):
+    """The target :class:`~validation.reference.ReferenceImage` (noise measured on its object
+    mask), the mask and the display tone map."""
+    from ibrush.render import auto_tonemap
+
+    from . import metrics
+    from .reference import ReferenceImage
+
+    z = store.get_npz("targets", key)
+    ref = ReferenceImage(z["rgb"], z["alpha"], [z["r0"], z["r1"]], "direct", int(z["spp"]), (1, 2), float(z["seconds"]))
+    obj = metrics.object_mask(ref.alpha)
+    ref.measure_noise(obj)
+    return ref, obj, auto_tonemap(ref.rgb, obj.astype(np.float32))
+
+
+def strokes_task(store, task) -> dict:
+    from ibrush.strokes import strokes_to_dict
+
+    from . import cases
+
+    s = task.spec
+    sc = cases.build_scene(s["scene"])
+    _, env = _target(s["target"], s["scene_name"])
+    _, obj, _ = load_target(store, s["tkey"])
+    t0 = time.perf_counter()
+    pix = sample_pixels(obj, s["n"], np.random.default_rng(s["seed"]))
+    strokes = paint_from_target(sc, sc.camera, env, pix, spp=s["stroke_spp"], prefix=s["prefix"])
+    store.put_json("strokes", task.key, {"strokes": strokes_to_dict(strokes, sc), "seconds": time.perf_counter() - t0})
+    return {}
+
+
+def load_strokes(store, key, sc):
+    from ibrush.strokes import strokes_from_dict
+
+    d = store.get_json("strokes", key)
+    return strokes_from_dict(d["strokes"], sc)[0], float(d["seconds"])
+
+
+def cell_task(store, task) -> dict:
+    from ibrush.transfer import TransferEngine
+
+    from . import cases
+    from .store import content_key
+
+    s = task.spec
+    sc = cases.build_scene(s["scene"])
+    tref, obj, tm = load_target(store, s["tkey"])
+    strokes, _ = load_strokes(store, s["skey"], sc)
+    vis, _ = cases.load_visibility(store, s["vkey"], sc)
+    ekey = (s["vkey"], content_key(cases.scene_description(sc)))  # same mesh, other materials: another engine
+    eng = _engines.get(ekey)
+    if eng is None:
+        _engines.clear()
+        eng = _engines[ekey] = TransferEngine(sc, vis)
+    rec = recover(sc, sc.camera, tref, obj, strokes[: s["n"]], tm, engine=eng, count=s["l_srbfs"],
+                  spp=s["solved_spp"], stroke_spp=s["stroke_spp"], seeds=tuple(s["seeds"]))
+    nums = {k: v for k, v in rec.numbers.items() if k != "solve_s"}
+    row = {**s["row"], **nums, "target_noise": tref.noise}
+    L = rec.lighting
+    store.put_npz("cells", task.key, image=rec.image, delta_e=rec.delta_e_map, centres=L.centres,
+                  bandwidths=L.bandwidths, coeffs=L.coeffs, n_base=np.array(L.n_base), name=np.array(L.name or ""),
+                  row=np.array(json.dumps(row, sort_keys=True)), solve_s=np.array(rec.numbers["solve_s"]))
+    return {}
+
+
+_engines: dict = {}
+
+
+def load_cell(store, key):
+    from ibrush.lighting import Lighting
+
+    z = store.get_npz("cells", key)
+    L = Lighting(z["centres"], z["bandwidths"], z["coeffs"], str(z["name"]), int(z["n_base"]))
+    return json.loads(str(z["row"])), float(z["solve_s"]), L, z["image"], z["delta_e"]
+
+
+def run_study(study, out, *, store=None, scheduler="serial", n_workers=None, progress=True, client=None, log=print,
+              seed: int = 0):
+    """Run (or resume) a recovery ``study`` into ``out``; returns ``(rows, RunStats)``."""
+    from ibrush.cache import atomic_write
+
+    from . import cases
+    from .distributed import run_graph
+    from .store import Store
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    store = Store(store or out)
+    tasks = build_tasks(study, seed)
+    stats = run_graph(tasks, store, scheduler=scheduler, n_workers=n_workers, progress=progress, client=client,
+                      desc="recovery study", log=log)
+    from .study import bounds_status
+
+    rows, timings, figs = [], [], {}
+    by_key = {t.key: t for t in tasks}
+    for t in tasks:
+        if not t.is_cell:
+            continue
+        row, solve_s, L, image, dE = load_cell(store, t.key)
+        row["bounds"] = bounds_status(row, study.bound(row["scene"]))
+        rows.append(row)
+        tk, sk = t.spec["tkey"], t.spec["skey"]
+        timings.append({**{k: row[k] for k in ("scene", "target", "n", "repeat")}, "solve_s": solve_s,
+                        "cell_s": stats.seconds.get(t.key, float("nan")), "target_s": stats.seconds.get(tk, float("nan")),
+                        "strokes_s": stats.seconds.get(sk, float("nan"))})
+        if row["repeat"] == study.repeats[0]:
+            figs.setdefault((row["scene"], row["target"]), (t, []))[1].append((row, L, image, dE, by_key[sk]))
+    for (name, tname), (t, recs) in figs.items():
+        sc = cases.build_scene(t.spec["scene"])
+        tref, obj, tm = load_target(store, t.spec["tkey"])
+        strokes, _ = load_strokes(store, recs[0][4].key, sc)
+        _, env = _target(t.spec["target"], name)
+        rs = [Recovery(r["n"], strokes[: r["n"]], L, image, {**r, "solve_s": 0.0}, dE) for r, L, image, dE, _ in recs]
+        safe = "".join(ch if ch.isalnum() else "_" for ch in tname)
+        figure(out / f"recovery_{name}_{safe}.png", sc, sc.camera, tname, env, tref, rs, tm)
+    _write_csv(out / "recovery.csv", rows, COLUMNS)
+    _write_csv(out / "timings.csv", timings, TIMING_COLUMNS)
+    atomic_write(out / "recovery.md", markdown(rows))
+    atomic_write(out / "timings.md", timings_markdown(rows, timings, stats))
+    return rows, stats
+
+
+def _fmt(v):
+    if isinstance(v, (float, np.floating)):
+        return f"{float(v):.6g}"
+    return "" if v is None else str(v)
+
+
+def _write_csv(path, rows, columns) -> None:
+    import io
+
+    from ibrush.cache import atomic_write
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: _fmt(r.get(k)) for k in columns})
+    atomic_write(path, buf.getvalue())
+
+
+def timings_markdown(rows, timings, stats) -> str:
+    from .study import summary_line
+
+    lines = ["# ibrush recovery study: times", "", "Wall-clock, shared cores: rough.", "",
+             "- " + summary_line(stats, len(rows)), "",
+             "| scene | target | N | repeat | solve | cell |", "|---|---|---|---|---|---|"]
+    for t in timings:
+        cell = t["cell_s"]
+        lines.append(f"| {t['scene']} | {t['target']} | {t['n']} | {t['repeat']} | {t['solve_s'] * 1e3:.0f} ms | "
+                     + (f"{cell:.1f} s" if np.isfinite(cell) else "") + " |")
+    return "\n".join(lines) + "\n"
 
 
 def run(out, *, scenes=("statue", "teapot"), ns=NS, spp: int = 1024, solved_spp: int = 256, stroke_spp: int = 512,
         seed: int = 0, repeats: int = 3, hdr: Path | None = HDR_MAP, progress: bool = True,
-        sunsky: bool = False) -> list[dict]:
+        scheduler: str = "serial", n_workers=None, store=None) -> list[dict]:
     """Run the study into ``out`` (see the module docstring); returns the rows (one per scene,
     target, N and repeat; repeat ``r`` draws its stroke sites with seed ``seed + r``)."""
-    from tqdm import tqdm
+    from .studyfile import LightingSpec, Study
 
-    from ibrush.cache import atomic_write
-    from ibrush.pipeline import engine_for
-    from ibrush.render import auto_tonemap
-
-    from . import metrics
-    from .reference import render_reference
-    from .scenes import scene_lighting, small_scene
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    jobs = []
-    for name in scenes:
-        tg = {f"preset {scene_lighting(name).name}": scene_lighting(name)}
-        tg.update(targets(hdr=hdr, sunsky=sunsky))
-        for tname, env in tg.items():
-            jobs.append((name, tname, env))
-    bar = tqdm(total=len(jobs) * len(ns) * repeats, desc="recovery study", unit="solve", disable=not progress, file=sys.stderr)
-    for name, tname, env in jobs:
-        sc = small_scene(name)
-        cam = sc.camera
-        eng = engine_for(sc, progress=False)
-        tref = render_reference(sc, env, cam, spp=spp)
-        obj = metrics.object_mask(tref.alpha)
-        tref.measure_noise(obj)
-        tm = auto_tonemap(tref.rgb, obj.astype(np.float32))
-        for rep in range(repeats):
-            rng = np.random.default_rng(seed + rep)
-            pix = sample_pixels(obj, max(ns), rng)
-            all_strokes = paint_from_target(sc, cam, env, pix, spp=stroke_spp, prefix=f"r{rep}s")
-            recs = []
-            for n in ns:
-                bar.set_postfix_str(f"{name} / {tname} / N={n} / repeat {rep}")
-                rec = recover(sc, cam, tref, obj, all_strokes[:n], tm, engine=eng, spp=solved_spp,
-                              stroke_spp=stroke_spp, seeds=(2 * rep + 1, 2 * rep + 2))
-                recs.append(rec)
-                rows.append({"scene": name, "target": tname, "n": n, "repeat": rep, **rec.numbers,
-                             "target_noise": tref.noise})
-                bar.update(1)
-            if rep == 0:
-                safe = "".join(ch if ch.isalnum() else "_" for ch in tname)
-                figure(out / f"recovery_{name}_{safe}.png", sc, cam, tname, env, tref, recs, tm)
-    bar.close()
-    with open(out / "recovery.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=COLUMNS)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{r[k]:.6g}" if isinstance(r.get(k), float) else r.get(k)) for k in COLUMNS})
-    atomic_write(out / "recovery.md", markdown(rows))
+    lights = [LightingSpec("scene", "scene")]
+    if hdr is not None and Path(hdr).exists():
+        lights.append(LightingSpec(str(Path(hdr).resolve()), Path(hdr).stem))
+    study = Study(kind="recovery", name="recovery study", scenes=list(scenes), lightings=lights, seeds=[(1, 2)],
+                  spp=spp, ns=tuple(sorted(ns)), repeats=tuple(range(repeats)), solved_spp=solved_spp,
+                  stroke_spp=stroke_spp)
+    rows, _ = run_study(study, out, store=store, scheduler=scheduler, n_workers=n_workers, progress=progress,
+                        log=None, seed=seed)
     return rows
 
 
 def markdown(rows) -> str:
     """One line per scene, target and N: mean (and spread, min-max) over the repeats."""
     lines = ["| scene | target | N | repeats | relRMSE (linear), mean (min-max) | mean CIEDE2000 | p95 CIEDE2000 | "
-             "strokes: worst CIEDE2000 (consistent) | consistent strokes | consistent strokes over 3 | solve |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "strokes: worst CIEDE2000 (consistent) | consistent strokes | consistent strokes over 3 |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     keys = list(dict.fromkeys((r["scene"], r["target"], r["n"]) for r in rows))
     for key in keys:
         g = [r for r in rows if (r["scene"], r["target"], r["n"]) == key]
@@ -286,28 +498,66 @@ def markdown(rows) -> str:
         lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {len(g)} | {rel.mean():.1%} ({rel.min():.1%}-{rel.max():.1%}) | "
                      f"{col('mean_delta_e').mean():.2f} | {col('p95_delta_e').mean():.1f} | "
                      f"{np.nanmax(col('stroke_max_delta_e')):.2f} | {cons:.0%} | "
-                     f"{int(col('n_over_bound').sum())} of {int(col('n_consistent').sum())} | "
-                     f"{col('solve_s').mean() * 1e3:.0f} ms |")
+                     f"{int(col('n_over_bound').sum())} of {int(col('n_consistent').sum())} |")
+    over = [r for r in rows if r.get("bounds", "ok") not in ("ok", "")]
+    if any(r.get("bounds") for r in rows):
+        lines += ["", f"Bounds of interest: {len(rows) - len(over)} of {len(rows)} rows within the study file's bounds."]
+        lines += [f"- {r['scene']} / {r['target']} / N = {r['n']} / repeat {r['repeat']}: {r['bounds'][6:]}"
+                  for r in over]
     return "\n".join(lines) + "\n"
 
 
 def main(argv=None) -> int:
+    from ibrush.errors import IbrushError
+
+    from .studyfile import builtin, load_study
+
     ap = argparse.ArgumentParser(prog="python -m validation.recovery", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--study", help="study file (TOML, kind = \"recovery\"); default: validation/studies/recovery.toml")
     ap.add_argument("--out", default="results/recovery")
-    ap.add_argument("--scenes", nargs="+", default=["statue", "teapot"])
-    ap.add_argument("--n", type=int, nargs="+", default=list(NS))
-    ap.add_argument("--spp", type=int, default=1024, help="spp of each of the two target renders")
-    ap.add_argument("--solved-spp", type=int, default=256)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--repeats", type=int, default=3, help="stroke-site draws per N (seeds seed, seed+1, ...)")
-    ap.add_argument("--no-hdr", action="store_true", help="skip the real HDR map target")
-    ap.add_argument("--no-sunsky", action="store_true", help="skip the generated sun + sky target")
+    ap.add_argument("--store", help="result store: a folder or any fsspec URL the workers reach (default: --out)")
+    ap.add_argument("--scheduler", default="local", help="'local' (default), 'serial' or tcp://HOST:8786")
+    ap.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
+    ap.add_argument("--scenes", nargs="+")
+    ap.add_argument("--n", type=int, nargs="+", help="override the study file's stroke counts")
+    ap.add_argument("--spp", type=int, help="spp of each of the two target renders")
+    ap.add_argument("--solved-spp", type=int)
+    ap.add_argument("--seed", type=int, default=0, help="offset of the stroke-site seeds")
+    ap.add_argument("--repeats", type=int, help="stroke-site draws per N (repeats 0 .. R-1)")
+    ap.add_argument("--no-hdr", action="store_true", help="keep only the preset targets")
     args = ap.parse_args(argv)
+    try:
+        study = load_study(args.study or builtin("recovery"))
+        if study.kind != "recovery":
+            raise IbrushError(f"a recovery study needs kind = \"recovery\", not {study.kind!r}",
+                              file=study.file, field="study.kind")
+        if args.scenes:
+            study.scenes = [s for s in study.scenes if s in args.scenes] or args.scenes
+        if args.n:
+            if min(args.n) < 1:
+                raise IbrushError("must be at least 1", field="--n")
+            study.ns = tuple(sorted(args.n))
+        for flag, attr in ((args.spp, "spp"), (args.solved_spp, "solved_spp")):
+            if flag is not None:
+                if flag < 1:
+                    raise IbrushError("must be at least 1", field=f"--{attr.replace('_', '-')}")
+                setattr(study, attr, flag)
+        if args.repeats is not None:
+            if args.repeats < 1:
+                raise IbrushError("must be at least 1", field="--repeats")
+            study.repeats = tuple(range(args.repeats))
+        if args.no_hdr:
+            study.lightings = [x for x in study.lightings if not x.spec.lower().endswith((".exr", ".hdr"))]
+    except IbrushError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
-    rows = run(args.out, scenes=args.scenes, ns=tuple(sorted(args.n)), spp=args.spp, solved_spp=args.solved_spp,
-               seed=args.seed, repeats=args.repeats, hdr=None if args.no_hdr else HDR_MAP,
-               sunsky=not args.no_sunsky)
+    rows, stats = run_study(study, args.out, store=args.store, scheduler=args.scheduler, n_workers=args.workers,
+                            seed=args.seed)
+    from .study import summary_line
+
     print(markdown(rows))
+    print(summary_line(stats, len(rows)))
     print(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s)")
     return 0
 

@@ -240,12 +240,10 @@ def parse_study(d: dict, file: str = "<study>", base: Path | None = None) -> Stu
     for p, values in sweep.items():
         _list(values, file, f"settings.sweep.{p}")
         st.sweep[p] = [_setting(p, v, file, f"settings.sweep.{p}[{i}]") for i, v in enumerate(values)]
-    vis = [st.defaults["visibility_resolution"]] + st.sweep.get("visibility_resolution", [])
-    tr = [st.defaults["transfer_resolution"]] + st.sweep.get("transfer_resolution", [])
-    for v in vis:
-        for t in tr:
-            if v % t:
-                raise _err(f"transfer resolution {t} must divide visibility resolution {v}", file, "settings")
+    for _, _, cell in st.settings():
+        if cell["visibility_resolution"] % cell["transfer_resolution"]:
+            raise _err(f"transfer resolution {cell['transfer_resolution']} must divide visibility resolution "
+                       f"{cell['visibility_resolution']} (a cell of the sweep has both)", file, "settings")
     # ----------------------------------------------------------------- recovery
     rec = d.get("recovery", {})
     if not isinstance(rec, dict):
