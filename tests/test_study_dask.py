@@ -65,7 +65,8 @@ def client():
 
 
 class CountRenders(WorkerPlugin):
-    """Worker plugin: counts Mitsuba image renders and per-vertex reference passes in each worker."""
+    """Worker plugin: counts every ``mitsuba.render`` call in each worker (reference images and the
+    PRT images alike); ``validation.reference.RENDER_COUNTS`` counts the reference renders."""
 
     name = "count-renders"
 
@@ -74,32 +75,29 @@ class CountRenders(WorkerPlugin):
 
 
 def install_counter():
-    import validation.reference as reference
     from ibrush.backend import mitsuba
 
     mi = mitsuba()
     if getattr(mi.render, "_counted", False):
         return
-    counts = {"render": 0, "vertex": 0}
-    orig_render, orig_vertex = mi.render, reference.vertex_radiance
+    counts = {"render": 0}
+    orig = mi.render
 
     def render(*a, **k):
         counts["render"] += 1
-        return orig_render(*a, **k)
-
-    def vertex(*a, **k):
-        counts["vertex"] += 1
-        return orig_vertex(*a, **k)
+        return orig(*a, **k)
 
     render._counted = True
     render.counts = counts
-    mi.render, reference.vertex_radiance = render, vertex
+    mi.render = render
 
 
 def render_counts() -> dict:
     from ibrush.backend import mitsuba
+    from validation.reference import RENDER_COUNTS
 
-    return dict(mitsuba().render.counts)
+    return {"render": mitsuba().render.counts["render"], "image": RENDER_COUNTS["image"],
+            "vertex": RENDER_COUNTS["vertex"]}
 
 
 def test_tiny_study_shape(serial):
@@ -177,7 +175,62 @@ def test_cached_rerun_renders_nothing(serial, client, tmp_path):
     rows, stats = run_study(tiny_study(), tmp_path, client=client, progress=False, log=None)
     assert stats.computed == {"cells": 1}
     after = client.run(render_counts)
-    n_renders = sum(after[w]["render"] - before[w]["render"] for w in after)
-    n_vertex = sum(after[w]["vertex"] - before[w]["vertex"] for w in after)
-    assert n_renders == 1 and n_vertex == 0  # the cell's PRT image only; no reference render
+    new = {k: sum(after[w][k] - before[w][k] for w in after) for k in ("render", "image", "vertex")}
+    assert new == {"render": 1, "image": 0, "vertex": 0}  # the cell's PRT image only; references from the store
     _same(serial[0], tmp_path)
+
+
+# --------------------------------------------------------------------------- study files, no rendering
+def test_study_file_errors(tmp_path, capsys):
+    from validation.study import main
+
+    cases = [
+        ('[study]\nscenes = ["sphere"]\nseeds = [[1, 1]]\n', "field 'study.seeds[0]'"),
+        ('[study]\nscenes = ["nowhere.ply"]\n', "field 'study.scenes[0]'"),
+        ('[study]\nscenes = ["sphere"]\n[settings.sweep]\nt_srbf = [162]\n', "field 'settings.sweep.t_srbf'"),
+        ('[study]\nscenes = ["sphere"]\n[settings.sweep]\nprojection = ["fast"]\n', "field 'settings.sweep.projection[0]'"),
+        ('[study]\nscenes = ["sphere"]\nlightings = ["nosuch"]\n', "field 'study.lightings[0]'"),
+        ('[study]\nscenes = ["sphere"]\n[settings.sweep]\ntransfer_resolution = [16]\n'
+         '[settings.defaults]\nvisibility_resolution = 8\n', "must divide"),
+        ('[study]\nscenes = ["sphere"]\n[bounds]\nrel_rmse = "low"\n', "field 'bounds.rel_rmse'"),
+        ('[study\n', "malformed TOML"),
+    ]
+    for i, (text, expected) in enumerate(cases):
+        f = tmp_path / f"s{i}.toml"
+        f.write_text(text)
+        out = tmp_path / f"out{i}"
+        assert main(["--study", str(f), "--out", str(out), "--scheduler", "serial"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"error: {f}") and expected in err and len(err.splitlines()) == 1, err
+        assert not out.exists()
+
+
+def test_study_file_grid_and_builtin():
+    from validation.studyfile import builtin, load_study, parse_study
+
+    st = parse_study({"study": {"scenes": ["sphere"]},
+                      "settings": {"mode": "grid", "sweep": {"t_srbfs": [162, 642], "l_srbfs": [162, 642]}}})
+    cells = st.settings()
+    assert len(cells) == 4 and [c[0] for c in cells].count("default") == 1
+    assert sorted(c[1] for c in cells if c[0] == "grid") == ["l_srbfs=642", "t_srbfs=162", "t_srbfs=162,l_srbfs=642"]
+    acc = load_study(builtin("accuracy"))
+    assert acc.scenes == ["statue", "teapot", "gold_teapot"] and acc.spp == 1024
+    assert len(acc.settings(True)) == 13 and len(acc.settings(False)) == 10  # 36 cells in all
+    rec = load_study(builtin("recovery"))
+    assert rec.kind == "recovery" and rec.ns == (5, 20, 100) and rec.repeats == (0, 1, 2)
+
+
+def test_dashboard_unavailable_without_bokeh(monkeypatch):
+    import importlib.util
+
+    from validation import distributed
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda n, *a: None if n == "bokeh" else real(n, *a))
+
+    class FakeClient:
+        dashboard_link = "http://127.0.0.1:8787/status"
+
+    assert "unavailable" in distributed.dashboard_line(FakeClient())
+    monkeypatch.setattr(importlib.util, "find_spec", real)
+    assert distributed.dashboard_line(FakeClient()).endswith("http://127.0.0.1:8787/status")

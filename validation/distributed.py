@@ -15,8 +15,8 @@ Schedulers:
 
 * ``"serial"``: every task in this process, in order (the reference run for the identity check);
 * ``None`` / ``"local"``: a ``distributed.LocalCluster`` sized to this machine -- one process per
-  core (``n_workers`` to change), one thread each, started with ``spawn`` (Dr.Jit's LLVM thread
-  pool does not survive ``fork``);
+  core (``n_workers`` to change), one thread each, started with ``spawn`` (each worker starts
+  Mitsuba and Dr.Jit itself; nothing of the client's Dr.Jit state or LLVM thread pool is inherited);
 * ``"tcp://HOST:8786"``: an existing scheduler (``dask scheduler`` + ``dask worker`` processes);
   the workers need this project installed (the same version) and the scene and mesh files at
   the paths of the study file, and the store URL must be one they can reach.
@@ -113,8 +113,11 @@ def execute(store_url: str, task: Task, run_id: str = "", *deps) -> dict:
     setup_process()
     mod, name = task.fn.split(":")
     fn = getattr(importlib.import_module(mod), name)
+    from .refcache import use
+
     t0 = time.perf_counter()
-    info = fn(store, task) or {}
+    with use(store.references()):  # Mitsuba references come from / go to the store's reference cache
+        info = fn(store, task) or {}
     seconds = time.perf_counter() - t0
     if run_id:
         import socket

@@ -265,7 +265,7 @@ def build_tasks(study, seed: int = 0) -> list:
             tdesc = {"what": "recovery target", "scene": cases.scene_description(sc), "env": _env_key(env),
                      "spp": study.spp, "seeds": [1, 2], "mitsuba": _mitsuba_version()}
             tkey = content_key(tdesc)
-            tasks.append(Task(tkey, "targets", "npz", "validation.recovery:target_task",
+            tasks.append(Task(tkey, "targets", "json", "validation.recovery:target_task",
                               {"scene": sspec, "scene_name": name, "target": lspec.spec, "spp": study.spp}, (),
                               f"target {name} / {tname}"))
             for rep in study.repeats:
@@ -274,7 +274,7 @@ def build_tasks(study, seed: int = 0) -> list:
                 skey = content_key(sdesc)
                 tasks.append(Task(skey, "strokes", "json", "validation.recovery:strokes_task",
                                   {"scene": sspec, "scene_name": name, "target": lspec.spec, "tkey": tkey,
-                                   "n": max(study.ns), "seed": seed + rep, "prefix": f"r{rep}s",
+                                   "spp": study.spp, "n": max(study.ns), "seed": seed + rep, "prefix": f"r{rep}s",
                                    "stroke_spp": study.stroke_spp}, (tkey,), f"strokes {name} / {tname} / {rep}"))
                 for n in study.ns:
                     row = {"scene": name, "target": tname, "n": n, "repeat": rep}
@@ -283,7 +283,7 @@ def build_tasks(study, seed: int = 0) -> list:
                              "stroke_spp": study.stroke_spp, "l_srbfs": study.l_srbfs, "row": row}
                     cells.append(Task(content_key(cdesc), "cells", "npz", "validation.recovery:cell_task",
                                       {"scene": sspec, "scene_name": name, "target": lspec.spec, "tkey": tkey,
-                                       "skey": skey, "vkey": vkey, "n": n, "seeds": [2 * rep + 1, 2 * rep + 2],
+                                       "spp": study.spp, "skey": skey, "vkey": vkey, "n": n, "seeds": [2 * rep + 1, 2 * rep + 2],
                                        "solved_spp": study.solved_spp, "stroke_spp": study.stroke_spp,
                                        "l_srbfs": study.l_srbfs, "row": row}, (tkey, skey, vkey),
                                       f"{name} / {tname} / N={n} / repeat {rep}", True))
@@ -297,6 +297,7 @@ def _mitsuba_version() -> str:
 
 
 def target_task(store, task) -> dict:
+    """Render the target into the store's reference cache; ``targets/<key>.json`` marks it done."""
     from . import cases
     from .reference import render_reference
 
@@ -304,21 +305,23 @@ def target_task(store, task) -> dict:
     sc = cases.build_scene(s["scene"])
     _, env = _target(s["target"], s["scene_name"])
     ref = render_reference(sc, env, sc.camera, spp=s["spp"])
-    store.put_npz("targets", task.key, rgb=ref.rgb, alpha=ref.alpha, r0=ref.renders[0], r1=ref.renders[1],
-                  spp=ref.spp, seconds=ref.seconds)
+    store.put_json("targets", task.key, {"seconds": ref.seconds})
     return {}
 
 
-def load_target(store, key):
-    """The target :class:`~validation.reference.ReferenceImage` (noise measured on its object
-    mask), the mask and the display tone map."""
+def load_target(store, spec):
+    """The target :class:`~validation.reference.ReferenceImage` of a task ``spec`` (noise measured
+    on its object mask; from the reference cache), the mask and the display tone map."""
     from ibrush.render import auto_tonemap
 
-    from . import metrics
-    from .reference import ReferenceImage
+    from . import cases, metrics
+    from .refcache import active, use
+    from .reference import render_reference
 
-    z = store.get_npz("targets", key)
-    ref = ReferenceImage(z["rgb"], z["alpha"], [z["r0"], z["r1"]], "direct", int(z["spp"]), (1, 2), float(z["seconds"]))
+    sc = cases.build_scene(spec["scene"])
+    _, env = _target(spec["target"], spec["scene_name"])
+    with use(active() or store.references()):
+        ref = render_reference(sc, env, sc.camera, spp=spec["spp"])
     obj = metrics.object_mask(ref.alpha)
     ref.measure_noise(obj)
     return ref, obj, auto_tonemap(ref.rgb, obj.astype(np.float32))
@@ -332,7 +335,7 @@ def strokes_task(store, task) -> dict:
     s = task.spec
     sc = cases.build_scene(s["scene"])
     _, env = _target(s["target"], s["scene_name"])
-    _, obj, _ = load_target(store, s["tkey"])
+    _, obj, _ = load_target(store, s)
     t0 = time.perf_counter()
     pix = sample_pixels(obj, s["n"], np.random.default_rng(s["seed"]))
     strokes = paint_from_target(sc, sc.camera, env, pix, spp=s["stroke_spp"], prefix=s["prefix"])
@@ -355,7 +358,7 @@ def cell_task(store, task) -> dict:
 
     s = task.spec
     sc = cases.build_scene(s["scene"])
-    tref, obj, tm = load_target(store, s["tkey"])
+    tref, obj, tm = load_target(store, s)
     strokes, _ = load_strokes(store, s["skey"], sc)
     vis, _ = cases.load_visibility(store, s["vkey"], sc)
     ekey = (s["vkey"], content_key(cases.scene_description(sc)))  # same mesh, other materials: another engine
@@ -418,7 +421,7 @@ def run_study(study, out, *, store=None, scheduler="serial", n_workers=None, pro
             figs.setdefault((row["scene"], row["target"]), (t, []))[1].append((row, L, image, dE, by_key[sk]))
     for (name, tname), (t, recs) in figs.items():
         sc = cases.build_scene(t.spec["scene"])
-        tref, obj, tm = load_target(store, t.spec["tkey"])
+        tref, obj, tm = load_target(store, t.spec)
         strokes, _ = load_strokes(store, recs[0][4].key, sc)
         _, env = _target(t.spec["target"], name)
         rs = [Recovery(r["n"], strokes[: r["n"]], L, image, {**r, "solve_s": 0.0}, dE) for r, L, image, dE, _ in recs]

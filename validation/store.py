@@ -64,6 +64,14 @@ class Store:
     def __repr__(self) -> str:
         return f"Store({self.url!r})"
 
+    def references(self):
+        """The Mitsuba reference cache inside this store (:class:`validation.refcache.ReferenceCache`
+        at ``<root>/references``): every reference image, per-vertex radiance and blocked-light
+        fraction a task renders is kept there by the content of what it renders."""
+        from .refcache import ReferenceCache
+
+        return ReferenceCache(f"{self.url.rstrip('/')}/references")
+
     # ------------------------------------------------------------------ paths
     def path(self, kind: str, key: str, ext: str) -> str:
         return f"{self.root}/{kind}/{key}.{ext}"

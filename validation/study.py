@@ -138,7 +138,8 @@ def build_tasks(study) -> list:
                     seen.add(ckey)
                     cells.append(Task(ckey, "cells", "json", "validation.study:cell_task",
                                       {"scene": sspec, "lighting": lspec.spec, "scene_name": name, "settings": st,
-                                       "row": row_key, "ref": rkey, "vis": vkey, "compare": param == "default"},
+                                       "row": row_key, "ref": rkey, "vis": vkey, "compare": param == "default",
+                                       "spp": study.spp, "vertex_spp": study.vertex_spp, "seeds": list(seeds)},
                                       (rkey, vkey), f"{name} {param}={value}", True))
     return tasks + cells
 
@@ -151,7 +152,9 @@ def _mitsuba_version() -> str:
 
 # --------------------------------------------------------------------------- tasks
 def reference_task(store, task) -> dict:
-    """Image + per-vertex reference, pixel geometry and blocked light of one scene and lighting."""
+    """Image + per-vertex reference and blocked light of one scene and lighting, rendered into the
+    store's reference cache (:mod:`validation.refcache`, active while a task runs), and the pixel
+    geometry, stored as ``refs/<key>.npz``."""
     from . import cases, metrics
     from .reference import render_reference, render_vertex_reference
 
@@ -163,28 +166,26 @@ def reference_task(store, task) -> dict:
     vref = render_vertex_reference(sc, L, spp=s["vertex_spp"], seeds=seeds)
     t0 = time.perf_counter()
     geo = metrics.pixel_geometry(sc, sc.camera)
-    blocked = metrics.blocked_light(sc, L, geo)
+    metrics.blocked_light(sc, L, geo)
     t_geo = time.perf_counter() - t0
-    store.put_npz("refs", task.key, rgb=ref.rgb, alpha=ref.alpha, r0=ref.renders[0], r1=ref.renders[1], spp=ref.spp,
-                  seconds=ref.seconds, vrad=vref.radiance, vvis=vref.visible, vspp=vref.spp, vseconds=vref.seconds,
-                  vnoise=vref.noise, seeds=np.array(seeds), geo_hit=geo.hit, geo_points=geo.points,
-                  geo_normals=geo.normals, geo_part=geo.part, geo_face=geo.face, blocked=blocked, geo_seconds=t_geo)
+    store.put_npz("refs", task.key, geo_hit=geo.hit, geo_points=geo.points, geo_normals=geo.normals,
+                  geo_part=geo.part, geo_face=geo.face, seconds=np.array(ref.seconds + vref.seconds + t_geo))
     return {}
 
 
-def load_reference(store, key):
-    """``(ReferenceImage, ReferenceVertices, PixelGeometry, blocked, seconds)`` stored under ``key``."""
+def load_reference(store, key, sc, L, spec):
+    """``(ReferenceImage, ReferenceVertices, PixelGeometry, blocked, seconds)`` of a reference task:
+    the renders from the reference cache (a miss renders again), the geometry from ``refs/<key>.npz``."""
+    from . import metrics
     from .metrics import PixelGeometry
-    from .reference import ReferenceImage, ReferenceVertices
+    from .reference import render_reference, render_vertex_reference
 
     z = store.get_npz("refs", key)
-    seeds = tuple(int(x) for x in z["seeds"])
-    ref = ReferenceImage(z["rgb"], z["alpha"], [z["r0"], z["r1"]], "direct", int(z["spp"]), seeds, float(z["seconds"]))
-    vref = ReferenceVertices(z["vrad"], z["vvis"], int(z["vspp"]), seeds, float(z["vseconds"]), float(z["vnoise"]),
-                             float(z["vnoise"]) * np.sqrt(2))
     geo = PixelGeometry(z["geo_hit"], z["geo_points"], z["geo_normals"], z["geo_part"], z["geo_face"])
-    seconds = float(z["seconds"]) + float(z["vseconds"]) + float(z["geo_seconds"])
-    return ref, vref, geo, z["blocked"], seconds
+    seeds = tuple(spec["seeds"])
+    ref = render_reference(sc, L, spp=spec["spp"], seeds=seeds)
+    vref = render_vertex_reference(sc, L, spp=spec["vertex_spp"], seeds=seeds)
+    return ref, vref, geo, metrics.blocked_light(sc, L, geo), float(z["seconds"])
 
 
 def cell_task(store, task) -> dict:
@@ -199,7 +200,7 @@ def cell_task(store, task) -> dict:
     st = s["settings"]
     sc = cases.build_scene(s["scene"])
     L = cases.build_lighting(s["lighting"], s["scene_name"], st["l_srbfs"])
-    ref, vref, geo, blocked, t_ref = load_reference(store, s["ref"])
+    ref, vref, geo, blocked, t_ref = load_reference(store, s["ref"], sc, L, s)
     vis, t_vis = cases.load_visibility(store, s["vis"], sc)
     t0 = time.perf_counter()
     eng = TransferEngine(sc, vis, t_count=st["t_srbfs"], transfer_resolution=st["transfer_resolution"],

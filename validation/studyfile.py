@@ -238,6 +238,8 @@ def parse_study(d: dict, file: str = "<study>", base: Path | None = None) -> Stu
     if not isinstance(sweep, dict):
         raise _err("expected a table of lists", file, "settings.sweep")
     for p, values in sweep.items():
+        if p not in DEFAULTS:
+            raise _err(f"unknown setting (known: {', '.join(DEFAULTS)})", file, f"settings.sweep.{p}")
         _list(values, file, f"settings.sweep.{p}")
         st.sweep[p] = [_setting(p, v, file, f"settings.sweep.{p}[{i}]") for i, v in enumerate(values)]
     for _, _, cell in st.settings():
