@@ -1,12 +1,21 @@
 """Ground-truth recovery study (the paper's user study, Figure 15, automated).
 
-``python -m validation.recovery [--out results/recovery] [--n 5 20 100]``
+``python -m validation.recovery [--study FILE.toml] [--out results/recovery] [--n 5 20 100] [--scheduler ...]``
+
+The study is a study file (:mod:`validation.studyfile`, default ``validation/studies/recovery.toml``)
+run as a task graph (:mod:`validation.distributed`): a target reference per scene and target, a
+visibility cast per scene, a stroke set per repeat and a cell per N, each in the result store, so a
+rerun computes only what is missing and the files are the same however it was scheduled (solve
+times go to ``timings.csv`` / ``timings.md``).
 
 For each scene and each known target environment:
 
 1. the **target**: Mitsuba ``direct`` renders the scene under the target environment (an L-SRBF
-   preset, and the real HDR map ``../shared/data/envmaps/studio_small_03_1k.hdr`` when present,
-   read with :func:`ibrush.io.images.read_hdr_image`);
+   preset, the real HDR map ``../shared/data/envmaps/studio_small_03_1k.hdr`` when present,
+   read with :func:`ibrush.io.images.read_hdr_image`, and the generated sun + sky map
+   (:mod:`validation.sunsky`, sun 40 deg up; ``--no-sunsky`` skips it). A sun is beyond what the
+   lobe solver can recover from diffuse dabs (the key-light tool is issue 11's): this target shows
+   by how much;
 2. **strokes**: ``N`` diffuse-brush dabs (:func:`ibrush.strokes.from_screen`, radius
    ``radius_px`` pixels) at random object pixels of the target (away from the silhouette, spread
    out by rejection sampling), each painted with the target's color there: the brush-weighted
@@ -139,10 +148,15 @@ def recover(scene, camera, target_ref, obj, strokes, tm, *, engine=None, count: 
 
 
 # --------------------------------------------------------------------------- targets
-def targets(hdr: Path | None = HDR_MAP) -> dict:
+def targets(hdr: Path | None = HDR_MAP, sunsky: bool = False) -> dict:
     """``name -> (environment, env image for pictures)``: the scene's preset lighting is added per
-    scene in :func:`run`; here the real HDR map when present."""
+    scene in :func:`run`; here the real HDR map when present and, with ``sunsky``, the generated
+    sun + sky map."""
     out = {}
+    if sunsky:
+        from .sunsky import sunsky_latlong
+
+        out["sunsky"] = sunsky_latlong()
     if hdr is not None and Path(hdr).exists():
         from .reference import read_envmap
 
@@ -207,36 +221,22 @@ TIMING_COLUMNS = ["scene", "target", "n", "repeat", "solve_s", "cell_s", "target
 # --------------------------------------------------------------------------- the graph
 def _target(spec: str, scene_name: str):
     """``(label, environment)``: the scene's preset lighting (``"scene"``), a preset, a lighting
-    JSON, or an env-map image (``.exr`` / ``.hdr``, used as it is, not fitted)."""
+    JSON, or an env-map image (``.exr`` / ``.hdr``, or the generated ``"sunsky"``), used as it is, not fitted."""
     from pathlib import Path as _P
 
-    from . import cases
+    from . import studyscenes as cases
 
-    low = spec.lower()
-    if low.endswith((".exr", ".hdr")):
-        from .reference import read_envmap
-
-        return _P(spec).stem, _envmap(spec)
-    if spec == "scene" or not low.endswith(".json"):
-        L = cases.build_lighting(spec, scene_name, 162)
-        return f"preset {L.name}", L
+    img = cases.original_image(spec)
+    if img is not None:
+        return ("sunsky" if spec == "sunsky" else _P(spec).stem), img
     L = cases.build_lighting(spec, scene_name, 162)
-    return _P(spec).stem, L
-
-
-_envmaps: dict = {}
-
-
-def _envmap(path):
-    from .reference import read_envmap
-
-    if path not in _envmaps:
-        _envmaps[path] = read_envmap(path)
-    return _envmaps[path]
+    if spec.lower().endswith(".json"):
+        return _P(spec).stem, L
+    return f"preset {L.name}", L
 
 
 def _env_key(env) -> str:
-    from . import cases
+    from . import studyscenes as cases
     from .store import content_key
 
     if hasattr(env, "centres"):
@@ -247,7 +247,7 @@ def _env_key(env) -> str:
 def build_tasks(study, seed: int = 0) -> list:
     """The recovery graph: per scene and target a **target** reference, per scene the
     **visibility** cast, per repeat a **strokes** task (sites and colours), per N a **cell**."""
-    from . import cases
+    from . import studyscenes as cases
     from .distributed import Task
     from .studyfile import DEFAULTS
     from .store import content_key
@@ -257,7 +257,7 @@ def build_tasks(study, seed: int = 0) -> list:
         sspec = cases.scene_spec(name, resolution=study.resolution)
         sc = cases.build_scene(sspec)
         vkey = cases.visibility_key(sc, DEFAULTS["visibility_resolution"])
-        tasks.append(Task(vkey, "visibility", "npz", "validation.cases:visibility_task",
+        tasks.append(Task(vkey, "visibility", "npz", "validation.studyscenes:visibility_task",
                           {"scene": sspec, "resolution": DEFAULTS["visibility_resolution"]}, (),
                           f"visibility {name}"))
         for lspec in study.lightings:
@@ -298,7 +298,7 @@ def _mitsuba_version() -> str:
 
 def target_task(store, task) -> dict:
     """Render the target into the store's reference cache; ``targets/<key>.json`` marks it done."""
-    from . import cases
+    from . import studyscenes as cases
     from .reference import render_reference
 
     s = task.spec
@@ -314,7 +314,7 @@ def load_target(store, spec):
     on its object mask; from the reference cache), the mask and the display tone map."""
     from ibrush.render import auto_tonemap
 
-    from . import cases, metrics
+    from . import metrics, studyscenes as cases
     from .refcache import active, use
     from .reference import render_reference
 
@@ -330,7 +330,7 @@ def load_target(store, spec):
 def strokes_task(store, task) -> dict:
     from ibrush.strokes import strokes_to_dict
 
-    from . import cases
+    from . import studyscenes as cases
 
     s = task.spec
     sc = cases.build_scene(s["scene"])
@@ -353,7 +353,7 @@ def load_strokes(store, key, sc):
 def cell_task(store, task) -> dict:
     from ibrush.transfer import TransferEngine
 
-    from . import cases
+    from . import studyscenes as cases
     from .store import content_key
 
     s = task.spec
@@ -393,7 +393,7 @@ def run_study(study, out, *, store=None, scheduler="serial", n_workers=None, pro
     """Run (or resume) a recovery ``study`` into ``out``; returns ``(rows, RunStats)``."""
     from ibrush.cache import atomic_write
 
-    from . import cases
+    from . import studyscenes as cases
     from .distributed import run_graph
     from .store import Store
 
@@ -468,12 +468,14 @@ def timings_markdown(rows, timings, stats) -> str:
 
 def run(out, *, scenes=("statue", "teapot"), ns=NS, spp: int = 1024, solved_spp: int = 256, stroke_spp: int = 512,
         seed: int = 0, repeats: int = 3, hdr: Path | None = HDR_MAP, progress: bool = True,
-        scheduler: str = "serial", n_workers=None, store=None) -> list[dict]:
+        sunsky: bool = False, scheduler: str = "serial", n_workers=None, store=None) -> list[dict]:
     """Run the study into ``out`` (see the module docstring); returns the rows (one per scene,
     target, N and repeat; repeat ``r`` draws its stroke sites with seed ``seed + r``)."""
     from .studyfile import LightingSpec, Study
 
     lights = [LightingSpec("scene", "scene")]
+    if sunsky:
+        lights.append(LightingSpec("sunsky", "sunsky"))
     if hdr is not None and Path(hdr).exists():
         lights.append(LightingSpec(str(Path(hdr).resolve()), Path(hdr).stem))
     study = Study(kind="recovery", name="recovery study", scenes=list(scenes), lightings=lights, seeds=[(1, 2)],
@@ -527,7 +529,8 @@ def main(argv=None) -> int:
     ap.add_argument("--solved-spp", type=int)
     ap.add_argument("--seed", type=int, default=0, help="offset of the stroke-site seeds")
     ap.add_argument("--repeats", type=int, help="stroke-site draws per N (repeats 0 .. R-1)")
-    ap.add_argument("--no-hdr", action="store_true", help="keep only the preset targets")
+    ap.add_argument("--no-hdr", action="store_true", help="skip the real HDR map target")
+    ap.add_argument("--no-sunsky", action="store_true", help="skip the generated sun + sky target")
     args = ap.parse_args(argv)
     try:
         study = load_study(args.study or builtin("recovery"))
@@ -551,6 +554,8 @@ def main(argv=None) -> int:
             study.repeats = tuple(range(args.repeats))
         if args.no_hdr:
             study.lightings = [x for x in study.lightings if not x.spec.lower().endswith((".exr", ".hdr"))]
+        if args.no_sunsky:
+            study.lightings = [x for x in study.lightings if x.spec != "sunsky"]
     except IbrushError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -21,6 +21,14 @@ parameter                   values                                     scenes
 ``roughness`` (GGX alpha)   0.1, 0.2, 0.3, 0.5                         glossy ones
 ==========================  =========================================  ==================
 
+Lighting cases (issue 12, parameter ``lighting``, at the default settings; ``lighting_cases`` of
+the study file): each scene under ``studio_small_03`` (``../shared/data``, when present) and
+under the generated ``sunsky`` map (:mod:`validation.sunsky`), both imported as ibrush does
+(sharp regions split off, the rest on the L-SRBFs, :func:`validation.inputs.envmap_inputs`);
+these rows also hold ``original_rel_rmse`` (PRT against Mitsuba under the *original* map) and
+``original_fit_rel_rmse`` (Mitsuba under the approximation against Mitsuba under the original),
+with the original reference's noise. ``--only lighting`` runs just these.
+
 It runs as a graph of tasks (:mod:`validation.distributed`) on a Dask ``LocalCluster`` sized to
 this machine by default, on an existing cluster with ``--scheduler tcp://HOST:8786``, or in this
 process with ``--scheduler serial``: one **reference** task per scene, lighting, roughness and
@@ -63,22 +71,55 @@ SWEEP = {
     "roughness": [0.1, 0.2, 0.3, 0.5],
 }
 SCENES = ("statue", "teapot", "gold_teapot")
+#: the built-in env-map lighting cases (``parameter = "lighting"``), see the module docstring
+LIGHTINGS = ("studio_small_03", "sunsky")
 KEY_COLUMNS = ["scene", "lighting", "seeds", "parameter", "value"]
 SETTING_COLUMNS = ["t_srbfs", "projection", "visibility_resolution", "transfer_resolution", "l_srbfs", "roughness"]
 METRIC_COLUMNS = ["rel_rmse", "rel_rmse_noise_corrected", "p50", "p95", "p99", "vertex_rel_rmse", "shadow_rel_rmse",
-                  "highlight_rel_rmse", "reference_noise", "vertex_reference_noise"]
+                  "highlight_rel_rmse", "reference_noise", "vertex_reference_noise", "original_rel_rmse",
+                  "original_fit_rel_rmse", "original_noise"]
 COLUMNS = KEY_COLUMNS + SETTING_COLUMNS + METRIC_COLUMNS + ["spp", "n_vertices", "bounds"]
 TIMING_COLUMNS = KEY_COLUMNS + ["precompute_s", "view_s", "lighting_s", "cell_s", "reference_s", "visibility_s"]
 
 
-def configurations(scenes=SCENES, sweep=SWEEP):
+def configurations(scenes=SCENES, sweep=SWEEP, lightings=()):
     """``(scene, parameter, value, settings)`` for the one-at-a-time sweep; the default setting
-    appears once per scene, as parameter ``"default"``."""
-    from .cases import is_rough
-    from .studyfile import Study
+    appears once per scene, as parameter ``"default"`` (unless only lighting cases are run), then
+    one row per lighting case of ``lightings`` (names, :data:`LIGHTINGS`)."""
+    from .studyfile import LightingSpec, Study
+    from .studyscenes import is_rough
 
-    st = Study(kind="accuracy", name="", scenes=list(scenes), lightings=[], seeds=[(1, 2)], spp=1, sweep=dict(sweep))
-    return [(sc, p, v, s) for sc in scenes for p, v, s in st.settings(is_rough(sc))]
+    st = Study(kind="accuracy", name="", scenes=list(scenes), lightings=[], seeds=[(1, 2)], spp=1, sweep=dict(sweep),
+               lighting_cases=[LightingSpec(n, n) for n in lightings])
+    out = []
+    for sc in scenes:
+        cells = st.settings(is_rough(sc))
+        out += [(sc, p, v, s) for p, v, s in cells if p == "default"]
+        out += [(sc, "lighting", n, dict(DEFAULTS)) for n in lightings]
+        out += [(sc, p, v, s) for p, v, s in cells if p != "default"]
+    return out
+
+
+def lighting_case(name: str):
+    """The :class:`~validation.studyfile.LightingSpec` of a built-in lighting case
+    (``"studio_small_03"``: ``../shared/data``'s HDR map; ``"sunsky"``: generated), or None where
+    its map is not available."""
+    from .recovery import HDR_MAP
+    from .studyfile import LightingSpec
+
+    if name == "sunsky":
+        return LightingSpec("sunsky", "sunsky")
+    if name == "studio_small_03":
+        return LightingSpec(str(HDR_MAP), name) if HDR_MAP.exists() else None
+    raise ValueError(f"unknown lighting case {name!r}")
+
+
+def lighting_image(name: str):
+    """The original map of a built-in lighting case, or None where it is not available."""
+    from .studyscenes import original_image
+
+    spec = lighting_case(name)
+    return None if spec is None else original_image(spec.spec)
 
 
 def read_rows(path: Path) -> list[dict]:
@@ -96,7 +137,7 @@ def _seeds_label(seeds) -> str:
 def build_tasks(study) -> list:
     """The task graph of an accuracy ``study`` (module docstring), references and visibility
     casts first, then the cells in row order."""
-    from . import cases
+    from . import studyscenes as cases
     from .distributed import Task
     from .store import content_key
 
@@ -110,9 +151,14 @@ def build_tasks(study) -> list:
 
     for name in study.scenes:
         rough = cases.is_rough(name)
-        for lspec in study.lightings:
+        settings = study.settings(rough)
+        for li, base in enumerate(study.lightings):
             for seeds in study.seeds:
-                for param, value, st in study.settings(rough):
+                items = [(base, p, v, st, None) for p, v, st in settings if p == "default"]
+                if li == 0:  # the lighting cases, at the defaults, once per scene and seed pair
+                    items += [(c, "lighting", c.label, dict(study.defaults), c) for c in study.lighting_cases]
+                items += [(base, p, v, st, None) for p, v, st in settings if p != "default"]
+                for lspec, param, value, st, case in items:
                     sspec = cases.scene_spec(name, roughness=st["roughness"] if rough else None,
                                              resolution=study.resolution)
                     sc = cases.build_scene(sspec)
@@ -125,22 +171,34 @@ def build_tasks(study) -> list:
                                      "l_srbfs": st["l_srbfs"], "spp": study.spp, "vertex_spp": study.vertex_spp,
                                      "seeds": list(seeds)}, (), f"reference {name} / {lspec.label} / {st['l_srbfs']}"))
                     vkey = add(Task(cases.visibility_key(sc, st["visibility_resolution"]), "visibility", "npz",
-                                    "validation.cases:visibility_task",
+                                    "validation.studyscenes:visibility_task",
                                     {"scene": sspec, "resolution": st["visibility_resolution"]}, (),
                                     f"visibility {name} / {st['visibility_resolution']}"))
-                    row_key = {"scene": name, "lighting": lspec.label, "seeds": _seeds_label(seeds),
+                    deps = [rkey, vkey]
+                    okey = None
+                    if case is not None:  # Mitsuba under the original map, for the original_* columns
+                        odesc = {"what": "original-map reference", "scene": cases.scene_description(sc),
+                                 "image": content_key({}, cases.original_image(case.spec).astype(np.float32)),
+                                 "spp": study.spp, "seeds": list(seeds), "mitsuba": _mitsuba_version()}
+                        okey = add(Task(content_key(odesc), "originals", "json", "validation.study:original_task",
+                                        {"scene": sspec, "image": case.spec, "spp": study.spp, "seeds": list(seeds)},
+                                        (), f"original {name} / {case.label}"))
+                        deps.append(okey)
+                    row_key = {"scene": name, "lighting": base.label, "seeds": _seeds_label(seeds),
                                "parameter": param, "value": _fmt(value)}
-                    cdesc = {"what": "accuracy cell", "ref": rkey, "vis": vkey, "settings": st, "row": row_key,
-                             "compare": param == "default"}
+                    compare = param in ("default", "lighting")
+                    cdesc = {"what": "accuracy cell", "ref": rkey, "vis": vkey, "original": okey, "settings": st,
+                             "row": row_key, "compare": compare}
                     ckey = content_key(cdesc)
                     if ckey in seen:
                         continue
                     seen.add(ckey)
                     cells.append(Task(ckey, "cells", "json", "validation.study:cell_task",
                                       {"scene": sspec, "lighting": lspec.spec, "scene_name": name, "settings": st,
-                                       "row": row_key, "ref": rkey, "vis": vkey, "compare": param == "default",
+                                       "row": row_key, "ref": rkey, "vis": vkey, "compare": compare,
+                                       "original": case.spec if case is not None else None,
                                        "spp": study.spp, "vertex_spp": study.vertex_spp, "seeds": list(seeds)},
-                                      (rkey, vkey), f"{name} {param}={value}", True))
+                                      tuple(deps), f"{name} {param}={value}", True))
     return tasks + cells
 
 
@@ -155,7 +213,7 @@ def reference_task(store, task) -> dict:
     """Image + per-vertex reference and blocked light of one scene and lighting, rendered into the
     store's reference cache (:mod:`validation.refcache`, active while a task runs), and the pixel
     geometry, stored as ``refs/<key>.npz``."""
-    from . import cases, metrics
+    from . import metrics, studyscenes as cases
     from .reference import render_reference, render_vertex_reference
 
     s = task.spec
@@ -170,6 +228,18 @@ def reference_task(store, task) -> dict:
     t_geo = time.perf_counter() - t0
     store.put_npz("refs", task.key, geo_hit=geo.hit, geo_points=geo.points, geo_normals=geo.normals,
                   geo_part=geo.part, geo_face=geo.face, seconds=np.array(ref.seconds + vref.seconds + t_geo))
+    return {}
+
+
+def original_task(store, task) -> dict:
+    """Mitsuba under a lighting case's original env map, rendered into the reference cache."""
+    from . import studyscenes as cases
+    from .reference import render_reference
+
+    s = task.spec
+    sc = cases.build_scene(s["scene"])
+    ref = render_reference(sc, cases.original_image(s["image"]), spp=s["spp"], seeds=tuple(s["seeds"]))
+    store.put_json("originals", task.key, {"seconds": ref.seconds})
     return {}
 
 
@@ -193,7 +263,7 @@ def cell_task(store, task) -> dict:
     setting, the comparison figure, stored as ``figures/<key>.png``)."""
     from ibrush.transfer import TransferEngine
 
-    from . import cases
+    from . import studyscenes as cases
     from .report import compare_figure, evaluate
 
     s = task.spec
@@ -220,7 +290,17 @@ def cell_task(store, task) -> dict:
     if s["compare"]:
         store.put_bytes("figures", task.key, "png", compare_figure(ev))
     im = ev.summary["image"]
-    metrics_ = {"rel_rmse": im["rel_rmse"], "rel_rmse_noise_corrected": im["rel_rmse_noise_corrected"],
+    extra = {}
+    if s.get("original"):
+        from . import metrics
+        from .reference import render_reference
+
+        original = render_reference(sc, cases.original_image(s["original"]), spp=s["spp"], seeds=tuple(s["seeds"]))
+        original.measure_noise(ev.obj)
+        extra = {"original_rel_rmse": metrics.rel_rmse(ev.prt_rgb, original.rgb, ev.obj),
+                 "original_fit_rel_rmse": metrics.rel_rmse(ref.rgb, original.rgb, ev.obj),
+                 "original_noise": original.noise}
+    metrics_ = {**extra, "rel_rmse": im["rel_rmse"], "rel_rmse_noise_corrected": im["rel_rmse_noise_corrected"],
                 **im["pixel_rel_error"], "vertex_rel_rmse": ev.summary["vertices"]["rel_rmse"],
                 "shadow_rel_rmse": im.get("shadow", {}).get("rel_rmse", float("nan")),
                 "highlight_rel_rmse": im.get("highlight", {}).get("rel_rmse", float("nan")),
@@ -283,8 +363,8 @@ def bounds_status(row: dict, bounds: dict) -> str:
 
 
 def run(out: Path, *, scenes=SCENES, spp: int = 1024, vertex_spp: int = 512, seeds=(1, 2), sweep=SWEEP,
-        progress: bool = True, fresh: bool = False, scheduler: str = "serial", n_workers=None, store=None,
-        study=None) -> list[dict]:
+        progress: bool = True, fresh: bool = False, lightings=(), scheduler: str = "serial", n_workers=None,
+        store=None, study=None) -> list[dict]:
     """Run (or resume) the one-at-a-time sweep of ``scenes`` into ``out``; returns all rows.
 
     ``fresh`` forgets the cells already in the store (the references and visibility casts are
@@ -292,9 +372,16 @@ def run(out: Path, *, scenes=SCENES, spp: int = 1024, vertex_spp: int = 512, see
     from .studyfile import LightingSpec, Study
 
     if study is None:
+        cases = []
+        for n in lightings:
+            c = lighting_case(n)
+            if c is None:
+                print(f"[study] lighting case {n}: map not available, skipped", file=sys.stderr)
+            else:
+                cases.append(c)
         study = Study(kind="accuracy", name="accuracy study", scenes=list(scenes),
                       lightings=[LightingSpec("scene", "scene")], seeds=[tuple(seeds)], spp=spp,
-                      vertex_spp=vertex_spp, sweep=dict(sweep))
+                      vertex_spp=vertex_spp, sweep=dict(sweep), lighting_cases=cases)
     out = Path(out)
     if fresh:
         _forget_cells(study, store or out)
@@ -362,6 +449,17 @@ def markdown_tables(rows, study=None) -> str:
                      f"{_pct(_f(r, 'p50'))} / {_pct(_f(r, 'p95'))} / {_pct(_f(r, 'p99'))} | "
                      f"{_pct(_f(r, 'vertex_rel_rmse'))} | {_pct(_f(r, 'shadow_rel_rmse'))} | "
                      f"{_pct(_f(r, 'highlight_rel_rmse'))} |")
+    lit = [r for r in rows if r["parameter"] == "lighting"]
+    if lit:
+        lines += ["", "## Lighting cases (env maps imported with their sharp lights split off)", "",
+                  "| case | lighting | PRT vs Mitsuba under ibrush's lighting (noise-corr.) | PRT vs Mitsuba under "
+                  "the original map | the lighting alone | original ref. noise | shadow |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in lit:
+            lines.append(f"| {label[_case_of(r)]} | {r['value']} | {_pct(_f(r, 'rel_rmse'))} "
+                         f"({_pct(_f(r, 'rel_rmse_noise_corrected'))}) | {_pct(_f(r, 'original_rel_rmse'))} | "
+                         f"{_pct(_f(r, 'original_fit_rel_rmse'))} | {_pct(_f(r, 'original_noise'))} | "
+                         f"{_pct(_f(r, 'shadow_rel_rmse'))} |")
     if any(r["parameter"] == "grid" for r in rows):
         lines += ["", "## Grid", "", "| case | settings | object-pixel relRMSE | noise-corrected |", "|---|---|---|---|"]
         for r in rows:
@@ -431,7 +529,7 @@ def _find(rows, case, param, value, defaults=DEFAULTS):
 
 
 def _is_rough(scene):
-    from .cases import is_rough
+    from .studyscenes import is_rough
 
     return is_rough(scene)
 
@@ -543,7 +641,10 @@ def write_outputs(out: Path, rows, *, timings=None, stats=None, store=None, task
                 case = _case_of(r)
                 name = r["scene"] if not first.get(r["scene"]) else \
                     "".join(ch if ch.isalnum() else "_" for ch in label[case])
-                first[r["scene"]] = True
+                if r["parameter"] == "lighting":
+                    name = f"{name}_{r['value']}"
+                else:
+                    first[r["scene"]] = True
                 atomic_write(out / f"compare_{name}.png", store.get_bytes("figures", t.key, "png"))
 
 
@@ -565,7 +666,7 @@ def main(argv=None) -> int:
     ap.add_argument("--vertex-spp", type=int)
     ap.add_argument("--seeds", type=int, nargs=2, help="override the study file's seed pairs with one pair")
     ap.add_argument("--fresh", action="store_true", help="recompute every cell (references and casts stay cached)")
-    ap.add_argument("--only", nargs="+", help="sweep only these parameters")
+    ap.add_argument("--only", nargs="+", help="sweep only these parameters ('lighting': only the lighting cases)")
     args = ap.parse_args(argv)
     try:
         study = load_study(args.study or builtin("accuracy"))
@@ -575,10 +676,12 @@ def main(argv=None) -> int:
                 raise IbrushError(f"not a scene of the study file: {', '.join(unknown)}", field="--scenes")
             study.scenes = [s for s in study.scenes if s in args.scenes]
         if args.only:
-            unknown = [p for p in args.only if p not in study.sweep]
+            unknown = [p for p in args.only if p not in study.sweep and p != "lighting"]
             if unknown:
                 raise IbrushError(f"not a swept parameter of the study file: {', '.join(unknown)}", field="--only")
             study.sweep = {k: v for k, v in study.sweep.items() if k in args.only}
+            if "lighting" not in args.only:
+                study.lighting_cases = []
         for flag, attr in ((args.spp, "spp"), (args.vertex_spp, "vertex_spp")):
             if flag is not None:
                 if flag < 1:

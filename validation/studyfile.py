@@ -10,6 +10,8 @@
     lightings = ["scene"]              # "scene" (the scene's own), presets, lighting JSON, env maps
                                        # (.exr/.hdr, fitted to the L-SRBFs); { file = "x.hdr",
                                        # if_present = true } is skipped where the file is missing
+    lighting_cases = ["sunsky"]        # accuracy: env maps (or "sunsky") at the default settings,
+                                       # imported with their sharp lights, also against the original map
     seeds = [[1, 2]]                   # accuracy: one row per pair of reference seeds
     spp = 1024                         # per reference render (two per seed pair)
     vertex_spp = 512                   # accuracy: per-vertex reference
@@ -87,6 +89,9 @@ class Study:
     l_srbfs: int = 162
     bounds: dict = field(default_factory=dict)  # {"*": {metric: max}, scene: {metric: max}}
     file: str = ""
+    #: accuracy: env maps run at the default settings, imported as ibrush does (sharp lights split off),
+    #: also compared with Mitsuba under the original map (rows with parameter "lighting")
+    lighting_cases: list = field(default_factory=list)
 
     def settings(self, scene_is_rough: bool = True) -> list:
         """``(parameter, value, settings)`` cells of one scene (roughness is swept only on rough scenes)."""
@@ -100,7 +105,7 @@ class Study:
                 out.append(("grid", ",".join(changed) if changed else "defaults", st)
                            if changed else ("default", "", st))
             return out
-        out = [("default", "", dict(self.defaults))]
+        out = [("default", "", dict(self.defaults))] if (self.sweep or not self.lighting_cases) else []
         for p, values in sweep.items():
             for v in values:
                 if v != self.defaults[p]:
@@ -162,27 +167,30 @@ def _scene(v, base: Path, file, fld) -> str:
 def _lighting(v, base: Path, file, fld) -> LightingSpec | None:
     from ibrush.lighting import PRESETS
 
-    if_present = False
+    if_present, name = False, None
     if isinstance(v, dict):
-        unknown = set(v) - {"file", "if_present"}
+        unknown = set(v) - {"file", "if_present", "name"}
         if unknown or "file" not in v:
-            raise _err("a lighting table takes 'file' and optionally 'if_present'", file, fld)
+            raise _err("a lighting table takes 'file' and optionally 'if_present' and 'name'", file, fld)
         if_present = bool(v.get("if_present", False))
+        name = v.get("name")
         v = v["file"]
     if not isinstance(v, str) or not v:
-        raise _err(f"expected a lighting (\"scene\", a preset, a lighting JSON or an env map), got {v!r}", file, fld)
+        raise _err(f"expected a lighting (\"scene\", a preset, \"sunsky\", a lighting JSON or an env map), got {v!r}",
+                   file, fld)
     if v == "scene":
         return LightingSpec("scene", "scene")
-    if v in PRESETS or v == "constant":
-        return LightingSpec(v, v)
+    if v in PRESETS or v in ("constant", "sunsky"):
+        return LightingSpec(v, name or v)
     p = Path(v) if Path(v).is_absolute() else base / v
     if not p.exists():
         if if_present:
             return None
-        raise _err(f"'{v}' is not a lighting preset ({', '.join(sorted(PRESETS))}) and no such file exists", file, fld)
+        raise _err(f"'{v}' is not a lighting preset ({', '.join(sorted(PRESETS))}), \"sunsky\", nor an existing "
+                   "file", file, fld)
     if p.suffix.lower() not in (".json", ".exr", ".hdr"):
         raise _err(f"'{v}': a lighting file is .json (ibrush lighting), .exr or .hdr (env map)", file, fld)
-    return LightingSpec(str(p.resolve()), p.stem)
+    return LightingSpec(str(p.resolve()), name or p.stem)
 
 
 def parse_study(d: dict, file: str = "<study>", base: Path | None = None) -> Study:
@@ -194,7 +202,7 @@ def parse_study(d: dict, file: str = "<study>", base: Path | None = None) -> Stu
     s = d.get("study")
     if not isinstance(s, dict):
         raise _err("missing [study] table", file, "study")
-    known = {"kind", "name", "scenes", "lightings", "seeds", "spp", "vertex_spp", "resolution"}
+    known = {"kind", "name", "scenes", "lightings", "lighting_cases", "seeds", "spp", "vertex_spp", "resolution"}
     for k in s:
         if k not in known:
             raise _err(f"unknown field (known: {', '.join(sorted(known))})", file, f"study.{k}")
@@ -206,6 +214,12 @@ def parse_study(d: dict, file: str = "<study>", base: Path | None = None) -> Stu
     lights = [_lighting(v, base, file, f"study.lightings[{i}]")
               for i, v in enumerate(_list(s.get("lightings", ["scene"]), file, "study.lightings"))]
     lights = [x for x in lights if x is not None]
+    cases = [_lighting(v, base, file, f"study.lighting_cases[{i}]")
+             for i, v in enumerate(_list(s.get("lighting_cases", []), file, "study.lighting_cases", nonempty=False))]
+    for i, c in enumerate(cases):
+        if c is not None and (c.spec == "scene" or c.spec.lower().endswith(".json") or c.spec in _presets()):
+            raise _err("a lighting case is an env map (.exr/.hdr) or \"sunsky\"", file, f"study.lighting_cases[{i}]")
+    cases = [c for c in cases if c is not None]
     if not lights:
         raise _err("no lighting left (every entry was if_present and missing)", file, "study.lightings")
     seeds = _list(s.get("seeds", [[1, 2]] if kind == "accuracy" else [[1, 2]]), file, "study.seeds")
@@ -221,7 +235,8 @@ def parse_study(d: dict, file: str = "<study>", base: Path | None = None) -> Stu
             raise _err(f"expected [width, height], got {res!r}", file, "study.resolution")
         res = tuple(_int(x, file, f"study.resolution[{i}]") for i, x in enumerate(res))
     st = Study(kind=kind, name=str(s.get("name", Path(file).stem)), scenes=scenes, lightings=lights,
-               seeds=[tuple(p) for p in seeds], spp=spp, vertex_spp=vspp, resolution=res, file=str(file))
+               seeds=[tuple(p) for p in seeds], spp=spp, vertex_spp=vspp, resolution=res, file=str(file),
+               lighting_cases=cases)
     # ----------------------------------------------------------------- settings
     sets = d.get("settings", {})
     if not isinstance(sets, dict):
@@ -273,6 +288,12 @@ def parse_study(d: dict, file: str = "<study>", base: Path | None = None) -> Stu
             bounds["*"][k] = _bound(v, file, f"bounds.{k}")
     st.bounds = bounds
     return st
+
+
+def _presets():
+    from ibrush.lighting import PRESETS
+
+    return set(PRESETS) | {"constant"}
 
 
 def _bound(v, file, fld) -> float:

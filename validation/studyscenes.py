@@ -95,21 +95,44 @@ def _lighting(spec, scene_name, count):
         if scene_name in SCENES:
             return scene_lighting(scene_name, count)
         return preset(_scene(scene_name, None, None).default_lighting, count)
-    low = spec.lower()
-    if low.endswith(".json"):
+    if spec.lower().endswith(".json"):
         return Lighting.load(spec)
-    if low.endswith((".exr", ".hdr")):
-        from .reference import lighting_from_envmap, read_envmap
-
+    img = original_image(spec)
+    if img is not None:  # an env map, imported as ibrush does: sharp regions split off, the rest on the L-SRBFs
         from pathlib import Path
 
-        L, _ = lighting_from_envmap(read_envmap(spec), count, name=Path(spec).stem)
-        return L
+        from .inputs import envmap_inputs
+
+        return envmap_inputs(img, count, name=Path(spec).stem).lighting
     return preset(spec, count)
 
 
+def original_image(spec: str):
+    """The env-map image ``(H, 2H, 3)`` of a lighting spec (an ``.exr``/``.hdr`` file or ``"sunsky"``),
+    else None (cached per process)."""
+    return _image(spec)
+
+
+@functools.lru_cache(maxsize=8)
+def _image(spec):
+    if spec == "sunsky":
+        from .sunsky import sunsky_latlong
+
+        return sunsky_latlong()
+    if spec.lower().endswith((".exr", ".hdr")):
+        from .reference import read_envmap
+
+        return read_envmap(spec)
+    return None
+
+
 def lighting_key(L) -> str:
-    return content_key({"n": int(L.n)}, L.centres, L.bandwidths, L.coeffs)
+    """Content key of a lighting: its L-SRBF arrays and its sharp lights (JSON, pixels included)."""
+    import json
+
+    sharp = [x.to_dict() for x in (getattr(L, "sharp", None) or [])]
+    return content_key({"n": int(L.n), "sharp": json.dumps(sharp, sort_keys=True, default=str)},
+                       L.centres, L.bandwidths, L.coeffs)
 
 
 def visibility_key(sc, resolution: int) -> str:
