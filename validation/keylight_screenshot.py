@@ -25,12 +25,12 @@ def _post(url, body):
         return json.loads(r.read())
 
 
-def main(argv=None) -> int:
+def run(out) -> dict:
+    """Paint, press the button, screenshot to ``out``; returns ``{"lighting": the session's lighting
+    JSON after the key light, "toast": the page's message, "errors": page errors}``."""
     from playwright.sync_api import sync_playwright
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(ROOT / "docs" / "img" / "web-keylight.png"))
-    a = ap.parse_args(argv)
+    result = {}
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -50,6 +50,8 @@ def main(argv=None) -> int:
             b = pw.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
                                    args=["--no-sandbox", "--disable-gpu"])
             pg = b.new_context(viewport={"width": 1280, "height": 800}).new_page()
+            errors = []
+            pg.on("pageerror", lambda e: errors.append(str(e)))
             pg.goto(url + "/")
             pg.wait_for_function("window.ibrushStats && window.ibrushStats.ready", timeout=300_000)
             sid = pg.evaluate("window.ibrushApp.sid")
@@ -66,11 +68,23 @@ def main(argv=None) -> int:
             pg.wait_for_timeout(1000)
             pg.click("#auto-exposure")
             pg.wait_for_timeout(2000)
-            pg.screenshot(path=a.out)
+            pg.screenshot(path=str(out))
+            result["toast"] = pg.evaluate("document.body.innerText")
+            with urllib.request.urlopen(api + "/lighting", timeout=60) as r:
+                result["lighting"] = json.loads(r.read())
+            result["errors"] = errors
             b.close()
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+    return result
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(ROOT / "docs" / "img" / "web-keylight.png"))
+    a = ap.parse_args(argv)
+    run(a.out)
     print(f"wrote {a.out}")
     return 0
 
