@@ -223,6 +223,17 @@ def split_by_labels(light: SharpLight, labels) -> list[tuple[int, SharpLight]]:
     return out
 
 
+def regroup_sharp(env, labels) -> tuple[list, list]:
+    """``(sharp, sharp_groups)`` of ``env``'s sharp lights cut along a new label image (each piece
+    is scaled with its group; the pieces of an unmasked import are whole regions)."""
+    sharp, groups = [], []
+    for light in env.sharp:
+        for g, piece in split_by_labels(light, labels):
+            sharp.append(piece)
+            groups.append(g)
+    return sharp, groups
+
+
 # --------------------------------------------------------------------------- masks and groups
 def load_mask(path, shape) -> np.ndarray:
     """A label image for a map of ``shape (H, W)``: ``(H, W)`` int32 labels 0..G-1.

@@ -83,9 +83,9 @@ def import_map(data: bytes, suffix: str, name: str, max_pixels: int):
         H, W = img.shape[:2]
         if H < 4 or W < 8 or H * W > max_pixels:
             raise IbrushError(f"environment map of {W} x {H} pixels is out of range", field="file")
-        # no sharp-light split here yet: the web session's JSON history would carry every region's
-        # pixels in each undo state (see docs/lighting.md); ibrush import-env splits
-        return import_environment(p, None, count=WEB_FIT_COUNT, fit_height=WEB_FIT_HEIGHT, split=False)
+        # the sun and lamps are split off as sharp lights, as ibrush import-env does (the session
+        # stores each region's pixels once in its npz)
+        return import_environment(p, None, count=WEB_FIT_COUNT, fit_height=WEB_FIT_HEIGHT)
 
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / f"upload{suffix}"
@@ -138,7 +138,10 @@ def apply_mask(env, data: bytes, name: str, max_pixels: int):
     if (counts == 0).any():
         info["warning"] = (f"mask groups {np.nonzero(counts == 0)[0].tolist()} contain no L-SRBF centre and cannot "
                            "be edited")
-    new = replace(env, labels=labels, groups=groups, scales=np.ones((G, 3)))
+    from ..envimport import regroup_sharp
+
+    sharp, sharp_groups = regroup_sharp(env, labels)
+    new = replace(env, labels=labels, groups=groups, scales=np.ones((G, 3)), sharp=sharp, sharp_groups=sharp_groups)
     return new, colours, info
 
 
