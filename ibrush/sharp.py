@@ -18,8 +18,9 @@ the PRT kernel, :class:`ibrush.transfer._JitLookup`), exact constants for Lamber
 What is cached (per :class:`~ibrush.transfer.TransferEngine`, LRU): the view-independent
 ``W = V max(0, n . w_q)`` ``(n_vertices, Q)`` float32 per light *geometry* (kind, direction,
 radius or pixels + rotation, ``Q``) -- changing a light's power or colour reuses it; the
-region clustering per pixel set. The coarse quadrature of a drag casts only the rows of the
-vertices facing the camera (the others render black anyway) and is cached per eye. Per view, glossy parts need one BRDF lookup per
+region clustering per pixel set. Rows are cast lazily: a view casts only the vertices that face
+its camera and have not been cast yet (the others render black), so adding a light costs about
+half the vertices and orbiting the camera later fills in the rest. Per view, glossy parts need one BRDF lookup per
 ``(vertex, q)``; Lambertian parts need none.
 
 Quality: ``"full"`` (default) and ``"coarse"`` (fewer directions, for interactive drags: the
@@ -146,24 +147,36 @@ class SharpEngine:
         self.last_seconds: dict = {}
 
     # ------------------------------------------------------------------ view independent
-    def weights(self, light: SharpLight, quality: str = "full", rows=None, eye=None) -> tuple[np.ndarray, np.ndarray]:
+    def weights(self, light: SharpLight, quality: str = "full", rows=None) -> tuple[np.ndarray, np.ndarray]:
         """``(dirs (Q, 3), W (n_vertices, Q) float32)`` with ``W = V(x, w_q) max(0, n . w_q)``,
-        cached per light geometry (see module docstring). With ``rows`` only those vertices are
-        cast (the other rows are 0) and the entry is keyed by ``eye`` too."""
-        key = _geometry_key(light, quality) + (() if rows is None else (np.asarray(eye, float).tobytes(),))
-        if key in self._W:
+        cached per light geometry (see module docstring). Rows are filled lazily: those of
+        ``rows`` (default: all vertices) not cast yet are cast now; other rows may still be 0."""
+        key = _geometry_key(light, quality)
+        ent = self._W.get(key)
+        n = self.scene.n_vertices
+        if ent is None:
+            dirs, _ = quadrature(light, quality)
+            ent = [dirs, np.zeros((n, len(dirs)), np.float32), np.zeros(n, bool), 0]
+            self._W[key] = ent
+            while len(self._W) > self.max_cache:
+                self._W.popitem(last=False)
+        else:
             self._W.move_to_end(key)
-            return self._W[key]
-        dirs, _ = quadrature(light, quality)
-        if self._mi_scene is None:
-            from .raycast import scene_for
+        dirs, W, done, _ = ent
+        need = np.arange(n) if rows is None else np.asarray(rows, np.int64)
+        need = need[~done[need]]
+        if len(need):
+            if self._mi_scene is None:
+                from .raycast import scene_for
 
-            self._mi_scene = scene_for(self.scene)
-        W = cast_weights(self.scene, dirs, self.eps, rows=rows, mi_scene=self._mi_scene)
-        self._W[key] = (dirs, W)
-        while len(self._W) > self.max_cache:
-            self._W.popitem(last=False)
+                self._mi_scene = scene_for(self.scene)
+            W[need] = cast_weights(self.scene, dirs, self.eps, rows=need, mi_scene=self._mi_scene, compact=True)
+            done[need] = True
+            ent[3] += 1  # the Dr.Jit copy of W is stale
         return dirs, W
+
+    def _version(self, light, quality) -> int:
+        return self._W[_geometry_key(light, quality)][3]
 
     def is_cached(self, light: SharpLight, quality: str = "full") -> bool:
         return _geometry_key(light, quality) in self._W
@@ -188,7 +201,8 @@ class SharpEngine:
         t_rays = 0.0
         for light in lights:
             tr = time.perf_counter()
-            dirs, W = self.weights(light, quality, *((np.nonzero(front)[0], eye) if quality == "coarse" else ()))
+            dirs, W = self.weights(light, quality, rows=np.nonzero(front)[0])
+            version = self._version(light, quality)
             t_rays += time.perf_counter() - tr
             _, power = quadrature(light, quality)
             for pi, (table, (tabs, cols)) in enumerate(zip(eng.tables, eng.components_per_part)):
@@ -201,7 +215,7 @@ class SharpEngine:
                     continue
                 for s in range(0, len(sel), 16384):
                     ss = sel[s:s + 16384]
-                    fw = self._brdf_times_weights(pi, tabs, table, W, ss, N[ss], wo[ss], dirs)  # (k_p, m, Q)
+                    fw = self._brdf_times_weights(pi, tabs, table, W, ss, N[ss], wo[ss], dirs, version)  # (k, m, Q)
                     for c in range(len(cols)):
                         out[ss] += (fw[c].astype(np.float64) @ power) * cols[c]
         fill = eng._fill
@@ -211,7 +225,7 @@ class SharpEngine:
         self.last_seconds = {"total": time.perf_counter() - t0, "rays": t_rays}
         return out.astype(np.float32)
 
-    def _brdf_times_weights(self, pi, tabs, table, W, rows, normals, wo, dirs):
+    def _brdf_times_weights(self, pi, tabs, table, W, rows, normals, wo, dirs, version=0):
         if self.engine.use_jit:
             from .transfer import _JitLookup
 
@@ -219,19 +233,20 @@ class SharpEngine:
             if key not in self._lookups:
                 self._lookups[key] = [_JitLookup(tabs, table.cell_centred), None]
             lk = self._lookups[key]
-            if lk[1] is not W:
+            if lk[1] != (id(W), version):
                 lk[0].set_weights(W)
-                lk[1] = W
+                lk[1] = (id(W), version)
             return lk[0](rows, normals, wo, dirs)
         from .transfer import brdf_components
 
         return brdf_components(tabs, table, normals, wo, dirs) * W[rows][None]
 
 
-def cast_weights(scene, dirs, eps: float, rows=None, mi_scene=None) -> np.ndarray:
+def cast_weights(scene, dirs, eps: float, rows=None, mi_scene=None, compact: bool = False) -> np.ndarray:
     """``V(x, d) max(0, n . d)`` for every vertex (or only ``rows``; the others are 0) and direction:
-    ``(n_vertices, len(dirs))`` float32. Rays from ``x + eps n`` are cast with Mitsuba ``ray_test``
-    (only those above the tangent plane), built and reduced inside Dr.Jit (MITSUBA.md section 1)."""
+    ``(n_vertices, len(dirs))`` float32, or ``(len(rows), len(dirs))`` with ``compact``. Rays from
+    ``x + eps n`` are cast with Mitsuba ``ray_test`` (only those above the tangent plane), built and
+    reduced inside Dr.Jit (MITSUBA.md section 1)."""
     from .backend import drjit, mitsuba
     from .raycast import scene_for
 
@@ -241,7 +256,7 @@ def cast_weights(scene, dirs, eps: float, rows=None, mi_scene=None) -> np.ndarra
     nd = len(D)
     n = scene.n_vertices
     rows = np.arange(n) if rows is None else np.asarray(rows, np.int64)
-    out = np.zeros((n, nd), np.float32)
+    out = np.zeros((len(rows) if compact else n, nd), np.float32)
     if len(rows) == 0 or nd == 0:
         return out
     V = mi.Point3f(np.ascontiguousarray(scene.vertices[rows], np.float32).T)
@@ -262,7 +277,10 @@ def cast_weights(scene, dirs, eps: float, rows=None, mi_scene=None) -> np.ndarra
         hit = ms.ray_test(mi.Ray3f(o + dr.opaque(mi.Float, eps) * dr.gather(mi.Vector3f, nn, idx), dc))
         w = dr.zeros(mi.Float, (e - s) * nd)
         dr.scatter(w, dr.select(hit, 0.0, dr.gather(mi.Float, cos, idx)), idx)
-        out[rows[s:e]] = np.array(w, np.float32).reshape(e - s, nd)
+        if compact:
+            out[s:e] = np.array(w, np.float32).reshape(e - s, nd)
+        else:
+            out[rows[s:e]] = np.array(w, np.float32).reshape(e - s, nd)
     return out
 
 

@@ -155,3 +155,17 @@ def test_web_preview_shows_sharp_lights():
     assert abs(r - v * (a.shape[0] - 1)) <= 1 and abs(c - u * a.shape[1]) <= 1
     assert sharp_key(base.with_sharp(sun)) != sharp_key(base.with_sharp(sun.scaled(2)))
     assert sharp_key(base.with_sharp(sun)) != sharp_key(base.with_sharp(sun.rotated(sphere.rotation_matrix(0, 0.1, 0))))
+
+
+def test_rows_cast_lazily_per_view_give_the_same_radiance(sap):
+    sc, eng = sap
+    sun = SharpLight.disc([0.2, 0.8, -0.5], np.deg2rad(3.0), power=(1.0, 1.0, 1.0))
+    se = sharp.SharpEngine(eng)
+    a_eye, b_eye = np.array([0.0, 2.0, 6.0]), np.array([0.0, 2.0, -6.0])
+    se.radiance(a_eye, [sun])
+    W = se._W[sharp._geometry_key(sun, "full")][1]
+    assert 0 < (W.any(1)).sum() < sc.n_vertices  # only the rows seen from a_eye so far
+    b = se.radiance(b_eye, [sun])
+    fresh = sharp.SharpEngine(eng).radiance(b_eye, [sun])
+    np.testing.assert_allclose(b, fresh, atol=1e-7)
+    assert (b > 0).any()
