@@ -15,7 +15,10 @@ dimensionless: the linear term is ``mu ybar abar P_j x_j`` and the quadratic ``k
 ``ybar`` the mean painted radiance, ``abar = max_j mean_s a_sj / P_j`` the radiance per unit power of
 the best-seen lobe. The linear
 term is an L1 penalty on the lighting's total power (the coefficients are non-negative), so it
-promotes sparsity without preferring coarse or fine lobes; the small quadratic term keeps lobes
+promotes sparsity; each finer level pays ``LEVEL_COST`` (2) times the price of the one above per unit
+power, so a few soft strokes stay on the coarse grid and fine lobes enter only where the strokes' own
+structure asks for them (measured: the statue's 5 example strokes keep to 162 lobes; the painted-point
+task of issue 13 still reaches 2.7 %); the small quadratic term keeps lobes
 that a stroke barely sees (grazing, seen past an occluder's edge) from taking huge coefficients.
 
 Solve by column generation (a residual-driven refinement over the whole dictionary): start from
@@ -45,6 +48,9 @@ LEVELS = (162, 642, 2562, 10242)
 MU = 1e-4
 #: weight of the quadratic power penalty
 KAPPA = 1e-6
+#: price ratio per unit power between successive levels: finer lobes enter only where strokes need
+#: them, and a few soft strokes stay on the coarse grid (the paper's behaviour)
+LEVEL_COST = 2.0
 #: SRBF values below this are dropped from the sparse dictionary matrix
 THRESHOLD = 1e-4
 
@@ -133,7 +139,7 @@ class MultiscaleSolver:
     def __init__(self, scene, *, levels=LEVELS, resolution: int = DEFAULT_RESOLUTION, mu: float = MU,
                  kappa: float = KAPPA, batch: int = 64, max_rounds: int = 60, suns: int = 0,
                  sun_radius: float | None = None, max_suns: int = 1, sun_cost: float = 1.0,
-                 refine_to: float = np.deg2rad(0.1)):
+                 refine_to: float = np.deg2rad(0.1), level_cost: float = LEVEL_COST):
         from .sharplight import SUN_RADIUS, cap_solid_angle
 
         self.scene = scene
@@ -148,6 +154,9 @@ class MultiscaleSolver:
         self.max_suns, self.sun_cost = int(max_suns), float(sun_cost)
         #: a single kept sun's direction is refined by a ring search down to ``refine_to`` radians
         self.refine_to = float(refine_to)
+        #: the L1 price per unit power of level ``i`` is ``level_cost ** i`` (suns: of the finest level
+        #: times ``sun_cost``): above 1, finer lobes enter only when the strokes need them
+        self.level_cost = float(level_cost)
         self.transfer = StrokeTransfer(scene, resolution)
         self.mu, self.kappa, self.batch, self.max_rounds = float(mu), float(kappa), int(batch), int(max_rounds)
         self._rows: dict[str, np.ndarray] = {}
@@ -274,7 +283,9 @@ class MultiscaleSolver:
         J = A.shape[2]
         X = np.zeros((J, 3))
         P = np.concatenate([self.dict.power, np.full(len(self.suns), self.sun_omega)])
-        price = np.concatenate([np.ones(self.dict.size), np.full(len(self.suns), self.sun_cost)])
+        top = self.level_cost ** (len(self.dict.levels) - 1)
+        price = np.concatenate([self.level_cost ** self.dict.level.astype(np.float64),
+                                np.full(len(self.suns), self.sun_cost * top)])
         rounds = working = 0
         for c in range(3):
             a, y = A[c], Y[:, c]

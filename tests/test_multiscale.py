@@ -116,3 +116,18 @@ def test_sun_candidates_recover_a_sun(sphere_plane):
     best = max(sol.lighting.sharp, key=lambda x: x.power().sum())
     assert np.degrees(np.arccos(np.clip(best.direction @ solver.suns[k], -1, 1))) < 10.0
     assert best.power().sum() == pytest.approx(9.0, rel=0.3)
+
+
+def test_level_cost_keeps_few_soft_strokes_on_the_coarse_grid():
+    """The paper's case (a few large soft strokes, scenes/statue.strokes.json): with finer levels
+    priced higher per unit power, the solve stays on the 162 grid, and still fits the strokes."""
+    from ibrush.strokes import load_strokes
+
+    sc = load_scene("statue")
+    strokes, _ = load_strokes("scenes/statue.strokes.json", sc)
+    sol = M.MultiscaleSolver(sc, levels=(162, 642, 2562), resolution=16).solve(strokes)
+    assert sol.per_level[162] >= sol.per_level[642] + sol.per_level[2562]
+    Y = np.array([s.color for s in strokes])
+    assert sol.relative_error(Y) < 0.1
+    flat = M.MultiscaleSolver(sc, levels=(162, 642, 2562), resolution=16, level_cost=1.0).solve(strokes)
+    assert flat.per_level[2562] > sol.per_level[2562]

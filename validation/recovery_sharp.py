@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 
-def run(ns=(5, 20, 100), spp=512, res=128, suns=10242, seed=0, mu=None, log=print):
+def run(ns=(5, 20, 100), spp=512, res=128, suns=10242, seed=0, mu=None, level_cost=None, log=print):
     from ibrush import strokes as S
     from ibrush.camera import Camera
     from ibrush.io.mitsuba_scene import reference_dict, render
@@ -47,7 +47,8 @@ def run(ns=(5, 20, 100), spp=512, res=128, suns=10242, seed=0, mu=None, log=prin
     for n in ns:
         strokes = [S.from_vertices(sc, [int(v)], colours[k], id=f"p{k}") for k, v in enumerate(pool[:n])]
         t0 = time.perf_counter()
-        solver = MultiscaleSolver(sc, suns=suns, **({} if mu is None else {"mu": mu}))
+        kw = {k: v for k, v in (("mu", mu), ("level_cost", level_cost)) if v is not None}
+        solver = MultiscaleSolver(sc, suns=suns, **kw)
         sol = solver.solve(strokes)
         t = time.perf_counter() - t0
         img = render(reference_dict(sc, sol.lighting, spp=spp, seed=1, env_height=512))
@@ -73,5 +74,6 @@ if __name__ == "__main__":
     ap.add_argument("--spp", type=int, default=512)
     ap.add_argument("--n", default="5,20,100")
     ap.add_argument("--mu", type=float, default=None, help="the solver's L1 weight (default ibrush.multiscale.MU)")
+    ap.add_argument("--level-cost", type=float, default=None, help="the solver's price ratio between levels")
     a = ap.parse_args()
-    print(json.dumps(run(tuple(int(x) for x in a.n.split(",")), a.spp, mu=a.mu), indent=2))
+    print(json.dumps(run(tuple(int(x) for x in a.n.split(",")), a.spp, mu=a.mu, level_cost=a.level_cost), indent=2))
