@@ -32,6 +32,7 @@ radiance ``(n_vertices, 3)`` float32 linear RGB toward the camera.
 from __future__ import annotations
 
 import functools
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -131,6 +132,8 @@ class TransferEngine:
     #: unburied mesh neighbours in :meth:`view` (see :func:`buried_fill_operator`)
     fill_buried: bool = True
     _cache: dict = field(default_factory=dict, repr=False)
+    #: the engine is shared by every session on a mesh (web tabs solve in parallel threads)
+    _lock: threading.RLock = field(default_factory=threading.RLock, repr=False)
 
     def __post_init__(self):
         if self.projection not in PROJECTIONS:
@@ -166,15 +169,16 @@ class TransferEngine:
     def kernel(self, centres, bandwidths) -> np.ndarray:
         """Folded ``K = G_T P A``, ``(D, n_l)`` float32, cached per lighting basis."""
         key = ("K", np.asarray(centres).tobytes(), np.asarray(bandwidths).tobytes())
-        if key not in self._cache:
-            for old in [k for k in self._cache if k[0] != "jit"][8:]:
-                del self._cache[old]
-            if self.projection == "direct":
-                K = srbf.evaluate(self.dirs, centres, bandwidths)
-            else:
-                K = self.G_T @ (self.P @ self.A(centres, bandwidths))
-            self._cache[key] = K.astype(np.float32)
-        return self._cache[key]
+        with self._lock:  # several sessions' threads share this cache
+            if key not in self._cache:
+                for old in [k for k in self._cache if k[0] != "jit"][8:]:
+                    del self._cache[old]
+                if self.projection == "direct":
+                    K = srbf.evaluate(self.dirs, centres, bandwidths)
+                else:
+                    K = self.G_T @ (self.P @ self.A(centres, bandwidths))
+                self._cache[key] = K.astype(np.float32)
+            return self._cache[key]
 
     # ------------------------------------------------------------------ samples
     def transfer_samples(self, eye, rows=None):
@@ -204,9 +208,11 @@ class TransferEngine:
                 continue
             if self.use_jit:
                 key = ("jit", pi)
-                if key not in self._cache:
-                    self._cache[key] = _JitLookup(tabs, table.cell_centred)
-                    self._cache[key].set_weights(self.weights)
+                with self._lock:
+                    if key not in self._cache:
+                        lookup = _JitLookup(tabs, table.cell_centred)
+                        lookup.set_weights(self.weights)
+                        self._cache[key] = lookup
                 for s in range(0, len(sel), 16384):
                     ss = sel[s:s + 16384]
                     vals = self._cache[key](vid[s:s + 16384], N[fidx[ss]], wo[fidx[ss]], self.dirs, as_list=True)

@@ -56,15 +56,17 @@ class Server:
 
     def start(self, timeout: float = 120.0):
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # the server's log goes to a file (a pipe nobody reads fills up and blocks the server)
+        self.log = open(f"{self.root}-server-{self.port}.log", "ab")
         self.proc = subprocess.Popen([sys.executable, "-m", "ibrush", "serve", self.scene, "--host", HOST,
                                       "--port", str(self.port), "--sessions", str(self.root), "--no-browser"],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+                                     stdout=self.log, stderr=self.log, env=env)
         import httpx
 
         t0 = time.time()
         while time.time() - t0 < timeout:
             if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited: {self.proc.stderr.read().decode()[-2000:]}")
+                raise RuntimeError(f"server exited: see {self.log.name}")
             try:
                 if httpx.get(self.url + "/api/info", timeout=2).status_code == 200:
                     return self
@@ -85,6 +87,12 @@ class Server:
                 self.proc.wait(30)
             except subprocess.TimeoutExpired:
                 self.kill9()
+
+    def exceptions(self) -> list[str]:
+        """Tracebacks and ERROR lines in the server's log so far."""
+        self.log.flush()
+        text = Path(self.log.name).read_text(errors="replace")
+        return [ln for ln in text.splitlines() if "Traceback" in ln or ln.startswith("ERROR")]
 
     def rss(self) -> int:
         import psutil
@@ -286,10 +294,15 @@ def run_load(tabs: int, minutes: float, scene: str, seed: int = 0) -> dict:
         steps[j] = i
 
     workers = [threading.Thread(target=work, args=(j,)) for j in range(tabs)]
-    for t in threads + workers:
-        t.start()
-    for t in workers:
-        t.join()
+    try:
+        for t in threads + workers:
+            t.start()
+        for t in workers:
+            t.join()
+    except BaseException:
+        stop.set()
+        srv.kill9()
+        raise
     problems = []
     live = []
     for c in clients:
@@ -300,6 +313,7 @@ def run_load(tabs: int, minutes: float, scene: str, seed: int = 0) -> dict:
             live.append(set())
     stop.set()
     srv.stop()
+    server_exc = srv.exceptions()
     on_disk = []
     for c in clients:
         try:
@@ -321,6 +335,7 @@ def run_load(tabs: int, minutes: float, scene: str, seed: int = 0) -> dict:
         "rss_mb_max": round(float(r.max()) / 2**20, 1) if len(r) else None,
         "growth_after_first_minute": (round(float(after.max() / after[0] - 1), 4) if len(after) else None),
         "problems": problems,
+        "server_exceptions": len(server_exc), "server_exception_samples": server_exc[:5],
         "latency_s_p50": round(float(np.median(lat)), 3) if (lat := [x for c in clients for x in c.latency]) else None,
         "latency_s_p99": round(float(np.percentile(lat, 99)), 3) if lat else None,
         "latency_s_max": round(float(max(lat)), 3) if lat else None,
@@ -411,7 +426,7 @@ def main(argv=None) -> int:
     print(text)
     if args.out:
         Path(args.out).write_text(text)
-    ok = not res.get("errors") and not res.get("problems") and not res.get("lost") and not res.get("unreadable") and \
+    ok = not res.get("errors") and not res.get("problems") and not res.get("server_exceptions") and not res.get("lost") and not res.get("unreadable") and \
         not any(res.get("strokes_missing_on_disk", [])) and not any(res.get("strokes_missing_live", []))
     return 0 if ok else 1
 
