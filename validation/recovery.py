@@ -538,7 +538,9 @@ def main(argv=None) -> int:
             raise IbrushError(f"a recovery study needs kind = \"recovery\", not {study.kind!r}",
                               file=study.file, field="study.kind")
         if args.scenes:
-            study.scenes = [s for s in study.scenes if s in args.scenes] or args.scenes
+            from .studyfile import _scene
+
+            study.scenes = [_scene(v, Path.cwd(), None, f"--scenes[{i}]") for i, v in enumerate(args.scenes)]
         if args.n:
             if min(args.n) < 1:
                 raise IbrushError("must be at least 1", field="--n")
