@@ -293,8 +293,8 @@ class MultiscaleSolver:
             lin = self.mu * float(np.abs(y).mean()) * abar * P * price   # L1 on the total power
             quad = self.kappa * (abar * P) ** 2                 # quadratic power penalty
             prev = self._working[c] if warm else None
-            if prev is None or not len(prev):
-                prev = np.nonzero(self.dict.level == 0)[0]   # start from the coarse grid
+            coarse = np.nonzero(self.dict.level == 0)[0]     # start from the coarse grid (+ the last solution)
+            prev = coarse if prev is None or not len(prev) else np.union1d(prev, coarse)
             x, it = lawson_hanson(a, y, lin, quad, passive=prev, batch=self.batch, max_iter=self.max_rounds, scale=P,
                                   allowed=allowed)
             X[:, c] = x
