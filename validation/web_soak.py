@@ -312,6 +312,8 @@ def run_load(tabs: int, minutes: float, scene: str, seed: int = 0) -> dict:
             problems.append(f"final state of {c.sid}: {type(exc).__name__}: {exc}")
             live.append(set())
     stop.set()
+    for t in threads:  # the WebSocket readers close before the server does (else: 1012 "service restart")
+        t.join(10)
     srv.stop()
     server_exc = srv.exceptions()
     on_disk = []
