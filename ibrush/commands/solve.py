@@ -20,6 +20,7 @@ mesh, vertex ids outside the mesh, NaN / infinite / negative colours) is an ``Ib
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -93,9 +94,7 @@ def _solve(args):
     lobes = {r.id: r.lobe for r in sol.results}
     results = [dataclasses.replace(solver.result(s, L), lobe=lobes.get(s.id)) for s in strokes]
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    with _staged_outputs(out) as tmp:
         export.write_latlong_exr(L, tmp / "env.exr", args.env_height)
         export.write_preview_png(L, tmp / "env.png", min(args.env_height, 512), meta.get("tonemap"))
         export.write_cross(L, tmp / "env_cross.png", max(16, min(args.env_height // 2, 256)), meta.get("tonemap"))
@@ -108,15 +107,6 @@ def _solve(args):
                   "mesh_hash": sc.mesh_hash, "n_vertices": sc.n_vertices, "diffuse_exponent": args.diffuse_exponent,
                   "camera": cam.to_dict(), **sol.to_dict(), "strokes": [r.to_dict() for r in results]}
         (tmp / "report.json").write_text(json.dumps(report, indent=2))
-        # move into place
-        out.mkdir(parents=True, exist_ok=True)
-        for name in OUTPUTS:
-            src, dst = tmp / name, out / name
-            if dst.is_dir() and not dst.is_symlink():
-                shutil.rmtree(dst)
-            os.replace(src, dst)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     _print_results(results, L, time.perf_counter() - t0)
     print(f"wrote {', '.join(OUTPUTS)} to {out}")
     return 0
@@ -167,9 +157,7 @@ def _write_outputs(out: Path, ses, report: dict, args) -> None:
     from ..io import export
 
     L, sc, cam, tm = ses.lighting, ses.scene, ses.camera, ses.tonemap
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    with _staged_outputs(out) as tmp:
         export.write_latlong_exr(L, tmp / "env.exr", args.env_height)
         export.write_preview_png(L, tmp / "env.png", min(args.env_height, 512), tm)
         export.write_cross(L, tmp / "env_cross.png", max(16, min(args.env_height // 2, 256)), tm)
@@ -177,6 +165,16 @@ def _write_outputs(out: Path, ses, report: dict, args) -> None:
         ses.write_render(tmp / "render.png")
         export.export_mitsuba(sc, L, tmp / "mitsuba", camera=cam, env_height=args.env_height, spp=args.spp)
         (tmp / "report.json").write_text(json.dumps(report, indent=2))
+
+
+@contextlib.contextmanager
+def _staged_outputs(out: Path):
+    """A temporary folder beside ``out`` to write OUTPUTS into; they are moved into ``out`` only when
+    the block finished without an error, and the temporary folder is removed either way."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        yield tmp
         out.mkdir(parents=True, exist_ok=True)
         for name in OUTPUTS:
             src, dst = tmp / name, out / name
