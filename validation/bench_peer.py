@@ -28,22 +28,11 @@ ENV_H, ENV_W = 32, 64
 
 
 def visible_vertices(scene, camera, n, seed=0):
-    """``n`` random front-facing vertices that the camera sees unoccluded and inside its image."""
-    from ibrush.raycast import first_hits
+    """``n`` random front-facing vertices (cos(n, v) > 0.2) that the camera sees unoccluded and inside
+    its image, sorted: :func:`validation.painted_task.seen_points` with that threshold."""
+    from validation.painted_task import seen_points
 
-    rng = np.random.default_rng(seed)
-    P = scene.vertices.astype(np.float64)
-    eye = np.array(camera.origin)
-    wo = eye - P
-    dist = np.linalg.norm(wo, axis=1)
-    wo /= dist[:, None]
-    front = np.einsum("ij,ij->i", wo, scene.normals) > 0.2
-    col, row, z = camera.project(P)
-    inside = (z > 0) & (col > 2) & (col < camera.width - 2) & (row > 2) & (row < camera.height - 2)
-    cand = np.nonzero(front & inside)[0]
-    t, _ = first_hits(scene, np.repeat(eye[None], len(cand), 0), -wo[cand])
-    seen = cand[np.abs(t - dist[cand]) < 1e-3 * scene.bbox_diagonal()]
-    return np.sort(rng.choice(seen, size=min(n, len(seen)), replace=False))
+    return np.sort(seen_points(scene, camera, n, seed, cos_min=np.nextafter(0.2, 1.0)))
 
 
 def vertex_radiance(scene, env_image, vertex_ids, camera, spp=256, seed=7):
