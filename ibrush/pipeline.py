@@ -61,14 +61,31 @@ def prt_radiance(scene, lighting: Lighting, eye, *, engine=None, quality: str = 
     return I, view.front
 
 
-def render_prt(scene, lighting: Lighting, camera=None, *, engine=None, spp=4) -> Rendered:
+def render_prt(scene, lighting: Lighting, camera=None, *, engine=None, spp=4, pixel_shadows: bool = True) -> Rendered:
     """PRT vertex radiance and its image for ``scene`` under ``lighting`` from ``camera`` (sharp
-    lights included, :func:`prt_radiance`)."""
+    lights included, :func:`prt_radiance`).
+
+    With sharp lights and ``pixel_shadows`` (the default) the image multiplies each sharp light's
+    unshadowed per-vertex radiance by its visibility per pixel (:mod:`ibrush.sharpimage`), so a
+    sun's cast shadow is as crisp as the pixels, not as the mesh; ``Rendered.radiance`` stays the
+    per-vertex PRT radiance. ``pixel_shadows=False`` rasterises the per-vertex radiance."""
     from .render import environment_background, render_vertex_colors
 
     cam = camera or scene.camera
-    I, front = prt_radiance(scene, lighting, cam.origin, engine=engine)
-    rgb, alpha = render_vertex_colors(scene, I, cam, spp=spp)
+    eng = engine or engine_for(scene)
+    if lighting.sharp and pixel_shadows:
+        from .sharp import for_engine
+        from .sharpimage import render_split
+
+        eye = np.asarray(cam.origin, float)
+        view = eng.view(eye, lighting.centres, lighting.bandwidths)
+        lobes = view.radiance(lighting.coeffs)
+        se = for_engine(eng)
+        I, front = lobes + se.radiance(eye, lighting.sharp), view.front
+        rgb, alpha = render_split(scene, lobes, se.unshadowed(eye, lighting.sharp), lighting.sharp, cam, spp=spp)
+    else:
+        I, front = prt_radiance(scene, lighting, cam.origin, engine=eng)
+        rgb, alpha = render_vertex_colors(scene, I, cam, spp=spp)
     bg = environment_background(lighting, cam)
     return Rendered(I, front, rgb, alpha, bg)
 

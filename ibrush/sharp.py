@@ -31,6 +31,7 @@ release). Back-facing vertices get 0, buried vertices their neighbours' mean (as
 from __future__ import annotations
 
 import hashlib
+import itertools
 import time
 from collections import OrderedDict
 
@@ -63,6 +64,7 @@ def _region_key(light: SharpLight) -> str:
 
 
 _clusters: OrderedDict = OrderedDict()
+_tokens = itertools.count(1)
 
 
 def region_clusters(light: SharpLight, q: int):
@@ -142,6 +144,7 @@ class SharpEngine:
         self.eps = float(engine.visibility.eps)
         self.max_cache = int(max_cache)
         self._W: OrderedDict = OrderedDict()
+        self._C: OrderedDict = OrderedDict()
         self._lookups: dict = {}
         self._mi_scene = None
         self.last_seconds: dict = {}
@@ -181,17 +184,49 @@ class SharpEngine:
     def is_cached(self, light: SharpLight, quality: str = "full") -> bool:
         return _geometry_key(light, quality) in self._W
 
+    def cosines(self, light: SharpLight, quality: str = "full") -> tuple[np.ndarray, np.ndarray]:
+        """``(dirs (Q, 3), C (n_vertices, Q) float32)`` with ``C = max(0, n . w_q)``: the
+        *unshadowed* weights (no ray), cached per light geometry like :meth:`weights`."""
+        key = _geometry_key(light, quality)
+        ent = self._C.get(key)
+        if ent is None:
+            dirs, _ = quadrature(light, quality)
+            C = np.maximum(self.scene.normals.astype(np.float32) @ dirs.T.astype(np.float32), 0.0)
+            ent = (dirs, np.ascontiguousarray(C, np.float32), -next(_tokens))  # a unique version
+            self._C[key] = ent
+            while len(self._C) > self.max_cache:
+                self._C.popitem(last=False)
+        else:
+            self._C.move_to_end(key)
+        return ent[0], ent[1]
+
+    def _cos_version(self, light, quality) -> int:
+        return self._C[_geometry_key(light, quality)][2]
+
     # ------------------------------------------------------------------ per view
     def radiance(self, eye, lights, quality: str = "full") -> np.ndarray:
         """Vertex radiance ``(n_vertices, 3)`` float32 toward ``eye`` from the sharp ``lights``
         (a list of :class:`SharpLight`, or a :class:`~ibrush.lighting.Lighting`: its ``sharp``)."""
         lights = getattr(lights, "sharp", lights)
+        t0 = time.perf_counter()
+        per, t_rays = self._per_light(eye, lights, quality, shadowed=True)
+        out = np.sum(per, axis=0) if per else np.zeros((self.scene.n_vertices, 3), np.float32)
+        self.last_seconds = {"total": time.perf_counter() - t0, "rays": t_rays}
+        return out.astype(np.float32)
+
+    def unshadowed(self, eye, lights, quality: str = "full") -> list[np.ndarray]:
+        """Per light, the vertex radiance ``(n_vertices, 3)`` float32 toward ``eye`` *without* the
+        visibility ``V`` (``V = 1``; no ray is cast): the smooth factor that the PRT image
+        multiplies by its per-pixel visibility (:mod:`ibrush.sharpimage`)."""
+        lights = getattr(lights, "sharp", lights)
+        per, _ = self._per_light(eye, lights, quality, shadowed=False)
+        return [p.astype(np.float32) for p in per]
+
+    def _per_light(self, eye, lights, quality, shadowed: bool):
         sc, eng = self.scene, self.engine
         n = sc.n_vertices
-        out = np.zeros((n, 3), np.float64)
         if not lights:
-            return out.astype(np.float32)
-        t0 = time.perf_counter()
+            return [], 0.0
         P = sc.vertices.astype(np.float64)
         N = sc.normals.astype(np.float64)
         wo = np.asarray(eye, float)[None, :] - P
@@ -199,10 +234,16 @@ class SharpEngine:
         front = np.einsum("ij,ij->i", wo, N) > 1e-6
         parts = sc.vertex_part
         t_rays = 0.0
+        per = []
         for light in lights:
+            out = np.zeros((n, 3), np.float64)
             tr = time.perf_counter()
-            dirs, W = self.weights(light, quality, rows=np.nonzero(front)[0])
-            version = self._version(light, quality)
+            if shadowed:
+                dirs, W = self.weights(light, quality, rows=np.nonzero(front)[0])
+                version = self._version(light, quality)
+            else:
+                dirs, W = self.cosines(light, quality)
+                version = self._cos_version(light, quality)
             t_rays += time.perf_counter() - tr
             _, power = quadrature(light, quality)
             for pi, (table, (tabs, cols)) in enumerate(zip(eng.tables, eng.components_per_part)):
@@ -218,12 +259,12 @@ class SharpEngine:
                     fw = self._brdf_times_weights(pi, tabs, table, W, ss, N[ss], wo[ss], dirs, version)  # (k, m, Q)
                     for c in range(len(cols)):
                         out[ss] += (fw[c].astype(np.float64) @ power) * cols[c]
-        fill = eng._fill
-        if eng.fill_buried and fill is not None and len(fill[0]):
-            out[fill[0]] = fill[1] @ out
-        out[~front] = 0.0
-        self.last_seconds = {"total": time.perf_counter() - t0, "rays": t_rays}
-        return out.astype(np.float32)
+            fill = eng._fill
+            if eng.fill_buried and fill is not None and len(fill[0]):
+                out[fill[0]] = fill[1] @ out
+            out[~front] = 0.0
+            per.append(out)
+        return per, t_rays
 
     def _brdf_times_weights(self, pi, tabs, table, W, rows, normals, wo, dirs, version=0):
         if self.engine.use_jit:

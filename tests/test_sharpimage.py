@@ -1,0 +1,99 @@
+"""The PRT image with the sharp lights' visibility per pixel (ibrush.sharpimage)."""
+import numpy as np
+import pytest
+
+from ibrush.camera import Camera
+from ibrush.io.mitsuba_scene import reference_dict, render
+from ibrush.lighting import Lighting, SharpLight, SUN_RADIUS
+from ibrush.pipeline import engine_for, render_prt
+from ibrush.scene import load_scene
+from ibrush.sharp import for_engine
+from ibrush.sharpimage import region_table
+
+SUN_DIR = np.array([0.6, 1.0, 0.3]) / np.linalg.norm([0.6, 1.0, 0.3])
+
+
+@pytest.fixture(scope="module")
+def shadow_scene():
+    """The sphere above the plane seen close to the sphere's cast shadow (12.5 cm ground triangles)."""
+    sc = load_scene("builtin:sphere_above_plane")
+    return sc.with_camera(Camera(origin=(0.6, 3.0, 2.5), target=(-0.6, 0.3, -0.2), fov=45, resolution=(64, 64)))
+
+
+def test_cast_shadow_is_as_sharp_as_mitsubas(shadow_scene):
+    sc = shadow_scene
+    eng = engine_for(sc, progress=False)
+    L = Lighting.uniform(162, (1e-4,) * 3).with_sharp(SharpLight.disc(SUN_DIR, SUN_RADIUS, power=(3, 3, 3)))
+    pix = render_prt(sc, L, engine=eng, spp=16)
+    vert = render_prt(sc, L, engine=eng, spp=16, pixel_shadows=False)
+    np.testing.assert_array_equal(pix.radiance, vert.radiance)  # the per-vertex radiance is unchanged
+    r1, r2 = (render(reference_dict(sc, L, spp=512, seed=s, env_height=16)) for s in (1, 2))
+    ref = 0.5 * (r1[..., :3] + r2[..., :3])
+    obj = (r1[..., 3] > 0.999) & (r2[..., 3] > 0.999) & (pix.alpha > 0.999)
+    shadow = obj & (ref.sum(-1) < 0.5 * np.median(ref[obj].sum(-1)))
+    assert shadow.sum() > 200  # the view holds the cast shadow
+    noise = np.linalg.norm((r1 - r2)[..., :3][obj]) / np.linalg.norm((r1 + r2)[..., :3][obj])
+
+    def err(r):  # noise-corrected object-pixel relative RMSE
+        e = np.linalg.norm((r.rgb - ref)[obj]) / np.linalg.norm(ref[obj])
+        return np.sqrt(max(e * e - noise * noise, 0.0))
+
+    assert noise < 0.04
+    assert err(pix) < 0.025, (err(pix), noise)       # measured 1.0 % (noise 3.1 %)
+    assert err(vert) > 2 * err(pix), (err(vert), err(pix))  # per vertex the edge is a ramp: 4.3 %
+    # the umbra gets none of the sun, as in Mitsuba
+    med = float(np.median(ref[obj].sum(-1)))
+    core = shadow & (ref.sum(-1) < 0.01 * med)
+    assert core.sum() > 100 and float(np.percentile(pix.rgb[core].sum(-1), 95)) < 0.01 * med
+
+
+def test_unshadowed_equals_shadowed_where_nothing_blocks(shadow_scene):
+    sc = shadow_scene
+    eng = engine_for(sc, progress=False)
+    se = for_engine(eng)
+    sun = SharpLight.disc(SUN_DIR, SUN_RADIUS, power=(3, 2, 1))
+    eye = np.asarray(sc.camera.origin)
+    I = se.radiance(eye, [sun])
+    (U,) = se.unshadowed(eye, [sun])
+    dirs, W = se.weights(sun)
+    _, C = se.cosines(sun)
+    free = np.all(W == C, axis=1) & ~eng.buried
+    assert free.sum() > 0.5 * sc.n_vertices and (~free).sum() > 50
+    np.testing.assert_allclose(U[free], I[free], rtol=1e-5, atol=1e-7)
+    assert np.all(U >= I - 1e-6)  # visibility only removes light
+    assert (U[~free] > I[~free] + 1e-3).mean() > 0.5
+
+
+def test_region_light_image_and_table():
+    sc = load_scene("scenes/glossy_sphere.toml")
+    sc = sc.with_camera(Camera(**{**sc.camera.__dict__, "resolution": (48, 48)}))
+    h = 64
+    img = np.zeros((h, 2 * h, 3))
+    mask = np.zeros((h, 2 * h), bool)
+    mask[8:14, 30:44] = True
+    img[mask] = [30.0, 28.0, 25.0]
+    img[10, 40] = [300.0, 280.0, 250.0]  # one bright pixel: the table repeats its cluster
+    box = SharpLight.region_from_mask(img, mask, name="softbox")
+    T = region_table(box, 512)
+    assert T.shape == (512, 3)
+    np.testing.assert_allclose(np.linalg.norm(T, axis=1), 1.0, atol=1e-5)
+    assert np.max(T @ box.direction) > np.cos(box.radius) - 1e-6
+    _, counts = np.unique(T.round(5), axis=0, return_counts=True)
+    assert counts.max() > 4 * np.median(counts)
+    eng = engine_for(sc, progress=False)
+    L = Lighting.uniform(162, (1e-3,) * 3).with_sharp(box)
+    pix = render_prt(sc, L, engine=eng, spp=16)
+    vert = render_prt(sc, L, engine=eng, spp=16, pixel_shadows=False)
+    obj = (pix.alpha > 0.999) & (vert.alpha > 0.999)
+    # a lone convex sphere casts no shadow on itself: per pixel and per vertex agree
+    rel = np.linalg.norm((pix.rgb - vert.rgb)[obj]) / np.linalg.norm(vert.rgb[obj])
+    assert rel < 0.03, rel
+
+
+def test_no_sharp_lights_keeps_the_vertex_image(shadow_scene):
+    sc = shadow_scene
+    eng = engine_for(sc, progress=False)
+    L = Lighting.uniform(162, (0.5, 0.4, 0.3))
+    a = render_prt(sc, L, engine=eng, spp=4)
+    b = render_prt(sc, L, engine=eng, spp=4, pixel_shadows=False)
+    np.testing.assert_array_equal(a.rgb, b.rgb)
