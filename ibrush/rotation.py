@@ -22,6 +22,16 @@ T-SRBF coefficients ``T_x`` (:meth:`ibrush.transfer.TransferEngine.transfer_samp
 ``I_c = T_x,c . A(xi_T, R xi_L) . L_c``: ``A`` for the rotated centres is one ``n_t x n_l``
 closed-form matrix, and its derivative with respect to the rotated centres is closed form too
 (:func:`radiance_and_gradient`), so no view transfer is recomputed while dragging.
+
+Sharp lights (:mod:`ibrush.sharplight`) rotate with the lighting and count in the tracked
+radiance: each of their quadrature directions ``w_q`` with power ``P_q``
+(:func:`ibrush.sharp.quadrature`, full quality) enters as one extra narrow lobe of bandwidth
+:data:`SHARP_PROXY_BANDWIDTH` and integral ``P_q`` (:func:`tracked_lobes`), seen through the same
+point transfer. So the tracked value is the sharp light through the smooth transfer (its
+visibility from the cube-map bitmask, blurred by the T-SRBF projection): a smooth function of
+``J`` with the same closed-form gradient, where the exact per-vertex sharp radiance
+(:mod:`ibrush.sharp`) is a step at shadow edges with no useful gradient. Value and gradient use
+the same function, so the Newton-like steps converge.
 """
 from __future__ import annotations
 
@@ -36,6 +46,30 @@ from .tonemap import LUMINANCE_WEIGHTS
 
 #: the paper's gradient step epsilon_J (radians per update, see the module docstring)
 STEP = 0.05
+#: bandwidth of the lobe standing for one sharp-light quadrature direction, per engine projection:
+#: about a delta against the T-SRBFs (least squares); on the direct quadrature (6 x 8 x 8
+#: directions, about 11 degrees apart) a lobe the quadrature resolves
+SHARP_PROXY_BANDWIDTH = {"direct": 50.0}
+SHARP_PROXY_BANDWIDTH_DEFAULT = 1000.0
+
+
+def tracked_lobes(engine, lighting: Lighting) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(centres (m, 3), bandwidths (m,), coeffs (m, 3))`` the rotation tool tracks: the
+    lighting's lobes followed by one lobe per sharp-light quadrature direction (module
+    docstring), whose integral over the sphere is that direction's power ``P_q``."""
+    if not lighting.sharp:
+        return lighting.centres, lighting.bandwidths, lighting.coeffs
+    from .sharp import quadrature
+
+    lam = float(SHARP_PROXY_BANDWIDTH.get(getattr(engine, "projection", ""), SHARP_PROXY_BANDWIDTH_DEFAULT))
+    norm = lam / (2.0 * np.pi * -np.expm1(-2.0 * lam))  # 1 / integral of exp(lam (w.xi - 1))
+    cs, ps = [lighting.centres], [lighting.coeffs]
+    for light in lighting.sharp:
+        d, p = quadrature(light, "full")
+        cs.append(d)
+        ps.append(p * norm)
+    c = np.concatenate(cs)
+    return c, np.concatenate([lighting.bandwidths, np.full(len(c) - lighting.n, lam)]), np.concatenate(ps)
 
 
 def _rotation_derivatives(J):
@@ -91,19 +125,20 @@ def point_transfer(engine, eye, point) -> PointTransfer:
 def radiance_and_gradient(engine, pt: PointTransfer, lighting: Lighting, J) -> tuple[np.ndarray, float, np.ndarray]:
     """Radiance at the point under ``lighting.rotated(R(J))``: ``(rgb (3,), luminance,
     d luminance / dJ (3,))``, the gradient in closed form (chain rule through the SRBF
-    product integral ``A`` of the rotated centres)."""
+    product integral ``A`` of the rotated centres). Sharp lights count through
+    :func:`tracked_lobes` (module docstring)."""
     R, dR = _rotation_derivatives(J)
     lw = LUMINANCE_WEIGHTS
-    lam = lighting.bandwidths  # (n_l,)
-    y = lighting.centres @ R.T  # rotated centres (n_l, 3)
+    centres, lam, coeffs = tracked_lobes(engine, lighting)  # (n_l, 3), (n_l,), (n_l, 3)
+    y = centres @ R.T  # rotated centres (n_l, 3)
     if getattr(engine, "projection", "") == "direct":  # quadrature straight against the L-SRBFs
         G = np.exp(lam[None, :] * (engine.dirs @ y.T - 1.0))  # (D, n_l)
-        rgb = np.einsum("cd,dj,jc->c", pt.samples, G, lighting.coeffs)
-        M = pt.samples.T @ (lw[:, None] * lighting.coeffs.T)  # (D, n_l)
+        rgb = np.einsum("cd,dj,jc->c", pt.samples, G, coeffs)
+        M = pt.samples.T @ (lw[:, None] * coeffs.T)  # (D, n_l)
         Q = M * G
         lum = float(Q.sum())
         dIdy = lam[:, None] * (Q.T @ engine.dirs)  # (n_l, 3)
-        grad = np.array([float(np.sum(dIdy * (lighting.centres @ d.T))) for d in dR])
+        grad = np.array([float(np.sum(dIdy * (centres @ d.T))) for d in dR])
         return rgb, lum, grad
     lamT = float(engine.t_bandwidth)
     xiT = engine.t_centres  # (n_t, 3)
@@ -113,12 +148,12 @@ def radiance_and_gradient(engine, pt: PointTransfer, lighting: Lighting, J) -> t
     em = -np.expm1(-2.0 * r)
     A = 2.0 * np.pi * e * em / r
     dAdr = 2.0 * np.pi * e * ((2.0 - em) / r - em / (r * r))
-    rgb = np.einsum("ci,ij,jc->c", pt.T, A, lighting.coeffs)
-    M = pt.T.T @ (lw[:, None] * lighting.coeffs.T)  # (n_t, n_l): sum_c lw_c T_ci l_jc
+    rgb = np.einsum("ci,ij,jc->c", pt.T, A, coeffs)
+    M = pt.T.T @ (lw[:, None] * coeffs.T)  # (n_t, n_l): sum_c lw_c T_ci l_jc
     lum = float(np.sum(M * A))
     Q = M * dAdr / r  # (n_t, n_l)
     dIdy = lam[:, None] * (lamT * (Q.T @ xiT) + lam[:, None] * y * Q.sum(0)[:, None])  # (n_l, 3)
-    grad = np.array([float(np.sum(dIdy * (lighting.centres @ d.T))) for d in dR])
+    grad = np.array([float(np.sum(dIdy * (centres @ d.T))) for d in dR])
     return rgb, lum, grad
 
 

@@ -120,3 +120,48 @@ def test_direct_projection_engine(setup):
     fd = [(RT.radiance_and_gradient(eng, pt, L, J + h * e)[1] - RT.radiance_and_gradient(eng, pt, L, J - h * e)[1])
           / (2 * h) for e in np.eye(3)]
     np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def sun_setup():
+    """A sphere above a plane under faint lobes and one sun: the sun is what the tool tracks."""
+    from ibrush.lighting import Lighting, SharpLight, SUN_RADIUS
+
+    sc = load_scene("builtin:sphere_above_plane")
+    eng = engine_for(sc, progress=False)
+    sun = SharpLight.disc(np.array([0.3, 1.0, 0.4]) / np.linalg.norm([0.3, 1.0, 0.4]), SUN_RADIUS, power=(3, 3, 3))
+    return sc, eng, Lighting.uniform(162, (1e-3,) * 3).with_sharp(sun), np.array(sc.camera.origin)
+
+
+def test_sharp_lights_count_in_the_tracked_radiance_and_gradient(sun_setup):
+    from ibrush.sharp import sharp_radiance
+
+    sc, eng, L, eye = sun_setup
+    v = _vertex(sc, (0.2, 1.0, 0.5))  # on the sphere, lit by the sun
+    pt = RT.point_transfer(eng, eye, v)
+    J = np.array([0.1, -0.2, 0.15])
+    rgb, lum, g = RT.radiance_and_gradient(eng, pt, L, J)
+    smooth_only = RT.radiance_and_gradient(eng, pt, L.smooth(), J)
+    # the sun dominates the tracked value, and it is close to the exact sharp radiance there
+    Lr = L.rotated(rotation_matrix(*J))
+    exact = sharp_radiance(eng, eye, Lr)[v] + Solver(sc, eng).radiance(eye, Lr.smooth())[v]
+    assert lum > 20 * smooth_only[1]
+    np.testing.assert_allclose(rgb, exact, rtol=0.1)
+    assert np.linalg.norm(g) > 20 * np.linalg.norm(smooth_only[2])
+    h = 1e-5
+    fd = [(RT.radiance_and_gradient(eng, pt, L, J + h * e)[1] - RT.radiance_and_gradient(eng, pt, L, J - h * e)[1])
+          / (2 * h) for e in np.eye(3)]
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-9)
+
+
+def test_drag_under_a_sun_moves_the_sun(sun_setup):
+    sc, eng, L, eye = sun_setup
+    v0, v1 = _vertex(sc, (0.3, 1.0, 0.4)), _vertex(sc, (0.0, 0.6, 1.0))  # brightest point -> a dimmer one
+    drag = RT.RotationDrag(eng, eye, L, v0)
+    st = drag.drag(v1, iterations=60)
+    assert st.error <= 1e-3 * drag.target, (st.radiance, drag.target)
+    assert np.linalg.norm(st.J) > 0.1
+    # the sun followed: it now lights the cursor point about as the grabbed point was lit
+    d = st.lighting.sharp[0].direction
+    n0, n1 = sc.normals[v0], sc.normals[v1]
+    assert float(n1 @ d) > 0.9 and float(n1 @ d) == pytest.approx(float(n0 @ L.sharp[0].direction), abs=0.1)
