@@ -600,7 +600,6 @@ class Session:
             return stroke_keys[id(s)]
 
         region_keys: dict = {}
-        region_arrays: dict = {}
 
         def lkey(L: Lighting) -> str:
             if id(L) not in light_keys:
@@ -612,24 +611,28 @@ class Session:
                 arrays[f"{k}.coeffs"] = L.coeffs
             return light_keys[id(L)]
 
+        def region_key(pixels, radiance) -> str:
+            """The npz key of one (pixels, radiance) pair of arrays, stored once."""
+            k = (id(pixels), id(radiance))
+            if k not in region_keys:
+                rk = f"r{len(region_keys)}"
+                region_keys[k] = rk
+                arrays[f"{rk}.pixels"] = pixels
+                arrays[f"{rk}.radiance"] = radiance
+            return region_keys[k]
+
         def skey_sharp(x) -> dict:
-            """A sharp light's JSON; a region's pixel arrays go to the npz once (shared by rotations)."""
+            """A sharp light's JSON; a region's pixel arrays go to the npz once (shared by rotations),
+            a scaled region (:meth:`SharpLight.scaled`) as its source's arrays and a ``scale``."""
             m = x.to_dict()
             if x.kind == "region":
-                if id(x.pixels) not in region_keys:
-                    rk = f"r{len(region_keys)}"
-                    region_keys[id(x.pixels)] = rk
-                    arrays[f"{rk}.pixels"] = x.pixels
-                    arrays[f"{rk}.radiance"] = x.radiance
-                    region_arrays[rk] = x.radiance
-                rk = region_keys[id(x.pixels)]
-                if region_arrays[rk] is not x.radiance:       # same pixels, other radiance (scaled)
-                    rk = f"{rk}s{len(region_arrays)}"
-                    arrays[f"{rk}.pixels"] = x.pixels
-                    arrays[f"{rk}.radiance"] = x.radiance
-                    region_arrays[rk] = x.radiance
+                src = x.scaled_from
+                if src is not None and src[0].shape == x.radiance.shape:
+                    m["arrays"] = region_key(x.pixels, src[0])
+                    m["scale"] = [float(v) for v in src[1]]
+                else:
+                    m["arrays"] = region_key(x.pixels, x.radiance)
                 del m["pixels"], m["radiance"]
-                m["arrays"] = rk
             return m
 
         def entry(h: State) -> dict:
@@ -842,8 +845,17 @@ def _load_sharp(m, arrays, regions, jpath, field):
                                            jpath, field)
     base = regions[rk]
     light = SharpLight.from_dict({**m, "pixels": base.pixels[:1], "radiance": base.radiance[:1]}, jpath, field)
-    return SharpLight("region", radiance=base.radiance, name=light.name, height=base.height, width=base.width,
-                      pixels=base.pixels, rotation=light.rotation)
+    out = SharpLight("region", radiance=base.radiance, name=light.name, height=base.height, width=base.width,
+                     pixels=base.pixels, rotation=light.rotation)
+    if "scale" in m:  # a scaled region: its source's arrays times a per-light RGB scale
+        try:
+            scale = np.asarray(m["scale"], np.float64)
+        except (TypeError, ValueError):
+            scale = np.array([np.nan])
+        if scale.shape != (3,) or not np.isfinite(scale).all() or (scale < 0).any():
+            raise IbrushError("must be 3 finite non-negative numbers", file=jpath, field=f"{field}.scale")
+        out = out.scaled(scale)
+    return out
 
 
 def _json_path(path) -> Path:

@@ -278,22 +278,45 @@ class SharpLight:
         R = np.asarray(R, np.float64).reshape(3, 3)
         if self.kind == "disc":
             return SharpLight("disc", R @ self.direction, self.radius, self.radiance, self.name)
-        return SharpLight("region", radiance=self.radiance, name=self.name, height=self.height,
-                          width=self.width, pixels=self.pixels, rotation=R @ self.rotation)
+        return self._keep_source(SharpLight("region", radiance=self.radiance, name=self.name, height=self.height,
+                                            width=self.width, pixels=self.pixels, rotation=R @ self.rotation))
 
     def scaled(self, s) -> "SharpLight":
-        """The light with its radiance multiplied by ``s`` (a scalar or ``(3,)`` RGB)."""
+        """The light with its radiance multiplied by ``s`` (a scalar or ``(3,)`` RGB). A scaled
+        region remembers its source: :attr:`scaled_from` is ``(source radiance (k, 3) array,
+        scale (3,))``, so a session stores its pixels and radiance once and a scale per light."""
         s = np.asarray(s, np.float64)
         if self.kind == "disc":
             return SharpLight("disc", self.direction, self.radius, self.radiance * s, self.name)
-        return SharpLight("region", radiance=self.radiance * s, name=self.name, height=self.height,
-                          width=self.width, pixels=self.pixels.copy(), rotation=self.rotation)
+        base, s0 = self.scaled_from or (self.radiance, np.ones(3))
+        scale = np.broadcast_to(s0 * s, (3,)).astype(np.float64)
+        rad = base * scale
+        rad.flags.writeable = False  # frozen, so the new light shares the (sorted, frozen) pixels
+        out = SharpLight("region", radiance=rad, name=self.name, height=self.height,
+                         width=self.width, pixels=self.pixels, rotation=self.rotation)
+        out.scaled_from = (base, scale)
+        return out
+
+    @property
+    def scaled_from(self):
+        """``(source radiance array, scale (3,))`` of a region made by :meth:`scaled` (kept by
+        :meth:`rotated` and :meth:`copy`), else ``None``."""
+        return self.__dict__.get("_scaled_from")
+
+    @scaled_from.setter
+    def scaled_from(self, value) -> None:
+        self.__dict__["_scaled_from"] = value
+
+    def _keep_source(self, out: "SharpLight") -> "SharpLight":
+        if self.scaled_from is not None and out.radiance is self.radiance:
+            out.scaled_from = self.scaled_from
+        return out
 
     def copy(self) -> "SharpLight":
         if self.kind == "disc":
             return SharpLight("disc", self.direction, self.radius, self.radiance, self.name)
-        return SharpLight("region", radiance=self.radiance, name=self.name, height=self.height,
-                          width=self.width, pixels=self.pixels, rotation=self.rotation)
+        return self._keep_source(SharpLight("region", radiance=self.radiance, name=self.name, height=self.height,
+                                            width=self.width, pixels=self.pixels, rotation=self.rotation))
 
     # ------------------------------------------------------------------ files
     def to_dict(self) -> dict:

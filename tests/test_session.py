@@ -225,3 +225,38 @@ def test_sharp_lights_in_history_and_saved_sessions(scene, tmp_path):
     np.testing.assert_allclose(t.lighting.total_power(), L1.total_power(), rtol=1e-12)
     t.undo()
     assert t.lighting.sharp == []
+
+
+def test_scaled_regions_store_their_arrays_once(scene, tmp_path):
+    """Mask-group edits scale a region per history step: the npz keeps the source arrays once and
+    each state a per-light RGB scale."""
+    from ibrush.lighting import SharpLight
+
+    img = np.ones((32, 64, 3)) * [3.0, 2.0, 1.0]
+    mask = np.zeros((32, 64), bool)
+    mask[5:12, 10:40] = True
+    lamp = SharpLight.region_from_mask(img, mask, name="lamp")
+    s = Session(scene)
+    base = s.lighting
+    for k in range(12):
+        s.set_lighting(base.with_sharp(lamp.scaled([1 + 0.1 * k, 1.0, 0.5])).rotated(np.eye(3)), f"scale {k}")
+    p = s.save(tmp_path / "sess")
+    meta = json.loads(p.read_text())
+    npz = np.load(p.parent / meta["arrays"])
+    assert len([k for k in npz.files if k.endswith(".radiance")]) == 1
+    t = Session.load(p)
+    np.testing.assert_allclose(t.lighting.sharp[0].radiance, lamp.radiance * [2.1, 1.0, 0.5], rtol=1e-12)
+    t.undo()
+    np.testing.assert_allclose(t.lighting.sharp[0].power(), lamp.power() * [2.0, 1.0, 0.5], rtol=1e-12)
+    # saved again from the loaded session: still one copy
+    p2 = t.save(tmp_path / "sess2")
+    npz2 = np.load(p2.parent / json.loads(p2.read_text())["arrays"])
+    assert len([k for k in npz2.files if k.endswith(".radiance")]) == 1
+    # a bad scale is one clear error naming the field
+    bad = json.loads(p.read_text())
+    for ent in bad["lightings"].values():
+        for x in ent["sharp"]:
+            x["scale"] = [1.0, -2.0, 1.0]
+    p.write_text(json.dumps(bad))
+    with pytest.raises(IbrushError, match=r"scale.*non-negative|non-negative"):
+        Session.load(p)
