@@ -69,8 +69,10 @@ class Lighting:
         """Radiance of the lobe sum alone (no sharp lights) from ``directions (m, 3)``: ``(m, 3)``."""
         d = np.asarray(directions, np.float64).reshape(-1, 3)
         out = np.empty((len(d), 3))
+        nz = np.any(self.coeffs != 0, axis=1)  # zero lobes add nothing (a grid with few lit lobes)
+        c, b, x = self.centres[nz], self.bandwidths[nz], self.coeffs[nz]
         for s in range(0, len(d), 65536):
-            out[s:s + 65536] = srbf.evaluate(d[s:s + 65536], self.centres, self.bandwidths) @ self.coeffs
+            out[s:s + 65536] = srbf.evaluate(d[s:s + 65536], c, b) @ x
         return out
 
     def evaluate(self, directions) -> np.ndarray:

@@ -29,6 +29,16 @@ no lobe has a positive dual. That is the KKT condition of the full convex proble
 its exact minimiser, while the linear systems only ever hold the working set (tens to hundreds of
 lobes). The returned :class:`~ibrush.lighting.Lighting` holds the lobes with non-zero coefficients.
 
+What the engine renders: :meth:`MultiscaleSolver.engine_lighting` turns a solution into the
+:class:`~ibrush.lighting.Lighting` a user sees and exports. The PRT view projects its transfer on 642
+T-SRBFs, so it renders lobes of the 162 and 642 levels (:data:`PRT_LEVELS`) faithfully but not finer
+ones: those levels stay L-SRBF lobes (the whole 804-lobe grid, ``n_base`` = 804, so the view's
+transfer block is built once and a re-solve is a lighting change), while the lobes of the finer
+levels are rasterised into one *region* sharp light (lat-long at :data:`FINE_HEIGHT` rows, where
+any of them exceeds :data:`FINE_FLOOR` of its peak, power-preserving) that the engine integrates on
+its fixed direction grid with exact ray-cast visibility (:mod:`ibrush.sharp`, ``quadrature="grid"``),
+and suns stay discs.
+
 Frames and units: world space, +Y up; colours linear HDR radiance; coefficients as
 :class:`~ibrush.lighting.Lighting` (radiance at a lobe's centre).
 """
@@ -53,6 +63,16 @@ KAPPA = 1e-6
 LEVEL_COST = 2.0
 #: SRBF values below this are dropped from the sparse dictionary matrix
 THRESHOLD = 1e-4
+#: levels the PRT view renders as L-SRBF lobes (its transfer lives on 642 T-SRBFs); finer levels become
+#: a sharp region light (:meth:`MultiscaleSolver.engine_lighting`)
+PRT_LEVELS = (162, 642)
+#: lat-long rows of the fine-lobe region (1.4 degrees: the finest lobe's angular deviation is 4 degrees)
+FINE_HEIGHT = 128
+#: a pixel joins the fine region where some fine lobe exceeds this fraction of its peak
+FINE_FLOOR = 1e-3
+#: name of the region light holding the fine lobes; sun discs the solver finds are named "multiscale sun"
+FINE_NAME = "multiscale fine lobes"
+SUN_NAME = "multiscale sun"
 
 
 @dataclass
@@ -123,6 +143,7 @@ class MultiscaleSolution:
     rounds: int
     working: int                  # size of the final working set
     per_level: dict = field(default_factory=dict)  # lobes with non-zero coefficient per level
+    coeffs: np.ndarray = None     # (J, 3) the dictionary's coefficients (lighting holds the non-zero ones)
 
     def relative_error(self, targets) -> float:
         return float(np.linalg.norm(self.rendered - targets) / max(np.linalg.norm(targets), 1e-30))
@@ -206,13 +227,30 @@ class MultiscaleSolver:
         nz = X[:J].max(1) > 0
         from .sharplight import SharpLight
 
-        sharp = [SharpLight("disc", direction=d, radius=self.sun_radius, radiance=X[J + k], name=f"sun{k}")
+        sharp = [SharpLight("disc", direction=d, radius=self.sun_radius, radiance=X[J + k], name=SUN_NAME)
                  for k, d in sun_dirs.items()]
         L = Lighting(self.dict.centres[nz], self.dict.bandwidths[nz], X[:J][nz], name="multiscale", sharp=sharp)
         rendered = np.stack([A[c] @ X[:, c] for c in range(3)], 1) if len(active) else np.zeros((0, 3))
         per = {int(self.dict.levels[lv]): int((self.dict.level[nz] == lv).sum()) for lv in range(len(self.dict.levels))}
         per["suns"] = len(sharp)
-        return MultiscaleSolution(L, rendered, t2 - t1, t1 - t0, rounds, working, per)
+        return MultiscaleSolution(L, rendered, t2 - t1, t1 - t0, rounds, working, per, X[:J].copy())
+
+    def engine_lighting(self, sol: MultiscaleSolution, prt_levels=PRT_LEVELS, height: int = FINE_HEIGHT) -> Lighting:
+        """The lighting of ``sol`` as the engine renders and exports it (module docstring): every lobe
+        of the ``prt_levels`` (non-zero or not, in dictionary order, ``n_base`` = their count), the
+        finer levels' lobes as one grid-quadrature region light, the solution's suns as discs."""
+        D = self.dict
+        coarse_lv = [i for i, c in enumerate(D.levels) if c in prt_levels]
+        cm = np.isin(D.level, coarse_lv)
+        X = np.asarray(sol.coeffs, np.float64)
+        L = Lighting(D.centres[cm], D.bandwidths[cm], X[cm], name="multiscale", n_base=int(cm.sum()))
+        fine = np.nonzero(~cm & (X.max(1) > 0))[0]
+        if len(fine):
+            region = fine_region(D.centres[fine], D.bandwidths[fine], X[fine], height)
+            if region is not None:
+                L.sharp.append(region)
+        L.sharp += [x.copy() for x in sol.lighting.sharp]
+        return L
 
     def _refine_sun(self, strokes, A, Y, X, k):
         """Ring search around sun candidate ``k`` (steps halving from the candidate spacing to
@@ -302,6 +340,40 @@ class MultiscaleSolver:
             rounds += it
             working = max(working, len(self._working[c]))
         return X, rounds, working
+
+
+def fine_region(centres, bandwidths, coeffs, height: int = FINE_HEIGHT, floor: float = FINE_FLOOR):
+    """Lobes ``centres (k, 3)``, ``bandwidths (k,)``, ``coeffs (k, 3)`` rasterised into one region
+    :class:`~ibrush.sharplight.SharpLight` (``quadrature="grid"``, named :data:`FINE_NAME`) on a
+    ``height x 2 height`` lat-long grid: the pixels where some lobe exceeds ``floor`` of its peak,
+    radiance the lobe sum at the pixel centre, scaled per channel so the region's power equals the
+    lobes' (``sum c_j int G_j``). ``None`` when no pixel is covered."""
+    from scipy.spatial import cKDTree
+
+    from .sharplight import SharpLight
+
+    W = 2 * int(height)
+    D = sphere.latlong_pixel_directions(int(height), W).reshape(-1, 3)
+    tree = cKDTree(D)
+    coeffs = np.asarray(coeffs, np.float64)
+    rad = np.zeros((len(D), 3))
+    hit = np.zeros(len(D), bool)
+    for c, lam, x in zip(np.asarray(centres, np.float64), np.asarray(bandwidths, np.float64), coeffs):
+        chord = np.sqrt(2.0 * -np.log(floor) / lam)
+        ii = np.asarray(tree.query_ball_point(c, min(chord, 2.0)), np.int64)
+        if len(ii) == 0:
+            ii = np.asarray([tree.query(c)[1]])
+        rad[ii] += np.exp(lam * (D[ii] @ c - 1.0))[:, None] * x[None, :]
+        hit[ii] = True
+    px = np.nonzero(hit)[0]
+    if len(px) == 0:
+        return None
+    omega = sphere.latlong_pixel_solid_angles(int(height), W).reshape(-1)[px]
+    want = (srbf.single_integral(np.asarray(bandwidths, np.float64))[:, None] * coeffs).sum(0)
+    got = omega @ rad[px]
+    scale = np.where(got > 0, want / np.maximum(got, 1e-300), 0.0)
+    return SharpLight("region", radiance=rad[px] * scale[None, :], name=FINE_NAME, height=int(height), width=W,
+                      pixels=px, quadrature="grid")
 
 
 def lawson_hanson(a, y, lin, quad, *, passive=None, batch: int = 64, max_iter: int = 60, rtol: float = 1e-7,

@@ -78,7 +78,9 @@ SPLIT_BYTES = 1 << 20
 class State:
     """One history entry: the strokes (in order), the lighting, the base lighting (``None``: the
     uniform grid, see the module docstring), the tone map, front-end fields ``extra`` (a tuple of
-    ``(key, JSON value)`` pairs) and the label of the edit that made it."""
+    ``(key, JSON value)`` pairs), the label of the edit that made it and the solver that solves its
+    strokes (:data:`ibrush.allfreq.SOLVERS`: ``"paper"`` or ``"multiscale"``; choosing one is an
+    edit like any other, so it is undone, saved and reopened with the state)."""
 
     strokes: tuple
     lighting: Lighting
@@ -86,11 +88,13 @@ class State:
     base: Lighting | None = None
     tonemap: ToneMap = field(default_factory=ToneMap)
     extra: tuple = ()
+    solver: str = "paper"
 
 
 def _same_state(a: State, b: State) -> bool:
     return (len(a.strokes) == len(b.strokes) and all(x is y for x, y in zip(a.strokes, b.strokes))
-            and a.lighting is b.lighting and a.base is b.base and a.tonemap == b.tonemap and a.extra == b.extra)
+            and a.lighting is b.lighting and a.base is b.base and a.tonemap == b.tonemap and a.extra == b.extra
+            and a.solver == b.solver)
 
 
 def _extra(d) -> tuple:
@@ -116,6 +120,9 @@ class Session:
     camera, tonemap : optional
         The current view (default: the scene camera) and display settings (default ``ToneMap()``).
     count, diffuse_exponent : solver settings (:class:`ibrush.solve.Solver`).
+    solver : str
+        ``"paper"`` (default) or ``"multiscale"`` (:mod:`ibrush.allfreq`): the solver of the
+        initial state (:meth:`set_solver` changes it as an undoable edit).
     history_limit : int
         Committed states kept.
     autosave : path, optional
@@ -129,7 +136,9 @@ class Session:
                  camera: Camera | None = None, tonemap: ToneMap | None = None, count: int = 162,
                  diffuse_exponent: float | None = None, history_limit: int = 200, autosave=None, engine=None,
                  base: Lighting | None = None, extra: dict | None = None, app: dict | None = None,
-                 max_views: int = 4):
+                 max_views: int = 4, solver: str = "paper"):
+        from .allfreq import check_solver
+
         self.scene = scene
         self.scene_ref = scene_ref or _default_ref(scene)
         self.camera = camera or scene.camera
@@ -163,6 +172,7 @@ class Session:
         self._base = None if base is None else (self._lighting if base is lighting else base.copy())
         self._tonemap = tonemap or ToneMap()
         self._extra = _extra(extra)
+        self._solver_kind = check_solver(solver)
         self._history: list[State] = [self._state("start")]
         self._pos = 0
 
@@ -205,39 +215,45 @@ class Session:
         return self._engine
 
     def _state(self, label: str = "") -> State:
-        return State(self._strokes, self._lighting, label, self._base, self._tonemap, self._extra)
+        return State(self._strokes, self._lighting, label, self._base, self._tonemap, self._extra, self._solver_kind)
 
     @property
     def state(self) -> State:
         """The working state (:class:`State`, label empty)."""
         return self._state()
 
-    def solver_for(self, base: Lighting | None):
-        """The :class:`~ibrush.solve.Solver` whose grid is ``base``'s first ``n_base`` lobes (the
-        uniform grid of ``count`` for ``None``); the two most recent grids are kept."""
-        from .solve import Solver
+    @property
+    def solver_kind(self) -> str:
+        """The solver of the working state: ``"paper"`` or ``"multiscale"`` (:mod:`ibrush.allfreq`)."""
+        return self._solver_kind
 
-        if base is None:
+    def solver_for(self, base: Lighting | None, kind: str | None = None):
+        """The solver of ``kind`` (default: the working state's, :attr:`solver_kind`): the paper's
+        :class:`~ibrush.solve.Solver` whose grid is ``base``'s first ``n_base`` lobes (the uniform
+        grid of ``count`` for ``None``), or the one :class:`~ibrush.allfreq.MultiscaleFront` of the
+        session (its dictionary does not depend on the base); the two most recent are kept."""
+        from .allfreq import make_solver
+
+        kind = self._solver_kind if kind is None else kind
+        if kind == "multiscale":
+            key = ("multiscale",)
+        elif base is None:
             key = ("uniform", self.count)
         else:
             nb = base.n_base if 0 < base.n_base <= base.n else base.n
             key = (base.centres[:nb].tobytes(), base.bandwidths[:nb].tobytes())
         sv = self._solvers.get(key)
         if sv is None:
-            if base is None:
-                sv = Solver(self.scene, self.engine, count=self.count, diffuse_exponent=self.diffuse_exponent,
-                            max_views=self.max_views)
-            else:
-                sv = Solver(self.scene, self.engine, base=base, count=nb, diffuse_exponent=self.diffuse_exponent,
-                            max_views=self.max_views)
+            sv = make_solver(kind, self.scene, self.engine, count=self.count, base=base,
+                             diffuse_exponent=self.diffuse_exponent, max_views=self.max_views)
             self._solvers[key] = sv
         self._last_solver = sv
         return sv
 
     def solver_settings(self) -> dict:
         """What reproduces this session's solves elsewhere (the stroke file's ``solver``): the
-        lobe count, the diffuse exponent and, with a base lighting, its grid."""
-        out = {"count": self.count, "diffuse_exponent": self.diffuse_exponent}
+        solver kind, the lobe count, the diffuse exponent and, with a base lighting, its grid."""
+        out = {"solver": self._solver_kind, "count": self.count, "diffuse_exponent": self.diffuse_exponent}
         if self._base is not None:
             nb = self._base.n_base if 0 < self._base.n_base <= self._base.n else self._base.n
             out["count"] = nb
@@ -277,8 +293,7 @@ class Session:
         ``rendered`` is the colour :meth:`retarget` gives). The app's stroke list and ``ibrush
         solve SESSION`` both report this."""
         L = lighting or self._lighting
-        sv = self.solver
-        return {s.id: sv.result(s, L) for s in self._strokes}
+        return {r.id: r for r in self.solver.results(self._strokes, L)}
 
     def render(self, camera=None, *, spp: int = 4):
         """The PRT image of the current lighting from ``camera`` (default: the session's):
@@ -365,6 +380,7 @@ class Session:
         self._base = st.base
         self._tonemap = st.tonemap
         self._extra = st.extra
+        self._solver_kind = st.solver
         self._rotation = None
         self._gesture = None
 
@@ -390,7 +406,8 @@ class Session:
         return True
 
     # ------------------------------------------------------------------ edits
-    def set_state(self, *, strokes=_KEEP, lighting=_KEEP, base=_KEEP, tonemap=_KEEP, extra=_KEEP) -> None:
+    def set_state(self, *, strokes=_KEEP, lighting=_KEEP, base=_KEEP, tonemap=_KEEP, extra=_KEEP,
+                  solver=_KEEP) -> None:
         """Replace parts of the working state (uncommitted): what a front end does after
         building an edit elsewhere (the web app's actions)."""
         if strokes is not _KEEP:
@@ -403,6 +420,22 @@ class Session:
             self._tonemap = tonemap
         if extra is not _KEEP:
             self._extra = _extra(extra)
+        if solver is not _KEEP:
+            from .allfreq import check_solver
+
+            self._solver_kind = check_solver(solver)
+
+    def set_solver(self, kind: str, *, solve: bool = True, commit: bool = True):
+        """Solve the strokes with the solver ``kind`` from now on (``"paper"`` or ``"multiscale"``,
+        :mod:`ibrush.allfreq`): an edit of the working state (re-solved with ``solve``, committed as
+        one history entry ``"solver KIND"`` with ``commit``). Returns the solution (or ``None``)."""
+        from .allfreq import check_solver
+
+        self._solver_kind = check_solver(kind)
+        sol = self.solve(commit=False) if solve and self._strokes else None
+        if commit:
+            self.commit(f"solver {kind}")
+        return sol
 
     def _set_strokes(self, strokes, label, *, solve: bool, commit: bool):
         self._strokes = tuple(strokes)
@@ -458,20 +491,27 @@ class Session:
         st = move_stroke(self.scene, self.stroke(stroke_id), grab, target, camera=camera or self.camera)
         return self.replace_stroke(st, label=f"move {stroke_id}", **kw)
 
-    def solve_strokes(self, strokes, base=_KEEP, sharp=None):
-        """Solve ``strokes`` on ``base``'s grid (default: the session's) without changing the
-        session: ``(lighting, solution)``. With a base and no enabled stroke the lighting is a
-        copy of the base (``solution`` reports the strokes, ``None`` without strokes). A solved
-        lighting carries copies of the ``sharp`` lights (the solve fits the lobes only)."""
+    def solve_strokes(self, strokes, base=_KEEP, sharp=None, solver: str | None = None):
+        """Solve ``strokes`` on ``base``'s grid (default: the session's) with the solver ``solver``
+        (default: :attr:`solver_kind`) without changing the session: ``(lighting, solution)``.
+        With a base and no enabled stroke the lighting is a copy of the base (``solution``
+        reports the strokes, ``None`` without strokes). A solved lighting carries copies of the
+        ``sharp`` lights the user placed (the solve fits its own part only); the sharp lights a
+        multi-scale solve made before (:func:`ibrush.allfreq.solver_made`) are replaced by the
+        new solve's."""
+        from .allfreq import solver_made
+
         base = self._base if base is _KEEP else base
         strokes = tuple(strokes)
-        sv = self.solver_for(base)
+        sv = self.solver_for(base, solver)
         if base is not None and not any(s.enabled and s.n_vertices for s in strokes):
-            return base.copy(), (sv.solve(strokes) if strokes else None)
+            L = base.copy()
+            L.sharp = [x for x in L.sharp if not solver_made(x)]
+            return L, (sv.solve(strokes) if strokes else None)
         sol = sv.solve(strokes)
         L = sol.lighting
         if sharp is not None:
-            L.sharp = [x.copy() for x in sharp]
+            L.sharp = [x.copy() for x in sharp if not solver_made(x)] + [x for x in L.sharp if solver_made(x)]
         if base is not None:
             L.name = "painted"
         return L, sol
@@ -638,7 +678,7 @@ class Session:
         def entry(h: State) -> dict:
             return {"label": h.label, "strokes": [skey(s) for s in h.strokes], "lighting": lkey(h.lighting),
                     "base": None if h.base is None else lkey(h.base), "tonemap": h.tonemap.to_dict(),
-                    "extra": dict(h.extra)}
+                    "extra": dict(h.extra), "solver": h.solver}
 
         history = [entry(h) for h in self._history[:-1]]
         old_keys = set(arrays)
@@ -649,7 +689,7 @@ class Session:
              "scene": {"ref": self.scene_ref, "name": self.scene.name, "mesh_hash": self.mesh_hash,
                        "n_vertices": self.scene.n_vertices},
              "camera": self.camera.to_dict(), "tonemap": self._tonemap.to_dict(),
-             "solver": {"count": self.count, "diffuse_exponent": self.diffuse_exponent},
+             "solver": {"count": self.count, "diffuse_exponent": self.diffuse_exponent, "kind": self._solver_kind},
              "history_limit": self.history_limit,
              "strokes": stroke_meta, "lightings": light_meta, "history": history, "position": self._pos,
              "current": current, "app": self.app}
@@ -775,6 +815,9 @@ class Session:
                                    for i, x in enumerate(m.get("sharp", []))]
             solver = d.get("solver", {})
             tm0 = ToneMap.from_dict(d["tonemap"])
+            from .allfreq import check_solver
+
+            kind0 = check_solver(solver.get("kind", "paper"), jpath, "solver.kind")
 
             def state(h, label=""):
                 b = h.get("base")
@@ -782,7 +825,8 @@ class Session:
                 if not isinstance(h.get("extra", {}), dict):
                     raise IbrushError("'extra' must be an object", file=jpath, field="history.extra")
                 return State(tuple(strokes[x] for x in h["strokes"]), lights[h["lighting"]], label,
-                             None if b is None else lights[b], tm, _extra(h.get("extra")))
+                             None if b is None else lights[b], tm, _extra(h.get("extra")),
+                             check_solver(h.get("solver", kind0), jpath, "history.solver"))
 
             cur = state(d["current"])
             s = cls(scene, scene_ref=sd.get("ref"), lighting=cur.lighting,
@@ -846,7 +890,7 @@ def _load_sharp(m, arrays, regions, jpath, field):
     base = regions[rk]
     light = SharpLight.from_dict({**m, "pixels": base.pixels[:1], "radiance": base.radiance[:1]}, jpath, field)
     out = SharpLight("region", radiance=base.radiance, name=light.name, height=base.height, width=base.width,
-                     pixels=base.pixels, rotation=light.rotation)
+                     pixels=base.pixels, rotation=light.rotation, quadrature=light.quadrature)
     if "scale" in m:  # a scaled region: its source's arrays times a per-light RGB scale
         try:
             scale = np.asarray(m["scale"], np.float64)

@@ -23,6 +23,14 @@ its camera and have not been cast yet (the others render black), so adding a lig
 half the vertices and orbiting the camera later fills in the rest. Per view, glossy parts need one BRDF lookup per
 ``(vertex, q)``; Lambertian parts need none.
 
+A region whose ``quadrature`` is ``"grid"`` (wide regions: the fine lobes of the multi-scale
+solver, :mod:`ibrush.allfreq`) is integrated on a fixed grid instead: its pixels' powers are
+binned onto the nearest of the :data:`GRID_COUNT` icosphere directions (about 2 degrees apart), and
+the visibility of each (vertex, grid direction) pair is cast once per engine, as packed bits, and
+shared by every grid light (:class:`GridVisibility`), so a re-solve that moves the fine lobes casts
+only the directions and vertices not seen before; ``W = V max(0, n . w_q)`` is formed per call from
+the bits and the normals.
+
 Quality: ``"full"`` (default) and ``"coarse"`` (fewer directions, for interactive drags: the
 preview redraws from the coarse quadrature while a light moves and from the full one on
 release). Back-facing vertices get 0, buried vertices their neighbours' mean (as in
@@ -46,12 +54,47 @@ DISC_WIDE_Q = {"full": 64, "coarse": 12}
 DISC_WIDE = np.deg2rad(1.0)
 REGION_Q = {"full": 128, "coarse": 12}
 QUALITIES = ("full", "coarse")
+#: directions of the fixed quadrature of "grid" regions (an icosphere level: ~2 degrees apart)
+GRID_COUNT = 10242
+#: vertices per block when a grid light's weights are formed (bounds the temporary ``(rows, Q)`` arrays)
+GRID_ROWS = 4096
+
+
+_grid: dict = {}
+
+
+def grid_directions() -> np.ndarray:
+    """The :data:`GRID_COUNT` icosphere directions ``(G, 3)`` of the grid quadrature (world)."""
+    if "dirs" not in _grid:
+        from scipy.spatial import cKDTree
+
+        d = sphere.icosphere_directions(GRID_COUNT)
+        _grid["dirs"], _grid["tree"] = d, cKDTree(d)
+    return _grid["dirs"]
+
+
+def uses_grid(light: SharpLight, quality: str = "full") -> bool:
+    """Whether ``light`` is integrated on the fixed grid (a "grid" region at full quality)."""
+    return light.kind == "region" and light.quadrature == "grid" and quality == "full"
+
+
+def grid_quadrature(light: SharpLight) -> tuple[np.ndarray, np.ndarray]:
+    """A region's pixels binned onto the grid: ``(idx (Q,) grid indices, power (Q, 3))`` (the powers
+    sum to ``light.power()``)."""
+    grid_directions()
+    idx = _grid["tree"].query(light.pixel_directions())[1]
+    uniq, inv = np.unique(idx, return_inverse=True)
+    p = np.zeros((len(uniq), 3))
+    np.add.at(p, inv, light.radiance * light.pixel_solid_angles()[:, None])
+    return uniq.astype(np.int64), p
 
 
 def quadrature_size(light: SharpLight, quality: str = "full") -> int:
     """The number of directions ``Q`` used for ``light`` at ``quality``."""
     if quality not in QUALITIES:
         raise ValueError(f"quality must be one of {QUALITIES}, got {quality!r}")
+    if uses_grid(light, quality):
+        return len(grid_quadrature(light)[0])
     if light.kind == "disc":
         return (DISC_WIDE_Q if light.radius > DISC_WIDE else DISC_Q)[quality]
     return REGION_Q[quality]
@@ -118,6 +161,9 @@ def region_clusters(light: SharpLight, q: int):
 
 def quadrature(light: SharpLight, quality: str = "full"):
     """``(dirs (Q, 3) world unit, power (Q, 3))`` covering ``light`` (powers sum to ``light.power()``)."""
+    if uses_grid(light, quality):
+        idx, p = grid_quadrature(light)
+        return grid_directions()[idx], p
     q = quadrature_size(light, quality)
     if light.kind == "disc":
         return cap_directions(light.direction, light.radius, q), np.tile(light.power() / q, (q, 1))
@@ -134,6 +180,85 @@ def _geometry_key(light: SharpLight, quality: str) -> tuple:
     return ("region", _region_key(light), light.rotation.tobytes(), q)
 
 
+class GridVisibility:
+    """Visibility of (vertex, grid direction) pairs, cast lazily and kept as packed bits.
+
+    Grid directions get a *slot* the first time they are asked for; per slot two bits per vertex
+    (cast yet, visible) live in blocks of 256 slots, ``(n_vertices, 32)`` uint8 each, so memory
+    grows with the directions in use (8 KB per direction per 65k vertices), not with the grid."""
+
+    BLOCK = 256
+
+    def __init__(self, scene, eps: float):
+        self.scene = scene
+        self.eps = float(eps)
+        self.slot = np.full(GRID_COUNT, -1, np.int64)
+        self.vis: list = []
+        self.done: list = []
+        self._mi_scene = None
+        self.rays = 0
+
+    def _slots(self, idx) -> np.ndarray:
+        new = idx[self.slot[idx] < 0]
+        if len(new):
+            start = int(self.slot.max()) + 1
+            self.slot[new] = start + np.arange(len(new))
+            n = self.scene.n_vertices
+            while len(self.vis) * self.BLOCK < start + len(new):
+                self.vis.append(np.zeros((n, self.BLOCK // 8), np.uint8))
+                self.done.append(np.zeros((n, self.BLOCK // 8), np.uint8))
+        return self.slot[idx]
+
+    def _bits(self, store, rows, slots) -> np.ndarray:
+        out = np.empty((len(rows), len(slots)), bool)
+        blk, within = np.divmod(slots, self.BLOCK)
+        for b in np.unique(blk):
+            c = np.nonzero(blk == b)[0]
+            w = within[c]
+            out[:, c] = (store[b][np.ix_(rows, w >> 3)] >> (7 - (w & 7)).astype(np.uint8)) & 1
+        return out
+
+    def _set(self, store, rows, slots, values) -> None:
+        blk, within = np.divmod(slots, self.BLOCK)
+        for b in np.unique(blk):
+            c = np.nonzero(blk == b)[0]
+            byte = within[c] >> 3
+            for y in np.unique(byte):
+                cc = c[byte == y]
+                val = np.zeros(len(rows), np.uint8)
+                for j in cc:
+                    val |= (values[:, j].astype(np.uint8) << np.uint8(7 - (within[j] & 7)))
+                store[b][rows, y] |= val
+
+    def visible(self, rows, idx) -> np.ndarray:
+        """``(len(rows), len(idx))`` bool: vertex ``rows[i]`` sees grid direction ``idx[j]``
+        (unoccluded and above its tangent plane); pairs not cast yet are cast now."""
+        rows = np.asarray(rows, np.int64)
+        idx = np.asarray(idx, np.int64)
+        slots = self._slots(idx)
+        if len(rows) == 0 or len(idx) == 0:
+            return np.zeros((len(rows), len(idx)), bool)
+        need = ~self._bits(self.done, rows, slots)
+        vr, vq = np.nonzero(need.any(1))[0], np.nonzero(need.any(0))[0]
+        if len(vr):
+            if self._mi_scene is None:
+                from .raycast import scene_for
+
+                self._mi_scene = scene_for(self.scene)
+            w = cast_weights(self.scene, grid_directions()[idx[vq]], self.eps, rows=rows[vr],
+                             mi_scene=self._mi_scene, compact=True) > 0
+            self.rays += w.size
+            self._set(self.vis, rows[vr], slots[vq], w)
+            self._set(self.done, rows[vr], slots[vq], np.ones_like(w))
+        return self._bits(self.vis, rows, slots)
+
+    def weights(self, rows, idx) -> np.ndarray:
+        """``W = V max(0, n . w_q)`` ``(len(rows), len(idx))`` float32 for grid directions ``idx``."""
+        V = self.visible(rows, idx)
+        cos = self.scene.normals[np.asarray(rows, np.int64)].astype(np.float32) @ grid_directions()[idx].T.astype(np.float32)
+        return np.where(V, np.maximum(cos, 0.0), 0.0).astype(np.float32)
+
+
 class SharpEngine:
     """Sharp-light radiance for one :class:`~ibrush.transfer.TransferEngine` (its scene, BRDF
     tables, colour components, visibility ``eps`` and buried-vertex fill)."""
@@ -148,6 +273,7 @@ class SharpEngine:
         self._lookups: dict = {}
         self._mi_scene = None
         self.last_seconds: dict = {}
+        self.grid = GridVisibility(self.scene, self.eps)
 
     # ------------------------------------------------------------------ view independent
     def weights(self, light: SharpLight, quality: str = "full", rows=None) -> tuple[np.ndarray, np.ndarray]:
@@ -204,13 +330,16 @@ class SharpEngine:
         return self._C[_geometry_key(light, quality)][2]
 
     # ------------------------------------------------------------------ per view
-    def radiance(self, eye, lights, quality: str = "full") -> np.ndarray:
+    def radiance(self, eye, lights, quality: str = "full", vertices=None) -> np.ndarray:
         """Vertex radiance ``(n_vertices, 3)`` float32 toward ``eye`` from the sharp ``lights``
-        (a list of :class:`SharpLight`, or a :class:`~ibrush.lighting.Lighting`: its ``sharp``)."""
+        (a list of :class:`SharpLight`, or a :class:`~ibrush.lighting.Lighting`: its ``sharp``).
+        With ``vertices`` (ids ``(m,)``) only those: ``(m, 3)``, casting only their rays (what the
+        per-stroke residuals use); buried vertices are then not filled (they are unreachable)."""
         lights = getattr(lights, "sharp", lights)
         t0 = time.perf_counter()
-        per, t_rays = self._per_light(eye, lights, quality, shadowed=True)
-        out = np.sum(per, axis=0) if per else np.zeros((self.scene.n_vertices, 3), np.float32)
+        per, t_rays = self._per_light(eye, lights, quality, shadowed=True, vertices=vertices)
+        m = self.scene.n_vertices if vertices is None else len(np.asarray(vertices).reshape(-1))
+        out = np.sum(per, axis=0) if per else np.zeros((m, 3), np.float32)
         self.last_seconds = {"total": time.perf_counter() - t0, "rays": t_rays}
         return out.astype(np.float32)
 
@@ -222,49 +351,90 @@ class SharpEngine:
         per, _ = self._per_light(eye, lights, quality, shadowed=False)
         return [p.astype(np.float32) for p in per]
 
-    def _per_light(self, eye, lights, quality, shadowed: bool):
+    def _per_light(self, eye, lights, quality, shadowed: bool, vertices=None):
         sc, eng = self.scene, self.engine
-        n = sc.n_vertices
         if not lights:
             return [], 0.0
-        P = sc.vertices.astype(np.float64)
-        N = sc.normals.astype(np.float64)
+        ids = np.arange(sc.n_vertices) if vertices is None else np.asarray(vertices, np.int64).reshape(-1)
+        n = len(ids)
+        P = sc.vertices[ids].astype(np.float64)
+        N = sc.normals[ids].astype(np.float64)
         wo = np.asarray(eye, float)[None, :] - P
         wo /= np.linalg.norm(wo, axis=1, keepdims=True)
         front = np.einsum("ij,ij->i", wo, N) > 1e-6
-        parts = sc.vertex_part
+        parts = sc.vertex_part[ids]
         t_rays = 0.0
         per = []
         for light in lights:
             out = np.zeros((n, 3), np.float64)
             tr = time.perf_counter()
-            if shadowed:
-                dirs, W = self.weights(light, quality, rows=np.nonzero(front)[0])
-                version = self._version(light, quality)
+            if uses_grid(light, quality):
+                self._grid_radiance(light, ids, front, parts, N, wo, out, shadowed)
+                t_rays += time.perf_counter() - tr
             else:
-                dirs, W = self.cosines(light, quality)
-                version = self._cos_version(light, quality)
-            t_rays += time.perf_counter() - tr
-            _, power = quadrature(light, quality)
-            for pi, (table, (tabs, cols)) in enumerate(zip(eng.tables, eng.components_per_part)):
-                sel = np.nonzero(front & (parts == pi))[0]
-                if len(sel) == 0:
-                    continue
-                cols = np.asarray(cols, np.float64)                       # (k_p, 3)
-                if table.lambertian:
-                    out[sel] += float(tabs[0].flat[0]) * (W[sel].astype(np.float64) @ power) * cols[0]
-                    continue
-                for s in range(0, len(sel), 16384):
-                    ss = sel[s:s + 16384]
-                    fw = self._brdf_times_weights(pi, tabs, table, W, ss, N[ss], wo[ss], dirs, version)  # (k, m, Q)
-                    for c in range(len(cols)):
-                        out[ss] += (fw[c].astype(np.float64) @ power) * cols[c]
+                if shadowed:
+                    dirs, W = self.weights(light, quality, rows=ids[front])
+                    version = self._version(light, quality)
+                else:
+                    dirs, W = self.cosines(light, quality)
+                    version = self._cos_version(light, quality)
+                t_rays += time.perf_counter() - tr
+                _, power = quadrature(light, quality)
+                for pi, (table, (tabs, cols)) in enumerate(zip(eng.tables, eng.components_per_part)):
+                    sel = np.nonzero(front & (parts == pi))[0]
+                    if len(sel) == 0:
+                        continue
+                    cols = np.asarray(cols, np.float64)                       # (k_p, 3)
+                    if table.lambertian:
+                        out[sel] += float(tabs[0].flat[0]) * (W[ids[sel]].astype(np.float64) @ power) * cols[0]
+                        continue
+                    for s in range(0, len(sel), 16384):
+                        ss = sel[s:s + 16384]
+                        fw = self._brdf_times_weights(pi, tabs, table, W, ids[ss], N[ss], wo[ss], dirs, version)
+                        for c in range(len(cols)):
+                            out[ss] += (fw[c].astype(np.float64) @ power) * cols[c]
             fill = eng._fill
-            if eng.fill_buried and fill is not None and len(fill[0]):
+            if vertices is None and eng.fill_buried and fill is not None and len(fill[0]):
                 out[fill[0]] = fill[1] @ out
             out[~front] = 0.0
             per.append(out)
         return per, t_rays
+
+    def _grid_radiance(self, light, ids, front, parts, N, wo, out, shadowed: bool = True) -> None:
+        """Add a grid light's radiance at the front-facing ``ids`` to ``out`` (local rows); without
+        ``shadowed`` the visibility is 1 (no ray: :meth:`unshadowed`)."""
+        eng = self.engine
+        idx, power = grid_quadrature(light)
+        dirs = grid_directions()[idx]
+        for pi, (table, (tabs, cols)) in enumerate(zip(eng.tables, eng.components_per_part)):
+            sel = np.nonzero(front & (parts == pi))[0]
+            cols = np.asarray(cols, np.float64)
+            for s in range(0, len(sel), GRID_ROWS):
+                ss = sel[s:s + GRID_ROWS]
+                if shadowed:
+                    W = self.grid.weights(ids[ss], idx)                    # (m, Q)
+                else:
+                    W = np.maximum(N[ss].astype(np.float32) @ dirs.T.astype(np.float32), 0.0)
+                if table.lambertian:
+                    out[ss] += float(tabs[0].flat[0]) * (W.astype(np.float64) @ power) * cols[0]
+                    continue
+                fw = self._grid_brdf(pi, tabs, table, W, N[ss], wo[ss], dirs)
+                for c in range(len(cols)):
+                    out[ss] += (fw[c].astype(np.float64) @ power) * cols[c]
+
+    def _grid_brdf(self, pi, tabs, table, W, normals, wo, dirs):
+        if self.engine.use_jit:
+            from .transfer import _JitLookup
+
+            key = ("grid", pi)
+            if key not in self._lookups:
+                self._lookups[key] = [_JitLookup(tabs, table.cell_centred), None]
+            lk = self._lookups[key][0]
+            lk.set_weights(W)
+            return lk(np.arange(len(W)), normals, wo, dirs)
+        from .transfer import brdf_components
+
+        return brdf_components(tabs, table, normals, wo, dirs) * W[None]
 
     def _brdf_times_weights(self, pi, tabs, table, W, rows, normals, wo, dirs, version=0):
         if self.engine.use_jit:
@@ -334,9 +504,10 @@ def for_engine(engine) -> SharpEngine:
     return se
 
 
-def sharp_radiance(engine, eye, lighting, quality: str = "full") -> np.ndarray:
-    """``(n_vertices, 3)`` float32 radiance toward ``eye`` of ``lighting``'s sharp lights (zeros if none)."""
+def sharp_radiance(engine, eye, lighting, quality: str = "full", vertices=None) -> np.ndarray:
+    """``(n_vertices, 3)`` float32 radiance toward ``eye`` of ``lighting``'s sharp lights (zeros if none);
+    with ``vertices`` (ids ``(m,)``) only those, ``(m, 3)``."""
     lights = getattr(lighting, "sharp", lighting) or []
     if not lights:
-        return np.zeros((engine.scene.n_vertices, 3), np.float32)
-    return for_engine(engine).radiance(eye, lights, quality)
+        return np.zeros((engine.scene.n_vertices if vertices is None else len(vertices), 3), np.float32)
+    return for_engine(engine).radiance(eye, lights, quality, vertices)

@@ -16,7 +16,11 @@ convention (radiance *arriving from* a direction):
     pixels live in the map's own frame; ``rotation (3, 3)`` takes map-frame directions to world
     (``w = rotation @ d_map``), so rotating a region never resamples it. ``direction`` is the
     power-weighted mean direction (world), ``radius`` the angle from it that bounds every pixel
-    cell; both are derived from the pixels.
+    cell; both are derived from the pixels. ``quadrature`` says how the engine integrates it
+    (:mod:`ibrush.sharp`): ``"clusters"`` (default: about 128 cells of its own pixels, for a lamp or
+    a softbox) or ``"grid"`` (its pixels binned onto a fixed icosphere grid of directions about
+    2 degrees apart whose visibility is cast once and shared by every such light: for a wide region,
+    such as the fine lobes of the multi-scale solver, :mod:`ibrush.allfreq`).
 
 Methods: :meth:`SharpLight.power` ``(3,)`` (radiance x steradian), :meth:`SharpLight.evaluate`
 (point radiance of directions), :meth:`SharpLight.rotated`, :meth:`SharpLight.scaled`,
@@ -35,6 +39,8 @@ from .errors import IbrushError
 #: the angular radius of the sun, radians (0.5 deg diameter)
 SUN_RADIUS = np.deg2rad(0.25)
 KINDS = ("disc", "region")
+#: how the engine integrates a region (see the module docstring)
+QUADRATURES = ("clusters", "grid")
 
 
 def _unit(v) -> np.ndarray:
@@ -108,6 +114,7 @@ class SharpLight:
     width: int = 0
     pixels: np.ndarray = None
     rotation: np.ndarray = field(default=None)
+    quadrature: str = "clusters"
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -119,7 +126,10 @@ class SharpLight:
                 raise ValueError("a disc light's radius must be in (0, pi) radians")
             self.radiance = np.asarray(self.radiance, np.float64).reshape(3).copy()
             self.pixels, self.rotation, self.height, self.width = None, None, 0, 0
+            self.quadrature = "clusters"
             return
+        if self.quadrature not in QUADRATURES:
+            raise ValueError(f"quadrature must be one of {', '.join(QUADRATURES)} (got {self.quadrature!r})")
         self.height, self.width = int(self.height), int(self.width)
         if self.height < 2 or self.width < 1:
             raise ValueError("a region light needs its map's height (>= 2) and width")
@@ -165,12 +175,13 @@ class SharpLight:
         return cls("disc", direction, radius, radiance, name)
 
     @classmethod
-    def region_from_mask(cls, img, mask, name="") -> "SharpLight":
+    def region_from_mask(cls, img, mask, name="", quadrature: str = "clusters") -> "SharpLight":
         """The pixels of ``mask (H, W)`` bool of the lat-long ``img (H, W, 3)`` as a region light."""
         img = np.asarray(img, np.float64)
         h, w = img.shape[:2]
         px = np.flatnonzero(np.asarray(mask, bool).reshape(h * w))
-        return cls("region", radiance=img.reshape(-1, 3)[px], name=name, height=h, width=w, pixels=px)
+        return cls("region", radiance=img.reshape(-1, 3)[px], name=name, height=h, width=w, pixels=px,
+                   quadrature=quadrature)
 
     # ------------------------------------------------------------------ geometry
     def _map_directions(self) -> np.ndarray:
@@ -279,7 +290,8 @@ class SharpLight:
         if self.kind == "disc":
             return SharpLight("disc", R @ self.direction, self.radius, self.radiance, self.name)
         return self._keep_source(SharpLight("region", radiance=self.radiance, name=self.name, height=self.height,
-                                            width=self.width, pixels=self.pixels, rotation=R @ self.rotation))
+                                            width=self.width, pixels=self.pixels, rotation=R @ self.rotation,
+                                            quadrature=self.quadrature))
 
     def scaled(self, s) -> "SharpLight":
         """The light with its radiance multiplied by ``s`` (a scalar or ``(3,)`` RGB). A scaled
@@ -293,7 +305,7 @@ class SharpLight:
         rad = base * scale
         rad.flags.writeable = False  # frozen, so the new light shares the (sorted, frozen) pixels
         out = SharpLight("region", radiance=rad, name=self.name, height=self.height,
-                         width=self.width, pixels=self.pixels, rotation=self.rotation)
+                         width=self.width, pixels=self.pixels, rotation=self.rotation, quadrature=self.quadrature)
         out.scaled_from = (base, scale)
         return out
 
@@ -316,7 +328,8 @@ class SharpLight:
         if self.kind == "disc":
             return SharpLight("disc", self.direction, self.radius, self.radiance, self.name)
         return self._keep_source(SharpLight("region", radiance=self.radiance, name=self.name, height=self.height,
-                                            width=self.width, pixels=self.pixels, rotation=self.rotation))
+                                            width=self.width, pixels=self.pixels, rotation=self.rotation,
+                                            quadrature=self.quadrature))
 
     # ------------------------------------------------------------------ files
     def to_dict(self) -> dict:
@@ -327,6 +340,8 @@ class SharpLight:
         else:
             d.update(height=self.height, width=self.width, pixels=self.pixels.tolist(),
                      radiance=self.radiance.tolist(), rotation=self.rotation.tolist())
+            if self.quadrature != "clusters":
+                d["quadrature"] = self.quadrature
         return d
 
     @classmethod
@@ -367,7 +382,11 @@ class SharpLight:
             R = arr("rotation", (3, 3)) if "rotation" in d else np.eye(3)
             if not np.allclose(R @ R.T, np.eye(3), atol=1e-6):
                 raise IbrushError("must be a rotation matrix", file=file, field=f"{field_prefix}.rotation")
+            q = d.get("quadrature", "clusters")
+            if q not in QUADRATURES:
+                raise IbrushError(f"must be one of {', '.join(QUADRATURES)} (got {q!r})", file=file,
+                                  field=f"{field_prefix}.quadrature")
             return cls("region", radiance=rad, name=str(d.get("name", "")), height=int(arr("height", ())),
-                       width=int(arr("width", ())), pixels=px, rotation=R)
+                       width=int(arr("width", ())), pixels=px, rotation=R, quadrature=q)
         except ValueError as exc:
             raise IbrushError(str(exc), file=file, field=field_prefix) from None

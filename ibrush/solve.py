@@ -327,10 +327,12 @@ class Solver:
             I = I + sharp_radiance(self.engine, eye, lighting, quality)
         return I
 
-    def stroke_radiance(self, stroke, lighting: Lighting) -> tuple[np.ndarray, np.ndarray]:
+    def stroke_radiance(self, stroke, lighting: Lighting, sharp=None) -> tuple[np.ndarray, np.ndarray]:
         """What ``lighting`` renders at a stroke's vertices from the stroke's own camera, from the
-        rows of ``T'`` of those vertices only: ``(radiance (m, 3) float64, reach (m,) bool)``
-        (unmasked rows: the radiance the display shows there; ``reach`` as the solver's)."""
+        rows of ``T'`` of those vertices only, plus its sharp lights at those vertices by
+        :mod:`ibrush.sharp` (exact ray-cast visibility; ``sharp (m, 3)``: that part, already
+        computed): ``(radiance (m, 3) float64, reach (m,) bool)`` (unmasked rows: the radiance the
+        display shows there; ``reach`` as the solver's)."""
         ids = stroke.vertex_ids
         view = self.view(stroke.eye)
         if len(ids) == 0:
@@ -347,7 +349,41 @@ class Solver:
         I = np.zeros((len(ids), 3))
         for k in range(cr.shape[0]):
             I += col[k] * (cr[k] @ L)
+        if sharp is None and getattr(lighting, "sharp", None):
+            from .sharp import sharp_radiance
+
+            sharp = sharp_radiance(self.engine, stroke.eye, lighting, "full", vertices=ids)
+        if sharp is not None:
+            I += np.asarray(sharp, np.float64)
         return I, reach
+
+    def results(self, strokes, lighting: Lighting) -> list:
+        """:meth:`result` of every stroke (a list in stroke order), with the sharp lights' part
+        computed once per camera position for all the strokes' vertices."""
+        strokes = list(strokes)
+        sharp = {}
+        by_eye: dict = {}
+        for s in strokes:
+            if s.enabled and s.n_vertices:
+                by_eye.setdefault(eye_key(s.eye), []).append(s)
+        for g in by_eye.values():  # rows of T' of all the strokes' new vertices in one product per view
+            self.view(g[0].eye).ensure(np.concatenate([s.vertex_ids for s in g]))
+        if getattr(lighting, "sharp", None):
+            from .sharp import sharp_radiance
+
+            for g in by_eye.values():
+                ids = np.unique(np.concatenate([s.vertex_ids for s in g]))
+                I = sharp_radiance(self.engine, g[0].eye, lighting, "full", vertices=ids)
+                for s in g:
+                    sharp[(s.id, eye_key(s.eye))] = I[np.searchsorted(ids, s.vertex_ids)]
+        out = []
+        for s in strokes:
+            if not s.enabled or not s.n_vertices:
+                out.append(_res.inactive(s))
+                continue
+            I, reach = self.stroke_radiance(s, lighting, sharp.get((s.id, eye_key(s.eye)), np.zeros((s.n_vertices, 3))))
+            out.append(_res.result(s, I, reach))
+        return out
 
     def rendered(self, stroke, lighting: Lighting) -> np.ndarray:
         """What ``lighting`` renders on a stroke from its own camera: the brush-weighted mean

@@ -853,7 +853,8 @@ def strokes_from_dict(d, scene, file=None) -> tuple[list[Stroke], dict]:
             from .lighting import Lighting
 
             base = Lighting(c, b, np.zeros((len(c), 3)), name="base", n_base=len(c))
-        solver = {"count": sv.get("count"), "diffuse_exponent": sv.get("diffuse_exponent"), "base": base}
+        solver = {"count": sv.get("count"), "diffuse_exponent": sv.get("diffuse_exponent"), "base": base,
+                  "solver": sv.get("solver")}
     return out, {"tonemap": tm, "scene": dict(sd), "solver": solver}
 
 

@@ -46,7 +46,8 @@ def _solve(args):
     from ..pipeline import engine_for, render_prt, write_image
     from ..render import auto_tonemap
     from ..scene import load_scene
-    from ..solve import DIFFUSE_EXPONENT, Solver
+    from ..allfreq import make_solver
+    from ..solve import DIFFUSE_EXPONENT
     from ..strokes import load_strokes
 
     session = session_path(args.scene)
@@ -74,6 +75,8 @@ def _solve(args):
         args.l_srbfs = int(saved.get("count") or 162) if base is None else base.n
     if args.diffuse_exponent is None:
         args.diffuse_exponent = saved.get("diffuse_exponent", DIFFUSE_EXPONENT)
+    if args.solver is None:
+        args.solver = saved.get("solver") or "paper"
     if not (args.diffuse_exponent >= 0 and args.diffuse_exponent < 1e3):
         raise IbrushError("must be a finite number >= 0", field="--diffuse-exponent")
     if args.env_height < 2 or args.env_height > 8192:
@@ -82,17 +85,18 @@ def _solve(args):
     if out.exists() and not out.is_dir():
         raise IbrushError("exists and is not a folder", file=out, field="--out")
     engine = engine_for(sc, progress=not args.quiet)
-    solver = Solver(sc, engine, count=args.l_srbfs, base=base, diffuse_exponent=args.diffuse_exponent)
+    solver = make_solver(args.solver, sc, engine, count=args.l_srbfs, base=base,
+                         diffuse_exponent=args.diffuse_exponent)
     t0 = time.perf_counter()
     sol = solver.solve(strokes)
     for w in sol.warnings:
         print(f"warning: {w}", file=sys.stderr)
     L = sol.lighting
     cam = strokes[0].camera if strokes else sc.camera
-    # per-stroke results by the app's rule (Solver.result: what the lighting renders at the reachable
-    # vertices), so the table and report.json say what the web app's stroke list says
+    # per-stroke results by the app's rule (Solver.results: what the lighting renders at the reachable
+    # vertices, sharp lights included), so the table and report.json say what the web app's stroke list says
     lobes = {r.id: r.lobe for r in sol.results}
-    results = [dataclasses.replace(solver.result(s, L), lobe=lobes.get(s.id)) for s in strokes]
+    results = [dataclasses.replace(r, lobe=lobes.get(r.id)) for r in solver.results(strokes, L)]
 
     with _staged_outputs(out) as tmp:
         export.write_latlong_exr(L, tmp / "env.exr", args.env_height)
@@ -105,7 +109,8 @@ def _solve(args):
         export.export_mitsuba(sc, L, tmp / "mitsuba", camera=cam, env_height=args.env_height, spp=args.spp)
         report = {"scene": sc.name, "scene_file": str(args.scene), "strokes_file": str(args.strokes),
                   "mesh_hash": sc.mesh_hash, "n_vertices": sc.n_vertices, "diffuse_exponent": args.diffuse_exponent,
-                  "camera": cam.to_dict(), **sol.to_dict(), "strokes": [r.to_dict() for r in results]}
+                  "solver": args.solver, "camera": cam.to_dict(), **sol.to_dict(), "sharp": _sharp_summary(L),
+                  "strokes": [r.to_dict() for r in results]}
         (tmp / "report.json").write_text(json.dumps(report, indent=2))
     _print_results(results, L, time.perf_counter() - t0)
     print(f"wrote {', '.join(OUTPUTS)} to {out}")
@@ -130,6 +135,8 @@ def solve_saved_session(args, folder: Path):
     ses = Session.load(folder)  # a folder or its session.json
     for w in ses.warnings:
         print(f"warning: {w}", file=sys.stderr)
+    if args.solver is not None:  # the option wins over the session's own solver
+        ses.set_solver(args.solver, solve=False, commit=False)
     t0 = time.perf_counter()
     sol = None
     if ses.extra.get("env") is None:
@@ -141,7 +148,8 @@ def solve_saved_session(args, folder: Path):
     L, sc, cam = ses.lighting, ses.scene, ses.camera
     report = {"scene": sc.name, "scene_file": ses.scene_ref, "session": str(folder),
               "strokes_file": f"{folder} (its strokes)", "mesh_hash": sc.mesh_hash, "n_vertices": sc.n_vertices,
-              "diffuse_exponent": ses.diffuse_exponent, "n_base": L.n_base, "n_lights": L.n,
+              "diffuse_exponent": ses.diffuse_exponent, "solver": ses.solver_kind, "n_base": L.n_base,
+              "n_lights": L.n, "sharp": _sharp_summary(L),
               "camera": cam.to_dict(), "tonemap": ses.tonemap.to_dict(),
               "solve_seconds": None if sol is None else sol.seconds,
               "warnings": [] if sol is None else list(sol.warnings), "strokes": [r.to_dict() for r in results]}
@@ -193,6 +201,15 @@ def _print_results(results, L, seconds):
         rel = "   -   " if r.relative != r.relative else f"{100 * r.relative:6.1f}%"
         print(f"{r.id[:14]:<14} {r.brush:<8} {r.n_vertices:>6} {t:<24} {g:<24} {rel:>7}  {r.status}")
     print(f"{L.n} L-SRBFs ({L.n_base} base + {L.n - L.n_base} added) in {1000 * seconds:.1f} ms")
+    if L.sharp:
+        print("sharp lights: " + ", ".join(f"{x.name or x.kind} ({x.kind}, power {x.power().sum():.3g})" for x in L.sharp))
+
+
+def _sharp_summary(L) -> list:
+    """The sharp lights of ``L`` for report.json: name, kind, direction, angular radius, power (RGB)."""
+    return [{"name": x.name, "kind": x.kind, "direction": x.direction.tolist(), "radius": float(x.radius),
+             "power": x.power().tolist(), **({"pixels": int(len(x.pixels))} if x.kind == "region" else {})}
+            for x in L.sharp]
 
 
 def session_path(spec) -> Path | None:
@@ -257,6 +274,10 @@ def register(sub):
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--l-srbfs", type=int, default=None, choices=(162, 642, 2562),
                    help="base L-SRBFs (default: the grid the stroke file was solved on, else 162)")
+    p.add_argument("--solver", default=None, choices=("paper", "multiscale"),
+                   help="'paper' (the paper's uniform grid + a lobe per specular stroke) or 'multiscale' (lobes from "
+                        "32 to 4 degrees chosen sparsely on exact per-stroke transfer; lobes finer than the PRT's "
+                        "become a sharp light); default: the stroke file's or session's solver, else paper")
     p.add_argument("--diffuse-exponent", type=float, default=None,
                    help=f"exponent p of the diffuse brush's weights w = (t'/max t')^p (default: the stroke file's, "
                         f"else {DIFFUSE_EXPONENT}; 1 is the paper's rule exactly)")

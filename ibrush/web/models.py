@@ -67,6 +67,12 @@ class ColorIn(Strict):
     intensity: Annotated[float, Field(allow_inf_nan=False, ge=-12.0, le=12.0)] = 0.0
 
 
+class SolverIn(Strict):
+    """Which solver re-solves the strokes (:data:`ibrush.allfreq.SOLVERS`)."""
+
+    solver: Literal["paper", "multiscale"]
+
+
 class PresetIn(Strict):
     name: Literal["warm_key_cool_fill", "sky", "studio", "constant"]
     count: Literal[162, 642] = 162

@@ -75,6 +75,8 @@ class Document:
     base_lighting: Lighting | None = None
     #: the imported env map and its group scales (envedit.EnvRef), when one is active
     env: object = None
+    #: the solver of the strokes: "paper" or "multiscale" (ibrush.allfreq)
+    solver: str = "paper"
 
     @classmethod
     def of(cls, st) -> "Document":
@@ -85,7 +87,7 @@ class Document:
             raise IbrushError("bad background file name", field="background")
         env = x.get("env")
         return cls(st.lighting, st.tonemap, list(st.strokes), bg, int(x.get("next_stroke_id", 1)), st.base,
-                   None if env is None else EnvRef.from_dict(env))
+                   None if env is None else EnvRef.from_dict(env), st.solver)
 
     def extra(self) -> dict:
         return {"background": self.background, "next_stroke_id": self.next_stroke_id,
@@ -257,11 +259,11 @@ class WebSession:
                                    "painted": int(sum(s.n_vertices for s in doc.strokes if s.enabled))}
                 return doc
         base = doc.base_lighting if doc.base_lighting is not None else doc.lighting
-        L, sol = self.session.solve_strokes(doc.strokes, base=base, sharp=doc.lighting.sharp)
+        L, sol = self.session.solve_strokes(doc.strokes, base=base, sharp=doc.lighting.sharp, solver=doc.solver)
         doc.lighting = L
         if sol is not None:
             self.last_solve = {"seconds": round(float(sol.seconds), 5), "painted": int(sol.n_painted),
-                               "lights": int(sol.n_lights)}
+                               "lights": int(sol.n_lights), "solver": doc.solver, "sharp": len(L.sharp)}
         return doc
 
     def results(self) -> dict:
@@ -270,7 +272,7 @@ class WebSession:
         if not self.ready or not self.session.strokes:
             return {}
         L = self.session.lighting
-        key = (tuple(id(s) for s in self.session.strokes), L.centres.tobytes(), L.coeffs.tobytes())
+        key = (tuple(id(s) for s in self.session.strokes), L.centres.tobytes(), L.coeffs.tobytes(), sharp_key(L))
         if self._results[0] != key:
             self._results = (key, self.session.stroke_results())
         return self._results[1]
@@ -339,10 +341,10 @@ class WebSession:
                                           "mask groups (undo the mask or start from a preset first)", field="env")
                     new.env = None
             ses.set_state(strokes=new.strokes, lighting=new.lighting, base=new.base_lighting, tonemap=new.tonemap,
-                          extra=new.extra())
+                          extra=new.extra(), solver=new.solver)
         except BaseException:
             ses.set_state(strokes=before.strokes, lighting=before.lighting, base=before.base,
-                          tonemap=before.tonemap, extra=dict(before.extra))
+                          tonemap=before.tonemap, extra=dict(before.extra), solver=before.solver)
             raise
         ses.commit(label, gesture=gesture, force=True)
         self.save()
@@ -434,7 +436,9 @@ class WebSession:
             hist = ses.history
             out.update({
                 "tonemap": d.tonemap.to_dict(),
-                "lighting": {"n": d.lighting.n, "n_base": d.lighting.n_base, "name": d.lighting.name},
+                "lighting": {"n": d.lighting.n, "n_base": d.lighting.n_base, "name": d.lighting.name,
+                             "sharp": len(d.lighting.sharp)},
+                "solver": d.solver,
                 "strokes": [painting.stroke_public(s, d.tonemap, res.get(s.id), self.loaded.scene) for s in d.strokes],
                 "background": d.background is not None,
                 "undo": [hist[pos].label] if ses.can_undo else [],

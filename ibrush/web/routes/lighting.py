@@ -13,7 +13,7 @@ from fastapi.responses import Response
 from ...errors import IbrushError
 from ..app import NotFound, NotReady
 from ..models import (MAX_BACKGROUND_BYTES, MAX_ENVMAP_BYTES, MAX_IMAGE_PIXELS, KeyLightIn, PresetIn, RotateIn,
-                      RotateToolIn)
+                      RotateToolIn, SolverIn)
 from ..state import Document
 from .common import AppDep, read_upload, ready
 
@@ -26,6 +26,21 @@ async def lighting(state: AppDep, sid: str):
     if not s.ready:
         raise NotReady("the scene is still loading")
     return s.doc.lighting.to_dict()
+
+
+@router.post("/api/sessions/{sid}/solver", summary="Choose the solver of the strokes (paper | multiscale)")
+async def set_solver(state: AppDep, sid: str, body: SolverIn):
+    """The strokes are re-solved with ``body.solver`` (:mod:`ibrush.allfreq`); one undoable history
+    state ``solver KIND``, saved with the session (and in its exported stroke file)."""
+    def fn(s):
+        def edit(doc: Document):
+            doc.solver = body.solver
+            if doc.strokes:
+                s.solve(doc)
+        s.apply(f"solver {body.solver}", edit)
+        return {"solver": body.solver, "solve": s.last_solve}
+
+    return await state.run(sid, fn)
 
 
 @router.post("/api/sessions/{sid}/lighting/preset", summary="Start over from a lighting preset")

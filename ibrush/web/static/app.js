@@ -201,14 +201,17 @@ async function applyState(st) {
   $("undo").disabled = !st.can_undo; $("redo").disabled = !st.can_redo;
   $("undo").title = st.can_undo ? `Undo ${st.undo[0]} (Ctrl+Z)` : "Undo (Ctrl+Z)";
   $("redo").title = st.can_redo ? `Redo ${st.redo[0]} (Ctrl+Shift+Z)` : "Redo (Ctrl+Shift+Z)";
-  $("lobe-count").textContent = `${st.lighting.n} L-SRBFs${st.lighting.n > st.lighting.n_base ? ` (${st.lighting.n - st.lighting.n_base} added)` : ""}`;
+  $("lobe-count").textContent = `${st.lighting.n} L-SRBFs${st.lighting.n > st.lighting.n_base ? ` (${st.lighting.n - st.lighting.n_base} added)` : ""}` +
+    (st.lighting.sharp ? ` + ${st.lighting.sharp} sharp` : "");
+  if (st.solver) $("solver").value = st.solver;
   $("status-lobes").textContent = `${st.lighting.n} L-SRBFs`;
   $("status-scene").textContent = `${st.scene.name} · ${st.scene.vertices.toLocaleString()} vertices`;
   if (st.last_solve && st.last_solve.seconds !== undefined) {
     stats.solveMs = st.last_solve.seconds * 1000;
     $("solve-info").textContent = `last solve ${(st.last_solve.seconds * 1000).toFixed(0)} ms` +
       (st.last_solve.groups ? ` · ${st.last_solve.groups} group scales` : "") +
-      (st.last_solve.painted ? ` · ${st.last_solve.painted} painted vertices` : "");
+      (st.last_solve.painted ? ` · ${st.last_solve.painted} painted vertices` : "") +
+      (st.last_solve.solver === "multiscale" ? " · multiscale" : "");
   } else $("solve-info").textContent = st.lighting.name ? `from “${st.lighting.name}”` : "";
   if (app.selected !== null && !st.strokes.some((s) => s.id === app.selected)) app.selected = null;
   renderStrokes();
@@ -631,6 +634,11 @@ function toggleStrokesVisible() {
 }
 
 // ------------------------------------------------------------------ lighting panel
+// the solver of the strokes (POST /solver: re-solved, one undoable state, saved with the session)
+$("solver").addEventListener("change", async () => {
+  const solver = $("solver").value;
+  await sapi("POST", "/solver", { solver }).catch(() => { if (app.st) $("solver").value = app.st.solver || "paper"; });
+});
 $("preset").addEventListener("change", async () => {
   const name = $("preset").value;
   $("preset").value = "";
