@@ -154,6 +154,18 @@ def test_cli_round_trip_with_the_multiscale_solver(scene, painted, tmp_path, cap
     got = np.array([r["rendered"] for r in rep["strokes"]])
     ref = independent(scene, strokes[:40], L)
     assert np.linalg.norm(got - ref) / np.linalg.norm(ref) < 0.03
+    # and Mitsuba `direct` at the stroke vertices the camera sees, under the exported lighting
+    from validation.painted_task import point_radiance
+    from ibrush.raycast import first_hits
+
+    ids = np.array([int(s.vertex_ids[0]) for s in strokes[:40]])
+    eye = np.array(scene.camera.origin)
+    d = scene.vertices[ids] - eye
+    t, _ = first_hits(scene, np.repeat(eye[None], len(ids), 0), d / np.linalg.norm(d, axis=1, keepdims=True))
+    seen = np.abs(t - np.linalg.norm(d, axis=1)) < 1e-3 * scene.bbox_diagonal()
+    assert seen.sum() >= 20
+    mi = point_radiance(scene, L, ids[seen], scene.camera, spp=1024)
+    assert np.linalg.norm(got[seen] - mi) / np.linalg.norm(mi) < 0.05
     rel = np.array([r["relative"] for r in rep["strokes"]])
     ref_rel = np.linalg.norm(ref - Y[:40], axis=1) / np.linalg.norm(Y[:40], axis=1)
     assert abs(np.median(rel) - np.median(ref_rel)) < 0.03

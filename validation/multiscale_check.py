@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 
-def run(spp: int = 4096, repeats: int = 5, n: int = 200, log=print) -> dict:
+def run(spp: int = 4096, repeats: int = 5, n: int = 200, log=print, images_to=None) -> dict:
     import os
 
     from ibrush.allfreq import MultiscaleFront
@@ -95,6 +95,8 @@ def run(spp: int = 4096, repeats: int = 5, n: int = 200, log=print) -> dict:
         "app": app,
         "cpu_total": time.process_time() - c0,
     }
+    if images_to:
+        out["images"] = images(task, front, images_to, log=log)
     return out
 
 
@@ -143,18 +145,47 @@ def session_timings(scene, strokes, front, repeats, log=print) -> dict:
             "display_after_paint_all": prad}
 
 
+def images(task, front, folder, spp: int = 256, log=print) -> dict:
+    """``compare.png`` in ``folder``: the PRT image of the bunny under the multi-scale solution
+    (:func:`ibrush.pipeline.render_prt`, the fine region and its shadows included) | Mitsuba ``direct``
+    under the same exported lighting (``spp``) | the true map's Mitsuba render, one tone map; plus
+    ``env.png`` (the solved map) and the object-pixel relative RMSE of PRT vs Mitsuba."""
+    from ibrush.io import export
+    from ibrush.io.images import write_png
+    from ibrush.io.mitsuba_scene import reference_dict, render
+    from ibrush.pipeline import render_prt
+    from ibrush.render import auto_tonemap, to_display
+
+    sc = task.scene
+    L = front.solve(task.strokes()).lighting
+    r = render_prt(sc, L, sc.camera, engine=front.engine)
+    ref = render(reference_dict(sc, L, sc.camera, spp=spp, env_height=512))[..., :3]
+    true = render(reference_dict(sc, task.env, sc.camera, spp=spp, env_height=512))[..., :3]
+    tm = auto_tonemap(ref, r.alpha)
+    m = r.alpha > 0.5
+    err = float(np.linalg.norm((r.rgb - ref)[m]) / np.linalg.norm(ref[m]))
+    panels = [to_display(x, r.alpha, tm) for x in (r.rgb, ref, true)]
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_png(folder / "compare.png", np.concatenate(panels, 1))
+    export.write_preview_png(L, folder / "env.png", 256, tm)
+    log(f"[images] PRT vs Mitsuba (object pixels, {spp} spp): {100 * err:.1f} %")
+    return {"prt_vs_mitsuba_image": err, "image_spp": spp}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--spp", type=int, default=4096)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--images", action="store_true", help="also write compare.png / env.png to --out")
     a = ap.parse_args(argv)
     from . import painted_task as T
 
     if not T.available():
         print("skipped: ../shared/data (bunny, studio_small_03) is not there")
         return 0
-    res = run(a.spp, a.repeats)
+    res = run(a.spp, a.repeats, images_to=a.out if a.images else None)
     print(json.dumps(res, indent=2))
     if a.out:
         Path(a.out).mkdir(parents=True, exist_ok=True)
