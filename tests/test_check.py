@@ -210,13 +210,15 @@ def test_project_checks_file_parses():
     from validation.checkfile import load_checks
 
     cases = load_checks(ROOT / "scenes" / "checks.toml")
-    assert [c.name for c in cases] == ["sphere", "statue", "teapot", "gold_teapot", "glossy_sphere"]
+    assert [c.name for c in cases] == ["sphere", "statue", "statue_sun", "teapot", "gold_teapot", "glossy_sphere"]
     bounds = {c.name: {b.name: b.limit for b in c.bounds} for c in cases}
     # the bounds of tests/test_validation_bounds.py, never looser
     assert bounds["sphere"] == {"rel_rmse": 0.03} and bounds["statue"] == {"rel_rmse": 0.06, "shadow_ratio": 0.10}
+    assert bounds["statue_sun"] == {"rel_rmse": 0.04, "shadow_ratio": 0.05}
     assert bounds["teapot"] == {"rel_rmse": 0.10} and bounds["gold_teapot"] == {"rel_rmse": 0.10}
     assert bounds["glossy_sphere"] == {"highlight_offset_px": 2.0, "highlight_peak": 0.10}
-    assert [c.spp for c in cases] == [2048, 512, 256, 256, 256]
+    assert [c.spp for c in cases] == [2048, 512, 1024, 256, 256, 256]
+    assert [len(c.inputs.lighting.sharp) for c in cases] == [0, 0, 1, 0, 0, 0]  # statue_sun: one sun
 
 
 # --------------------------------------------------------------------------- validate's exit rule

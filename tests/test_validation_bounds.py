@@ -38,7 +38,8 @@ pytestmark = pytest.mark.slow
 
 CHECKS = Path(__file__).resolve().parents[1] / "scenes" / "checks.toml"
 #: the object-pixel bounds scenes/checks.toml must hold (never loosen one)
-BOUNDS = {"sphere": (2048, 0.03), "statue": (512, 0.06), "teapot": (256, 0.10), "gold_teapot": (256, 0.10)}
+BOUNDS = {"sphere": (2048, 0.03), "statue": (512, 0.06), "statue_sun": (1024, 0.04), "teapot": (256, 0.10),
+          "gold_teapot": (256, 0.10)}
 
 
 @pytest.fixture(scope="module")
@@ -110,6 +111,15 @@ def test_statue_shadow_ratio_matches(checks_run):
     assert d["ratio_ref"] < 0.8  # there is a shadow to compare
     assert c["limit"] == checks.SHADOW_RATIO_TOLERANCE and abs(d["relative_difference"]) <= c["limit"]
     assert c["status"] == "pass", c
+
+
+def test_sun_shadow_ratio_matches(checks_run):
+    """A 0.5 degree sun's cast shadow on the coarse (12.5 cm) ground: per-pixel visibility keeps it
+    within the issue's 5 % (per vertex it was +23 %)."""
+    c = _bound(checks_run[1]["statue_sun"], "shadow_ratio")
+    d = c["details"]
+    assert d["shadow_pixels"] > 100 and d["surround_pixels"] > 30 and d["ratio_ref"] < 0.5
+    assert c["limit"] == 0.05 and abs(d["relative_difference"]) <= c["limit"] and c["status"] == "pass", c
 
 
 def test_glossy_highlight_matches(checks_run):
