@@ -198,15 +198,15 @@ class Solver:
     max_views : int
         Row views (camera positions) kept in memory, least recently used dropped (they hold rows
         of the painted vertices only, so they are small).
-    keep_samples : bool
-        Kept for compatibility; the display keeps the samples of its current view.
     blas_threads : int or None
         BLAS threads while solving (see :meth:`solve`); ``None`` leaves the process setting.
     gram_threads : int, optional
         BLAS threads for the large rank-m products of the normal equations (more than 1e8
-        multiply-adds: a new 2,000-vertex stroke set at 642 lobes). Default: up to 2 when the
-        machine is idle enough (1-minute load average + 1 <= cores), else 1 -- on a busy machine a
-        second BLAS thread made these products slower, not faster.
+        multiply-adds: a new 2,000-vertex stroke set at 642 lobes). Default
+        (:func:`~ibrush.solver.nnls.idle_cores`): 2 when a second core is free (the 1-minute load
+        average, which counts the solver's own thread, is at most ``cores - 0.5``), else 1 -- on a
+        busy machine a second BLAS thread made these products slower, not faster. The results do
+        not depend on it (OpenBLAS gives the same bits on 1 or 2 threads for these products).
 
     The UI calls :meth:`solve` on every change of the stroke list; rows of ``T'`` are computed
     once per painted vertex and camera position, per-stroke data once per stroke version, and the
@@ -216,7 +216,7 @@ class Solver:
 
     def __init__(self, scene, engine=None, *, count: int = 162, base: Lighting | None = None, kappa: float = KAPPA,
                  epsilon: float = EPSILON, diffuse_exponent: float = DIFFUSE_EXPONENT, invisible: float = INVISIBLE,
-                 specular_lobes: bool = True, normalize: str = "mean", max_views: int = 4, keep_samples: bool = True,
+                 specular_lobes: bool = True, normalize: str = "mean", max_views: int = 4,
                  blas_threads: int | None = 1, gram_threads: int | None = None, specular_width: str = "grid"):
         if normalize not in NORMALIZE:
             raise ValueError(f"normalize must be one of {NORMALIZE}")
@@ -246,7 +246,6 @@ class Solver:
         if specular_width not in ("grid", "brdf"):
             raise ValueError("specular_width must be 'grid' (the next grid level) or 'brdf' (the material's lobe)")
         self.specular_width = specular_width
-        self.keep_samples = keep_samples
         self._base_S = srbf.single_integral(self.base_bandwidths)
         self._views_cache = ViewCache(engine, self.base_centres, self.base_bandwidths, max_views)
         self.display = DisplayViews(engine)
@@ -406,15 +405,17 @@ class Solver:
     def _reach(self, view, ids) -> np.ndarray:
         return view.row_scale(ids) > UNREACHABLE * max(view.tmax, 1e-300)
 
-    def _vertex_terms(self, view: RowView, ids, lobes):
-        """:func:`ibrush.solver.system.vertex_terms` of vertices ``ids``: masked rows
-        ``(3, m, n_l)``, weight rows (diffuse, specular) ``(2, m, n_l)``, reachability ``(m,)``, and
-        the masked component rows with their colours."""
+    def _vertex_terms(self, view: RowView, ids, lobes, rows: bool = True):
+        """:func:`ibrush.solver.system.vertex_terms` of vertices ``ids``: masked channel rows
+        ``(3, m, n_l)`` (``None`` with one colour component or ``rows=False``, as the solver itself
+        asks: its system is built from the component rows), weight rows (diffuse, specular)
+        ``(2, m, n_l)``, reachability ``(m,)``, and the masked component rows with their colours
+        and the lights they see."""
         ids = np.asarray(ids, np.int64)
         lobe_S = srbf.single_integral(np.array([l[1] for l in lobes])) if lobes else np.zeros(0)
         reach = self._reach(view, ids) if len(ids) else np.zeros(0, bool)
         return vertex_terms(view, ids, lobes, self._base_S, lobe_S, self.n_base, self.invisible,
-                            self.diffuse_exponent, reach)
+                            self.diffuse_exponent, reach, rows)
 
     def _stroke_rows(self, stroke, lobes, cols) -> StrokeRows:
         view = self.view(stroke.eye)
@@ -422,11 +423,11 @@ class Solver:
         rec = self._rows.get(key)
         ids, w = stroke.vertex_ids, stroke.weights
         if rec is not None and rec.cols != cols:
-            rec = build_rows(self._vertex_terms(view, rec.ids, lobes), rec.ids, rec.w, cols, view.eye)
+            rec = build_rows(self._vertex_terms(view, rec.ids, lobes, False), rec.ids, rec.w, cols, view.eye)
         if rec is None:
-            rec = build_rows(self._vertex_terms(view, ids, lobes), ids, w, cols, view.eye)
+            rec = build_rows(self._vertex_terms(view, ids, lobes, False), ids, w, cols, view.eye)
         elif not (np.array_equal(rec.ids, ids) and np.array_equal(rec.w, w)):
-            rec = update_rows(rec, ids, w, lambda v: self._vertex_terms(view, v, lobes))[0]
+            rec = update_rows(rec, ids, w, lambda v: self._vertex_terms(view, v, lobes, False))[0]
         self._rows[key] = rec
         return rec
 
@@ -511,11 +512,9 @@ class Solver:
                     and np.array_equal(cur.w, rec.w):
                 return cur
             view = self.view(rec.eye)
-            return build_rows(self._vertex_terms(view, rec.ids, lobes), rec.ids, rec.w, cols, view.eye)
+            return build_rows(self._vertex_terms(view, rec.ids, lobes, False), rec.ids, rec.w, cols, view.eye)
 
         self.system.update(wanted, cols, remap)
-        for r in recs:
-            r.fresh = None
         scale = 1.0 if self.normalize == "sum" else 1.0 / max(n_fit, 1)
         g = np.zeros((3, nl))
         W = np.zeros(nl)

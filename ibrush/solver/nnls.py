@@ -56,11 +56,12 @@ def nnls_gram(H, g, passive=None, *, max_iter: int | None = None, factors: dict 
         if key is not None and key in factors:
             return factors[key]
         idx = np.flatnonzero(F)
-        HF = H[idx][:, idx]
+        block = (lambda: H) if len(idx) == n else (lambda: H[idx][:, idx])
+        HF = block()
         try:
-            fac = ("cho", cho_factor(HF, check_finite=False))
+            fac = ("cho", cho_factor(HF, overwrite_a=HF is not H, check_finite=False))
         except LinAlgError:
-            fac = ("lu", HF + np.eye(len(HF)) * (1e-12 * hscale))
+            fac = ("lu", block() + np.eye(len(idx)) * (1e-12 * hscale))
         if key is not None:
             if len(factors) >= 8:
                 factors.pop(next(iter(factors)))
@@ -72,7 +73,12 @@ def nnls_gram(H, g, passive=None, *, max_iter: int | None = None, factors: dict 
         if F.any():
             kind, fac = factor(F)
             x[F] = cho_solve(fac, g[F], check_finite=False) if kind == "cho" else np.linalg.solve(fac, g[F])
-        y = H @ x - g
+            idx = np.flatnonzero(F)
+            # gradient H x - g; x is zero off F, and H symmetric: a small F needs only its rows
+            y = x[idx] @ H[idx] if 2 * len(idx) < n else H @ x
+            y -= g
+        else:
+            y = -g
         y[F] = 0.0
         return x, y
 
@@ -123,14 +129,21 @@ def blas_controller():
 
 
 def idle_cores() -> int:
-    """BLAS threads worth using for one large product now: ``min(2, cores)`` when the 1-minute load
-    average leaves a core free, else 1 (on a busy machine a second BLAS thread made the solver's
-    products slower, not faster)."""
+    """BLAS threads worth using for one large product now: 2 when the machine has a second core
+    free, else 1 (on a busy machine a second BLAS thread made the solver's products slower, not
+    faster). "Free": the 1-minute load average, which counts this process's own running thread,
+    is at most ``cores - 0.5`` (on 2 cores: 1.5, the solver's thread and at most half a core of
+    other work)."""
     import os
 
-    n = os.cpu_count() or 1
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    if n < 2:
+        return 1
     try:
         load = os.getloadavg()[0]
     except OSError:
         return 1
-    return max(1, min(2, n, int(n - load))) if load + 1 <= n else 1
+    return 2 if load <= n - 0.5 else 1

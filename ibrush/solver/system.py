@@ -10,7 +10,9 @@ the cheap sums ``m_c = sum_v w_v t_vc`` ``(3, n_l)`` and ``W`` (diffuse and spec
 RGB channel (``R_s`` the stroke's channel rows, ``a_s`` its factor: 1 for the paper's sums,
 ``1 / reach_w`` for per-stroke means), updated by differences:
 
-* a new stroke adds its rank-``m`` update (strokes of a few vertices are batched in one product);
+* a new stroke adds its rank-``m`` update: the rows of all new strokes are stacked
+  :data:`CHUNK_ROWS` at a time into one product buffer per channel, scaled by ``sqrt(a_s w)`` and the
+  colours on the way (no channel rows are kept), one BLAS ``syrk`` per chunk and channel;
 * a recoloured stroke changes nothing here (only the right-hand side ``g``, assembled from ``m``);
 * a grown or re-weighted stroke adds the update of its changed vertices; when its factor ``a_s``
   changes too (per-stroke means), the stroke becomes the *hot* stroke whose unscaled matrix is kept
@@ -31,10 +33,8 @@ from .. import budget
 
 #: subtractions after which the system is rebuilt from the strokes' rows
 MAX_SUBTRACTIONS = 100
-#: strokes with fewer vertices are batched together for their rank-m update
-SMALL_STROKE = 256
-#: rows stacked per product when small strokes are batched
-CHUNK_ROWS = 1024
+#: rows stacked per product (strokes' rows are batched, a longer stroke sliced)
+CHUNK_ROWS = 2048
 
 
 # --------------------------------------------------------------------------- per-vertex terms
@@ -66,48 +66,53 @@ def _power(x, p: float) -> np.ndarray:
 
 
 def vertex_terms(view, ids, lobes, base_S, lobe_S, n_base: int, invisible: float, diffuse_exponent: float,
-                 reach) -> tuple:
+                 reach, rows: bool = True) -> tuple:
     """Masked rows, weight rows and reachability for the vertices ``ids`` of one view.
 
     ``lobes``: ``[(centre (3,), bandwidth)]`` added after the ``n_base`` base lobes; ``base_S``,
-    ``lobe_S``: the lobes' integrals ``int G``; ``reach (m,)`` bool. Returns ``(rows (3, m, n_l)
-    float64 or None with one colour component, Wv = (diffuse, specular) weight rows ``(m, n_l)`` each, reach (m,), (crm (k, m, n_l), col
-    (k, m, 3)))``: rows of light ``j`` with relative transfer ``r <= invisible`` (or of an
-    unreachable vertex) are 0, ``crm`` the masked component rows (``rows = sum_k col_k crm_k``).
+    ``lobe_S``: the lobes' integrals ``int G``; ``reach (m,)`` bool. Returns ``(rows, Wv, reach,
+    (crm, col, lights))``: ``rows (3, m, n_l)`` float64 the masked channel rows (``None`` with one
+    colour component, or when ``rows=False``: the solver's system builds what it needs from
+    ``crm``), ``Wv = (diffuse, specular)`` weight rows ``(m, n_l)`` each, ``crm (k, m, n_l)`` the
+    masked component rows with their colours ``col (k, m, 3)`` (``rows = sum_k col_k crm_k``),
+    ``lights (n_l,)`` bool: the lights some of these rows see. Rows of light ``j`` with relative
+    transfer ``r <= invisible`` (or of an unreachable vertex) are 0.
     """
-    cr = view.component_rows(ids, lobes)  # (k, m, n_l)
+    cr = view.component_rows(ids, lobes)  # (k, m, n_l) float64, a new array: masked in place below
     col = view.colors[:, ids, :]  # (k, m, 3)
-    if cr.shape[0] == 1:  # one colour component: no channel rows needed (rows[c] = col_c crm)
-        rows = None
-        tsum = cr[0] * col[0].astype(np.float64).sum(1)[:, None]
-    else:
-        rows = channel_rows(col, cr)  # (3, m, n_l)
-        tsum = rows.sum(0)  # (m, n_l)
+    # relative transfer per unit power: t' summed over RGB, divided by int G, by the base maximum
+    csum = col.astype(np.float64).sum(2)  # (k, m)
+    per = cr[0] * csum[0][:, None]
+    for j in range(1, cr.shape[0]):
+        per += cr[j] * csum[j][:, None]
     S = np.concatenate([base_S, lobe_S]) if len(lobe_S) else base_S
-    per = tsum / S[None, :]
+    np.divide(per, S[None, :], out=per)
     mx = per[:, :n_base].max(1) if len(ids) else np.zeros(0)
-    rel = np.clip(per / np.where(mx > 0, mx, 1.0)[:, None], 0.0, 1.0)
-    vis = (rel > invisible) & reach[:, None]
-    if rows is not None:
-        rows *= vis[None]
+    rel = np.divide(per, np.where(mx > 0, mx, 1.0)[:, None], out=per)
+    np.clip(rel, 0.0, 1.0, out=rel)
+    vis = rel > invisible
+    if not reach.all():
+        vis &= reach[:, None]
+    cr *= vis[None]  # the masked component rows
+    out = channel_rows(col, cr) if rows and cr.shape[0] > 1 else None
     Wd = _power(rel, diffuse_exponent)
     Wd *= vis
     Ws = np.subtract(1.0, rel, out=rel)
     Ws *= vis
-    return rows, (Wd, Ws), reach, (cr * vis[None], col)
+    return out, (Wd, Ws), reach, (cr, col, vis.any(0) if len(ids) else np.zeros(cr.shape[2], bool))
 
 
 class StrokeRows:
     """One stroke's data in one view (see the module docstring); immutable once built.
 
     ``ids (m,)``, ``w (m,)``, ``cols`` (column keys), ``crm (k, m, n_l)`` float64 masked component
-    rows, ``col (k, m, 3)`` float32 colour factors, ``reach (m,)`` bool, ``msum (3, n_l)``,
-    ``Wd, Ws (n_l,)``, ``sum_w``, ``reach_w`` (brush weight of the reachable vertices), ``n_reach``,
-    ``eye`` (the camera position of its view, ``(3,)``); ``fresh``: the channel rows ``(3, m, n_l)``
-    of a record just built, until the system has used them (then ``None``).
+    rows, ``col (k, m, 3)`` float32 colour factors, ``reach (m,)`` bool, ``lights (n_l,)`` bool (the
+    lights some of its rows see), ``msum (3, n_l)``, ``Wd, Ws (n_l,)``, ``sum_w``, ``reach_w`` (brush
+    weight of the reachable vertices), ``n_reach``, ``eye`` (the camera position of its view, ``(3,)``).
     """
 
-    __slots__ = ("fresh", "eye", "ids", "w", "cols", "crm", "col", "reach", "msum", "Wd", "Ws", "sum_w", "reach_w", "n_reach")
+    __slots__ = ("eye", "ids", "w", "cols", "crm", "col", "reach", "lights", "msum", "Wd", "Ws", "sum_w", "reach_w",
+                 "n_reach")
 
     @property
     def m(self) -> int:
@@ -130,26 +135,26 @@ class StrokeRows:
         return out
 
 
-def _msum(w, rows, crm, col) -> np.ndarray:
-    """``m_c = sum_v w_v r_vc`` ``(3, n_l)`` from channel rows, or from the component rows when
-    ``rows`` is None (one colour component)."""
-    if rows is not None:
-        return np.stack([w @ rows[c] for c in range(3)])
-    return (w[:, None] * col[0].astype(np.float64)).T @ crm[0]
+def _msum(w, crm, col) -> np.ndarray:
+    """``m_c = sum_v w_v r_vc`` ``(3, n_l)`` from the component rows ``crm (k, m, n_l)`` and their
+    colours ``col (k, m, 3)`` (one pass over each component's rows)."""
+    out = (w[:, None] * col[0].astype(np.float64)).T @ crm[0]
+    for j in range(1, crm.shape[0]):
+        out += (w[:, None] * col[j].astype(np.float64)).T @ crm[j]
+    return out
 
 
 def build_rows(terms, ids, w, cols, eye=None) -> StrokeRows:
     """A :class:`StrokeRows` from :func:`vertex_terms` of all its vertices."""
-    rows, Wv, reach, (crm, col) = terms
+    _, Wv, reach, (crm, col, lights) = terms
     r = StrokeRows()
     r.eye = eye
-    r.fresh = rows
     r.ids, r.w, r.cols = np.asarray(ids, np.int64), np.asarray(w, np.float64), cols
-    r.crm, r.col, r.reach = crm, col, reach
-    r.msum = _msum(w, rows, crm, col) if len(ids) else np.zeros((3, len(cols)))
-    r.Wd, r.Ws = w @ Wv[0], w @ Wv[1]
-    r.sum_w = float(w.sum())
-    r.reach_w = float(w[reach].sum())
+    r.crm, r.col, r.reach, r.lights = crm, col, reach, lights
+    r.msum = _msum(r.w, crm, col) if len(ids) else np.zeros((3, len(cols)))
+    r.Wd, r.Ws = r.w @ Wv[0], r.w @ Wv[1]
+    r.sum_w = float(r.w.sum())
+    r.reach_w = float(r.w[reach].sum())
     r.n_reach = int(reach.sum())
     return r
 
@@ -168,11 +173,11 @@ def update_rows(old: StrokeRows, ids, w, terms_of) -> tuple[StrokeRows, np.ndarr
     vids, dws = union[ch], dw[ch]
     if len(ch) >= len(ids):  # cheaper to rebuild from the new vertices
         return build_rows(terms_of(ids), ids, w, old.cols, old.eye), vids, dws
-    rows, Wv, reach_v, (crm_v, col_v) = terms_of(vids)
+    _, Wv, reach_v, (crm_v, col_v, _) = terms_of(vids)
     r = StrokeRows()
-    r.eye, r.fresh = old.eye, None
+    r.eye = old.eye
     r.ids, r.w, r.cols = ids, w, old.cols
-    r.msum = old.msum + _msum(dws, rows, crm_v, col_v)
+    r.msum = old.msum + _msum(dws, crm_v, col_v)
     r.Wd, r.Ws = old.Wd + dws @ Wv[0], old.Ws + dws @ Wv[1]
     r.sum_w = old.sum_w + float(dws.sum())
     # per-vertex arrays of the new vertex list: changed vertices from the fresh terms, the others
@@ -191,9 +196,15 @@ def update_rows(old: StrokeRows, ids, w, terms_of) -> tuple[StrokeRows, np.ndarr
     r.crm[:, fresh] = crm_v[:, pos_new[fresh]]
     r.col[:, fresh] = col_v[:, pos_new[fresh]]
     r.reach[fresh] = reach_v[pos_new[fresh]]
+    r.lights = _lights(r.crm)
     r.reach_w = float(w[r.reach].sum())
     r.n_reach = int(r.reach.sum())
     return r, vids, dws
+
+
+def _lights(crm) -> np.ndarray:
+    """``(n_l,)`` bool: the lights some of the component rows ``crm (k, m, n_l)`` see (nonzero)."""
+    return np.any(crm != 0, axis=(0, 1)) if crm.shape[1] else np.zeros(crm.shape[2], bool)
 
 
 # --------------------------------------------------------------------------- Gram products
@@ -220,19 +231,23 @@ def symmetrize(M) -> np.ndarray:
 def syrk_lower(M, A, w, alpha: float = 1.0) -> None:
     """Lower triangle of ``M (n, n)`` (C-contiguous float64) ``+= alpha A^T diag(w) A`` for rows
     ``A (m, n)`` and weights ``w (m,)`` of either sign, in place (BLAS ``syrk`` on ``sqrt|w| A``,
-    positive and negative weights apart; ``M.T`` is Fortran-ordered, its upper triangle is ``M``'s
-    lower one)."""
-    from scipy.linalg.blas import dsyrk
-
+    positive and negative weights apart)."""
     for sign in (1.0, -1.0):
         sel = (w > 0) if sign > 0 else (w < 0)
-        if not sel.any():
-            continue
-        B = (A if sel.all() else A[sel]) * np.sqrt(np.abs(w[sel]))[:, None]  # (m', n) C order
-        with _threads(B.shape[0] * B.shape[1] ** 2):
-            out = dsyrk(sign * alpha, B.T, beta=1.0, c=M.T, lower=0, overwrite_c=1)
-        if not np.shares_memory(out, M):  # f2py made a copy (never for a C-contiguous M)
-            M[...] = out.T
+        if sel.any():
+            _syrk(M, (A if sel.all() else A[sel]) * np.sqrt(np.abs(w[sel]))[:, None], sign * alpha)
+
+
+def _syrk(M, B, alpha: float) -> None:
+    """Lower triangle of ``M (n, n)`` (C-contiguous float64) ``+= alpha B^T B`` for C-contiguous
+    rows ``B (m, n)``, in place (BLAS ``dsyrk``: ``M.T`` is Fortran-ordered, its upper triangle is
+    ``M``'s lower one; :func:`_threads` threads for a large product)."""
+    from scipy.linalg.blas import dsyrk
+
+    with _threads(B.shape[0] * B.shape[1] ** 2):
+        out = dsyrk(alpha, B.T, beta=1.0, c=M.T, lower=0, overwrite_c=1)
+    if not np.shares_memory(out, M):  # f2py made a copy (never for a C-contiguous M)
+        M[...] = out.T
 
 
 #: BLAS threads for the large Gram products (``set_gram_threads``; ``None``: the caller's setting)
@@ -271,76 +286,108 @@ def _threads(macs: float):
     return blas_controller().limit(limits=GRAM_THREADS, user_api="blas")
 
 
-def add_grams(H, rows, comp, w, alpha: float = 1.0) -> None:
-    """``H[c] += alpha rows[c]^T diag(w) rows[c]`` (lower triangles) for the three channels
-    (``rows (3, m, n)``, or ``None`` to compute them from ``comp = (crm (k, m, n), col (k, m, 3))``;
-    ``w (m,)`` of either sign), only over the lights some of these rows see, and through the
-    component rows when one colour component covers all rows with one colour or with grey colours
-    (1 product instead of 3)."""
+def add_grams(H, comp, w, alpha: float = 1.0, lights=None) -> None:
+    """``H[c] += alpha R_c^T diag(w) R_c`` (lower triangles) for the three channels, ``R_c = sum_k
+    col[k, :, c] crm[k]`` the channel rows of ``comp = (crm (k, m, n), col (k, m, 3))``, weights
+    ``w (m,)`` of either sign (positive and negative apart); ``lights (n,)`` bool: the lights some
+    of these rows see (default: computed). See :func:`_add_parts`."""
+    crm, col = comp
     if len(w) == 0:
         return
-    crm, col = comp
-    one = crm.shape[0] == 1 and bool(np.all(col == col[:, :1, :]))
-    grey = crm.shape[0] == 1 and not one and bool(np.all(col == col[:, :, :1]))
-    nz = np.flatnonzero(np.any(crm != 0, axis=(0, 1)))
-    if len(nz) == 0:
+    lights = _lights(crm) if lights is None else lights
+    for sign in (1.0, -1.0):
+        sel = (w > 0) if sign > 0 else (w < 0)
+        if sel.any():
+            part = (crm, col, w) if sel.all() else (crm[:, sel], col[:, sel], w[sel])
+            _add_parts(H, [part[:2] + (np.abs(part[2]), lights)], sign * alpha)
+
+
+def _add_parts(H, parts, alpha: float, chunk: int = CHUNK_ROWS) -> None:
+    """``H[c] += alpha sum_parts R_c^T diag(w) R_c`` (lower triangles) for ``parts = [(crm (k, m, n),
+    col (k, m, 3), w (m,) >= 0, lights (n,) bool)]``: the rows are stacked up to ``chunk`` at a
+    time (a longer part in slices) and written straight into one product buffer, scaled by
+    ``sqrt(w)`` and the colours (no channel rows kept); each chunk's product runs over the lights
+    its rows see; with one colour component and one colour (or grey colours) for all rows, one
+    product serves the three channels."""
+    parts = [p for p in parts if p[0].shape[1]]
+    if not parts:
         return
     n = H.shape[-1]
-    full = len(nz) > 0.75 * n  # nearly all lights: dense products beat fancy-indexed updates
-    pick = (lambda a: a) if full else (lambda a: a[:, nz])
-    ix = None if full else np.ix_(nz, nz)
-    if one or grey:
-        G = np.zeros((n, n) if full else (len(nz), len(nz)))
-        # one colour: the channels' matrices are multiples of one; grey: they are equal
-        syrk_lower(G, pick(crm[0]), w * col[0, :, 0].astype(np.float64) ** 2 if grey else w)
+    k = parts[0][0].shape[0]
+    c0 = parts[0][1][:, :1, :]
+    one = k == 1 and all(bool(np.all(p[1] == c0)) for p in parts)
+    grey = k == 1 and not one and all(bool(np.all(p[1] == p[1][:, :, :1])) for p in parts)
+    # pieces of at most `chunk` rows, grouped into chunks
+    groups, cur, size = [], [], 0
+    for crm, col, w, lights in parts:
+        for i in range(0, crm.shape[1], chunk):
+            piece = (crm[:, i:i + chunk], col[:, i:i + chunk], w[i:i + chunk], lights)
+            if cur and size + piece[0].shape[1] > chunk:
+                groups.append((cur, size))
+                cur, size = [], 0
+            cur.append(piece)
+            size += piece[0].shape[1]
+    groups.append((cur, size))
+    for group, m in groups:
+        lights = group[0][3]
+        for p in group[1:]:
+            lights = lights | p[3]
+        nz = np.flatnonzero(lights)
+        if len(nz) == 0:
+            continue
+        full = len(nz) > 0.75 * n  # nearly all lights: dense products beat fancy-indexed updates
+        width = n if full else len(nz)
+        ix = None if full else np.ix_(nz, nz)
+        B = np.empty((m, width))
+        rb = max(8, (1 << 16) // width)  # rows per block of the temporaries (~0.5 MB: in cache)
+        t1, t2 = (np.empty((rb, width)), np.empty((rb, width))) if k > 1 else (None, None)
+        # per piece: the factor of each component's rows in each channel, sqrt(w) x colour
+        facs = []
+        for crm, col, w, _ in group:
+            sw = np.sqrt(w)[:, None]
+            facs.append(np.repeat(sw[None], k, 0) if one else sw[None] * col.astype(np.float64))  # (k, q, 1 or 3)
+
+        def fill(c):
+            """B = sqrt(w) x the channel-c rows of the group (grey / one colour: the component's)."""
+            ch = 0 if c is None else c
+            o = 0
+            for (crm, _, _, _), f in zip(group, facs):
+                q = crm.shape[1]
+                for i in range(0, q, rb):
+                    e = min(q, i + rb)
+                    r = e - i
+                    dst = B[o + i:o + e]
+                    src = (lambda j: crm[j, i:e]) if full else (lambda j: crm[j, i:e][:, nz])
+                    fc = f[:, i:e, min(ch, f.shape[2] - 1), None]  # (k, r, 1)
+                    if k == 1:
+                        np.multiply(src(0), fc[0], out=dst)
+                        continue
+                    np.multiply(src(0), fc[0], out=t1[:r])
+                    for j in range(1, k):
+                        np.multiply(src(j), fc[j], out=t2[:r])
+                        np.add(t1[:r], t2[:r], out=dst if j == k - 1 else t1[:r])
+                o += q
+
+        if one or grey:
+            # one colour: the channels' matrices are multiples of one; grey: they are equal
+            fill(None)
+            G = np.zeros((width, width))
+            _syrk(G, B, 1.0)
+            for c in range(3):
+                f = alpha if grey else alpha * float(c0[0, 0, c]) ** 2
+                if full:
+                    _axpy(H[c], G, f)
+                else:
+                    H[c][ix] += f * G
+            continue
         for c in range(3):
-            f = alpha if grey else alpha * float(col[0, 0, c]) ** 2
+            fill(c)
             if full:
-                _axpy(H[c], G, f)
+                _syrk(H[c], B, alpha)
             else:
-                H[c][ix] += f * G
-        return
-    if rows is None:
-        rows = channel_rows(col, crm)
-    for c in range(3):
-        if full:
-            syrk_lower(H[c], rows[c], w, alpha)
-        else:
-            G = np.zeros((len(nz), len(nz)))
-            syrk_lower(G, rows[c][:, nz], w, alpha)
-            H[c][ix] += G
-
-
-def _add_stacked(H, batch, sign, chunk: int = CHUNK_ROWS) -> None:
-    """``H += sign sum a_s G_s`` for many small strokes, their rows stacked ``chunk`` at a time
-    (one product per chunk; with one colour component and grey or one colour, one matrix for all
-    three channels, added at the end)."""
-    col_all = np.concatenate([r.col for r, _ in batch], 1)
-    k = batch[0][0].crm.shape[0]
-    one = k == 1 and bool(np.all(col_all == col_all[:, :1, :]))
-    grey = k == 1 and not one and bool(np.all(col_all == col_all[:, :, :1]))
-    n = H.shape[-1]
-    G = np.zeros((n, n)) if (one or grey) else None
-    i = 0
-    while i < len(batch):
-        j, m = i, 0
-        while j < len(batch) and (m == 0 or m + batch[j][0].m <= chunk):
-            m += batch[j][0].m
-            j += 1
-        part = batch[i:j]
-        crm = np.concatenate([r.crm for r, _ in part], 1)
-        col = np.concatenate([r.col for r, _ in part], 1)
-        w = np.concatenate([a * r.w for r, a in part])
-        if G is not None:
-            syrk_lower(G, crm[0], w * col[0, :, 0].astype(np.float64) ** 2 if grey else w)
-        else:
-            rows = np.concatenate([r.fresh for r, _ in part], 1) if all(r.fresh is not None for r, _ in part) \
-                else None
-            add_grams(H, rows, (crm, col), w, sign)
-        i = j
-    if G is not None:
-        for c in range(3):
-            _axpy(H[c], G, sign if grey else sign * float(col_all[0, 0, c]) ** 2)
+                G = np.zeros((width, width))
+                _syrk(G, B, alpha)
+                H[c][ix] += G
 
 
 def _axpy(Y, X, a: float) -> None:
@@ -363,9 +410,10 @@ def gram(rec: StrokeRows, sel=None, w=None) -> np.ndarray:
 
 
 def _add_rec(H, rec, sel, w, alpha) -> None:
-    crm, col = (rec.crm, rec.col) if sel is None else (rec.crm[:, sel], rec.col[:, sel])
-    rows = rec.fresh if sel is None and rec.fresh is not None else None
-    add_grams(H, rows, (crm, col), w, alpha)
+    if sel is None:
+        add_grams(H, (rec.crm, rec.col), w, alpha, rec.lights)
+    else:
+        add_grams(H, (rec.crm[:, sel], rec.col[:, sel]), w, alpha)
 
 
 def _diff_parts(old: StrokeRows, new: StrokeRows):
@@ -437,16 +485,9 @@ class NormalSystem:
         self.stats["rebuilds"] += 1
 
     def _add_batch(self, H, batch, sign) -> None:
-        """``H += sign sum a_s G_s`` over ``batch = [(rec, a)]``: big strokes one by one (each over
-        the lights it sees), small ones stacked into one product."""
-        small = [(r, a) for r, a in batch if r.m < SMALL_STROKE]
-        for r, a in batch:
-            if r.m >= SMALL_STROKE:
-                _add_rec(H, r, None, r.w, sign * a)
-        if len(small) == 1:
-            _add_rec(H, small[0][0], None, small[0][0].w, sign * small[0][1])
-        elif small:
-            _add_stacked(H, small, sign)
+        """``H += sign sum a_s G_s`` over ``batch = [(rec, a)]`` (``a > 0``): all strokes' rows
+        stacked into few products (:func:`_add_parts`)."""
+        _add_parts(H, [(r.crm, r.col, a * r.w, r.lights) for r, a in batch if r.m], sign)
 
     def _remap(self, cols, remap) -> None:
         old = {k: i for i, k in enumerate(self.cols)}
@@ -491,8 +532,6 @@ class NormalSystem:
         cols = tuple(cols)
         before = (self.cols, {k: (id(r), a) for k, (r, a) in self.members.items()})
         self._update(wanted, cols, remap)
-        for rec, _ in wanted.values():
-            rec.fresh = None  # the system has used them
         if before != (self.cols, {k: (id(r), a) for k, (r, a) in self.members.items()}):
             self.version += 1
 

@@ -58,6 +58,7 @@ class RowView:
         k, D, nb = engine.k, self.K.shape[0], self.K.shape[1]
         self._samples = np.zeros((k, 0, D), np.float32)
         self._base = np.zeros((k, 0, nb), np.float32)
+        self._bmax = np.zeros((k, 0), np.float32)  # max_j |base row|, per slot (row_scale)
         self.extra: dict[bytes, np.ndarray] = {}  # lobe key -> (k, slots) float32
         self._lobes: dict[bytes, tuple] = {}
         self.seconds = time.perf_counter() - t0  # creation; row computation is in row_seconds
@@ -70,7 +71,8 @@ class RowView:
 
     @property
     def nbytes(self) -> int:
-        return int(self._samples.nbytes + self._base.nbytes + sum(c.nbytes for c in self.extra.values())
+        return int(self._samples.nbytes + self._base.nbytes + self._bmax.nbytes
+                   + sum(c.nbytes for c in self.extra.values())
                    + self._slot.nbytes + self.colors.nbytes + self.front.nbytes)
 
     def _grow(self, extra_rows: int) -> None:
@@ -84,9 +86,11 @@ class RowView:
                        held=self.nbytes)
         s = np.zeros((k, cap, D), np.float32)
         b = np.zeros((k, cap, nb), np.float32)
+        bm = np.zeros((k, cap), np.float32)
         s[:, :self._count] = self._samples[:, :self._count]
         b[:, :self._count] = self._base[:, :self._count]
-        self._samples, self._base = s, b
+        bm[:, :self._count] = self._bmax[:, :self._count]
+        self._samples, self._base, self._bmax = s, b, bm
         for key, col in self.extra.items():
             c = np.zeros((k, cap), np.float32)
             c[:, :self._count] = col[:, :self._count]
@@ -107,7 +111,9 @@ class RowView:
         fs = slots[front]
         self._samples[:, fs] = samples
         for k in range(samples.shape[0]):
-            self._base[k, fs] = _product(samples[k], self.K)
+            rows = _product(samples[k], self.K)
+            self._base[k, fs] = rows
+            self._bmax[k, fs] = np.abs(rows).max(1)
         for key, col in self.extra.items():
             col[:, fs] = _product(samples, self._kvec(key))
         self._slot[missing] = slots
@@ -163,7 +169,7 @@ class RowView:
         out = np.zeros(len(sl))
         if len(sl):
             for k in range(self._base.shape[0]):
-                out += np.abs(self._base[k, sl]).max(1) * cabs[k]
+                out += self._bmax[k, sl] * cabs[k]
         return out
 
 

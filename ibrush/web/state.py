@@ -114,8 +114,9 @@ class Display:
 
     def _fill_matrix(self, L, stale_ok: bool = False):
         """``V cos dOmega @ K`` for every vertex, ``(n_vertices, n_l)`` float32: the diffuse
-        transfer, independent of the view. The base grid's block is cached per grid, each added
-        lobe's column per lobe. With ``stale_ok`` (the steps of a rotation drag, when only the
+        transfer, independent of the view (``K``: :meth:`ibrush.transfer.TransferEngine.kernel`,
+        for the base grid and each added lobe alike). The base grid's block is cached per grid, each
+        added lobe's column per lobe. With ``stale_ok`` (the steps of a rotation drag, when only the
         camera's back-facing vertices use it) a missing base block returns ``None``."""
         eng = self.loaded.engine
         nb = L.n_base if 0 < L.n_base <= L.n else L.n
@@ -133,8 +134,8 @@ class Display:
                 if len(self._fill) > 64:
                     for k in [k for k in self._fill if k[0] == "lobe"][:16]:
                         del self._fill[k]
-                kv = (eng.G_T @ (eng.P @ eng.A(L.centres[j:j + 1], L.bandwidths[j:j + 1]))).astype(np.float32)
-                self._fill[lk] = eng.weights @ kv
+                # the engine's one kernel (it knows its projection: G_T P A, or the lobe itself for "direct")
+                self._fill[lk] = eng.weights @ eng.kernel(L.centres[j:j + 1], L.bandwidths[j:j + 1])
             cols.append(self._fill[lk])
         return cols
 
