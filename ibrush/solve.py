@@ -117,6 +117,8 @@ INVISIBLE = 1e-3
 DIFFUSE_EXPONENT = 0.25
 #: how painted vertices are summed: "mean" (default: per stroke, then over strokes) or "sum" (the paper)
 NORMALIZE = ("mean", "sum")
+#: rows x L-SRBFs of new or changed strokes from which their rows are computed on several threads
+PARALLEL_ROWS_FROM = 200_000
 #: a vertex is unreachable when its largest transfer is below this fraction of the view's scale
 #: (:func:`ibrush.solver.views.transfer_bound`: 0 in practice, back-facing or fully occluded)
 UNREACHABLE = 1e-9
@@ -253,6 +255,7 @@ class Solver:
         self._rows: dict[tuple, StrokeRows] = {}  # (stroke id, eye key) -> the stroke's rows
         self._prev: tuple | None = None  # (column keys, x (3, n))
         self._H: tuple | None = None  # (key, H + regulariser) of the last solve
+        self._threads = 1  # threads of the solve in progress (gram_threads or idle_cores)
 
     @property
     def max_views(self) -> int:
@@ -417,19 +420,49 @@ class Solver:
         return vertex_terms(view, ids, lobes, self._base_S, lobe_S, self.n_base, self.invisible,
                             self.diffuse_exponent, reach, rows)
 
-    def _stroke_rows(self, stroke, lobes, cols) -> StrokeRows:
-        view = self.view(stroke.eye)
-        key = (stroke.id, eye_key(stroke.eye))
-        rec = self._rows.get(key)
-        ids, w = stroke.vertex_ids, stroke.weights
-        if rec is not None and rec.cols != cols:
-            rec = build_rows(self._vertex_terms(view, rec.ids, lobes, False), rec.ids, rec.w, cols, view.eye)
-        if rec is None:
-            rec = build_rows(self._vertex_terms(view, ids, lobes, False), ids, w, cols, view.eye)
-        elif not (np.array_equal(rec.ids, ids) and np.array_equal(rec.w, w)):
-            rec = update_rows(rec, ids, w, lambda v: self._vertex_terms(view, v, lobes, False))[0]
-        self._rows[key] = rec
-        return rec
+    def _all_stroke_rows(self, strokes, lobes, cols, threads: int) -> list:
+        """The :class:`StrokeRows` of each stroke (kept in ``self._rows``): built for a new stroke,
+        rebuilt when the columns changed, updated when its vertices or weights changed. The views
+        and the added lobes' columns are fetched here; the per-stroke work, which only reads them,
+        runs on ``threads`` threads when there is enough of it (numpy releases the GIL in it)."""
+        jobs = []
+        for s in strokes:
+            view = self.view(s.eye)
+            key = (s.id, eye_key(s.eye))
+            rec = self._rows.get(key)
+            # everything the work below reads is computed here, before any thread reads it: the
+            # rows of the vertices (no-ops unless the view was just re-created) and lobe columns
+            view.ensure(s.vertex_ids)
+            if rec is not None:
+                view.ensure(rec.ids)
+            for centre, bw in lobes:
+                view.column(centre, bw)
+            jobs.append((key, view, rec, s.vertex_ids, s.weights))
+
+        def work(job):
+            key, view, rec, ids, w = job
+            if rec is not None and rec.cols != cols:
+                rec = build_rows(self._vertex_terms(view, rec.ids, lobes, False), rec.ids, rec.w, cols, view.eye)
+            if rec is None:
+                rec = build_rows(self._vertex_terms(view, ids, lobes, False), ids, w, cols, view.eye)
+            elif not (np.array_equal(rec.ids, ids) and np.array_equal(rec.w, w)):
+                rec = update_rows(rec, ids, w, lambda v: self._vertex_terms(view, v, lobes, False))[0]
+            return rec
+
+        todo = [j for j in jobs if j[2] is None or j[2].cols != cols or not np.array_equal(j[2].ids, j[3])
+                or not np.array_equal(j[2].w, j[4])]
+        size = sum(len(j[3]) for j in todo) * len(cols)
+        if threads > 1 and len(todo) > 1 and size >= PARALLEL_ROWS_FROM:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(min(threads, len(todo))) as ex:
+                done = dict(zip([id(j) for j in todo], ex.map(work, todo)))
+            recs = [done[id(j)] if id(j) in done else j[2] for j in jobs]
+        else:
+            recs = [work(j) for j in jobs]
+        for j, rec in zip(jobs, recs):
+            self._rows[j[0]] = rec
+        return recs
 
     # ------------------------------------------------------------------ solve
     def default_lighting(self) -> Lighting:
@@ -448,7 +481,8 @@ class Solver:
         BLAS made these n_l-sized products and factorisations 10-30 times slower). Raises
         :class:`~ibrush.budget.MemoryBudgetError` before allocating more than the memory budget.
         """
-        with gram_threads(self.gram_threads if self.gram_threads is not None else _idle_cores()):
+        self._threads = self.gram_threads if self.gram_threads is not None else _idle_cores()
+        with gram_threads(self._threads):
             if self.blas_threads is None:
                 return self._solve(strokes, warm)
             with blas_controller().limit(limits=self.blas_threads, user_api="blas"):
@@ -499,7 +533,7 @@ class Solver:
         live = {(s.id, eye_key(s.eye)) for s in active}
         for k in [k for k in self._rows if k not in live]:
             del self._rows[k]
-        recs = [self._stroke_rows(s, lobes, cols) for s in active]
+        recs = self._all_stroke_rows(active, lobes, cols, self._threads)
         wanted = {}
         for s, r in zip(active, recs):
             if r.reach_w > 0:

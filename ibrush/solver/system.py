@@ -82,9 +82,13 @@ def vertex_terms(view, ids, lobes, base_S, lobe_S, n_base: int, invisible: float
     col = view.colors[:, ids, :]  # (k, m, 3)
     # relative transfer per unit power: t' summed over RGB, divided by int G, by the base maximum
     csum = col.astype(np.float64).sum(2)  # (k, m)
-    per = cr[0] * csum[0][:, None]
-    for j in range(1, cr.shape[0]):
-        per += cr[j] * csum[j][:, None]
+    one = len(ids) > 0 and bool(np.all(csum == csum[:, :1]))  # one colour per component (one material)
+    fac = (lambda j: csum[j, 0]) if one else (lambda j: csum[j][:, None])
+    per = np.multiply(cr[0], fac(0))
+    if cr.shape[0] > 1:
+        tmp = np.empty_like(per)
+        for j in range(1, cr.shape[0]):
+            per += np.multiply(cr[j], fac(j), out=tmp)
     S = np.concatenate([base_S, lobe_S]) if len(lobe_S) else base_S
     np.divide(per, S[None, :], out=per)
     mx = per[:, :n_base].max(1) if len(ids) else np.zeros(0)
@@ -93,12 +97,13 @@ def vertex_terms(view, ids, lobes, base_S, lobe_S, n_base: int, invisible: float
     vis = rel > invisible
     if not reach.all():
         vis &= reach[:, None]
-    cr *= vis[None]  # the masked component rows
+    visf = vis.astype(np.float64)  # multiplying by a float 0/1 mask is cheaper than by a bool one
+    cr *= visf[None]  # the masked component rows
     out = channel_rows(col, cr) if rows and cr.shape[0] > 1 else None
     Wd = _power(rel, diffuse_exponent)
-    Wd *= vis
+    Wd *= visf
     Ws = np.subtract(1.0, rel, out=rel)
-    Ws *= vis
+    Ws *= visf
     return out, (Wd, Ws), reach, (cr, col, vis.any(0) if len(ids) else np.zeros(cr.shape[2], bool))
 
 
