@@ -61,6 +61,8 @@ KAPPA = 1e-6
 #: price ratio per unit power between successive levels: finer lobes enter only where strokes need
 #: them, and a few soft strokes stay on the coarse grid (the paper's behaviour)
 LEVEL_COST = 2.0
+#: stroke versions whose dictionary rows are kept (:meth:`MultiscaleSolver.rows`)
+ROWS_CACHED = 1024
 #: SRBF values below this are dropped from the sparse dictionary matrix
 THRESHOLD = 1e-4
 #: levels the PRT view renders as L-SRBF lobes (its transfer lives on 642 T-SRBFs); finer levels become
@@ -180,7 +182,11 @@ class MultiscaleSolver:
         self.level_cost = float(level_cost)
         self.transfer = StrokeTransfer(scene, resolution)
         self.mu, self.kappa, self.batch, self.max_rounds = float(mu), float(kappa), int(batch), int(max_rounds)
-        self._rows: dict[str, np.ndarray] = {}
+        from .cache import bounded_cache
+
+        #: dictionary rows per stroke version (3 x 13,608 float64 = 0.33 MB each; a stroke grown while
+        #: painting leaves one per update, so the cache is bounded, least recently used dropped)
+        self._rows = bounded_cache(ROWS_CACHED)
         self._working: list[np.ndarray] = [None, None, None]
 
     def _bt(self):
@@ -191,7 +197,8 @@ class MultiscaleSolver:
     def rows(self, strokes) -> np.ndarray:
         """``(3, m, J)`` float64 dictionary rows of the strokes (cached per stroke geometry and eye)."""
         keys = [s.geometry_key() + np.asarray(s.eye, np.float64).tobytes().hex() for s in strokes]
-        new = [i for i, k in enumerate(keys) if k not in self._rows]
+        got = {k: self._rows[k] for k in keys if k in self._rows}
+        new = [i for i, k in enumerate(keys) if k not in got]
         if new:
             R = self.transfer.rows([strokes[i] for i in new])            # (3, n_new, D) float32
             Bt = self._bt()
@@ -201,11 +208,13 @@ class MultiscaleSolver:
             for c in range(3):                                            # one sparse x dense product
                 rows_c = np.asarray(Bt @ R[c].T, np.float64).T                # (n_new, J)
                 for c_i, i in enumerate(new):
-                    row = self._rows.setdefault(keys[i], np.empty((3, self.dict.size + K)))
+                    row = got.setdefault(keys[i], np.empty((3, self.dict.size + K)))
                     row[c, : self.dict.size] = rows_c[c_i]
                     if K:
                         row[c, self.dict.size:] = S[c, c_i]
-        return np.stack([self._rows[k] for k in keys], 1)
+            for i in new:
+                self._rows[keys[i]] = got[keys[i]]
+        return np.stack([got[k] for k in keys], 1)
 
     def solve(self, strokes, *, warm: bool = True) -> MultiscaleSolution:
         t0 = time.perf_counter()

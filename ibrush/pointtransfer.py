@@ -92,7 +92,7 @@ class StrokeTransfer:
 
     def _glossy(self, bsdf, N, wo, vis, dirs, omega, chunk=1 << 21):
         """Mitsuba ``bsdf.eval`` (includes cos) times dOmega at the visible pairs: ``(3, n, D)``."""
-        from .materials import _eval_mitsuba
+        from .materials import eval_mitsuba as _eval_mitsuba
 
         s, t = tangent_frame(N)
         frames = np.stack([s, t, N], 1)                      # (n, 3, 3): rows = local axes in world

@@ -25,7 +25,7 @@ half the vertices and orbiting the camera later fills in the rest. Per view, glo
 
 A region whose ``quadrature`` is ``"grid"`` (wide regions: the fine lobes of the multi-scale
 solver, :mod:`ibrush.allfreq`) is integrated on a fixed grid instead: its pixels' powers are
-binned onto the nearest of the :data:`GRID_COUNT` icosphere directions (about 2 degrees apart), and
+binned onto the nearest of the :data:`GRID_COUNT` icosphere directions (about 4 degrees apart), and
 the visibility of each (vertex, grid direction) pair is cast once per engine, as packed bits, and
 shared by every grid light (:class:`GridVisibility`), so a re-solve that moves the fine lobes casts
 only the directions and vertices not seen before; ``W = V max(0, n . w_q)`` is formed per call from
@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+import threading
 import time
 from collections import OrderedDict
 
@@ -54,8 +55,10 @@ DISC_WIDE_Q = {"full": 64, "coarse": 12}
 DISC_WIDE = np.deg2rad(1.0)
 REGION_Q = {"full": 128, "coarse": 12}
 QUALITIES = ("full", "coarse")
-#: directions of the fixed quadrature of "grid" regions (an icosphere level: ~2 degrees apart)
-GRID_COUNT = 10242
+#: directions of the fixed quadrature of "grid" regions (an icosphere level: ~4 degrees apart, the
+#: angular deviation of the finest multi-scale lobe; 10,242 (~2 degrees) agreed with Mitsuba to 1.07 %
+#: instead of 1.18 % on the painted-point task, for 4x the rays and 3-7x the display time)
+GRID_COUNT = 2562
 #: vertices per block when a grid light's weights are formed (bounds the temporary ``(rows, Q)`` arrays)
 GRID_ROWS = 4096
 
@@ -185,7 +188,7 @@ class GridVisibility:
 
     Grid directions get a *slot* the first time they are asked for; per slot two bits per vertex
     (cast yet, visible) live in blocks of 256 slots, ``(n_vertices, 32)`` uint8 each, so memory
-    grows with the directions in use (8 KB per direction per 65k vertices), not with the grid."""
+    grows with the directions in use (16 KB per direction per 65k vertices), not with the grid."""
 
     BLOCK = 256
 
@@ -197,6 +200,8 @@ class GridVisibility:
         self.done: list = []
         self._mi_scene = None
         self.rays = 0
+        # the engine (and so this) is shared by every session on a mesh; the web tabs solve in threads
+        self._lock = threading.Lock()
 
     def _slots(self, idx) -> np.ndarray:
         new = idx[self.slot[idx] < 0]
@@ -214,8 +219,7 @@ class GridVisibility:
         blk, within = np.divmod(slots, self.BLOCK)
         for b in np.unique(blk):
             c = np.nonzero(blk == b)[0]
-            w = within[c]
-            out[:, c] = (store[b][np.ix_(rows, w >> 3)] >> (7 - (w & 7)).astype(np.uint8)) & 1
+            out[:, c] = np.unpackbits(store[b][rows], axis=1)[:, within[c]]   # bit w of a row = slot w
         return out
 
     def _set(self, store, rows, slots, values) -> None:
@@ -233,8 +237,10 @@ class GridVisibility:
     def visible(self, rows, idx) -> np.ndarray:
         """``(len(rows), len(idx))`` bool: vertex ``rows[i]`` sees grid direction ``idx[j]``
         (unoccluded and above its tangent plane); pairs not cast yet are cast now."""
-        rows = np.asarray(rows, np.int64)
-        idx = np.asarray(idx, np.int64)
+        with self._lock:
+            return self._visible(np.asarray(rows, np.int64), np.asarray(idx, np.int64))
+
+    def _visible(self, rows, idx) -> np.ndarray:
         slots = self._slots(idx)
         if len(rows) == 0 or len(idx) == 0:
             return np.zeros((len(rows), len(idx)), bool)
@@ -409,15 +415,23 @@ class SharpEngine:
         for pi, (table, (tabs, cols)) in enumerate(zip(eng.tables, eng.components_per_part)):
             sel = np.nonzero(front & (parts == pi))[0]
             cols = np.asarray(cols, np.float64)
+            if table.lambertian:   # sum_q P_q V cos = n . sum_q V P_q w_q: one product with the bits
+                M = (power[:, :, None] * dirs[:, None, :]).reshape(len(idx), 9).astype(np.float32)
             for s in range(0, len(sel), GRID_ROWS):
                 ss = sel[s:s + GRID_ROWS]
+                if table.lambertian:
+                    if shadowed:
+                        V = self.grid.visible(ids[ss], idx).astype(np.float32)   # (m, Q): 0 below the horizon
+                        irr = np.einsum("mcx,mx->mc", (V @ M).reshape(len(ss), 3, 3).astype(np.float64), N[ss])
+                    else:
+                        W = np.maximum(N[ss].astype(np.float32) @ dirs.T.astype(np.float32), 0.0)
+                        irr = W.astype(np.float64) @ power
+                    out[ss] += float(tabs[0].flat[0]) * irr * cols[0]
+                    continue
                 if shadowed:
                     W = self.grid.weights(ids[ss], idx)                    # (m, Q)
                 else:
                     W = np.maximum(N[ss].astype(np.float32) @ dirs.T.astype(np.float32), 0.0)
-                if table.lambertian:
-                    out[ss] += float(tabs[0].flat[0]) * (W.astype(np.float64) @ power) * cols[0]
-                    continue
                 fw = self._grid_brdf(pi, tabs, table, W, N[ss], wo[ss], dirs)
                 for c in range(len(cols)):
                     out[ss] += (fw[c].astype(np.float64) @ power) * cols[c]

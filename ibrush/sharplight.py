@@ -19,7 +19,7 @@ convention (radiance *arriving from* a direction):
     cell; both are derived from the pixels. ``quadrature`` says how the engine integrates it
     (:mod:`ibrush.sharp`): ``"clusters"`` (default: about 128 cells of its own pixels, for a lamp or
     a softbox) or ``"grid"`` (its pixels binned onto a fixed icosphere grid of directions about
-    2 degrees apart whose visibility is cast once and shared by every such light: for a wide region,
+    4 degrees apart whose visibility is cast once and shared by every such light: for a wide region,
     such as the fine lobes of the multi-scale solver, :mod:`ibrush.allfreq`).
 
 Methods: :meth:`SharpLight.power` ``(3,)`` (radiance x steradian), :meth:`SharpLight.evaluate`

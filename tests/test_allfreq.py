@@ -103,7 +103,7 @@ def test_grid_visibility_bits_equal_direct_ray_casts(scene):
 
     eng = sharp.for_engine(engine_for(scene, progress=False))
     rows = np.arange(0, scene.n_vertices, 7)
-    idx = np.array([5, 300, 301, 1000, 4097, 10241])
+    idx = np.array([5, 300, 301, 1000, 2000, sharp.GRID_COUNT - 1])
     got = eng.grid.visible(rows[::2], idx[:3])                    # cast part, then the rest
     full = eng.grid.visible(rows, idx)
     ref = sharp.cast_weights(scene, sharp.grid_directions()[idx], eng.eps, rows=rows, compact=True) > 0
@@ -182,3 +182,26 @@ def test_bad_solver_name_is_one_line(tmp_path, capsys):
         main(["solve", SCENE, str(tmp_path / "x.json"), "--out", str(tmp_path / "o"), "--solver", "magic"])
     assert e.value.code == 2
     assert "invalid choice: 'magic'" in capsys.readouterr().err
+
+
+def test_grid_region_on_a_glossy_part_matches_the_exact_transfer():
+    """The grid quadrature's BRDF path (rough plastic, Dr.Jit lookup of the tabulated BRDF) against
+    Mitsuba's bsdf.eval with ray-cast visibility on a 6x32^2 cube map (ibrush.pointtransfer)."""
+    from ibrush import sphere
+    from ibrush.pipeline import engine_for
+
+    sc = load_scene("glossy_sphere")
+    eye = np.asarray(sc.camera.origin, np.float64)
+    c = sphere.icosphere_directions(2562)
+    pick = np.argsort(-(c @ (np.array([0.3, 0.7, 0.6]) / np.linalg.norm([0.3, 0.7, 0.6]))))[[0, 40, 90]]
+    region = M.fine_region(c[pick], np.full(3, srbf.lighting_bandwidth(2562)), [[30, 25, 20], [10, 10, 12], [5, 8, 5]])
+    assert region.quadrature == "grid"
+    front = np.nonzero(np.einsum("ij,ij->i", sc.normals, eye - sc.vertices) > 0.2 * np.linalg.norm(eye - sc.vertices, axis=1))[0]
+    ids = front[:: max(1, len(front) // 200)]
+    got = sharp.sharp_radiance(engine_for(sc, progress=False), eye, [region], vertices=ids).astype(np.float64)
+    tr = StrokeTransfer(sc, 32)
+    R = tr.vertex_rows(ids, eye).astype(np.float64)               # (3, m, D)
+    E = region.evaluate(tr.directions)
+    ref = np.stack([R[k] @ E[:, k] for k in range(3)], 1)
+    assert ref.max() > 0.1
+    assert np.linalg.norm(got - ref) / np.linalg.norm(ref) < 0.05
