@@ -24,10 +24,11 @@ from ibrush.web.server import create_app  # noqa: E402
 
 SCENE = "builtin:sphere"
 EXAMPLES = 4  # per operation: bounded, the whole file stays well under a minute on 2 cores
-# left out: a Mitsuba render, loading a new scene, and env-map exports up to 4096 x 8192 (seconds each)
-SLOW = [("GET", "/api/sessions/{sid}/export/mitsuba.zip"), ("POST", "/api/sessions"),
-        ("GET", "/api/sessions/{sid}/export/env.exr"), ("GET", "/api/sessions/{sid}/export/env.png"),
-        ("GET", "/api/sessions/{sid}/export/render.png")]  # the last renders at the page camera, up to 8192^2
+# the image exports run under a small work budget (the server's own is 1.5e9 lobe evaluations,
+# tens of seconds): what is over it is refused at once, what fits takes well under a second
+EXPORT_WORK = 1e7
+# left out: the Mitsuba scene zip (a full scene export, seconds each)
+SLOW = [("GET", "/api/sessions/{sid}/export/mitsuba.zip")]
 
 _tmp = None
 APP = None
@@ -42,7 +43,7 @@ def _setup():
     import tempfile
 
     _tmp = tempfile.TemporaryDirectory()
-    APP = create_app(SceneCatalog(), _tmp.name, SCENE)
+    APP = create_app(SceneCatalog(), _tmp.name, SCENE, export_work=EXPORT_WORK)
     CLIENT = TestClient(APP, raise_server_exceptions=True)
     CLIENT.__enter__()
     SID = CLIENT.post("/api/sessions", json={"scene": SCENE}).json()["id"]

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 HOST = "127.0.0.1"
+_CLIENT_SCENES: dict = {}  # scene spec -> the client's own Mitsuba scene (to pick surface points)
 
 
 def _free_port() -> int:
@@ -72,7 +73,7 @@ class Server:
                     return self
             except httpx.HTTPError:
                 pass
-            time.sleep(0.2)
+            time.sleep(0.05)
         raise RuntimeError("server did not start")
 
     def kill9(self):
@@ -134,7 +135,7 @@ class Tab:
             if st.get("ready"):
                 self.st = st
                 return st
-            time.sleep(0.2)
+            time.sleep(0.05)
         raise RuntimeError("the scene did not load")
 
     def camera(self, angle: float) -> dict:
@@ -150,8 +151,8 @@ class Tab:
         from ibrush.raycast import surface_points
         from ibrush.scene import load_scene
 
-        if not hasattr(self, "_scene"):
-            self._scene = load_scene(self.scene)
+        if not hasattr(self, "_scene"):  # one Mitsuba scene per process (a Tab is made per restart)
+            self._scene = _CLIENT_SCENES.get(self.scene) or _CLIENT_SCENES.setdefault(self.scene, load_scene(self.scene))
         c = from_request(cam)
         u0, v0 = self.rng.uniform(0.4, 0.6), self.rng.uniform(0.4, 0.6)
         cols = (u0 + np.linspace(0, 0.06, n)) * c.width

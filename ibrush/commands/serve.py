@@ -21,6 +21,9 @@ def cmd_serve(args):
     catalog = SceneCatalog(args.scenes or (), [args.scene] if args.scene else ())
     root = Path(args.sessions) if args.sessions else default_session_root()
     app = create_app(catalog, root, catalog.default_id())
+    # load the default scene while the server starts: a page reopening its session after a
+    # restart (or a crash) finds the engine ready instead of waiting for it
+    app.state.ibrush.preload()
     host = args.host
     url = f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{args.port}/"
     if host not in ("127.0.0.1", "localhost", "::1"):

@@ -16,6 +16,8 @@ import anyio
 
 from ..errors import IbrushError
 from .catalog import SceneCatalog
+from .exportbudget import ExportSlot
+from .models import EXPORT_WAIT_SECONDS, MAX_EXPORT_WORK
 from .runtime import SceneLoader
 from .state import WebSession, check_session_id, new_session_id, read_session_header
 
@@ -43,8 +45,11 @@ class NotReady(IbrushError):
 class App:
     """Server state: the catalog, the scene loader, the sessions and their sockets."""
 
-    def __init__(self, catalog: SceneCatalog, session_root: Path, default_scene: str | None = None):
+    def __init__(self, catalog: SceneCatalog, session_root: Path, default_scene: str | None = None,
+                 export_work: float = MAX_EXPORT_WORK, export_wait: float = EXPORT_WAIT_SECONDS):
         self.catalog = catalog
+        self.export_work = float(export_work)  # lobe evaluations one image export may cost
+        self.export_slot = ExportSlot(1, export_wait)
         self.root = Path(session_root).expanduser()
         self.root.mkdir(parents=True, exist_ok=True)
         self.default_scene = default_scene or catalog.default_id()
@@ -109,7 +114,29 @@ class App:
         out.sort(key=lambda r: -r["updated"])
         return out[:limit]
 
+    def load_failure(self, sid) -> str | None:
+        """Why session ``sid``'s scene cannot be opened (its load failed: e.g. a mesh with NaN
+        coordinates, a scene no longer in the catalog), or ``None`` while it loads or once ready."""
+        s = self.sessions.get(sid) if isinstance(sid, str) else None
+        if s is None or s.ready:
+            return None
+        p = self.loader.progress(s.scene_id)
+        if p is not None and p.error:
+            return f"this session's scene could not be opened: {p.error}"
+        if (p is None or p.done) and not s.attached and s.warnings:
+            return f"this session's scene could not be opened: {s.warnings[-1]}"
+        return None
+
     # ---------------------------------------------------------------- scene loading
+    def preload(self) -> None:
+        """Start loading the default scene in a worker thread now (``ibrush serve`` does it at
+        start-up, so that the first page, or a page reopening its session after a restart, does
+        not wait for the scene's precompute to be read back)."""
+        try:
+            self.loader.start(self.catalog.get(self.default_scene))
+        except IbrushError:
+            pass  # an unusable default scene is reported when a page opens it
+
     def start_loading(self, s: WebSession) -> None:
         try:
             entry = self.catalog.get(s.scene_id)

@@ -9,8 +9,10 @@ describes them all); request bodies are capped in size by :class:`BodyLimit`; sc
 only by catalog id (:mod:`ibrush.web.catalog`).
 
 Errors come back as ``{"error": "<one clear sentence>"}`` with status 400 (bad input, the
-session is unchanged), 404 (no such session / stroke), 409 (not ready yet), 413 (too large) or
-422 (a malformed request, with the offending field named).
+session is unchanged; also every action on a session whose scene could not be opened, with the
+reason), 404 (no such session / stroke), 409 (not ready yet), 413 (too large),
+422 (a malformed request, with the offending field named) or 503 with ``Retry-After`` (an image
+export waited too long for its turn, :mod:`ibrush.web.exportbudget`).
 """
 from __future__ import annotations
 
@@ -26,7 +28,8 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from ..errors import IbrushError
 from .app import App, NotFound, NotReady, default_session_root
 from .catalog import SceneCatalog
-from .models import MAX_BACKGROUND_BYTES, MAX_ENVMAP_BYTES, MAX_JSON_BODY
+from .exportbudget import Busy
+from .models import EXPORT_WAIT_SECONDS, MAX_BACKGROUND_BYTES, MAX_ENVMAP_BYTES, MAX_EXPORT_WORK, MAX_JSON_BODY
 from .routes import ROUTERS
 from .routes.common import err as _err
 from .routes.files import STATIC_DIR
@@ -102,11 +105,14 @@ async def _too_large(send, limit):
     await send({"type": "http.response.body", "body": body})
 
 
-def create_app(catalog: SceneCatalog | None = None, session_root=None, default_scene: str | None = None) -> FastAPI:
-    """The FastAPI application (see the module docstring and docs/web-app.md)."""
+def create_app(catalog: SceneCatalog | None = None, session_root=None, default_scene: str | None = None,
+               export_work: float = MAX_EXPORT_WORK, export_wait: float = EXPORT_WAIT_SECONDS) -> FastAPI:
+    """The FastAPI application (see the module docstring and docs/web-app.md). ``export_work``
+    (lobe evaluations) and ``export_wait`` (seconds) bound the image downloads
+    (:mod:`ibrush.web.exportbudget`)."""
     catalog = catalog or SceneCatalog()
     session_root = session_root or default_session_root()
-    state = App(catalog, Path(session_root), default_scene)
+    state = App(catalog, Path(session_root), default_scene, export_work, export_wait)
     api = FastAPI(title="ibrush", version="1", description="The Illumination Brush web app: paint on a model, "
                   "get the environment lighting. Binary radiance frames stream over the session WebSocket.",
                   docs_url=None, redoc_url=None)  # their pages load from a CDN; /openapi.json stays
@@ -120,8 +126,15 @@ def create_app(catalog: SceneCatalog | None = None, session_root=None, default_s
         return _err(404, str(exc))
 
     @api.exception_handler(NotReady)
-    async def _nr(request, exc):
-        return _err(409, str(exc))
+    async def _nr(request, exc):  # 409 while the scene loads; 400 with the reason once its load failed
+        failed = state.load_failure(request.path_params.get("sid"))
+        return _err(400, failed) if failed else _err(409, str(exc))
+
+    @api.exception_handler(Busy)
+    async def _busy(request, exc):
+        r = _err(503, str(exc))
+        r.headers["Retry-After"] = str(exc.retry_after)
+        return r
 
     @api.exception_handler(IbrushError)
     async def _ib(request, exc):

@@ -1,6 +1,7 @@
 """Downloads: the env map as a lat-long EXR (Mitsuba convention) or tone-mapped PNG, the whole
 Mitsuba scene as a zip, the strokes as an ``ibrush-strokes`` file, the session file. The files
-are made by :mod:`ibrush.io.export`; an imported map exports its edited original."""
+are made by :mod:`ibrush.io.export`; an imported map exports its edited original. The image
+downloads are bounded in size (the query's limits) and in work (:mod:`ibrush.web.exportbudget`)."""
 from __future__ import annotations
 
 import json
@@ -13,6 +14,9 @@ from fastapi.responses import Response
 from ...camera import from_request as camera_from_request
 from ...io.export import latlong_exr_bytes, latlong_png_bytes, mitsuba_zip_bytes
 from ...io.images import exr_bytes
+from ...errors import IbrushError
+from ..exportbudget import RASTER_COST, check_env, check_render
+from ..models import EXPORT_WAIT_SECONDS, MAX_EXPORT_HEIGHT, MAX_EXPORT_WORK, MAX_RENDER_SIDE
 from ..state import WebSession
 from .common import AppDep, attachment, ready, stem
 
@@ -30,22 +34,37 @@ def imported_original(s: WebSession):
     return None
 
 
-@router.get("/api/sessions/{sid}/export/env.exr", summary="The env map as a lat-long EXR (Mitsuba convention)")
-async def export_exr(state: AppDep, sid: str, height: Annotated[int, Query(ge=8, le=4096)] = 256):
+_BUDGET = (f"Refused with 400 before any work when the map would cost more than the server's budget "
+           f"(default {MAX_EXPORT_WORK:.2g} lobe evaluations: height x 2 height x the lighting's lobes); "
+           f"the message names the largest height that fits. Exports run one at a time: 503 with "
+           f"Retry-After after {EXPORT_WAIT_SECONDS:g} s of waiting.")
+Height = Annotated[int, Query(ge=8, le=MAX_EXPORT_HEIGHT, description="map height in pixels (width = 2 x height)")]
+
+
+@router.get("/api/sessions/{sid}/export/env.exr", summary="The env map as a lat-long EXR (Mitsuba convention)",
+            description=_BUDGET + " An imported map that the session shows as it is comes at its own resolution.")
+async def export_exr(state: AppDep, sid: str, height: Height = 256):
     s = ready(state, sid)
     doc = s.doc
     original = imported_original(s)
-    if original is not None:  # an imported map: the edited original at its own resolution
-        data = await anyio.to_thread.run_sync(lambda: exr_bytes(original))
-    else:
-        data = await anyio.to_thread.run_sync(lambda: latlong_exr_bytes(doc.lighting, height))
+    if original is None:
+        check_env(doc.lighting, height, state.export_work)
+    async with state.export_slot.turn():
+        if original is not None:  # an imported map: the edited original at its own resolution
+            data = await anyio.to_thread.run_sync(lambda: exr_bytes(original))
+        else:
+            data = await anyio.to_thread.run_sync(lambda: latlong_exr_bytes(doc.lighting, height))
     return Response(data, media_type="image/x-exr", headers=attachment(f"{stem(s)}_env.exr"))
 
 
-@router.get("/api/sessions/{sid}/export/env.png", summary="The env map tone-mapped (current exposure) as PNG")
-async def export_png(state: AppDep, sid: str, height: Annotated[int, Query(ge=8, le=4096)] = 256):
+@router.get("/api/sessions/{sid}/export/env.png", summary="The env map tone-mapped (current exposure) as PNG",
+            description=_BUDGET)
+async def export_png(state: AppDep, sid: str, height: Height = 256):
     s = ready(state, sid)
-    data = await anyio.to_thread.run_sync(lambda: latlong_png_bytes(s.doc.lighting, s.doc.tonemap, height))
+    lighting, tonemap = s.doc.lighting, s.doc.tonemap
+    check_env(lighting, height, state.export_work)
+    async with state.export_slot.turn():
+        data = await anyio.to_thread.run_sync(lambda: latlong_png_bytes(lighting, tonemap, height))
     return Response(data, media_type="image/png", headers=attachment(f"{stem(s)}_env.png"))
 
 
@@ -63,18 +82,34 @@ async def export_zip(state: AppDep, sid: str):
     return Response(data, media_type="application/zip", headers=attachment(f"{stem(s)}_mitsuba.zip"))
 
 
-@router.get("/api/sessions/{sid}/export/render.png", summary="The PRT image of the current view, tone-mapped (PNG)")
-async def export_render(state: AppDep, sid: str):
+@router.get("/api/sessions/{sid}/export/render.png", summary="The PRT image of the current view, tone-mapped (PNG)",
+            description="At the page camera's size, or scaled (aspect kept) to long_side. Refused with 400 before "
+            f"any work when the render would cost more than the server's budget (default {MAX_EXPORT_WORK:.2g} "
+            f"lobe evaluations: pixels x (the lighting's lobes + {RASTER_COST} for the rasterisation)); the "
+            "message names the largest long_side that fits. Exports run one at a time: 503 with Retry-After "
+            f"after {EXPORT_WAIT_SECONDS:g} s of waiting.")
+async def export_render(state: AppDep, sid: str,
+                        long_side: Annotated[int | None, Query(ge=8, le=MAX_RENDER_SIDE,
+                                                               description="the image's longer side, pixels")] = None):
     s = ready(state, sid)
+    cam = s.session.camera  # the page camera (exactly what `ibrush solve SESSION` renders)
+    if long_side is not None:
+        cam = cam.with_long_side(long_side)
+    elif max(cam.width, cam.height) > MAX_RENDER_SIDE:
+        raise IbrushError(f"the page camera is {cam.width} x {cam.height}, over the {MAX_RENDER_SIDE} pixels a "
+                          f"render may have on its long side: ask for long_side <= {MAX_RENDER_SIDE}",
+                          field="long_side")
+    check_render(s.doc.lighting, cam.width, cam.height, state.export_work)
 
     def make():
         import tempfile
         from pathlib import Path
 
         with tempfile.TemporaryDirectory() as d:  # the same file `ibrush solve SESSION` writes
-            return s.session.write_render(Path(d) / "render.png").read_bytes()
+            return s.session.write_render(Path(d) / "render.png", cam).read_bytes()
 
-    data = await anyio.to_thread.run_sync(make)
+    async with state.export_slot.turn():
+        data = await anyio.to_thread.run_sync(make)
     return Response(data, media_type="image/png", headers=attachment(f"{stem(s)}_render.png"))
 
 
