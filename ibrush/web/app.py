@@ -129,13 +129,15 @@ class App:
 
     # ---------------------------------------------------------------- scene loading
     def preload(self) -> None:
-        """Start loading the default scene in a worker thread now (``ibrush serve`` does it at
-        start-up, so that the first page, or a page reopening its session after a restart, does
-        not wait for the scene's precompute to be read back)."""
+        """Start loading, in a worker thread, the scene a page will most likely open next: the
+        scene of the most recently saved session (a page reopening it after a restart or a crash),
+        else the default scene. ``ibrush serve`` calls it at start-up, so the page does not wait
+        for the scene's precompute to be read back."""
+        recent = self.recent(1)
         try:
-            self.loader.start(self.catalog.get(self.default_scene))
+            self.loader.start(self.catalog.get(recent[0]["scene_id"] if recent else self.default_scene))
         except IbrushError:
-            pass  # an unusable default scene is reported when a page opens it
+            pass  # a scene no longer in the catalog is reported when a page opens it
 
     def start_loading(self, s: WebSession) -> None:
         try:
