@@ -1,7 +1,7 @@
 // The Illumination Brush page: session, WebSocket stream, tools, panels, shortcuts.
 import { Viewer } from "./viewer.js";
 import { ColorPicker, EnvPreview, halfToFloat, hexToRgb, rgbToHex } from "./panels.js";
-import { brightnessWarning, paintToHdr, toneMap, toCss } from "./tonemap.js";
+import { brightnessWarning, luminance, paintToHdr, toneMap, toCss } from "./tonemap.js";
 
 const $ = (id) => document.getElementById(id);
 const stats = { frames: 0, lastFrame: 0, refreshMs: null, paintFrames: [], viewSeconds: null, solveMs: null, errors: [] };
@@ -252,6 +252,7 @@ function onFrame(buf) {
     if (!stats.ready) viewer.nextFrame().then(() => { stats.ready = true; document.body.dataset.ready = "1"; });
   }
   stats.frames++; stats.lastFrame = performance.now(); stats.seq = seq;
+  if (app.hover) updateReadout(); // the radiance under the cursor changed
   if (app.painting) app.painting.frames.push(performance.now());
   redrawEnv();
   if (flags & 1 && app.pendingStops.has(tag)) {
@@ -304,6 +305,7 @@ function setTool(t) {
   $("hud-hint").textContent = TOOLS[t].hint;
   $("view3d").style.cursor = t === "navigate" ? "grab" : t === "roi" ? "crosshair" : "default";
   updateCursor();
+  hoverSoon();
 }
 for (const b of document.querySelectorAll(".tool")) b.onclick = () => setTool(b.dataset.tool);
 $("roi-button").onclick = () => setTool("roi");
@@ -321,8 +323,27 @@ function updateCursor(e) {
   cursor.setAttribute("visibility", "visible");
   cursor.style.stroke = app.tool === "specular" ? "rgba(150,210,255,.95)" : "rgba(255,255,255,.85)";
 }
-$("viewport").addEventListener("pointermove", (e) => updateCursor(e));
-$("viewport").addEventListener("pointerleave", () => cursor.setAttribute("visibility", "hidden"));
+$("viewport").addEventListener("pointermove", (e) => { updateCursor(e); hoverSoon(); });
+$("viewport").addEventListener("pointerleave", () => { cursor.setAttribute("visibility", "hidden"); setHover(null); });
+
+// the model point under the brush cursor (once per animation frame): the pre-paint warning
+// compares the picked colour with the radiance shown there
+let hoverQueued = false;
+function hoverSoon() {
+  if (hoverQueued) return;
+  hoverQueued = true;
+  requestAnimationFrame(() => {
+    hoverQueued = false;
+    const brush = app.tool === "diffuse" || app.tool === "specular";
+    if (app.painting) return; // the stroke's own reply warns from here on
+    setHover(brush && lastPointer && app.st?.ready ? viewer.pick(lastPointer.clientX, lastPointer.clientY) : null);
+  });
+}
+function setHover(hit) {
+  if (!hit && !app.hover) return;
+  app.hover = hit;
+  updateReadout();
+}
 
 // every tool decides in the capture phase whether the press is its own or the orbit's
 $("viewport").addEventListener("pointerdown", (e) => {
@@ -513,8 +534,11 @@ function updateReadout() {
   const rgb = picker.rgb;
   const h = paintToHdr(tm(), rgb[0], rgb[1], rgb[2], app.intensity);
   $("hdr-readout").textContent = `HDR  ${h.map((v) => v.toPrecision(3)).join("  ")}`;
-  // before painting: compare with the exposure's level (the log-average the tone map shows as mid grey)
-  const w = brightnessWarning(h, tm().log_average);
+  // before painting: compare with the radiance the view shows under the brush cursor (the picked
+  // face, interpolated as drawn); off the model, with the exposure's level (the tone map's mid grey)
+  const w = app.hover
+    ? brightnessWarning(h, luminance(...viewer.radianceAt(app.hover)), "the model under the cursor")
+    : brightnessWarning(h, tm().log_average, "the exposure's mid grey");
   $("hdr-warning").hidden = !w;
   $("hdr-warning").textContent = w ? `Warning: ${w}` : "";
   $("intensity-out").textContent = `${app.intensity >= 0 ? "+" : ""}${app.intensity.toFixed(1)} EV`;

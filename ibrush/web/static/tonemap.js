@@ -52,15 +52,15 @@ export function paintToHdr(tm, er, eg, eb, ev = 0) {
   return displayToHdr(tm, er, eg, eb, PAINT_MAX_DISPLAY).map((v) => v * Math.pow(2, ev));
 }
 
-/** The warning of tonemap.brightness_warning for a colour asked for where the model shows
+/** The warning of tonemap.brightness_warning for a colour asked for where ``where`` shows
  * luminance ``now``: null within a factor of 10. */
-export function brightnessWarning(hdr, now) {
+export function brightnessWarning(hdr, now, where = "the model now") {
   const lt = luminance(hdr[0], hdr[1], hdr[2]);
   if (!(now > 0)) return null;
   const r = lt / now;
   const f = (x) => (x >= 100 ? Math.round(x).toLocaleString("en-US") : x.toPrecision(2));
-  if (r >= 10) return `this color is ${f(r)}x as bright as the model now (${Math.log2(r) >= 0 ? "+" : ""}${Math.log2(r).toFixed(1)} EV): the lighting will brighten by about that much`;
-  if (r > 0 && r <= 0.1) return `this color is ${f(1 / r)}x darker than the model now (${Math.log2(r).toFixed(1)} EV): the lighting will darken by about that much`;
+  if (r >= 10) return `this color is ${f(r)}x as bright as ${where} (${Math.log2(r) >= 0 ? "+" : ""}${Math.log2(r).toFixed(1)} EV): the lighting will brighten by about that much`;
+  if (r > 0 && r <= 0.1) return `this color is ${f(1 / r)}x darker than ${where} (${Math.log2(r).toFixed(1)} EV): the lighting will darken by about that much`;
   return null;
 }
 
