@@ -27,8 +27,7 @@ EXAMPLES = 4  # per operation: bounded, the whole file stays well under a minute
 # the image exports run under a small work budget (the server's own is 1.5e9 lobe evaluations,
 # tens of seconds): what is over it is refused at once, what fits takes well under a second
 EXPORT_WORK = 1e7
-# left out: the Mitsuba scene zip (a full scene export, seconds each)
-SLOW = [("GET", "/api/sessions/{sid}/export/mitsuba.zip")]
+SLOW: list = []  # every operation is fuzzed (the Mitsuba zip of the sphere takes ~0.4 s)
 
 _tmp = None
 APP = None

@@ -11,7 +11,8 @@ end every stroke the clients committed is in each saved session (read back from 
 server is killed with SIGKILL at a random moment (uniform in 0.2-3 s after it answers) ``kills``
 times; after every restart the session must open (HTTP and from disk) with every stroke whose
 POST had been answered 200 before the kill, and every file in the session folder must be
-readable (JSON parses, the npz named by session.json matches its SHA-256).
+readable (JSON parses, the npz named by session.json matches its SHA-256). Reported: the
+median restart (process start to ``/api/info`` answering) and reopen (session ``ready``) times.
 
 Both print one JSON summary (and write it to ``--out`` if given). Only loopback addresses are
 used; every loop is bounded in count and time.
@@ -357,7 +358,7 @@ def run_crash(kills: int, scene: str, seed: int = 0, max_seconds: float = 3600) 
     tab.wait_ready()
     sid = tab.sid
     committed: set[str] = set()
-    lost, unreadable, restarts, reopen_s = [], [], 0, []
+    lost, unreadable, restarts, reopen_s, restart_s = [], [], 0, [], []
     t_start = time.time()
     for k in range(kills):
         if time.time() - t_start > max_seconds:
@@ -386,7 +387,9 @@ def run_crash(kills: int, scene: str, seed: int = 0, max_seconds: float = 3600) 
         # the stroke being painted when the kill came may or may not have been saved: only
         # strokes whose POST /strokes *and* every points POST were answered count as committed
         unreadable += [f"kill {k}: {b}" for b in check_files(root / sid)]
+        t_restart = time.time()
         srv = Server(root, scene, srv.port).start()
+        restart_s.append(time.time() - t_restart)
         restarts += 1
         t0 = time.time()
         tab = Tab(srv.url, scene, rng, sid=sid)
@@ -406,7 +409,9 @@ def run_crash(kills: int, scene: str, seed: int = 0, max_seconds: float = 3600) 
     final = saved_strokes(root / sid)
     return {"kills": restarts, "scene": scene, "strokes_committed": len(committed), "strokes_on_disk": len(final),
             "lost": lost, "unreadable": unreadable,
-            "reopen_seconds_median": round(float(np.median(reopen_s)), 2) if reopen_s else None}
+            "restart_seconds_median": round(float(np.median(restart_s)), 2) if restart_s else None,
+            "reopen_seconds_median": round(float(np.median(reopen_s)), 2) if reopen_s else None,
+            "seconds": round(time.time() - t_start, 1)}
 
 
 def main(argv=None) -> int:

@@ -78,7 +78,8 @@ async def export_zip(state: AppDep, sid: str):
         scene = s.loaded.scene.with_camera(cam.with_long_side(max(base.width, base.height)))
         return mitsuba_zip_bytes(scene, s.doc.lighting, s.doc.tonemap, stem(s), env_image=imported_original(s))
 
-    data = await anyio.to_thread.run_sync(make)
+    async with state.export_slot.turn():  # bounded: the scene's own image size and env-map height
+        data = await anyio.to_thread.run_sync(make)
     return Response(data, media_type="application/zip", headers=attachment(f"{stem(s)}_mitsuba.zip"))
 
 
