@@ -119,9 +119,24 @@ DIFFUSE_EXPONENT = 0.25
 NORMALIZE = ("mean", "sum")
 #: rows x L-SRBFs of new or changed strokes from which their rows are computed on several threads
 PARALLEL_ROWS_FROM = 200_000
+#: L-SRBFs from which the three channels' NNLS run on two threads (when a core is free)
+PARALLEL_NNLS_FROM = 500
 #: a vertex is unreachable when its largest transfer is below this fraction of the view's scale
 #: (:func:`ibrush.solver.views.transfer_bound`: 0 in practice, back-facing or fully occluded)
 UNREACHABLE = 1e-9
+
+
+_POOL = None
+
+
+def _pool():
+    """The solvers' two worker threads (created once; their jobs only read shared data)."""
+    global _POOL
+    if _POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOL = ThreadPoolExecutor(2, thread_name_prefix="ibrush-solver")
+    return _POOL
 
 
 def specular_bandwidth(n_base: int) -> float:
@@ -453,10 +468,7 @@ class Solver:
                 or not np.array_equal(j[2].w, j[4])]
         size = sum(len(j[3]) for j in todo) * len(cols)
         if threads > 1 and len(todo) > 1 and size >= PARALLEL_ROWS_FROM:
-            from concurrent.futures import ThreadPoolExecutor
-
-            with ThreadPoolExecutor(min(threads, len(todo))) as ex:
-                done = dict(zip([id(j) for j in todo], ex.map(work, todo)))
+            done = dict(zip([id(j) for j in todo], _pool().map(work, todo)))
             recs = [done[id(j)] if id(j) in done else j[2] for j in jobs]
         else:
             recs = [work(j) for j in jobs]
@@ -583,24 +595,41 @@ class Solver:
                     passive[:, j] = px[:, pos[k]] > 0
         tn = time.perf_counter()
         X = np.zeros((3, nl))
-        iters, methods = [], []
-        for c in range(3):
+        iters, methods = [0, 0, 0], ["none"] * 3
+
+        def channel(c, p0):
             # lights no painted vertex sees in this channel have no data term (zero row and
             # column, g = 0): x = 0 is optimal for them, so they leave the NNLS
             live_l = np.nonzero(H[c][idx, idx] > reg * (1.0 + 1e-9))[0]
             if len(live_l) == 0:
-                iters.append(0)
-                methods.append("none")
-                continue
-            p0 = passive[c] if passive is not None else (X[c - 1] > 0 if c else None)
+                return c, live_l, None, None
             lk = live_l.tobytes()
             if lk not in factors[c]:
                 factors[c].clear()
                 factors[c][lk] = (H[c] if len(live_l) == nl else H[c][np.ix_(live_l, live_l)], {})
             Hc, fac = factors[c][lk]
-            X[c, live_l], info = nnls_gram(Hc, g[c, live_l], None if p0 is None else p0[live_l], factors=fac)
-            iters.append(info.iterations)
-            methods.append(info.method)
+            x, info = nnls_gram(Hc, g[c, live_l], None if p0 is None else p0[live_l], factors=fac)
+            return c, live_l, x, info
+
+        def keep(res):
+            c, live_l, x, info = res
+            if info is not None:
+                X[c, live_l] = x
+                iters[c], methods[c] = info.iterations, info.method
+
+        # warm: each channel from its own previous passive set; cold: red first, then green and
+        # blue from red's (the same starts whether the channels run on one thread or two)
+        if passive is None:
+            keep(channel(0, None))
+            todo = [(1, X[0] > 0), (2, X[0] > 0)]
+        else:
+            todo = [(c, passive[c]) for c in range(3)]
+        if self._threads > 1 and nl >= PARALLEL_NNLS_FROM:
+            for res in _pool().map(lambda t: channel(*t), todo):
+                keep(res)
+        else:
+            for t in todo:
+                keep(channel(*t))
         timings["nnls"] = time.perf_counter() - tn
         del H
         self._prev = (cols, X.copy())

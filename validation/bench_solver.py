@@ -228,8 +228,10 @@ def dragon_targets(runs: int = 7) -> dict:
 
     warm = timed(edit, runs=max(runs, 15), warmup=2)
     warm_cpu = cpu(edit, max(runs, 15))
+    from ibrush.solver.nnls import idle_cores
+
     return {"scene": label, "vertices": scene.n_vertices, "cold": cold, "edit": warm, "cold_cpu": cold_cpu,
-            "edit_cpu": warm_cpu, "load_average": os.getloadavg()[0]}
+            "edit_cpu": warm_cpu, "load_average": os.getloadavg()[0], "threads": idle_cores()}
 
 
 def scan_spec(tmp: Path) -> tuple[str, str]:
@@ -296,33 +298,36 @@ def display_view_change(runs: int = 5) -> dict:
 
 
 def markdown(grid, dragon, web, plot: str | None, display=None) -> list:
-    md = ["## The solver at scale", "",
-          "`python -m validation.bench --sections solver` (`validation/bench_solver.py`). Strokes of one painted "
-          f"point each (`strokes.from_world_points`, default radius) on {grid[0].get('scene', 'the bunny')} "
-          f"({grid[0].get('vertices', '?')} vertices), diffuse; each case in its own process; *solve* is "
-          "`Solution.seconds` from scratch (rows of T', normal equations, NNLS, residuals), peak RSS the whole "
-          "process (scene, engine, solve). Median of 3 solves.", ""]
-    if plot:
-        md += [f"![solver at scale]({plot})", ""]
-    md += ["| strokes | painted vertices | L-SRBFs | solve (wall / CPU) | recolour all + re-solve (wall / CPU) | "
-           "peak RSS | load average | target |", "|---:|---:|---:|---:|---:|---:|---:|---|"]
-    for r in grid:
-        t = TARGETS.get((r["n_l"], r["strokes"]))
-        tt = f"≤ {t[0]} s / ≤ {t[1]} GB" if t else ""
-        if "error" in r:
-            md.append(f"| {r['strokes']} | | {r['n_l']} | {r['error']} | | | | {tt} |")
-            continue
-        md.append(f"| {r['strokes']} | {r['painted']} | {r['n_l']} | {r['solve_s']:.3f} s / "
-                  f"{r.get('solve_cpu_s', float('nan')):.3f} s | {1e3 * r['recolour_all_s']:.1f} ms / "
-                  f"{1e3 * r.get('recolour_all_cpu_s', float('nan')):.1f} ms | {r['peak_rss_mb'] / 1024:.2f} GB | "
-                  f"{r.get('load_average', float('nan')):.1f} | {tt} |")
-    md.append("")
+    md = []
+    if grid:
+        md += ["## The solver at scale", "",
+               "`python -m validation.bench --sections solver` (`validation/bench_solver.py`). Strokes of one painted "
+               f"point each (`strokes.from_world_points`, default radius) on {grid[0].get('scene', 'the bunny')} "
+               f"({grid[0].get('vertices', '?')} vertices), diffuse; each case in its own process; *solve* is "
+               "`Solution.seconds` from scratch (rows of T', normal equations, NNLS, residuals), peak RSS the whole "
+               "process (scene, engine, solve). Median of 3 solves.", ""]
+        if plot:
+            md += [f"![solver at scale]({plot})", ""]
+        md += ["| strokes | painted vertices | L-SRBFs | solve (wall / CPU) | recolour all + re-solve (wall / CPU) | "
+               "peak RSS | load average | target |", "|---:|---:|---:|---:|---:|---:|---:|---|"]
+        for r in grid:
+            t = TARGETS.get((r["n_l"], r["strokes"]))
+            tt = f"≤ {t[0]} s / ≤ {t[1]} GB" if t else ""
+            if "error" in r:
+                md.append(f"| {r['strokes']} | | {r['n_l']} | {r['error']} | | | | {tt} |")
+                continue
+            md.append(f"| {r['strokes']} | {r['painted']} | {r['n_l']} | {r['solve_s']:.3f} s / "
+                      f"{r.get('solve_cpu_s', float('nan')):.3f} s | {1e3 * r['recolour_all_s']:.1f} ms / "
+                      f"{1e3 * r.get('recolour_all_cpu_s', float('nan')):.1f} ms | {r['peak_rss_mb'] / 1024:.2f} GB | "
+                      f"{r.get('load_average', float('nan')):.1f} | {tt} |")
+        md.append("")
     if dragon:
         md += [f"On the {dragon['scene']} ({dragon['vertices']} vertices), 642 L-SRBFs, 10 strokes covering 2,000 "
                "vertices:", "", "| case | measured | target |", "|---|---:|---:|",
                f"| from scratch | {dragon['cold'].fmt()} (CPU {1e3 * dragon['cold_cpu']:.1f} ms) | ≤ 100 ms |",
                f"| recolour one stroke + re-solve | {dragon['edit'].fmt()} (CPU {1e3 * dragon['edit_cpu']:.1f} ms) | "
-               "≤ 10 ms |", "", f"(load average {dragon['load_average']:.1f} on 2 cores while measured)", ""]
+               "≤ 10 ms |", "", f"(load average {dragon['load_average']:.1f} on 2 cores while measured: "
+               f"{dragon.get('threads', 1)} solver thread(s))", ""]
     if web:
         md += [f"The web app's view rebuild after a camera move (`ibrush.web.bench`, server side) on the {web['scene']} "
                f"(rough plastic): **{web['view_rebuild_ms_median']} ms** median of 5 (target ≤ 150 ms); one painting "
@@ -340,9 +345,19 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "results" / "bench"))
     ap.add_argument("--strokes", default="20,200,800")
     ap.add_argument("--lobes", default="162,642,2562")
+    ap.add_argument("--targets", action="store_true",
+                    help="only the interactive targets (dragon from scratch / recolour, the web view rebuild, the "
+                         "display's view change), no strokes x lobes grid; about 1-2 minutes")
     a = ap.parse_args(argv)
     if a.child:
         print(json.dumps(child(int(a.child[0]), int(a.child[1]), a.child[2])), flush=True)
+        return 0
+    if a.targets:
+        load0 = os.getloadavg()[0]
+        dragon, web, display = dragon_targets(runs=7), web_view_rebuild(), display_view_change()
+        md = markdown([], dragon, web, None, display)
+        print(f"(load average {load0:.2f} when started, {os.getloadavg()[0]:.2f} at the end)")
+        print("\n".join(md))
         return 0
     out = Path(a.out)
     grid = strokes_by_lobes(tuple(map(int, a.strokes.split(","))), tuple(map(int, a.lobes.split(","))))
