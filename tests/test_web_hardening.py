@@ -152,3 +152,24 @@ def test_white_paint_is_bounded_warned_and_its_delta_readable(client):
         d = s["delta"]
         assert d.endswith(" %") or "too bright" in d or "too dark" in d, d
         assert "," not in d.split(" ")[0] or "x" in d  # never "112,567 %"
+
+
+def test_serve_preloads_the_scene_a_restarted_page_reopens(tmp_path):
+    """``ibrush serve`` starts loading the most recently saved session's scene (else the default
+    scene) at start-up, so a page reopening its session after a crash does not wait for it."""
+    from ibrush.web.app import App
+    from ibrush.web.state import WebSession, new_session_id
+
+    def started(app):
+        ids = []
+        app.loader.start = lambda entry: ids.append(entry.id)  # record instead of loading
+        app.preload()
+        return ids
+
+    assert started(App(SceneCatalog(), tmp_path / "empty", "builtin:sphere")) == ["builtin:sphere"]
+    root = tmp_path / "root"
+    for scene in ("builtin:teapot", "builtin:statue", "builtin:sphere"):  # the sphere's saved last
+        sid = new_session_id()
+        WebSession(sid, root / sid, scene).save()
+        time.sleep(0.02)
+    assert started(App(SceneCatalog(), root, "builtin:glossy_sphere")) == ["builtin:sphere"]
