@@ -55,3 +55,62 @@ def test_env_upload_splits_a_lamp_and_the_mask_cuts_it(tmp_path):
         N = Lighting.from_dict(client.get(f"/api/sessions/{sid}/lighting").json())
         assert len(N.sharp) == 3
         np.testing.assert_allclose(N.total_power(), M.total_power(), rtol=1e-6)
+
+
+def _sun_section(buf: bytes, n: int, code: int):
+    """The shadow-mapped sun after the preview (docs/web-app.md "Wire formats")."""
+    import struct
+
+    seq, n_, code_, nl, ph, pw, flags, tag, nbase, nsun, _ = struct.unpack("<11I", buf[4:48])
+    dt = np.float32 if code == 1 else np.float16
+    size = n * 3 * np.dtype(dt).itemsize
+    pad = lambda k: k + (-k) % 4  # noqa: E731
+    off = 48 + pad(size) + nl * 28 + pad(ph * pw * 6)
+    if nsun == 0:
+        assert len(buf) == off
+        return None
+    d = np.frombuffer(buf, np.float32, 4, off)
+    off += 16
+    U = np.frombuffer(buf, dt, n * 3, off).reshape(n, 3)
+    off += pad(size)
+    I = np.frombuffer(buf, dt, n * 3, off).reshape(n, 3)
+    assert len(buf) == off + pad(size)
+    return d, U, I
+
+
+def test_frame_carries_the_shadow_mapped_sun(tmp_path):
+    """With a sun the frame adds its direction, radius, unshadowed and per-vertex radiance; the
+    radiance section is unchanged (it includes the per-vertex shadowed sun)."""
+    from ibrush.lighting import SharpLight, SUN_RADIUS
+    from ibrush.sharp import for_engine
+
+    from test_web_api import next_frame
+
+    app = create_app(SceneCatalog(), tmp_path / "sessions", SCENE)
+    with TestClient(app) as client:
+        sid = client.post("/api/sessions", json={"scene": SCENE}).json()["id"]
+        wait_ready(client, sid)
+        ws = app.state.ibrush.sessions[sid]
+        assert _sun_section(ws.frame("f32"), ws.loaded.scene.n_vertices, 1) is None  # no sharp light: no section
+        d = np.array([0.3, 0.9, 0.3]) / np.linalg.norm([0.3, 0.9, 0.3])
+        sun = SharpLight.disc(d, SUN_RADIUS, power=(3, 3, 3), name="sun")
+        wide = SharpLight.disc([0, 1, 0], np.deg2rad(10), power=(1, 1, 1), name="wide")  # stays per vertex
+        ws.session.set_lighting(ws.session.lighting.with_sharp(wide).with_sharp(sun), "sun")
+        n = ws.loaded.scene.n_vertices
+        for dtype, code, tol in (("f32", 1, 1e-6), ("f16", 2, 2e-3)):
+            buf = ws.frame(dtype)
+            got = _sun_section(buf, n, code)
+            assert got is not None
+            dd, U, I = got
+            np.testing.assert_allclose(dd[:3], d, atol=1e-6)
+            assert dd[3] == pytest.approx(SUN_RADIUS, rel=1e-6)
+            se = for_engine(ws.loaded.engine)
+            (U0,) = se.unshadowed(ws.eye(), [sun])
+            I0 = se.radiance(ws.eye(), [sun])
+            np.testing.assert_allclose(U.astype(np.float64), U0, rtol=tol, atol=tol * float(U0.max()))
+            np.testing.assert_allclose(I.astype(np.float64), I0, rtol=tol, atol=tol * float(U0.max()))
+            assert np.all(U0 >= I0 - 1e-6) and float(U0.max()) > 0
+        # the streamed radiance still holds every light per vertex
+        with client.websocket_connect(f"/api/sessions/{sid}/ws") as sock:
+            fr = next_frame(sock)
+        np.testing.assert_allclose(fr["radiance"], ws.radiance(), rtol=1e-6, atol=1e-7)

@@ -48,6 +48,8 @@ SESSION_ID = re.compile(r"^[A-Za-z0-9_-]{8,64}$")
 FRAME_MAGIC = b"IBR1"
 PREVIEW_HEIGHT = 64
 DTYPES = {"f32": (1, np.dtype("<f4")), "f16": (2, np.dtype("<f2"))}
+#: sharp lights at most this wide (angular radius, radians) can be the page's shadow-mapped sun
+SHADOW_MAP_MAX_RADIUS = float(np.deg2rad(2.0))
 
 
 def new_session_id() -> str:
@@ -164,6 +166,23 @@ class Display:
             I = I + sharp_radiance(self.loaded.engine, eye, L, "coarse" if stale_ok else "full")
         return I
 
+    def shadow_sun(self, eye, L, stale_ok: bool = False):
+        """The sharp light the page shadow-maps (the brightest at most :data:`SHADOW_MAP_MAX_RADIUS`
+        wide, disc or region) as ``(light, U (n, 3), I (n, 3))``: its unshadowed and its
+        per-vertex shadowed radiance toward ``eye`` (the page draws ``radiance - I + U v`` with
+        ``v`` from its shadow map; docs/web-app.md "Wire formats"), or ``None``."""
+        from ..sharp import for_engine
+        from ..tonemap import luminance
+
+        pick = [x for x in L.sharp if x.radius <= SHADOW_MAP_MAX_RADIUS]
+        if not pick:
+            return None
+        sun = max(pick, key=lambda x: float(luminance(x.power())))
+        q = "coarse" if stale_ok else "full"
+        se = for_engine(self.loaded.engine)
+        (U,) = se.unshadowed(eye, [sun], q)
+        return sun, U, se.radiance(eye, [sun], q)
+
 
 class WebSession:
     """See the module docstring. Not thread-safe by itself: the server serialises the calls of
@@ -188,6 +207,7 @@ class WebSession:
         self._save_lock = threading.Lock()
         self.last_solve: dict = {}
         self.radiance_cache: tuple | None = None
+        self._sun_cache: tuple | None = None
         self._results: tuple = (None, {})
         self._saved_from: Path | None = None  # a folder to read once the scene is loaded (load)
         self.envs = EnvStore(self.folder)
@@ -305,6 +325,17 @@ class WebSession:
         self.radiance_cache = (key, I)
         return I
 
+    def shadow_sun(self):
+        """:meth:`Display.shadow_sun` for the current view and lighting (cached like :meth:`radiance`)."""
+        self.require_ready()
+        L = self.session.lighting
+        key = (self.eye().tobytes(), sharp_key(L), bool(self.rotating))
+        if self._sun_cache is not None and self._sun_cache[0] == key:
+            return self._sun_cache[1]
+        out = self.display.shadow_sun(self.eye(), L, stale_ok=self.rotating)
+        self._sun_cache = (key, out)
+        return out
+
     def frame(self, dtype: str = "f32", tag: int = 0, fresh: bool = False) -> bytes:
         """The binary radiance frame (see docs/web-app.md "Wire formats")."""
         code, dt = DTYPES[dtype]
@@ -314,13 +345,22 @@ class WebSession:
         self.seq += 1
         flags = 1 if fresh else 0
         n = len(I)
+        sun = self.shadow_sun() if L.sharp else None
         head = FRAME_MAGIC + struct.pack("<11I", self.seq, n, code, L.n, prev.shape[0], prev.shape[1], flags,
-                                         int(tag) & 0xFFFFFFFF, L.n_base, 0, 0)
-        rad = np.ascontiguousarray(np.nan_to_num(I, nan=0.0, posinf=6e4 if code == 2 else 3e38), dt).tobytes()
-        rad += b"\0" * ((-len(rad)) % 4)
+                                         int(tag) & 0xFFFFFFFF, L.n_base, 0 if sun is None else 1, 0)
+
+        def arr(a):
+            b = np.ascontiguousarray(np.nan_to_num(a, nan=0.0, posinf=6e4 if code == 2 else 3e38), dt).tobytes()
+            return b + b"\0" * ((-len(b)) % 4)
+
         lobes = np.concatenate([L.centres, L.bandwidths[:, None], L.coeffs], 1).astype("<f4").tobytes()
         pv = np.ascontiguousarray(np.minimum(prev, 6e4), "<f2").tobytes()
-        return head + rad + lobes + pv
+        pv += b"\0" * ((-len(pv)) % 4)
+        out = head + arr(I) + lobes + pv
+        if sun is not None:  # the shadow-mapped sun: direction, angular radius, U, per-vertex I
+            light, U, Iv = sun
+            out += np.array([*light.direction, light.radius], "<f4").tobytes() + arr(U) + arr(Iv)
+        return out
 
     # ------------------------------------------------------------------ actions and history
     def apply(self, label: str, fn, gesture: str | None = None) -> None:

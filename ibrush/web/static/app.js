@@ -241,8 +241,21 @@ function onFrame(buf) {
   let rad;
   if (code === 2) { rad = halfToFloat(new Uint16Array(buf, off, n * 3)); off += n * 6; off += (4 - (off % 4)) % 4; } else { rad = new Float32Array(buf, off, n * 3); off += n * 12; }
   const lobes = new Float32Array(buf.slice(off, off + nl * 28)); off += nl * 28;
-  const half = new Uint16Array(buf.slice(off, off + ph * pw * 6));
+  const half = new Uint16Array(buf.slice(off, off + ph * pw * 6)); off += ph * pw * 6; off += (4 - (off % 4)) % 4;
   const prevImg = halfToFloat(half);
+  // the shadow-mapped sun (header slot 9): direction, radius, its unshadowed and per-vertex radiance
+  let sun = null;
+  if (u(9) === 1 && off + 16 <= buf.byteLength) {
+    const d = new Float32Array(buf.slice(off, off + 16)); off += 16;
+    const vec = () => {
+      let a;
+      if (code === 2) { a = halfToFloat(new Uint16Array(buf.slice(off, off + n * 6))); off += n * 6; off += (4 - (off % 4)) % 4; } else { a = new Float32Array(buf.slice(off, off + n * 12)); off += n * 12; }
+      return a;
+    };
+    const U = vec(), I = vec();
+    sun = { dir: [d[0], d[1], d[2]], radius: d[3], U, I };
+  }
+  viewer.setSun(sun);
   env.set(ph, pw, prevImg, lobes, nBase);
   env.half = half;
   if (app.backdrop === "envmap" || !app.painting) viewer.setEnvPreview(ph, pw, half);

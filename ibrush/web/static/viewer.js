@@ -11,11 +11,24 @@ import { GLSL_TONEMAP, toCss, toneMap } from "./tonemap.js";
 
 THREE.BufferGeometry.prototype.computeBoundsTree = computeBoundsTree;
 
+// Per-vertex HDR radiance, plus one shadow-mapped sun (docs/sharp-lights.md): the server streams the
+// sun's unshadowed radiance U and its per-vertex shadowed radiance I (already inside "radiance"), and
+// the fragment draws radiance - I + U * v with v from a depth map rendered along the sun (3 x 3 PCF),
+// so its cast shadow is as crisp as the pixels, not as the mesh.
 const VERTEX = /* glsl */ `
 attribute vec3 radiance;
+attribute vec3 sunU;
+attribute vec3 sunI;
+uniform mat4 uShadowMatrix;
 varying vec3 vRadiance;
+varying vec3 vSunU;
+varying vec3 vSunI;
+varying vec4 vShadow;
 void main() {
   vRadiance = radiance;
+  vSunU = sunU;
+  vSunI = sunI;
+  vShadow = uShadowMatrix * modelMatrix * vec4(position, 1.0);
   gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0);
 }`;
 
@@ -23,11 +36,36 @@ const FRAGMENT = /* glsl */ `
 uniform float uKey;
 uniform float uLogAvg;
 uniform float uSat;
+uniform float uSunOn;
+uniform sampler2D uShadow;
+uniform float uShadowTexel;
+uniform float uShadowBias;
 varying vec3 vRadiance;
+varying vec3 vSunU;
+varying vec3 vSunI;
+varying vec4 vShadow;
 ${GLSL_TONEMAP}
+float sunVisibility() {
+  vec3 c = vShadow.xyz / vShadow.w * 0.5 + 0.5;
+  if (c.x < 0.0 || c.x > 1.0 || c.y < 0.0 || c.y > 1.0 || c.z > 1.0) return 1.0;
+  float lit = 0.0;
+  for (int i = -1; i <= 1; i++) {
+    for (int j = -1; j <= 1; j++) {
+      float d = texture2D(uShadow, c.xy + vec2(float(i), float(j)) * uShadowTexel).r;
+      lit += (c.z - uShadowBias <= d) ? 1.0 : 0.0;
+    }
+  }
+  return lit / 9.0;
+}
 void main() {
-  gl_FragColor = vec4(ibrushToneMap(vRadiance, uKey, uLogAvg, uSat), 1.0);
+  vec3 L = vRadiance;
+  if (uSunOn > 0.5) L = max(L - vSunI + vSunU * sunVisibility(), 0.0);
+  gl_FragColor = vec4(ibrushToneMap(L, uKey, uLogAvg, uSat), 1.0);
 }`;
+
+/** Shadow-map size (texels per side) and depth bias (in units of the map's depth range). */
+const SHADOW_SIZE = 2048;
+const SHADOW_BIAS = 0.002;
 
 // environment backdrop: Mitsuba lat-long convention (row 0 = +Y, u = 0 looks down -Z)
 const ENV_VERTEX = /* glsl */ `
@@ -80,7 +118,13 @@ export class Viewer extends EventTarget {
     this.controls.zoomSpeed = 1.2;
     this.controls.screenSpacePanning = true;
     this.tm = { key: 2, log_average: 1, saturation: 0.6, delta: 1e-4 };
-    this.uniforms = { uKey: { value: 2 }, uLogAvg: { value: 1 }, uSat: { value: 0.6 } };
+    this.uniforms = {
+      uKey: { value: 2 }, uLogAvg: { value: 1 }, uSat: { value: 0.6 },
+      uSunOn: { value: 0 }, uShadow: { value: null }, uShadowMatrix: { value: new THREE.Matrix4() },
+      uShadowTexel: { value: 1 / SHADOW_SIZE }, uShadowBias: { value: SHADOW_BIAS },
+    };
+    this.sun = null; // the shadow-mapped sun of the last frame (setSun)
+    this._shadowDirty = false;
     this.material = new THREE.ShaderMaterial({ vertexShader: VERTEX, fragmentShader: FRAGMENT, uniforms: this.uniforms });
     this.mesh = null;
     this.radiance = null;
@@ -107,6 +151,7 @@ export class Viewer extends EventTarget {
       if (this._anim) this._stepAnimation();
       if (this._needsRender) {
         this._needsRender = false;
+        if (this._shadowDirty) this._renderShadowMap();
         this.renderer.render(this.scene, this.camera);
         const cbs = this._frameListeners; this._frameListeners = [];
         for (const cb of cbs) cb(performance.now());
@@ -161,6 +206,11 @@ export class Viewer extends EventTarget {
     const rad = new THREE.BufferAttribute(this.radiance, 3);
     rad.setUsage(THREE.DynamicDrawUsage);
     geom.setAttribute("radiance", rad);
+    for (const name of ["sunU", "sunI"]) {
+      const a = new THREE.BufferAttribute(new Float32Array(n * 3), 3);
+      a.setUsage(THREE.DynamicDrawUsage);
+      geom.setAttribute(name, a);
+    }
     geom.setIndex(new THREE.BufferAttribute(idx, 1));
     geom.computeBoundingSphere();
     geom.computeBoundingBox();
@@ -183,7 +233,60 @@ export class Viewer extends EventTarget {
     this.controls.maxDistance = bs.radius * 60;
     this.camera.updateProjectionMatrix();
     this._ensureEnvMesh();
+    if (this.shadowMesh) { this.shadowScene.remove(this.shadowMesh); this.shadowMesh = null; }
+    if (this.sun) this.setSun(this.sun);
     this.requestRender();
+  }
+
+  /** The shadow-mapped sun of a radiance frame: ``{dir (toward the sun), radius, U, I}`` (n x 3
+   * each: unshadowed and per-vertex shadowed radiance), or null (then the per-vertex radiance is drawn). */
+  setSun(sun) {
+    const changed = !sun || !this.sun || sun.dir.some((x, i) => x !== this.sun.dir[i]);
+    this.sun = sun;
+    if (!this.mesh || !sun || sun.U.length !== this.radiance.length) {
+      this.uniforms.uSunOn.value = 0;
+      this.requestRender();
+      return;
+    }
+    const g = this.mesh.geometry;
+    g.getAttribute("sunU").array.set(sun.U); g.getAttribute("sunU").needsUpdate = true;
+    g.getAttribute("sunI").array.set(sun.I); g.getAttribute("sunI").needsUpdate = true;
+    if (changed || !this.shadowMesh) this._shadowDirty = true;
+    this.uniforms.uSunOn.value = 1;
+    this.requestRender();
+  }
+
+  /** Depth of the mesh seen from the sun (orthographic, fitted to the bounding sphere). */
+  _renderShadowMap() {
+    this._shadowDirty = false;
+    if (!this.mesh || !this.sun) return;
+    if (!this.shadowTarget) {
+      this.shadowTarget = new THREE.WebGLRenderTarget(SHADOW_SIZE, SHADOW_SIZE);
+      this.shadowTarget.depthTexture = new THREE.DepthTexture(SHADOW_SIZE, SHADOW_SIZE);
+      this.shadowScene = new THREE.Scene();
+      this.shadowCamera = new THREE.OrthographicCamera(-1, 1, 1, -1, 0.01, 10);
+    }
+    if (!this.shadowMesh) {
+      this.shadowMesh = new THREE.Mesh(this.mesh.geometry, new THREE.MeshBasicMaterial({ colorWrite: false, side: THREE.DoubleSide }));
+      this.shadowMesh.frustumCulled = false;
+      this.shadowScene.add(this.shadowMesh);
+    }
+    const r = this.radius, c = this.center;
+    const d = new THREE.Vector3(...this.sun.dir).normalize();
+    const cam = this.shadowCamera;
+    cam.left = -r; cam.right = r; cam.top = r; cam.bottom = -r; cam.near = 0.01 * r; cam.far = 4 * r;
+    cam.position.copy(c).addScaledVector(d, 2 * r);
+    cam.up.set(Math.abs(d.y) > 0.99 ? 1 : 0, Math.abs(d.y) > 0.99 ? 0 : 1, 0);
+    cam.lookAt(c);
+    cam.updateProjectionMatrix();
+    cam.updateMatrixWorld();
+    this.uniforms.uShadowMatrix.value.multiplyMatrices(cam.projectionMatrix, cam.matrixWorldInverse);
+    this.uniforms.uShadow.value = this.shadowTarget.depthTexture;
+    const prev = this.renderer.getRenderTarget();
+    this.renderer.setRenderTarget(this.shadowTarget);
+    this.renderer.clear();
+    this.renderer.render(this.shadowScene, cam);
+    this.renderer.setRenderTarget(prev);
   }
 
   setRadiance(values) {
