@@ -24,3 +24,8 @@ def test_key_light_button_puts_a_sun_in_the_lighting(tmp_path):
     assert len(sharp) == 1 and sharp[0]["kind"] == "disc"
     assert "Key light" in r["toast"] and "° up" in r["toast"]
     assert (tmp_path / "keylight.png").stat().st_size > 10_000
+    # the page shadow-maps the sun per pixel (the frame's sun section reached the viewer)
+    import numpy as np
+
+    assert r["viewer_sun"]["on"] == 1
+    np.testing.assert_allclose(r["viewer_sun"]["dir"], sharp[0]["direction"], atol=1e-6)

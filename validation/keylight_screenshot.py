@@ -27,7 +27,8 @@ def _post(url, body):
 
 def run(out) -> dict:
     """Paint, press the button, screenshot to ``out``; returns ``{"lighting": the session's lighting
-    JSON after the key light, "toast": the page's message, "errors": page errors}``."""
+    JSON after the key light, "toast": the page's message, "viewer_sun": the viewer's shadow-mapped
+    sun ``{on, dir}``, "errors": page errors}``."""
     from playwright.sync_api import sync_playwright
 
     result = {}
@@ -70,6 +71,10 @@ def run(out) -> dict:
             pg.wait_for_timeout(2000)
             pg.screenshot(path=str(out))
             result["toast"] = pg.evaluate("document.body.innerText")
+            # the viewer's shadow-mapped sun (docs/sharp-lights.md): on, along the key light
+            result["viewer_sun"] = pg.evaluate(
+                "({on: window.ibrushViewer.uniforms.uSunOn.value, dir: window.ibrushViewer.sun && "
+                "Array.from(window.ibrushViewer.sun.dir)})")
             with urllib.request.urlopen(api + "/lighting", timeout=60) as r:
                 result["lighting"] = json.loads(r.read())
             result["errors"] = errors
