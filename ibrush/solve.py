@@ -218,12 +218,15 @@ class Solver:
     blas_threads : int or None
         BLAS threads while solving (see :meth:`solve`); ``None`` leaves the process setting.
     gram_threads : int, optional
-        BLAS threads for the large rank-m products of the normal equations (more than 1e8
-        multiply-adds: a new 2,000-vertex stroke set at 642 lobes). Default
+        Threads of a solve: BLAS threads for the large rank-m products of the normal equations
+        (more than 1e8 multiply-adds: a new 2,000-vertex stroke set at 642 lobes), and with 2 the
+        rows of new strokes (:data:`PARALLEL_ROWS_FROM`) and the channels' NNLS
+        (:data:`PARALLEL_NNLS_FROM`) on two worker threads. Default
         (:func:`~ibrush.solver.nnls.idle_cores`): 2 when a second core is free (the 1-minute load
-        average, which counts the solver's own thread, is at most ``cores - 0.5``), else 1 -- on a
-        busy machine a second BLAS thread made these products slower, not faster. The results do
-        not depend on it (OpenBLAS gives the same bits on 1 or 2 threads for these products).
+        average, which counts the solver's own thread, is at most ``cores - 0.75``), else 1 -- on a
+        busy machine a second thread made these steps slower, not faster. The results do not
+        depend on it, to the bit (OpenBLAS gives the same bits on 1 or 2 threads for these
+        products; ``tests/test_solve_threads.py``).
 
     The UI calls :meth:`solve` on every change of the stroke list; rows of ``T'`` are computed
     once per painted vertex and camera position, per-stroke data once per stroke version, and the

@@ -131,9 +131,10 @@ def blas_controller():
 def idle_cores() -> int:
     """BLAS threads worth using for one large product now: 2 when the machine has a second core
     free, else 1 (on a busy machine a second BLAS thread made the solver's products slower, not
-    faster). "Free": the 1-minute load average, which counts this process's own running thread,
-    is at most ``cores - 0.5`` (on 2 cores: 1.5, the solver's thread and at most half a core of
-    other work)."""
+    faster: measured 2.5 times slower on the shared 2-core machine at load 9). "Free": the
+    1-minute load average, which counts this process's own running thread, is at most
+    ``cores - 0.75`` (on 2 cores: 1.25, the solver's thread and at most a quarter of a core of
+    other work; with half a core taken a second thread gains about nothing)."""
     import os
 
     try:
@@ -146,4 +147,4 @@ def idle_cores() -> int:
         load = os.getloadavg()[0]
     except OSError:
         return 1
-    return 2 if load <= n - 0.5 else 1
+    return 2 if load <= n - 0.75 else 1
