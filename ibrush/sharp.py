@@ -497,6 +497,8 @@ def cast_weights(scene, dirs, eps: float, rows=None, mi_scene=None, compact: boo
         d = dr.gather(mi.Vector3f, Dd, di)
         cos = dr.dot(nn, d)
         idx = dr.compress(cos > 0)
+        if dr.width(idx) == 0:   # no direction above any of these vertices' tangent planes: all 0
+            continue
         o = dr.gather(mi.Point3f, V, dr.gather(mi.UInt32, vi, idx))
         dc = dr.gather(mi.Vector3f, d, idx)
         hit = ms.ray_test(mi.Ray3f(o + dr.opaque(mi.Float, eps) * dr.gather(mi.Vector3f, nn, idx), dc))

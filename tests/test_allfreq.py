@@ -205,3 +205,9 @@ def test_grid_region_on_a_glossy_part_matches_the_exact_transfer():
     ref = np.stack([R[k] @ E[:, k] for k in range(3)], 1)
     assert ref.max() > 0.1
     assert np.linalg.norm(got - ref) / np.linalg.norm(ref) < 0.05
+
+
+def test_cast_weights_with_every_direction_below_the_horizon_is_zero(scene):
+    up = np.nonzero(scene.normals[:, 1] > 0.99)[0][:5]
+    w = sharp.cast_weights(scene, np.array([[0.0, -1.0, 0.0], [0.1, -0.99, 0.0]]), 1e-4, rows=up, compact=True)
+    assert w.shape == (len(up), 2) and not w.any()
