@@ -48,9 +48,12 @@ power; for the uniform base grid this is exactly the paper's ``t'_xj / max_i t'_
 
 Adaptive control (§4.2): every enabled specular stroke adds one L-SRBF at its mirror-reflection
 direction (:meth:`ibrush.strokes.Stroke.weighted_reflection`: the view direction reflected about
-each vertex normal, averaged with the brush weights), with bandwidth :func:`specular_bandwidth`:
-the bandwidth of the next-finer icosphere level (about variance / 4: lambda ~ 12.6 on the 162 grid,
-~ 50.3 on the 642 grid). The basis is ``base grid + one lobe per specular stroke`` in stroke
+each vertex normal, averaged with the brush weights). Its bandwidth (``specular_width``): by default
+(``"brdf"``, issue 13) the width of the material's own BRDF lobe at the stroke, clipped to
+``[grid rule, 50]`` (:func:`ibrush.specwidth.width_rule`: a diffuse or very rough part keeps the grid
+rule; 50 is the sharpest lobe the PRT view renders within 7 % of Mitsuba); ``"grid"``: the paper's
+rule, :func:`specular_bandwidth`, the bandwidth of the next-finer icosphere level (about variance / 4:
+lambda ~ 12.6 on the 162 grid, ~ 50.3 on the 642 grid). The basis is ``base grid + one lobe per specular stroke`` in stroke
 order; ``T'`` grows column-wise (the new column is ``samples @ kernel(lobe)``, with the engine's
 folded kernel ``G_T P A`` for that one lobe), never recomputed.
 
@@ -208,6 +211,10 @@ class Solver:
         Relative-transfer threshold below which a light is invisible from a vertex.
     specular_lobes : bool
         Adaptive control on (default) or off.
+    specular_width : "brdf" or "grid"
+        Width of a specular stroke's lobe: the material's BRDF lobe clipped to ``[grid rule, 50]``
+        (default, :func:`ibrush.specwidth.width_rule`) or the paper's next grid level
+        (:func:`specular_bandwidth`).
     normalize : "mean" or "sum"
         ``"sum"`` is the paper's objective and ``W`` (sums over all painted vertices);
         ``"mean"`` (default) averages both over each stroke's vertices, then over the strokes
@@ -237,7 +244,7 @@ class Solver:
     def __init__(self, scene, engine=None, *, count: int = 162, base: Lighting | None = None, kappa: float = KAPPA,
                  epsilon: float = EPSILON, diffuse_exponent: float = DIFFUSE_EXPONENT, invisible: float = INVISIBLE,
                  specular_lobes: bool = True, normalize: str = "mean", max_views: int = 4,
-                 blas_threads: int | None = 1, gram_threads: int | None = None, specular_width: str = "grid"):
+                 blas_threads: int | None = 1, gram_threads: int | None = None, specular_width: str = "brdf"):
         if normalize not in NORMALIZE:
             raise ValueError(f"normalize must be one of {NORMALIZE}")
         if not np.isfinite(diffuse_exponent) or diffuse_exponent < 0:
@@ -312,10 +319,10 @@ class Solver:
     def _lobes(self, active) -> list:
         if not self.specular_lobes:
             return []
-        if self.specular_width == "brdf":  # the material's own lobe width (ibrush.specwidth)
+        if self.specular_width == "brdf":  # the material's own lobe width, clipped (ibrush.specwidth)
             from .specwidth import stroke_bandwidth
 
-            bw = lambda s: stroke_bandwidth(self.scene, s, self.spec_bandwidth, self.base_bandwidths.max())  # noqa: E731
+            bw = lambda s: stroke_bandwidth(self.scene, s, self.spec_bandwidth)  # noqa: E731
         else:
             bw = lambda s: self.spec_bandwidth  # noqa: E731
         return [(s.id, s.weighted_reflection(self.scene), bw(s)) for s in active if s.brush == "specular"]

@@ -3,7 +3,8 @@
 The paper's adaptive control adds, per specular stroke, one L-SRBF at the mirror direction; its width
 was the next icosphere level's (:func:`ibrush.solve.specular_bandwidth`, lambda 12.6 on the 162 grid:
 16 degrees whatever the material). A highlight cannot be sharper than the BRDF's lobe, and a light
-wider than it blurs the highlight; so here the lobe takes the BRDF's own width:
+wider than it blurs the highlight; so the lobe takes the BRDF's own width (the solver's default,
+``Solver(specular_width="brdf")``):
 
 * the BRDF's specular profile ``f(theta_h)`` is read from its table (:func:`ibrush.materials.tabulate`,
   Mitsuba's own ``bsdf.eval``; MERL tables too): luminance, ``theta_d`` below 5 degrees, averaged over
@@ -12,17 +13,35 @@ wider than it blurs the highlight; so here the lobe takes the BRDF's own width:
   maximum, linear interpolation between table cells);
 * the reflected lobe is twice as wide (``2 h``: mirroring doubles angles); an SRBF
   ``exp(lam (cos t - 1))`` has its half maximum at ``t = sqrt(2 ln 2 / lam)``, so
-  ``lam = 2 ln 2 / (2 h)^2``. GGX alpha 0.3 gives lam ~ 9 (wider than the grid rule), alpha 0.05 ~ 330.
+  ``lam = 2 ln 2 / (2 h)^2``. GGX alpha 0.3 gives lam ~ 9 (wider than the grid rule), alpha 0.2 ~ 20,
+  alpha 0.1 ~ 82, alpha 0.05 ~ 330.
 
-A BRDF without a peak (diffuse: peak - floor below 5 % of the floor) has no lobe: ``None``, and the
-caller keeps its grid rule. Bandwidths are clamped to ``[min_bandwidth, MAX_BANDWIDTH]``.
+The width rule of a specular stroke (:func:`stroke_bandwidth`) clips that to
+``[grid, DISPLAY_BANDWIDTH]``:
+
+* **lower bound, the grid rule**: a BRDF without a peak (diffuse: peak - floor below 5 % of the
+  floor: ``None``) or a very rough one (lobe wider than the next grid level's: GGX alpha >~ 0.25)
+  keeps the grid width, the paper's behaviour (a wider lobe would only be a blurrier base lobe);
+* **upper bound, what the PRT view can show** (:data:`DISPLAY_BANDWIDTH` = 50, 9.5 degrees half width
+  at half maximum): the engine's transfer lives on 642 T-SRBFs sampled on 6 x 8 x 8 directions, so a
+  sharper lobe renders in the PRT view (and in the solver's rows) dimmer and wider than in Mitsuba,
+  and the solve, fitted on those rows, overshoots the painted colour in Mitsuba. Measured
+  (``validation/specular_width_check.py``'s lobe sweep, docs/accuracy.md "Sharp specular strokes"):
+  one lobe at a stroke's mirror direction on a GGX alpha 0.05 aluminium sphere, Mitsuba ``direct``
+  over the PRT at the stroke: 1.03 (lam 35), 1.07 (50), 1.13 (70), 1.20 (100), 1.32 (200), 1.39
+  (800); alpha 0.1: 1.02 at 50. So the lobe stops at lam 50, where the PRT view and Mitsuba agree to
+  within 7 % at the stroke for the sharpest material measured.
+
+Bandwidths are computed per stroke from the part holding most of its brush weight.
 """
 from __future__ import annotations
 
 import numpy as np
 
-#: the sharpest lobe a stroke may add (lambda 4000: ~1.1 degrees half width at half maximum)
+#: the sharpest BRDF lobe :func:`brdf_bandwidth` reports (lambda 4000: ~1.1 degrees half width at half maximum)
 MAX_BANDWIDTH = 4000.0
+#: the sharpest lobe a specular stroke adds: what the PRT view renders within 7 % of Mitsuba (module docstring)
+DISPLAY_BANDWIDTH = 50.0
 _cache: dict[str, float | None] = {}
 
 
@@ -67,12 +86,21 @@ def brdf_bandwidth(bsdf: dict, min_bandwidth: float = 0.0) -> float | None:
     return float(np.clip(lam, min_bandwidth, MAX_BANDWIDTH))
 
 
-def stroke_bandwidth(scene, stroke, fallback: float, min_bandwidth: float = 0.0) -> float:
-    """The lobe bandwidth for a specular ``stroke``: from the BRDF of the part holding most of its
-    brush weight (:func:`brdf_bandwidth`), else ``fallback`` (the grid rule)."""
+def width_rule(bsdf: dict, grid: float, max_bandwidth: float = DISPLAY_BANDWIDTH) -> float:
+    """The bandwidth a specular stroke on a part of material ``bsdf`` adds (module docstring): the
+    BRDF's lobe (:func:`brdf_bandwidth`) clipped to ``[grid, max(grid, max_bandwidth)]``; ``grid`` (the
+    next grid level's bandwidth) when the BRDF has no peak."""
+    lam = brdf_bandwidth(bsdf)
+    if lam is None:
+        return float(grid)
+    return float(np.clip(lam, grid, max(float(grid), float(max_bandwidth))))
+
+
+def stroke_bandwidth(scene, stroke, grid: float, max_bandwidth: float = DISPLAY_BANDWIDTH) -> float:
+    """The lobe bandwidth for a specular ``stroke``: :func:`width_rule` of the part holding most of its
+    brush weight (``grid``: the grid rule, :func:`ibrush.solve.specular_bandwidth`)."""
     parts = scene.vertex_part[np.asarray(stroke.vertex_ids)]
     if len(parts) == 0:
-        return float(fallback)
+        return float(grid)
     w = np.bincount(parts, weights=np.asarray(stroke.weights, np.float64), minlength=len(scene.parts))
-    lam = brdf_bandwidth(scene.parts[int(np.argmax(w))].bsdf, min_bandwidth)
-    return float(fallback) if lam is None else lam
+    return width_rule(scene.parts[int(np.argmax(w))].bsdf, grid, max_bandwidth)

@@ -173,6 +173,13 @@ def test_a_specular_stroke_adds_exactly_one_lobe_at_its_reflection_direction(glo
     r = reflect(wo, N).mean(0)
     r /= np.linalg.norm(r)
     np.testing.assert_allclose(L.centres[-1], r, atol=1e-6)
+    # the width rule (ibrush.specwidth.width_rule): the material's BRDF lobe clipped to [grid rule, 50];
+    # this rough plastic (GGX alpha 0.3) has a lobe wider than the grid rule's, so it keeps the grid width
+    from ibrush.specwidth import DISPLAY_BANDWIDTH, brdf_bandwidth
+
+    lam_brdf = brdf_bandwidth(glossy.parts[0].bsdf)
+    assert lam_brdf is not None and lam_brdf < specular_bandwidth(162)
+    assert L.bandwidths[-1] == pytest.approx(np.clip(lam_brdf, specular_bandwidth(162), DISPLAY_BANDWIDTH))
     assert L.bandwidths[-1] == pytest.approx(specular_bandwidth(162)) == pytest.approx(lighting_bandwidth(642))
     assert L.bandwidths[-1] > L.bandwidths[0]  # narrower
     np.testing.assert_allclose(L.centres[:162], Lighting.uniform(162).centres)

@@ -30,16 +30,22 @@ def test_ggx_half_width_scales_with_alpha():
 
 
 def test_solver_specular_width_brdf_uses_the_material_lobe():
+    """The default width rule: the BRDF's lobe clipped to [grid rule, DISPLAY_BANDWIDTH]."""
     from ibrush.builtin import make_builtin
 
     v, f = make_builtin("sphere", subdivisions=3)
-    sc = build_scene(name="shiny", raw_parts=[("sphere", v, f)], materials={"default": _conductor(0.08)})
-    ids = np.nonzero(sc.normals @ np.array([0.3, 0.4, 1.0]) / np.linalg.norm([0.3, 0.4, 1.0]) > 0.97)[0]
-    st = S.from_vertices(sc, ids, (1.0, 0.8, 0.6), "specular", id="hl")
-    grid = Solver(sc).solve([st]).lighting
-    sharp = Solver(sc, engine=None, specular_width="brdf").solve([st]).lighting
-    assert grid.bandwidths[-1] == pytest.approx(lighting_bandwidth(642))
-    assert sharp.bandwidths[-1] == pytest.approx(W.brdf_bandwidth(_conductor(0.08)))
-    assert sharp.bandwidths[-1] > 5 * grid.bandwidths[-1]
+    lam02 = W.brdf_bandwidth(_conductor(0.2))
+    assert specular_bandwidth(162) < lam02 < W.DISPLAY_BANDWIDTH   # inside the clip: the BRDF's own width
+    assert W.brdf_bandwidth(_conductor(0.08)) > W.DISPLAY_BANDWIDTH  # sharper than the PRT shows: clipped
+    for alpha, want in ((0.2, lam02), (0.08, W.DISPLAY_BANDWIDTH)):
+        sc = build_scene(name="shiny", raw_parts=[("sphere", v, f)], materials={"default": _conductor(alpha)})
+        ids = np.nonzero(sc.normals @ np.array([0.3, 0.4, 1.0]) / np.linalg.norm([0.3, 0.4, 1.0]) > 0.97)[0]
+        st = S.from_vertices(sc, ids, (1.0, 0.8, 0.6), "specular", id="hl")
+        grid = Solver(sc, specular_width="grid").solve([st]).lighting
+        sharp = Solver(sc).solve([st]).lighting                      # the default is "brdf"
+        assert grid.bandwidths[-1] == pytest.approx(lighting_bandwidth(642))
+        assert sharp.bandwidths[-1] == pytest.approx(want)
+        assert Solver(sc, specular_width="brdf").solve([st]).lighting.bandwidths[-1] == pytest.approx(want)
+    assert W.width_rule({"type": "diffuse"}, 12.6) == 12.6                  # no lobe: the grid rule
     with pytest.raises(ValueError, match="specular_width"):
         Solver(sc, specular_width="wide")
