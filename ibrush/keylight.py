@@ -2,7 +2,7 @@
 
 The user paints where the light should fall (``lit`` strokes) and where its shadow should be
 (``shadow`` strokes), with the colours they want there, plus any other strokes; this module finds
-the sun's direction and power and the smooth L-SRBF part that, together, give those colours:
+the sun's direction, size and power and the smooth L-SRBF part that, together, give those colours:
 
 1. **search**: every candidate direction of an icosphere (default 10,242, ~2 degrees apart) is
    scored by ray-cast visibility (:func:`ibrush.visibility.cast` against the scene's mesh, from each
@@ -16,8 +16,19 @@ the sun's direction and power and the smooth L-SRBF part that, together, give th
    per-stroke transfer of :class:`ibrush.pointtransfer.StrokeTransfer`); the residual ranks them.
 3. **refinement**: a local search on finer and finer rings of directions around the best
    (steps halving from the candidate spacing down to ``refine_to`` radians) with the same fit.
+4. **size** (``fit_radius``, default on): the disc's angular radius by a bounded 1-D search of the
+   same fit, now with each vertex's *penumbra* column: the disc's transfer averaged over
+   :data:`DISC_SAMPLES` directions spread uniformly (in solid angle) over the cap, ray-cast like the
+   rest. A log-spaced scan of ``radius_bounds`` (default 0.05 to 10 degrees, 17 radii) brackets the
+   best radius and two zooms of 9 radii narrow the bracket to ~2 % (each scan one batch of rays); then
+   the direction and the size are refined in turn (rings of directions with the disc's penumbra, a
+   zoomed scan of radii within a factor of 2) until the direction stops moving. Only strokes in a penumbra (partly lit
+   vertices, e.g. painted across the lit/shadow transition) tell sizes apart: when the best radius
+   lowers the residual by less than :data:`SIZE_GAIN` (relative) against the user's radius, the
+   user's radius is kept (``radius_fitted`` False), so sharp lit / shadow strokes leave the size alone.
 
-The disc's angular radius is the user's (default :data:`ibrush.sharplight.SUN_RADIUS`). The result
+The user's angular radius (default :data:`ibrush.sharplight.SUN_RADIUS`, a 0.5 degree sun) starts the
+search and is kept when the strokes cannot tell sizes apart. The result
 is a :class:`ibrush.lighting.Lighting` whose lobes are the smooth part and whose ``sharp`` list holds
 the sun (:class:`ibrush.sharplight.SharpLight`, kind ``"disc"``).
 
@@ -35,6 +46,15 @@ from .errors import IbrushError
 from .lighting import Lighting
 from .sharplight import SUN_RADIUS, SharpLight, cap_solid_angle
 
+#: directions per disc for its penumbra column (sunflower spiral, uniform in solid angle over the cap)
+DISC_SAMPLES = 64
+#: relative residual gain below which the size search keeps the user's radius: a penumbra stroke the
+#: user's size cannot render cuts the residual by far more (a 2-degree sun on the statue: 5x); strokes
+#: that no sun renders well (the fit 40 % off) gain a few % from any extra freedom, and keep the size
+SIZE_GAIN = 0.2
+#: default bounds of the size search (angular radius, radians)
+RADIUS_BOUNDS = (np.deg2rad(0.05), np.deg2rad(10.0))
+
 
 @dataclass
 class KeyLightResult:
@@ -47,6 +67,7 @@ class KeyLightResult:
     rendered: np.ndarray          # (m, 3) what each stroke renders under `lighting`
     seconds: float
     timings: dict = field(default_factory=dict)
+    radius_fitted: bool = False   # True when the size search moved the radius off the user's
 
 
 class KeyLightSearch:
@@ -121,6 +142,11 @@ class KeyLightSearch:
             total += frac if want else 1.0 - frac
         return total / max(len(groups), 1)
 
+    def disc_reach(self, vertex_ids, direction, radius, samples: int = DISC_SAMPLES) -> np.ndarray:
+        """``(n,)``: the mean of :meth:`reach` over ``samples`` directions of the disc of angular
+        ``radius`` around ``direction`` (its penumbra: 1 = the whole disc seen head-on, 0 = hidden)."""
+        return self.reach(vertex_ids, disc_directions(direction, radius, samples)).mean(1)
+
     def fit(self, strokes, direction, radius):
         """NNLS of all strokes' colours on ``[sun, smooth lobes]`` for one direction.
         Returns ``(relative residual, sun radiance (3,), smooth coeffs (count, 3), rendered (m, 3))``."""
@@ -158,15 +184,18 @@ class KeyLightSearch:
     def search(self, lit, shadow, others=(), **kw) -> KeyLightResult:
         """The key light for ``lit`` and ``shadow`` strokes (lists of :class:`ibrush.strokes.Stroke`,
         each with its target colour) and the smooth part for those and ``others``. Keywords:
-        ``radius`` (the disc's angular radius, radians), ``keep`` (score margin of the candidates
-        that are fitted), ``max_fit``, ``refine_to`` (final step, radians)."""
+        ``radius`` (the disc's angular radius, radians: the start of the size search and the size kept
+        when the strokes cannot tell sizes apart), ``fit_radius`` (the size search, default True),
+        ``radius_bounds`` (its bounds, radians), ``keep`` (score margin of the candidates that are
+        fitted), ``max_fit``, ``refine_to`` (final step, radians)."""
         from threadpoolctl import threadpool_limits
 
         with threadpool_limits(1):   # many tiny products: threads only add overhead
             return self._search(lit, shadow, others, **kw)
 
     def _search(self, lit, shadow, others=(), *, radius: float = SUN_RADIUS, keep: float = 0.02,
-                max_fit: int = 400, refine_to: float = np.deg2rad(0.1)) -> KeyLightResult:
+                max_fit: int = 400, refine_to: float = np.deg2rad(0.1), fit_radius: bool = True,
+                radius_bounds: tuple = RADIUS_BOUNDS) -> KeyLightResult:
         t0 = time.perf_counter()
         lit, shadow, others = [s for s in lit if s.enabled], [s for s in shadow if s.enabled], list(others)
         if not lit or not shadow:
@@ -202,12 +231,87 @@ class KeyLightSearch:
             else:
                 step /= 2
         t3 = time.perf_counter()
+        fitted, start = False, None
+        if fit_radius:
+            d2, r2, f2, fitted, start = self._fit_size(strokes, ids, f, smooth, d, radius, radius_bounds, refine_to)
+            if fitted:   # else the point-sun fit of step 3 stands, as without the size search
+                d, radius, fbest = d2, r2, f2
+        t4 = time.perf_counter()
         res, sun_rad, coeffs, rendered = fbest
         L = Lighting(self.smooth.centres, self.smooth.bandwidths, coeffs, name="key light",
                      sharp=[SharpLight("disc", direction=d, radius=radius, radiance=sun_rad, name="key")])
         return KeyLightResult(L, d, sun_rad, float(radius), float(self.score(lit, shadow, d[None])[0]), res,
-                              rendered, t3 - t0, {"search": t1 - t0, "fit": t2 - t1, "refine": t3 - t2,
-                                                  "candidates": int(len(cand))})
+                              rendered, t4 - t0, {"search": t1 - t0, "fit": t2 - t1, "refine": t3 - t2,
+                                                  "size": t4 - t3, "candidates": int(len(cand)),
+                                                  "residual_user_radius": start}, fitted)
+
+    def _fit_size(self, strokes, ids, f, smooth, d, radius, bounds, refine_to):
+        """Step 4 of the module docstring: ``(direction, radius, fit, fitted, residual at the user's radius)``."""
+        lo, hi = float(bounds[0]), float(bounds[1])
+        if not 0 < lo < hi:
+            raise IbrushError("radius bounds must be 0 < low < high", field="radius_bounds")
+        r0 = float(np.clip(radius, lo, hi))
+
+        K = DISC_SAMPLES
+
+        def fit_many(pairs):
+            """Fits for ``[(direction, radius)]``, their disc directions ray-cast in one batch."""
+            dirs = np.concatenate([disc_directions(q, r, K) for q, r in pairs])
+            reach = self.reach(ids, dirs).reshape(len(ids), len(pairs), K).mean(2)      # (n, k)
+            cols = self._stroke_mean(strokes, ids, f[:, :, None] * reach[:, None, :])    # (m, 3, k)
+            return [self._fit_with(strokes, cols[:, :, k] * cap_solid_angle(r), smooth)
+                    for k, (_, r) in enumerate(pairs)]
+
+        def fit_at(direction, r):
+            return fit_many([(direction, r)])[0]
+
+        def size_at(direction, a, b, n=9):
+            """The best radius in ``exp([a, b])`` for ``direction``: an ``n``-point scan in log radius,
+            then two zooms of 9 points into the bracket around the best (each scan one ray batch)."""
+            best = None
+            for _ in range(3):
+                grid = np.linspace(a, b, n)
+                fits = fit_many([(direction, float(np.exp(g))) for g in grid])
+                k = int(np.argmin([x[0] for x in fits]))
+                if best is None or fits[k][0] < best[1][0]:
+                    best = (float(np.exp(grid[k])), fits[k])
+                a, b, n = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)], 9
+            return best
+
+        base = fit_at(d, r0)
+        r_best, best = size_at(d, np.log(lo), np.log(hi), 17)
+        if not best[0] < base[0] * (1.0 - SIZE_GAIN):
+            return d, radius, base, False, base[0]
+        for _ in range(3):   # alternate: the direction with the penumbra, then the size around it
+            step = 4.0 * refine_to   # the direction is already refined to refine_to without the penumbra
+            moved = False
+            while step >= refine_to:
+                ring = _ring(d, step)
+                fr = fit_many([(q, r_best) for q in ring])
+                j = int(np.argmin([x[0] for x in fr]))
+                if fr[j][0] < best[0]:
+                    d, best, moved = ring[j], fr[j], True
+                else:
+                    step /= 2
+            if not moved:
+                break
+            r_new, f_new = size_at(d, max(np.log(lo), np.log(r_best) - 0.7), min(np.log(hi), np.log(r_best) + 0.7))
+            if f_new[0] < best[0]:
+                r_best, best = r_new, f_new
+        return d, r_best, best, True, base[0]
+
+
+def disc_directions(direction, radius, samples: int = DISC_SAMPLES) -> np.ndarray:
+    """``(samples, 3)`` unit directions spread uniformly in solid angle over the cap of angular
+    ``radius`` around ``direction`` (a sunflower spiral: equal-area rings, golden-angle turns)."""
+    d = np.asarray(direction, np.float64)
+    t, b = sphere.tangent_frame(d)
+    t, b = np.asarray(t).reshape(3), np.asarray(b).reshape(3)
+    i = np.arange(samples) + 0.5
+    cos_t = 1.0 - (i / samples) * (1.0 - np.cos(radius))
+    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t ** 2))
+    phi = i * np.pi * (3.0 - np.sqrt(5.0))
+    return (cos_t[:, None] * d + sin_t[:, None] * (np.cos(phi)[:, None] * t + np.sin(phi)[:, None] * b))
 
 
 def _ring(d, step, n=8) -> np.ndarray:

@@ -94,3 +94,51 @@ def test_key_light_in_a_session_is_undoable_and_saved(setup, tmp_path):
     assert len(sess.lighting.sharp) == 0
     with pytest.raises(IbrushError, match="no stroke with id 'nope'"):
         set_key_light(sess, ["nope"], [shadow[0].id], search=ks)
+
+
+def test_key_light_size_from_penumbra_strokes(setup):
+    """A 3-degree sun (angular radius): shadow, lit and penumbra strokes coloured by the exact
+    ray-cast transfer of the disc (1,024 directions over the cap, not the search's 64); the size
+    search recovers the radius from the penumbra strokes, starting from the default 0.25 degrees."""
+    from ibrush.keylight import disc_directions
+
+    sc, ks = setup
+    d = np.array([0.45, 0.8, 0.3])
+    d /= np.linalg.norm(d)
+    r_true = np.deg2rad(3.0)
+    rad = np.array([1.0, 0.9, 0.8]) * 2.0 / cap_solid_angle(r_true)
+    plane = np.nonzero(sc.vertex_part == 1)[0]
+    P = plane[np.linalg.norm(sc.vertices[plane][:, [0, 2]], axis=1) < 3.0]
+    frac = ks.reach(P, disc_directions(d, r_true, 1024)).mean(1) / max(float(sc.normals[P[0]] @ d), 1e-9)
+    rng = np.random.default_rng(4)
+    pen = rng.choice(P[(frac > 0.15) & (frac < 0.85)], 10, replace=False)
+    shadow_v, lit_v = P[frac == 0], P[frac > 0.999]
+    X = sc.vertices
+
+    def patch(pool, k=5):
+        c = rng.choice(pool)
+        return pool[np.argsort(np.linalg.norm(X[pool] - X[c], axis=1))[:k]]
+
+    groups = [("shadow", patch(shadow_v)) for _ in range(2)] + [("lit", patch(lit_v)) for _ in range(2)] \
+        + [("other", np.array([v])) for v in pen] + [("other", np.array([v])) for v in rng.choice(plane, 6)]
+    strokes = [S.from_vertices(sc, g, [1, 1, 1], id=f"{n}{i}") for i, (n, g) in enumerate(groups)]
+    ids = ks._vertices(strokes)
+    f = ks._brdf_scale(strokes, ids)
+    exact = ks.reach(ids, disc_directions(d, r_true, 1024)).mean(1)
+    sun = ks._stroke_mean(strokes, ids, f * exact[:, None]) * cap_solid_angle(r_true)
+    sky = np.zeros((162, 3))
+    sky[ks.smooth.centres[:, 1] > 0.3] = 0.2
+    A = ks._smooth_rows(strokes)
+    Y = sun * rad + np.stack([A[c] @ sky[:, c] for c in range(3)], 1)
+    strokes = [s.recolored(Y[k]) for k, s in enumerate(strokes)]
+    pick = lambda k: [s for s, (n, _) in zip(strokes, groups) if n == k]  # noqa: E731
+    res = ks.search(pick("lit"), pick("shadow"), pick("other"))
+    assert res.radius_fitted
+    assert np.degrees(res.radius) == pytest.approx(3.0, rel=0.1)
+    assert np.degrees(np.arccos(np.clip(res.direction @ d, -1, 1))) < 1.0
+    np.testing.assert_allclose(res.lighting.sharp[0].power(), rad * cap_solid_angle(r_true), rtol=0.1)
+    assert res.residual < 0.02
+    # without the size search the radius stays the user's, and the fit is worse
+    fixed = ks.search(pick("lit"), pick("shadow"), pick("other"), fit_radius=False)
+    assert not fixed.radius_fitted and fixed.radius == pytest.approx(SUN_RADIUS)
+    assert fixed.residual > 2 * res.residual
