@@ -25,7 +25,9 @@ the sun's direction, size and power and the smooth L-SRBF part that, together, g
    zoomed scan of radii within a factor of 2) until the direction stops moving. Only strokes in a penumbra (partly lit
    vertices, e.g. painted across the lit/shadow transition) tell sizes apart: when the best radius
    lowers the residual by less than :data:`SIZE_GAIN` (relative) against the user's radius, the
-   user's radius is kept (``radius_fitted`` False), so sharp lit / shadow strokes leave the size alone.
+   user's radius is kept (``radius_fitted`` False), so sharp lit / shadow strokes leave the size alone;
+   the direction is then still refined with the penumbra of the user's disc (kept if the residual
+   falls), so a stroke in a narrow penumbra does not pull a point-sun fit off.
 
 The user's angular radius (default :data:`ibrush.sharplight.SUN_RADIUS`, a 0.5 degree sun) starts the
 search and is kept when the strokes cannot tell sizes apart. The result
@@ -213,7 +215,10 @@ class KeyLightSearch:
         smooth = self._smooth_rows(strokes)
 
         def evaluate(dirs):
-            reach = self.reach(ids, dirs)                                   # (n, k)
+            # the disc's penumbra at the user's radius (a vertex near the shadow edge is partly lit)
+            K = DISC_SAMPLES
+            disc = np.concatenate([disc_directions(q, radius, K) for q in dirs])
+            reach = self.reach(ids, disc).reshape(len(ids), len(dirs), K).mean(2)      # (n, k)
             cols = self._stroke_mean(strokes, ids, f[:, :, None] * reach[:, None, :]) * omega  # (m, 3, k)
             return [self._fit_with(strokes, cols[:, :, k], smooth) for k in range(len(dirs))]
 
@@ -234,7 +239,7 @@ class KeyLightSearch:
         fitted, start = False, None
         if fit_radius:
             d2, r2, f2, fitted, start = self._fit_size(strokes, ids, f, smooth, d, radius, radius_bounds, refine_to)
-            if fitted:   # else the point-sun fit of step 3 stands, as without the size search
+            if fitted or f2[0] < fbest[0]:   # else the point-sun fit of step 3 stands
                 d, radius, fbest = d2, r2, f2
         t4 = time.perf_counter()
         res, sun_rad, coeffs, rendered = fbest
@@ -280,8 +285,9 @@ class KeyLightSearch:
 
         base = fit_at(d, r0)
         r_best, best = size_at(d, np.log(lo), np.log(hi), 17)
-        if not best[0] < base[0] * (1.0 - SIZE_GAIN):
-            return d, radius, base, False, base[0]
+        fitted = bool(best[0] < base[0] * (1.0 - SIZE_GAIN))
+        if not fitted:   # the user's size; its direction is still refined with the disc's penumbra below
+            r_best, best = float(radius), base
         for _ in range(3):   # alternate: the direction with the penumbra, then the size around it
             step = 4.0 * refine_to   # the direction is already refined to refine_to without the penumbra
             moved = False
@@ -293,12 +299,12 @@ class KeyLightSearch:
                     d, best, moved = ring[j], fr[j], True
                 else:
                     step /= 2
-            if not moved:
+            if not moved or not fitted:
                 break
             r_new, f_new = size_at(d, max(np.log(lo), np.log(r_best) - 0.7), min(np.log(hi), np.log(r_best) + 0.7))
             if f_new[0] < best[0]:
                 r_best, best = r_new, f_new
-        return d, r_best, best, True, base[0]
+        return d, r_best, best, fitted, base[0]
 
 
 def disc_directions(direction, radius, samples: int = DISC_SAMPLES) -> np.ndarray:

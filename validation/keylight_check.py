@@ -9,9 +9,9 @@ vertices (targets ``spp``):
 * lit strokes: patches of plane vertices the sun reaches next to the shadow, and of statue
   vertices facing the sun;
 * other strokes: single seen vertices anywhere (for the smooth part);
-* penumbra strokes (``n_penumbra``, also "other" strokes): single seen plane vertices that see between
-  15 % and 85 % of the true disc (the lit/shadow transition; ray-cast over 1,024 directions of the
-  cap); a 0.25-degree sun has almost none in view.
+* penumbra strokes (``--penumbra``, also "other" strokes; default 12 with ``--sun-radius``, else none):
+  single seen plane vertices that see between 15 % and 85 % of the true disc (the lit/shadow
+  transition; ray-cast over 1,024 directions of the cap); a 0.25-degree sun has 2 in view.
 
 The search fits the sun's size (:mod:`ibrush.keylight` step 4) from the default 0.25 degrees.
 Reported: the angle between the found and the true sun direction; the found angular radius against
@@ -109,7 +109,7 @@ def shadow_ratio(scene, lighting, shadow_ids, surround_ids, spp=4096, env_height
     return float(r[: len(shadow_ids)].mean() / r[len(shadow_ids):].mean())
 
 
-def run(spp=4096, elev=40.0, azim=60.0, sun_radius_deg=None, env_height=512, log=print):
+def run(spp=4096, elev=40.0, azim=60.0, sun_radius_deg=None, env_height=512, n_penumbra=None, log=print):
     from ibrush.camera import Camera
     from ibrush.keylight import KeyLightSearch
     from ibrush.scene import load_scene
@@ -117,7 +117,10 @@ def run(spp=4096, elev=40.0, azim=60.0, sun_radius_deg=None, env_height=512, log
     sc = load_scene("statue")
     sc = sc.with_camera(Camera(**{**sc.camera.__dict__, "resolution": (256, 256)}))
     truth = truth_lighting(elev, azim, radius=None if sun_radius_deg is None else np.deg2rad(sun_radius_deg))
-    lit, shadow, others, sh_ids, sur_ids = painted_strokes(sc, truth, spp=spp, env_height=env_height, log=log)
+    if n_penumbra is None:   # the case (a 0.25-degree sun) as first measured: no penumbra strokes
+        n_penumbra = 0 if sun_radius_deg is None else 12
+    lit, shadow, others, sh_ids, sur_ids = painted_strokes(sc, truth, spp=spp, env_height=env_height,
+                                                           n_penumbra=n_penumbra, log=log)
     t0 = time.perf_counter()
     ks = KeyLightSearch(sc)
     t_init = time.perf_counter() - t0
@@ -147,5 +150,7 @@ if __name__ == "__main__":
     ap.add_argument("--sun-radius", type=float, default=None, help="the true sun's angular radius, degrees (0.25)")
     ap.add_argument("--env-height", type=int, default=512,
                     help="lat-long height of Mitsuba's env map (a disc wider than 3 pixels is splatted into it)")
+    ap.add_argument("--penumbra", type=int, default=None,
+                    help="penumbra strokes (at most; default 12 with --sun-radius, else 0)")
     a = ap.parse_args()
-    print(json.dumps(run(a.spp, a.elev, a.azim, a.sun_radius, a.env_height), indent=2))
+    print(json.dumps(run(a.spp, a.elev, a.azim, a.sun_radius, a.env_height, a.penumbra), indent=2))
