@@ -29,3 +29,8 @@ def test_key_light_button_puts_a_sun_in_the_lighting(tmp_path):
 
     assert r["viewer_sun"]["on"] == 1
     np.testing.assert_allclose(r["viewer_sun"]["dir"], sharp[0]["direction"], atol=1e-6)
+    # the sixth stroke (mid-grey, on the lit side by brightness) marked as shadow in the stroke list:
+    # its button cycles automatic -> lit -> shadow, and the page posts the explicit marks
+    assert r["roles"] == ["lit/false", "lit/true", "shadow/true"]
+    assert r["marked"] in r["request"]["shadow"] and r["marked"] not in r["request"]["lit"]
+    assert len(r["request"]["lit"]) == 3 and len(r["request"]["shadow"]) == 3

@@ -1,6 +1,8 @@
 """Screenshot of the web app's key-light tool (docs/img/web-keylight.png): ``ibrush serve statue`` in a
 subprocess, headless Chromium (Playwright) on the page; lit and shadow strokes painted through the API
-into the page's own session (ground points next to the statue), then the real "Key light" button clicked.
+into the page's own session (ground points next to the statue); the sixth stroke, a mid-grey one in the
+shadow that brightness alone would put on the lit side, is marked as shadow with its button in the stroke
+list (two real clicks: automatic -> lit -> shadow), then the real "Key light" button clicked.
 
     python -m validation.keylight_screenshot [--out docs/img/web-keylight.png]
 """
@@ -26,9 +28,10 @@ def _post(url, body):
 
 
 def run(out) -> dict:
-    """Paint, press the button, screenshot to ``out``; returns ``{"lighting": the session's lighting
+    """Paint, mark, press the button, screenshot to ``out``; returns ``{"lighting": the session's lighting
     JSON after the key light, "toast": the page's message, "viewer_sun": the viewer's shadow-mapped
-    sun ``{on, dir}``, "errors": page errors}``."""
+    sun ``{on, dir}``, "errors": page errors, "request": the body the page posted to /lighting/keylight,
+    "marked": the marked stroke's id, "roles": the key buttons' roles before and after marking}``."""
     from playwright.sync_api import sync_playwright
 
     result = {}
@@ -60,10 +63,20 @@ def run(out) -> dict:
             api = f"{url}/api/sessions/{sid}"
             for p, c in (((0.35, 0.0, -0.35), (0.2, 0.2, 0.24)), ((-0.45, 0.0, -0.15), (0.2, 0.2, 0.24)),
                          ((1.4, 0.0, 1.0), (0.95, 0.85, 0.7)), ((-1.3, 0.0, 1.2), (0.95, 0.85, 0.7)),
-                         ((0.6, 0.0, 1.5), (0.95, 0.85, 0.7))):
+                         ((0.6, 0.0, 1.5), (0.95, 0.85, 0.7)), ((-0.05, 0.0, -0.55), (0.8, 0.78, 0.75))):
                 _post(api + "/strokes", {"brush": "diffuse", "color": {"srgb": list(c)}, "radius": 14,
                                          "points": [{"p": list(p)}], "camera": cam})
-            pg.wait_for_function("window.ibrushApp.st.strokes.length === 5", timeout=60_000)
+            pg.wait_for_function("window.ibrushApp.st.strokes.length === 6", timeout=60_000)
+            marked = pg.evaluate("window.ibrushApp.st.strokes[5].id")
+            key = f'#stroke-list li[data-id="{marked}"] button.key'
+            pg.wait_for_selector(key, timeout=60_000)
+            roles = [pg.get_attribute(key, "data-role") + "/" + pg.get_attribute(key, "data-marked")]
+            for _ in range(2):
+                pg.click(key)
+                roles.append(pg.get_attribute(key, "data-role") + "/" + pg.get_attribute(key, "data-marked"))
+            result["marked"], result["roles"] = marked, roles
+            sent = []
+            pg.on("request", lambda r: sent.append(r.post_data_json) if r.url.endswith("/lighting/keylight") else None)
             pg.click("#keylight-button")
             pg.wait_for_function("(window.ibrushApp.st.undo || []).includes('key light')", timeout=300_000)
             pg.wait_for_timeout(1000)
@@ -78,6 +91,7 @@ def run(out) -> dict:
             with urllib.request.urlopen(api + "/lighting", timeout=60) as r:
                 result["lighting"] = json.loads(r.read())
             result["errors"] = errors
+            result["request"] = sent[0] if sent else None
             b.close()
     finally:
         proc.terminate()

@@ -150,7 +150,10 @@ class KeyLightIn(Strict):
     lit: Annotated[list[StrokeId], Field(min_length=1, max_length=64)]
     shadow: Annotated[list[StrokeId], Field(min_length=1, max_length=64)]
     radius_deg: float = Field(0.25, allow_inf_nan=False, ge=0.05, le=20.0,
-                              description="the sun disc's angular radius, degrees")
+                              description="the sun disc's angular radius, degrees: where the size search "
+                                          "starts, and the size kept when the strokes cannot tell sizes apart")
+    fit_size: bool = Field(True, description="fit the sun's angular size to the strokes (penumbrae), "
+                                             "between 0.05 and 10 degrees")
 
 
 class RotateToolIn(Strict):

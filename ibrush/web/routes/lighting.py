@@ -160,7 +160,9 @@ async def lighting_groups_png(state: AppDep, sid: str):
 @router.post("/api/sessions/{sid}/lighting/keylight", summary="Key light: one sun from lit and shadow strokes")
 async def lighting_keylight(state: AppDep, sid: str, body: KeyLightIn):
     """Search the sun's direction (ray-cast visibility over 10,242 directions, then refinement), its
-    power and the smooth lobes (:mod:`ibrush.keylight`); the result is one undoable history state."""
+    size (``fit_size``: from penumbra strokes; else ``radius_deg``), its power and the smooth lobes
+    (:mod:`ibrush.keylight`); ``lit`` / ``shadow``: explicit stroke ids (the page sends the strokes
+    marked in its stroke list, the others by brightness). The result is one undoable history state."""
     from ...keylight import KeyLightSearch
 
     def fn(s):
@@ -173,13 +175,15 @@ async def lighting_keylight(state: AppDep, sid: str, body: KeyLightIn):
         marked = set(body.lit) | set(body.shadow)
         ks = KeyLightSearch(s.loaded.scene, count=s.session.count)
         res = ks.search([by_id[i] for i in body.lit], [by_id[i] for i in body.shadow],
-                        [st for st in s.doc.strokes if st.id not in marked], radius=float(np.deg2rad(body.radius_deg)))
+                        [st for st in s.doc.strokes if st.id not in marked], radius=float(np.deg2rad(body.radius_deg)),
+                        fit_radius=body.fit_size)
 
         def edit(doc: Document):
             doc.lighting = res.lighting.copy()
         s.apply("key light", edit)
         return {"direction": res.direction.tolist(), "radiance": res.radiance.tolist(),
-                "radius_deg": float(np.rad2deg(res.radius)), "score": res.score, "residual": res.residual,
+                "radius_deg": float(np.rad2deg(res.radius)), "radius_fitted": res.radius_fitted,
+                "score": res.score, "residual": res.residual,
                 "seconds": res.seconds}
 
     return await state.run(sid, fn)

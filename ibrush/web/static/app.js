@@ -612,13 +612,14 @@ let strokesDrawn = null;
 function renderStrokes() {
   const list = $("stroke-list");
   const strokes = app.st?.strokes || [];
-  const sig = JSON.stringify([strokes, app.selected, tm()]);
+  const sig = JSON.stringify([strokes, app.selected, tm(), keyMarks()]);
   if (sig === strokesDrawn) return; // nothing changed
   strokesDrawn = sig;
   list.innerHTML = "";
   $("stroke-empty").hidden = strokes.length > 0;
   $("stroke-count").textContent = strokes.length ? `${strokes.length}` : "";
   const over = [];
+  const roles = keyRoles(strokes);
   for (const s of strokes) {
     const css = viewer.displayCss(s.hdr);
     over.push({ ...s, display: css });
@@ -627,8 +628,10 @@ function renderStrokes() {
     li.className = (s.id === app.selected ? "selected " : "") + (s.enabled ? "" : "off");
     const res = s.delta ? `<small title="rendered vs painted">Δ ${s.delta}</small>` : (s.residual !== undefined && s.residual !== null ? `<small>Δ ${(100 * s.residual).toFixed(0)}%</small>` : "");
     li.innerHTML = `<span class="sw" style="background:${css}"></span><span class="name">${s.brush === "specular" ? "Specular" : "Diffuse"} ${s.id}${res}${s.unreachable ? ' <small title="no lighting can reach these vertices">unreachable</small>' : ""}</span>` +
+      keyButton(s, roles) +
       `<button class="tog" title="${s.enabled ? "Turn off (E)" : "Turn on (E)"}">${s.enabled ? ICON_EYE : ICON_EYE_OFF}</button><button class="del" title="Delete (Del)">${ICON_DEL}</button>`;
     li.onclick = (ev) => {
+      if (ev.target.closest(".key")) { cycleKeyMark(s.id); return; }
       if (ev.target.closest(".tog")) { toggleStroke(s.id); return; }
       if (ev.target.closest(".del")) { deleteStroke(s.id); return; }
       selectStroke(s.id, true);
@@ -714,17 +717,55 @@ $("envmap-file").addEventListener("change", () => envUpload("envmap-file", "/lig
 $("mask-button").onclick = () => $("mask-file").click();
 $("mask-file").addEventListener("change", () => envUpload("mask-file", "/lighting/mask", (n) => `Grouping by ${n}…`));
 
-// key light (issue 13): dark enabled strokes (luminance below a third of the brightest) mark the
-// shadow, the others the lit side; the server searches the sun (POST /lighting/keylight)
-$("keylight-button").onclick = async () => {
+// key light (issue 13): each enabled stroke is lit side or shadow for the Key light button. A stroke
+// marked in the stroke list (its sun / shadow button: auto -> lit -> shadow -> auto) keeps its mark;
+// the others go by brightness (luminance below a third of the brightest enabled stroke = shadow).
+// Marks live in the page (localStorage, per session); the server gets explicit ids (POST /lighting/keylight).
+const ICON_SUN = '<svg viewBox="0 0 24 24"><circle cx="12" cy="12" r="4.2" fill="currentColor"/><path d="M12 2.5v3M12 18.5v3M2.5 12h3M18.5 12h3M5.3 5.3l2.1 2.1M16.6 16.6l2.1 2.1M5.3 18.7l2.1-2.1M16.6 7.4l2.1-2.1" stroke="currentColor" stroke-width="1.6"/></svg>';
+const ICON_SHADE = '<svg viewBox="0 0 24 24"><circle cx="12" cy="12" r="8" fill="none" stroke="currentColor" stroke-width="1.6"/><path d="M12 4a8 8 0 0 1 0 16z" fill="currentColor"/></svg>';
+const markKey = () => `ibrush-keymarks-${app.sid}`;
+function keyMarks() {
+  if (!app.keyMarks || app.keyMarks.sid !== app.sid) {
+    let m = {};
+    try { m = JSON.parse(localStorage.getItem(markKey()) || "{}") || {}; } catch { m = {}; }
+    app.keyMarks = { sid: app.sid, marks: m };
+  }
+  return app.keyMarks.marks;
+}
+function cycleKeyMark(id) {
+  const m = keyMarks();
+  const next = { undefined: "lit", lit: "shadow", shadow: undefined }[m[id]];
+  if (next) m[id] = next; else delete m[id];
+  try { localStorage.setItem(markKey(), JSON.stringify(m)); } catch { /* private mode: the page keeps them */ }
+  renderStrokes();
+}
+// {id: {role: "lit" | "shadow", explicit: bool}} for the enabled strokes
+function keyRoles(strokes) {
   const lum = (c) => 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2];
+  const on = strokes.filter((s) => s.enabled);
+  const top = Math.max(0, ...on.map((s) => lum(s.hdr)));
+  const m = keyMarks(), out = {};
+  for (const s of on) {
+    out[s.id] = m[s.id] ? { role: m[s.id], explicit: true } : { role: lum(s.hdr) < top / 3 ? "shadow" : "lit", explicit: false };
+  }
+  return out;
+}
+function keyButton(s, roles) {
+  const r = roles[s.id];
+  if (!r) return '<span class="key-none"></span>';
+  const what = r.role === "lit" ? "lit side" : "shadow";
+  const title = r.explicit ? `Key light: marked as ${what} (click: ${r.role === "lit" ? "mark as shadow" : "back to automatic"})`
+    : `Key light: ${what} by brightness (click: mark as lit side)`;
+  return `<button class="key ${r.role}${r.explicit ? " marked" : ""}" data-role="${r.role}" data-marked="${r.explicit}" title="${title}">${r.role === "lit" ? ICON_SUN : ICON_SHADE}</button>`;
+}
+$("keylight-button").onclick = async () => {
   const strokes = (app.st?.strokes || []).filter((s) => s.enabled);
-  const top = Math.max(0, ...strokes.map((s) => lum(s.hdr)));
-  const shadow = strokes.filter((s) => lum(s.hdr) < top / 3).map((s) => s.id);
-  const lit = strokes.filter((s) => lum(s.hdr) >= top / 3).map((s) => s.id);
+  const roles = keyRoles(strokes);
+  const shadow = strokes.filter((s) => roles[s.id].role === "shadow").map((s) => s.id);
+  const lit = strokes.filter((s) => roles[s.id].role === "lit").map((s) => s.id);
   $("env-msg").hidden = true;
   if (!lit.length || !shadow.length) {
-    $("env-msg").textContent = "Key light: paint at least one bright stroke where the sun should fall and one dark stroke where its shadow should be.";
+    $("env-msg").textContent = "Key light: paint at least one bright stroke where the sun should fall and one dark stroke where its shadow should be (or mark them in the stroke list).";
     $("env-msg").hidden = false;
     return;
   }
@@ -734,7 +775,8 @@ $("keylight-button").onclick = async () => {
   try {
     const r = await sapi("POST", "/lighting/keylight", { lit: lit.slice(0, 64), shadow: shadow.slice(0, 64) }, { quiet: true });
     const d = r.direction, el = (Math.asin(Math.max(-1, Math.min(1, d[1]))) * 180 / Math.PI).toFixed(1);
-    toast(`Key light ${el}° up, found in ${r.seconds.toFixed(1)} s (fit ${(100 * r.residual).toFixed(1)} %)`);
+    const size = `${(2 * r.radius_deg).toFixed(2)}° ${r.radius_fitted ? "wide (fitted)" : "wide"}`;
+    toast(`Key light ${el}° up, ${size}, found in ${r.seconds.toFixed(1)} s (fit ${(100 * r.residual).toFixed(1)} %)`);
   } catch (e) {
     $("env-msg").textContent = `Key light: ${e.message}`; $("env-msg").hidden = false;
     toast(e.message, "error", 7000);
