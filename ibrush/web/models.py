@@ -17,7 +17,7 @@ MAX_BACKGROUND_BYTES = 16 * 1024 * 1024
 MAX_ENVMAP_BYTES = 64 * 1024 * 1024
 MAX_WS_MESSAGE = 4096
 #: image downloads (:mod:`ibrush.web.exportbudget`): the largest sizes accepted, the work one
-#: request may cost (lobe evaluations: pixels x lobes; ~10-30 s on a 2-core machine) and how
+#: request may cost (lobe evaluations: pixels x lobes; ~25-40 s on a 2-core machine) and how
 #: long a request waits for the one export slot before a 503
 MAX_EXPORT_HEIGHT = 2048  # env.exr / env.png: height (width = 2 x height)
 MAX_RENDER_SIDE = 4096  # render.png: the image's long side
