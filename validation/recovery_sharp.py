@@ -7,7 +7,12 @@ one one-vertex stroke each, colours = Mitsuba ``direct`` radiance there), the li
 the camera image under the result and under the truth (``direct``, ``spp``, two seeds for the truth's
 own noise); reported: object-pixel relative RMSE of result vs truth, raw and noise-corrected.
 
-    python -m validation.recovery_sharp [--spp 512] [--n 5,20,100]
+``--method keylight``: instead, the key-light search (:class:`ibrush.keylight.KeyLightSearch`) on the
+same points split by brightness as the page's Key light button does (luminance below a third of the
+brightest = shadow, the others lit; one sun + 162 lobes). Reported sun angles are of the strongest sun
+found; ``sun_power`` says how strong it is (a candidate with a few % of the truth's power is no sun).
+
+    python -m validation.recovery_sharp [--spp 512] [--n 5,20,100] [--method multiscale|keylight]
 """
 from __future__ import annotations
 
@@ -18,7 +23,23 @@ import time
 import numpy as np
 
 
-def run(ns=(5, 20, 100), spp=512, res=128, suns=10242, seed=0, mu=None, level_cost=None, log=print):
+def _keylight(sc, strokes, colours):
+    """The key-light search on points split by brightness (module docstring): ``(lighting, info)``."""
+    from ibrush.keylight import KeyLightSearch
+    from ibrush.tonemap import luminance
+
+    lum = luminance(np.asarray(colours))
+    lit = [s for s, l in zip(strokes, lum) if l >= lum.max() / 3]
+    shadow = [s for s, l in zip(strokes, lum) if l < lum.max() / 3]
+    if not lit or not shadow:
+        return None, {"lit": len(lit), "shadow": len(shadow)}
+    r = KeyLightSearch(sc).search(lit, shadow, [])
+    return r.lighting, {"lit": len(lit), "shadow": len(shadow), "painted_fit": r.residual, "score": r.score,
+                        "radius_deg": float(np.degrees(r.radius)), "solve_s": r.seconds}
+
+
+def run(ns=(5, 20, 100), spp=512, res=128, suns=10242, seed=0, mu=None, level_cost=None, method="multiscale",
+        log=print):
     from ibrush import strokes as S
     from ibrush.camera import Camera
     from ibrush.io.mitsuba_scene import reference_dict, render
@@ -47,25 +68,35 @@ def run(ns=(5, 20, 100), spp=512, res=128, suns=10242, seed=0, mu=None, level_co
     for n in ns:
         strokes = [S.from_vertices(sc, [int(v)], colours[k], id=f"p{k}") for k, v in enumerate(pool[:n])]
         t0 = time.perf_counter()
-        kw = {k: v for k, v in (("mu", mu), ("level_cost", level_cost)) if v is not None}
-        solver = MultiscaleSolver(sc, suns=suns, **kw)
-        sol = solver.solve(strokes)
+        if method == "keylight":
+            lighting, info = _keylight(sc, strokes, colours[:n])
+            if lighting is None:
+                log(f"[recovery-sharp] N={n}: no lit / shadow split ({info})")
+                out["cases"].append({"n": n, **info})
+                continue
+        else:
+            kw = {k: v for k, v in (("mu", mu), ("level_cost", level_cost)) if v is not None}
+            solver = MultiscaleSolver(sc, suns=suns, **kw)
+            sol = solver.solve(strokes)
+            lighting = sol.lighting
+            info = {"solve_s": sol.seconds, "lobes": sol.lighting.n, "per_level": sol.per_level,
+                    "painted_fit": sol.relative_error(colours[:n])}
         t = time.perf_counter() - t0
-        img = render(reference_dict(sc, sol.lighting, spp=spp, seed=1, env_height=512))
+        img = render(reference_dict(sc, lighting, spp=spp, seed=1, env_height=512))
         e = rel_rmse(img[..., :3], ref[..., :3], obj)
-        sun = max(sol.lighting.sharp, key=lambda x: x.power().sum()) if sol.lighting.sharp else None
+        sun = max(lighting.sharp, key=lambda x: x.power().sum()) if lighting.sharp else None
         from validation.sunsky import sun_direction
 
         sd = sun_direction(40.0, 30.0)
         case_sun = ({"sun_angle_deg": float(np.degrees(np.arccos(np.clip(sun.direction @ sd, -1, 1)))),
                      "sun_power": sun.power().tolist(), "sun_power_truth": truth_sun.tolist()} if sun else {})
-        case = {**case_sun, "n": n, "error": e, "error_noise_corrected": noise_corrected(e, noise), "seconds": t,
-                "solve_s": sol.seconds, "lobes": sol.lighting.n, "per_level": sol.per_level,
-                "painted_fit": sol.relative_error(colours[:n])}
+        case = {**case_sun, "n": n, "method": method, "error": e, "error_noise_corrected": noise_corrected(e, noise),
+                "seconds": t, **info}
         out["cases"].append(case)
-        log(f"[recovery-sharp] N={n}: object-pixel error {e:.4f} (noise-corrected "
-            f"{case['error_noise_corrected']:.4f}, reference noise {noise:.4f}); {sol.lighting.n} lobes + "
-            f"{sol.per_level['suns']} suns; {t:.1f} s")
+        sun_txt = (f"sun {case_sun['sun_angle_deg']:.2f} deg off, power {np.sum(case_sun['sun_power']):.3f} of "
+                   f"{np.sum(case_sun['sun_power_truth']):.3f}" if sun else "no sun")
+        log(f"[recovery-sharp] N={n} ({method}): object-pixel error {e:.4f} (noise-corrected "
+            f"{case['error_noise_corrected']:.4f}, reference noise {noise:.4f}); {lighting.n} lobes, {sun_txt}; {t:.1f} s")
     return out
 
 
@@ -75,5 +106,7 @@ if __name__ == "__main__":
     ap.add_argument("--n", default="5,20,100")
     ap.add_argument("--mu", type=float, default=None, help="the solver's L1 weight (default ibrush.multiscale.MU)")
     ap.add_argument("--level-cost", type=float, default=None, help="the solver's price ratio between levels")
+    ap.add_argument("--method", choices=("multiscale", "keylight"), default="multiscale")
     a = ap.parse_args()
-    print(json.dumps(run(tuple(int(x) for x in a.n.split(",")), a.spp, mu=a.mu, level_cost=a.level_cost), indent=2))
+    print(json.dumps(run(tuple(int(x) for x in a.n.split(",")), a.spp, mu=a.mu, level_cost=a.level_cost,
+                         method=a.method), indent=2))
