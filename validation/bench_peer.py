@@ -205,6 +205,11 @@ def compare_painted(n=200, budget_s=60.0, peer_spp=1024, judge_spp=4096, classic
         row = {"levels": list(LEVELS[:k]), "dictionary": int(solver.dict.size), "rows_s": t_rows,
                "solve_s": float(np.median(ts)), "recolor_s": t_recolor, "painted": e[0], "held": e[1],
                "lobes": int(sol.lighting.n), "per_level": sol.per_level}
+        if k == len(LEVELS):  # what a user exports: the engine's lighting (fine lobes as a sharp region)
+            ex = task.judge(solver.engine_lighting(sol), spp=judge_spp)
+            row["painted_exported"], row["held_exported"] = ex
+            log(f"[painted] ibrush multiscale as exported (ibrush.allfreq: 804 lobes + sharp region): "
+                f"{ex[0]:.4f} / {ex[1]:.4f}")
         ib.append(row)
         log(f"[painted] ibrush multiscale {LEVELS[:k]}: {e[0]:.4f} / {e[1]:.4f} in {row['solve_s']:.3f} s "
             f"(+ {t_rows:.2f} s one-time rows; recolour re-solve {t_recolor:.3f} s), {sol.lighting.n} lobes")
