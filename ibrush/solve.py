@@ -91,6 +91,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -130,16 +131,19 @@ UNREACHABLE = 1e-9
 
 
 _POOL = None
+_POOL_LOCK = threading.Lock()
 
 
 def _pool():
-    """The solvers' two worker threads (created once; their jobs only read shared data)."""
+    """The solvers' two worker threads, shared by every solver of the process (created once; their
+    jobs only read shared data and never submit jobs themselves, so they cannot deadlock)."""
     global _POOL
-    if _POOL is None:
-        from concurrent.futures import ThreadPoolExecutor
+    with _POOL_LOCK:
+        if _POOL is None:
+            from concurrent.futures import ThreadPoolExecutor
 
-        _POOL = ThreadPoolExecutor(2, thread_name_prefix="ibrush-solver")
-    return _POOL
+            _POOL = ThreadPoolExecutor(2, thread_name_prefix="ibrush-solver")
+        return _POOL
 
 
 def specular_bandwidth(n_base: int) -> float:
