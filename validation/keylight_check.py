@@ -109,7 +109,7 @@ def shadow_ratio(scene, lighting, shadow_ids, surround_ids, spp=4096, env_height
     return float(r[: len(shadow_ids)].mean() / r[len(shadow_ids):].mean())
 
 
-def run(spp=4096, elev=40.0, azim=60.0, sun_radius_deg=None, env_height=512, n_penumbra=None, log=print):
+def run(spp=4096, elev=40.0, azim=60.0, sun_radius_deg=None, env_height=512, n_penumbra=None, count=162, log=print):
     from ibrush.camera import Camera
     from ibrush.keylight import KeyLightSearch
     from ibrush.scene import load_scene
@@ -122,7 +122,7 @@ def run(spp=4096, elev=40.0, azim=60.0, sun_radius_deg=None, env_height=512, n_p
     lit, shadow, others, sh_ids, sur_ids = painted_strokes(sc, truth, spp=spp, env_height=env_height,
                                                            n_penumbra=n_penumbra, log=log)
     t0 = time.perf_counter()
-    ks = KeyLightSearch(sc)
+    ks = KeyLightSearch(sc, count=count)
     t_init = time.perf_counter() - t0
     res = ks.search(lit, shadow, others)
     ang = float(np.degrees(np.arccos(np.clip(res.direction @ truth.sharp[0].direction, -1, 1))))
@@ -150,7 +150,8 @@ if __name__ == "__main__":
     ap.add_argument("--sun-radius", type=float, default=None, help="the true sun's angular radius, degrees (0.25)")
     ap.add_argument("--env-height", type=int, default=512,
                     help="lat-long height of Mitsuba's env map (a disc wider than 3 pixels is splatted into it)")
+    ap.add_argument("--count", type=int, default=162, help="smooth L-SRBFs of the search (162 or 642)")
     ap.add_argument("--penumbra", type=int, default=None,
                     help="penumbra strokes (at most; default 12 with --sun-radius, else 0)")
     a = ap.parse_args()
-    print(json.dumps(run(a.spp, a.elev, a.azim, a.sun_radius, a.env_height, a.penumbra), indent=2))
+    print(json.dumps(run(a.spp, a.elev, a.azim, a.sun_radius, a.env_height, a.penumbra, a.count), indent=2))
