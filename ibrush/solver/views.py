@@ -101,9 +101,12 @@ class RowView:
         ids = np.asarray(ids, np.int64)
         if len(ids) == 0:
             return
-        missing = np.unique(ids[self._slot[ids] < 0])
-        if len(missing) == 0:
+        new = ids[self._slot[ids] < 0]
+        if len(new) == 0:
             return
+        # in order of first appearance: a stroke's rows then sit in consecutive slots, in its own
+        # order, and component_rows reads them as one slice (a row does not depend on its slot)
+        missing = new[np.sort(np.unique(new, return_index=True)[1])]
         t0 = time.perf_counter()
         self._grow(len(missing))
         samples, _, front = self.engine.transfer_samples(self.eye, rows=missing)
@@ -150,11 +153,15 @@ class RowView:
         """``(k, len(ids), nb + len(lobes))`` float64 rows of each colour component; ``lobes`` is a
         list of ``(centre (3,), bandwidth)`` added after the base grid."""
         sl = self.slots(ids)
+        m = len(sl)
+        # consecutive slots (a stroke painted at once): one slice instead of a gather
+        pick = slice(int(sl[0]), int(sl[0]) + m) if m and sl[-1] - sl[0] == m - 1 and bool(np.all(np.diff(sl) == 1)) \
+            else sl
         nb = self._base.shape[2]
-        out = np.empty((self._base.shape[0], len(sl), nb + len(lobes)))
-        out[:, :, :nb] = self._base[:, sl]
+        out = np.empty((self._base.shape[0], m, nb + len(lobes)))
+        out[:, :, :nb] = self._base[:, pick]
         for j, (centre, bw) in enumerate(lobes):
-            out[:, :, nb + j] = self.column(centre, bw)[:, sl]
+            out[:, :, nb + j] = self.column(centre, bw)[:, pick]
         return out
 
     def sample_rows(self, ids) -> np.ndarray:
