@@ -211,3 +211,21 @@ def test_cast_weights_with_every_direction_below_the_horizon_is_zero(scene):
     up = np.nonzero(scene.normals[:, 1] > 0.99)[0][:5]
     w = sharp.cast_weights(scene, np.array([[0.0, -1.0, 0.0], [0.1, -0.99, 0.0]]), 1e-4, rows=up, compact=True)
     assert w.shape == (len(up), 2) and not w.any()
+
+
+def test_ibrush_solve_of_a_saved_multiscale_session_reports_what_the_session_does(scene, painted, tmp_path, capsys):
+    strokes, Y = painted
+    ses = Session(scene, scene_ref=SCENE, solver="multiscale")
+    for s in strokes[:20]:
+        ses.add_stroke(s, solve=False, commit=False)
+    ses.solve()
+    ses.save(tmp_path / "ses")
+    want = {k: r.rendered for k, r in ses.stroke_results().items()}
+    rc = main(["solve", str(tmp_path / "ses"), "--out", str(tmp_path / "o"), "--quiet", "--env-height", "16",
+               "--spp", "4"])
+    capsys.readouterr()
+    assert rc == 0
+    rep = json.loads((tmp_path / "o" / "report.json").read_text())
+    assert rep["solver"] == "multiscale" and rep["sharp"] and rep["n_base"] == 804
+    for r in rep["strokes"]:
+        np.testing.assert_allclose(r["rendered"], want[r["id"]], rtol=1e-4, atol=1e-7)
