@@ -64,3 +64,10 @@ def test_key_light_endpoint_sets_an_undoable_sun(client):
     assert bad.status_code in (400, 404, 422) and "no stroke with id 'nope'" in bad.text
     both = client.post(f"/api/sessions/{sid}/lighting/keylight", json={"lit": [shadow], "shadow": [shadow]})
     assert both.status_code in (400, 422) and "both lit and shadow" in both.text
+    # fit_size false keeps the given size exactly; the reply says whether the size was fitted
+    fixed = client.post(f"/api/sessions/{sid}/lighting/keylight",
+                        json={"lit": lit, "shadow": [shadow], "radius_deg": 1.5, "fit_size": False})
+    assert fixed.status_code == 200, fixed.text
+    assert fixed.json()["radius_fitted"] is False and fixed.json()["radius_deg"] == pytest.approx(1.5)
+    L = client.get(f"/api/sessions/{sid}/lighting").json()
+    assert L["sharp"][0]["radius"] == pytest.approx(1.5 * 3.141592653589793 / 180)
