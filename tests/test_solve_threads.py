@@ -19,7 +19,7 @@ def test_two_threads_give_the_same_bits_as_one():
     for i in range(6):
         d = rng.normal(size=3)
         d[2] = abs(d[2]) + 0.6
-        st.append(S.from_vertices(sc, _patch(sc, d, 0.45), rng.uniform(0.1, 1.5, 3), ("diffuse", "specular")[i % 2],
+        st.append(S.from_vertices(sc, _patch(sc, d, 0.22), rng.uniform(0.1, 1.5, 3), ("diffuse", "specular")[i % 2],
                                   id=f"s{i}"))
     n_rows = sum(s.n_vertices for s in st)
     assert n_rows * 642 >= PARALLEL_ROWS_FROM  # the rows are built on two threads
