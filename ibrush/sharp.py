@@ -191,6 +191,11 @@ class GridVisibility:
     grows with the directions in use (16 KB per direction per 65k vertices), not with the grid."""
 
     BLOCK = 256
+    #: a vertex that needs any ray is cast toward all GRID_COUNT directions at once (16 KB per direction
+    #: for 65k vertices, 41 MB for the whole grid): the fine lobes of the next solve then need no ray
+    #: for the vertices already seen (a new stroke on the 65k bunny: display 0.97 -> 0.20 s; the first
+    #: display pays +2.4 s once; docs/accuracy.md)
+    precast = True
 
     def __init__(self, scene, eps: float):
         self.scene = scene
@@ -245,17 +250,24 @@ class GridVisibility:
         if len(rows) == 0 or len(idx) == 0:
             return np.zeros((len(rows), len(idx)), bool)
         need = ~self._bits(self.done, rows, slots)
-        vr, vq = np.nonzero(need.any(1))[0], np.nonzero(need.any(0))[0]
+        vr = np.nonzero(need.any(1))[0]
         if len(vr):
             if self._mi_scene is None:
                 from .raycast import scene_for
 
                 self._mi_scene = scene_for(self.scene)
-            w = cast_weights(self.scene, grid_directions()[idx[vq]], self.eps, rows=rows[vr],
+            if self.precast:   # a vertex cast at all is cast toward every grid direction (see precast)
+                cidx = np.arange(GRID_COUNT)
+                cslots = self._slots(cidx)
+                vq = np.nonzero((~self._bits(self.done, rows[vr], cslots)).any(0))[0]
+            else:
+                cidx, cslots = idx, slots
+                vq = np.nonzero(need.any(0))[0]
+            w = cast_weights(self.scene, grid_directions()[cidx[vq]], self.eps, rows=rows[vr],
                              mi_scene=self._mi_scene, compact=True) > 0
             self.rays += w.size
-            self._set(self.vis, rows[vr], slots[vq], w)
-            self._set(self.done, rows[vr], slots[vq], np.ones_like(w))
+            self._set(self.vis, rows[vr], cslots[vq], w)
+            self._set(self.done, rows[vr], cslots[vq], np.ones_like(w))
         return self._bits(self.vis, rows, slots)
 
     def weights(self, rows, idx) -> np.ndarray:
