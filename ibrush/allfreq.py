@@ -85,10 +85,13 @@ class MultiscaleFront(Solver):
 
         return preset(self.scene.default_lighting, 162)
 
-    def solve(self, strokes, *, warm: bool = True) -> Solution:
+    def solve(self, strokes, *, warm: bool = True, fixed=()) -> Solution:
         """Solve ``strokes`` with the multi-scale solver; the :class:`~ibrush.solve.Solution`'s
         lighting is the engine's (:meth:`~ibrush.multiscale.MultiscaleSolver.engine_lighting`) and its
-        results what the engine renders (:meth:`results`). ``timings``: ``rows`` (exact transfer of
+        results what the engine renders (:meth:`results`). ``fixed``: sharp lights that stay as they
+        are (the user's key light, an imported sun): what they give each stroke (brush-weighted mean of
+        :func:`ibrush.sharp.sharp_radiance` at its vertices) is taken off its colour before the fit, and
+        they are part of the returned lighting (first) and of its results. ``timings``: ``rows`` (exact transfer of
         strokes not seen before), ``nnls`` (the sparse solve), ``views`` (PRT views of camera
         positions seen for the first time), ``residuals``, ``total``; ``seconds`` excludes ``views``."""
         from threadpoolctl import threadpool_limits
@@ -102,9 +105,12 @@ class MultiscaleFront(Solver):
             return Solution(L, [_res.inactive(s) for s in strokes], time.perf_counter() - t0,
                             ["no enabled strokes to fit: using the scene's default lighting "
                              f"'{self.scene.default_lighting}'"])
+        fixed = [x for x in (fixed or []) if not solver_made(x)]
+        offset = self._fixed_offset(active, fixed) if fixed else None
         with threadpool_limits(1):
-            msol = self.ms.solve(active, warm=warm)
+            msol = self.ms.solve(active, warm=warm, offset=offset)
         L = self.ms.engine_lighting(msol)
+        L.sharp = [x.copy() for x in fixed] + L.sharp
         tv = time.perf_counter()
         for k in {eye_key(s.eye): s.eye for s in active}.values():
             self.view(k)
@@ -125,6 +131,23 @@ class MultiscaleFront(Solver):
                    "total": total, "per_level": msol.per_level, "working": msol.working, "rounds": msol.rounds}
         return Solution(L, results, total - views, warnings, (msol.rounds,), ("multiscale",),
                         int(sum(s.n_vertices for s in active)), timings)
+
+
+    def _fixed_offset(self, strokes, lights) -> np.ndarray:
+        """``(m, 3)``: each stroke's brush-weighted mean radiance under ``lights`` (sharp lights)."""
+        from .sharp import sharp_radiance
+
+        out = np.zeros((len(strokes), 3))
+        by_eye: dict = {}
+        for i, s in enumerate(strokes):
+            by_eye.setdefault(eye_key(s.eye), []).append(i)
+        for g in by_eye.values():
+            ids = np.unique(np.concatenate([strokes[i].vertex_ids for i in g]))
+            I = sharp_radiance(self.engine, strokes[g[0]].eye, lights, "full", vertices=ids).astype(np.float64)
+            for i in g:
+                w = np.asarray(strokes[i].weights, np.float64)
+                out[i] = (w[:, None] * I[np.searchsorted(ids, strokes[i].vertex_ids)]).sum(0) / w.sum()
+        return out
 
 
 def make_solver(kind: str, scene, engine=None, *, count: int = 162, base: Lighting | None = None,

@@ -216,12 +216,17 @@ class MultiscaleSolver:
                 self._rows[keys[i]] = got[keys[i]]
         return np.stack([got[k] for k in keys], 1)
 
-    def solve(self, strokes, *, warm: bool = True) -> MultiscaleSolution:
+    def solve(self, strokes, *, warm: bool = True, offset=None) -> MultiscaleSolution:
+        """Solve the enabled ``strokes``; ``offset (m, 3)`` (one row per enabled stroke): radiance the
+        strokes already receive from lights outside the fit (the user's sharp lights), taken off their
+        colours, so the solution adds only what is missing (``rendered`` is the solution's part alone)."""
         t0 = time.perf_counter()
         active = [s for s in strokes if s.enabled]
         A = self.rows(active) if active else np.zeros((3, 0, self.dict.size + len(self.suns)))
         t1 = time.perf_counter()
         Y = np.array([s.color for s in active], np.float64).reshape(-1, 3)
+        if offset is not None:
+            Y = Y - np.asarray(offset, np.float64).reshape(Y.shape)
         from threadpoolctl import threadpool_limits
 
         with threadpool_limits(1):   # small products: BLAS threads only add overhead on a busy machine

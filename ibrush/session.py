@@ -496,7 +496,8 @@ class Session:
         (default: :attr:`solver_kind`) without changing the session: ``(lighting, solution)``.
         With a base and no enabled stroke the lighting is a copy of the base (``solution``
         reports the strokes, ``None`` without strokes). A solved lighting carries copies of the
-        ``sharp`` lights the user placed (the solve fits its own part only); the sharp lights a
+        ``sharp`` lights the user placed (the paper's solve fits its lobes without them; the
+        multi-scale solve takes what they give each stroke off its colour first); the sharp lights a
         multi-scale solve made before (:func:`ibrush.allfreq.solver_made`) are replaced by the
         new solve's."""
         from .allfreq import solver_made
@@ -508,7 +509,10 @@ class Session:
             L = base.copy()
             L.sharp = [x for x in L.sharp if not solver_made(x)]
             return L, (sv.solve(strokes) if strokes else None)
-        sol = sv.solve(strokes)
+        if getattr(sv, "kind", "paper") == "multiscale":  # it fits around the user's sharp lights
+            sol = sv.solve(strokes, fixed=[x for x in (sharp or []) if not solver_made(x)])
+        else:
+            sol = sv.solve(strokes)
         L = sol.lighting
         if sharp is not None:
             L.sharp = [x.copy() for x in sharp if not solver_made(x)] + [x for x in L.sharp if solver_made(x)]

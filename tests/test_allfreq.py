@@ -229,3 +229,35 @@ def test_ibrush_solve_of_a_saved_multiscale_session_reports_what_the_session_doe
     assert rep["solver"] == "multiscale" and rep["sharp"] and rep["n_base"] == 804
     for r in rep["strokes"]:
         np.testing.assert_allclose(r["rendered"], want[r["id"]], rtol=1e-4, atol=1e-7)
+
+
+def test_multiscale_fits_around_the_users_sun(scene, front, tmp_path):
+    """A sun the user placed stays, and the multi-scale fit adds only what the strokes still miss: the
+    strokes' colours are sun + a dim sky (exact transfer); with the sun in the session's lighting the
+    report matches them, while a fit that ignored the sun would come out far too bright."""
+    from ibrush.sharplight import SharpLight
+
+    sun = SharpLight.disc([0.3, 0.9, 0.3], radius=np.deg2rad(0.5), power=[2.0, 1.9, 1.7], name="key light")
+    D = front.ms.dict
+    sky = np.zeros((D.size, 3))
+    sky[D.level == 0] = 0.05
+    eye = np.array(scene.camera.origin)
+    cand = np.nonzero(np.einsum("ij,ij->i", scene.normals, eye - scene.vertices) > 0)[0]
+    ids = np.random.default_rng(4).choice(cand, 40, replace=False)
+    st = [S.from_vertices(scene, [int(v)], [1, 1, 1], id=f"k{k}") for k, v in enumerate(ids)]
+    A = front.ms.rows(st)
+    sun_part = front._fixed_offset(st, [sun])
+    Y = np.stack([A[c] @ sky[:, c] for c in range(3)], 1) + sun_part
+    assert sun_part.sum() > 0.5 * Y.sum() * 0.5                    # the sun is a good part of the light
+    st = [s.recolored(Y[k]) for k, s in enumerate(st)]
+    ses = Session(scene, scene_ref=SCENE, solver="multiscale", lighting=Lighting.uniform(162).with_sharp(sun))
+    for s in st:
+        ses.add_stroke(s, solve=False, commit=False)
+    ses.solve()
+    assert [x.name for x in ses.lighting.sharp][0] == "key light"
+    got = np.array([r.rendered for r in ses.stroke_results().values()])
+    assert np.linalg.norm(got - Y) / np.linalg.norm(Y) < 0.05
+    blind = front.solve(st)                                         # a fit that does not know the sun
+    both = blind.lighting.with_sharp(sun)
+    over = np.array([r.rendered for r in front.results(st, both)])
+    assert np.linalg.norm(over - Y) / np.linalg.norm(Y) > 0.2               # measured 30 %
