@@ -123,8 +123,6 @@ DIFFUSE_EXPONENT = 0.25
 NORMALIZE = ("mean", "sum")
 #: rows x L-SRBFs of new or changed strokes from which their rows are computed on several threads
 PARALLEL_ROWS_FROM = 200_000
-#: L-SRBFs from which the three channels' NNLS run on two threads (when a core is free)
-PARALLEL_NNLS_FROM = 500
 #: a vertex is unreachable when its largest transfer is below this fraction of the view's scale
 #: (:func:`ibrush.solver.views.transfer_bound`: 0 in practice, back-facing or fully occluded)
 UNREACHABLE = 1e-9
@@ -231,8 +229,7 @@ class Solver:
     gram_threads : int, optional
         Threads of a solve: BLAS threads for the large rank-m products of the normal equations
         (more than 1e8 multiply-adds: a new 2,000-vertex stroke set at 642 lobes), and with 2 the
-        rows of new strokes (:data:`PARALLEL_ROWS_FROM`) and the channels' NNLS
-        (:data:`PARALLEL_NNLS_FROM`) on two worker threads. Default
+        rows of new strokes (:data:`PARALLEL_ROWS_FROM`) on two worker threads. Default
         (:func:`~ibrush.solver.nnls.idle_cores`): 2 when a second core is free (the 1-minute load
         average, which counts the solver's own thread, is at most ``cores - 0.75``), else 1 -- on a
         busy machine a second thread made these steps slower, not faster. The results do not
@@ -631,19 +628,11 @@ class Solver:
                 X[c, live_l] = x
                 iters[c], methods[c] = info.iterations, info.method
 
-        # warm: each channel from its own previous passive set; cold: red first, then green and
-        # blue from red's (the same starts whether the channels run on one thread or two)
-        if passive is None:
-            keep(channel(0, None))
-            todo = [(1, X[0] > 0), (2, X[0] > 0)]
-        else:
-            todo = [(c, passive[c]) for c in range(3)]
-        if self._threads > 1 and nl >= PARALLEL_NNLS_FROM:
-            for res in _pool().map(lambda t: channel(*t), todo):
-                keep(res)
-        else:
-            for t in todo:
-                keep(channel(*t))
+        # warm: each channel from its own previous passive set; cold: each from the previous
+        # channel's solution. (On two worker threads the channels gained nothing on the 2-core
+        # machine: the cold red channel dominates and BLAS's spinning threads compete.)
+        for c in range(3):
+            keep(channel(c, passive[c] if passive is not None else (X[c - 1] > 0 if c else None)))
         timings["nnls"] = time.perf_counter() - tn
         del H
         self._prev = (cols, X.copy())
