@@ -246,19 +246,6 @@ class ViewCache:
         return v, dropped
 
 
-def _display_threads(macs: float):
-    """Up to two BLAS threads for a large display product when the machine has a core free (the
-    web app runs its small algebra on one)."""
-    import contextlib
-
-    if macs < 1e8:
-        return contextlib.nullcontext()
-    from .nnls import blas_controller, idle_cores
-
-    n = idle_cores()
-    return blas_controller().limit(limits=n, user_api="blas") if n > 1 else contextlib.nullcontext()
-
-
 class DisplayViews:
     """Full ``T'`` of the current view for display (every vertex, buried vertices filled), built
     through :meth:`ibrush.transfer.TransferEngine.display_transfer`: the transfer samples of the
@@ -298,9 +285,10 @@ class DisplayViews:
             if len(blocks) > MAX_LOBE_COLUMNS:
                 blocks.pop(next(iter(blocks)))
             K = self.engine.kernel(centres, bandwidths)
-            macs = e["samples"].shape[0] * e["samples"].shape[1] * K.shape[0] * K.shape[1]
-            with _display_threads(macs):
-                blocks[key] = self.engine.display_columns(e["samples"], e["front"], K)
+            # on the caller's BLAS threads (the app runs on one): a second BLAS thread for these
+            # products made the view change slower on the 2-core machine, not faster (Solver.radiance
+            # from a new camera on the 32k scan at load ~1: 134-179 ms against 130-137 ms on one)
+            blocks[key] = self.engine.display_columns(e["samples"], e["front"], K)
         return blocks[key]
 
     def transfer(self, eye, lighting, n_base: int):
