@@ -146,3 +146,40 @@ def test_nan_coordinates_are_refused_with_the_reason(client):
         assert r.status_code == 400, (method, path, r.status_code, r.text)
         assert "NaN or infinite" in r.json()["error"], r.text
     assert client.get(base).status_code == 200  # the session itself still answers, with the reason
+
+
+def test_two_million_faces_open_and_paint_in_the_web_app(tmp_path):
+    """The catalogue's 2,000,000-face mesh (a 1001 x 1001 height field) opened in the app: it is
+    decimated toward the scene's ``target_vertices`` while the session loads, then painted."""
+    n = 1000
+    x, z = np.meshgrid(np.linspace(-1, 1, n + 1), np.linspace(-1, 1, n + 1))
+    V = np.c_[x.ravel(), 0.1 * np.sin(3 * x.ravel()) * np.cos(2 * z.ravel()), z.ravel()]
+    i = (np.arange(n)[:, None] * (n + 1) + np.arange(n)[None, :]).ravel()
+    F = np.r_[np.c_[i, i + n + 1, i + n + 2], np.c_[i, i + n + 2, i + 1]]
+    assert len(F) == 2_000_000
+    d = tmp_path / "scenes" / "two_million"
+    d.mkdir(parents=True)
+    trimesh.Trimesh(V, F, process=False).export(d / "m.ply")
+    (d / "s.toml").write_text('name = "two million faces"\n[mesh]\nfile = "m.ply"\ntarget_vertices = 20000\n'
+                              '[camera]\norigin = [0, 2.2, 2.2]\ntarget = [0, 0, 0]\n'
+                              f'resolution = [{RES}, {RES}]\n[precompute]\nvisibility_resolution = 16\n')
+    app = create_app(SceneCatalog([tmp_path / "scenes"]), tmp_path / "sessions", "builtin:sphere")
+    with TestClient(app, raise_server_exceptions=False) as c:
+        r = c.post("/api/sessions", json={"scene": "dir0:two_million/s.toml"})
+        assert r.status_code == 200, r.text
+        sid = r.json()["id"]
+        t0 = time.time()
+        while time.time() - t0 < 300:
+            st = c.get(f"/api/sessions/{sid}").json()
+            if st.get("ready") or (st.get("progress") or {}).get("error"):
+                break
+            time.sleep(0.1)
+        assert st.get("ready"), st.get("progress")
+        scene = c.app.state.ibrush.loader.get(st["scene_id"]).scene
+        assert 15000 <= scene.n_vertices <= 21000, scene.n_vertices
+        p = _on_model(c, st, [(0.5, 0.5)])
+        r = _ok(c.post(f"/api/sessions/{sid}/strokes", json={
+            "brush": "diffuse", "color": {"srgb": [0.9, 0.3, 0.1]}, "radius": 6, "points": [{"p": p[0].tolist()}],
+            "camera": st["camera"], "gesture": "paint"}))
+        s1 = c.get(f"/api/sessions/{sid}").json()["strokes"][0]
+        assert s1["n_vertices"] > 0 and s1["residual"] is not None
