@@ -46,6 +46,16 @@ def read_user_json(path, kind: str):
         raise IbrushError(f"malformed JSON ({exc})", file=path) from None
 
 
+def read_user_toml(path, kind: str) -> dict:
+    """:func:`read_user_text` parsed as TOML (malformed TOML is an :class:`IbrushError`)."""
+    import tomllib
+
+    try:
+        return tomllib.loads(read_user_text(path, kind))
+    except tomllib.TOMLDecodeError as exc:
+        raise IbrushError(f"malformed TOML ({exc})", file=path) from None
+
+
 def check_format(d, fmt: str, version, kind: str, file=None) -> None:
     """Check the ``format`` / ``version`` header of an ibrush JSON file (lighting, session, ...).
 

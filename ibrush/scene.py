@@ -26,7 +26,7 @@ import numpy as np
 
 from . import mesh as meshmod
 from .camera import Camera
-from .errors import IbrushError, read_user_text
+from .errors import IbrushError, read_user_toml
 
 MESH_SUFFIXES = {".obj", ".ply", ".glb", ".gltf", ".stl", ".off"}
 DEFAULT_MATERIAL = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.7, 0.7]}}
@@ -286,11 +286,7 @@ def build_scene(*, name, raw_parts, up="y", scale=1.0, materials=None, camera=No
 def load_scene_file(path) -> Scene:
     """Load a TOML scene file. Raises :class:`IbrushError` naming the file and field."""
     path = Path(path)
-    text = read_user_text(path, "scene")
-    try:
-        d = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise IbrushError(f"malformed TOML ({exc})", file=path) from None
+    d = read_user_toml(path, "scene")
     known = {"name", "mesh", "parts", "ground", "materials", "camera", "background", "lighting", "precompute"}
     for k in d:
         if k not in known:

@@ -35,11 +35,10 @@ file and the field (cases counted from 1: ``case[2].bounds.rel_rmse``).
 from __future__ import annotations
 
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ibrush.errors import IbrushError, read_user_text
+from ibrush.errors import IbrushError, read_user_toml
 
 from .bounds import Bound, parse_bounds
 
@@ -207,11 +206,7 @@ def load_checks(path) -> list[Case]:
     path = Path(path)
     if path.is_dir():
         raise IbrushError("is a folder, not a CHECKS.toml file", file=path)
-    text = read_user_text(path, "checks")
-    try:
-        d = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise IbrushError(f"malformed TOML ({exc})", file=path) from None
+    d = read_user_toml(path, "checks")
     for k in d:
         if k not in ("defaults", "case"):
             raise IbrushError("unknown top-level key (known: defaults, case)", file=path, field=k)

@@ -43,7 +43,6 @@ whole file has been checked.
 from __future__ import annotations
 
 import itertools
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -304,14 +303,10 @@ def _bound(v, file, fld) -> float:
 
 def load_study(path) -> Study:
     """Read and validate a study file (module docstring)."""
-    from ibrush.errors import read_user_text  # the project's one reader for user files
+    from ibrush.errors import read_user_toml  # the project's one reader for user files
 
     path = Path(path)
-    text = read_user_text(path, "study")
-    try:
-        d = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise IbrushError(f"malformed TOML ({exc})", file=path) from None
+    d = read_user_toml(path, "study")
     return parse_study(d, file=str(path), base=path.resolve().parent)
 
 
