@@ -118,14 +118,7 @@ class MultiscaleFront(Solver):
         tr = time.perf_counter()
         results = self.results(strokes, L)
         t_res = time.perf_counter() - tr
-        warnings = []
-        for r in results:
-            if r.status == "unreachable":
-                warnings.append(f"stroke '{r.id}': none of its {r.n_vertices} vertices can be lit from its view "
-                                "(back-facing or fully occluded); it has no effect")
-            elif r.status == "partial":
-                warnings.append(f"stroke '{r.id}': {r.n_vertices - r.n_reachable} of {r.n_vertices} vertices are "
-                                "back-facing or fully occluded from its view and cannot be lit")
+        warnings = [w for w in map(_res.reach_warning, results) if w is not None]
         total = time.perf_counter() - t0
         timings = {"rows": msol.rows_seconds, "nnls": msol.seconds, "views": views, "residuals": t_res,
                    "total": total, "per_level": msol.per_level, "working": msol.working, "rounds": msol.rounds}

@@ -654,12 +654,8 @@ class Solver:
             n_painted += s.n_vertices
             res = _res.result(s, r.radiance(X), r.reach, lobe_of.get(s.id))
             results.append(res)
-            if res.status == "unreachable":
-                warnings.append(f"stroke '{s.id}': none of its {s.n_vertices} vertices can be lit from its view "
-                                "(back-facing or fully occluded); it has no effect")
-            elif res.status == "partial":
-                warnings.append(f"stroke '{s.id}': {s.n_vertices - res.n_reachable} of {s.n_vertices} vertices are "
-                                "back-facing or fully occluded from its view and cannot be lit")
+            if (w := _res.reach_warning(res)) is not None:
+                warnings.append(w)
         timings["residuals"] = time.perf_counter() - tres
         timings["total"] = time.perf_counter() - t0
         sec = timings["total"] - timings["views"]

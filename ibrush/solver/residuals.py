@@ -78,3 +78,14 @@ def inactive(stroke) -> StrokeResult:
     z = np.zeros(3)
     return StrokeResult(stroke.id, stroke.brush, np.asarray(stroke.color, np.float64).copy(), z, z, float("nan"),
                         stroke.n_vertices, 0, "disabled" if not stroke.enabled else "empty")
+
+
+def reach_warning(r: StrokeResult) -> str | None:
+    """The solve's warning for a stroke the lighting cannot (fully) reach, ``None`` for the others."""
+    if r.status == "unreachable":
+        return (f"stroke '{r.id}': none of its {r.n_vertices} vertices can be lit from its view "
+                "(back-facing or fully occluded); it has no effect")
+    if r.status == "partial":
+        return (f"stroke '{r.id}': {r.n_vertices - r.n_reachable} of {r.n_vertices} vertices are "
+                "back-facing or fully occluded from its view and cannot be lit")
+    return None
