@@ -10,13 +10,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
-import subprocess
-import sys
-import tempfile
-import time
 import urllib.request
 from pathlib import Path
+
+from ibrush.web.bench import served_page
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,70 +29,43 @@ def run(out) -> dict:
     JSON after the key light, "toast": the page's message, "viewer_sun": the viewer's shadow-mapped
     sun ``{on, dir}``, "errors": page errors, "request": the body the page posted to /lighting/keylight,
     "marked": the marked stroke's id, "roles": the key buttons' roles before and after marking}``."""
-    from playwright.sync_api import sync_playwright
 
     result = {}
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    tmp = Path(tempfile.mkdtemp())
-    proc = subprocess.Popen([sys.executable, "-m", "ibrush", "serve", "statue", "--port", str(port), "--no-browser",
-                             "--sessions", str(tmp)], cwd=ROOT, stdout=open(tmp / "serve.log", "wb"),
-                            stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        for _ in range(600):
-            try:
-                urllib.request.urlopen(url + "/", timeout=2)
-                break
-            except OSError:
-                time.sleep(0.2)
-        with sync_playwright() as pw:
-            b = pw.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
-                                   args=["--no-sandbox", "--disable-gpu"])
-            pg = b.new_context(viewport={"width": 1280, "height": 800}).new_page()
-            errors = []
-            pg.on("pageerror", lambda e: errors.append(str(e)))
-            pg.goto(url + "/")
-            pg.wait_for_function("window.ibrushStats && window.ibrushStats.ready", timeout=300_000)
-            sid = pg.evaluate("window.ibrushApp.sid")
-            cam = pg.evaluate("JSON.parse(JSON.stringify(window.ibrushApp.st.camera))")
-            api = f"{url}/api/sessions/{sid}"
-            for p, c in (((0.35, 0.0, -0.35), (0.2, 0.2, 0.24)), ((-0.45, 0.0, -0.15), (0.2, 0.2, 0.24)),
-                         ((1.4, 0.0, 1.0), (0.95, 0.85, 0.7)), ((-1.3, 0.0, 1.2), (0.95, 0.85, 0.7)),
-                         ((0.6, 0.0, 1.5), (0.95, 0.85, 0.7)), ((-0.05, 0.0, -0.55), (0.8, 0.78, 0.75))):
-                _post(api + "/strokes", {"brush": "diffuse", "color": {"srgb": list(c)}, "radius": 14,
-                                         "points": [{"p": list(p)}], "camera": cam})
-            pg.wait_for_function("window.ibrushApp.st.strokes.length === 6", timeout=60_000)
-            marked = pg.evaluate("window.ibrushApp.st.strokes[5].id")
-            key = f'#stroke-list li[data-id="{marked}"] button.key'
-            pg.wait_for_selector(key, timeout=60_000)
-            roles = [pg.get_attribute(key, "data-role") + "/" + pg.get_attribute(key, "data-marked")]
-            for _ in range(2):
-                pg.click(key)
-                roles.append(pg.get_attribute(key, "data-role") + "/" + pg.get_attribute(key, "data-marked"))
-            result["marked"], result["roles"] = marked, roles
-            sent = []
-            pg.on("request", lambda r: sent.append(r.post_data_json) if r.url.endswith("/lighting/keylight") else None)
-            pg.click("#keylight-button")
-            pg.wait_for_function("(window.ibrushApp.st.undo || []).includes('key light')", timeout=300_000)
-            pg.wait_for_timeout(1000)
-            pg.click("#auto-exposure")
-            pg.wait_for_timeout(2000)
-            pg.screenshot(path=str(out))
-            result["toast"] = pg.evaluate("document.body.innerText")
-            # the viewer's shadow-mapped sun (docs/sharp-lights.md): on, along the key light
-            result["viewer_sun"] = pg.evaluate(
-                "({on: window.ibrushViewer.uniforms.uSunOn.value, dir: window.ibrushViewer.sun && "
-                "Array.from(window.ibrushViewer.sun.dir)})")
-            with urllib.request.urlopen(api + "/lighting", timeout=60) as r:
-                result["lighting"] = json.loads(r.read())
-            result["errors"] = errors
-            result["request"] = sent[0] if sent else None
-            b.close()
-    finally:
-        proc.terminate()
-        proc.wait(timeout=30)
+    with served_page("statue", ready_timeout_ms=300_000) as (pg, url, errors):
+        sid = pg.evaluate("window.ibrushApp.sid")
+        cam = pg.evaluate("JSON.parse(JSON.stringify(window.ibrushApp.st.camera))")
+        api = f"{url}/api/sessions/{sid}"
+        for p, c in (((0.35, 0.0, -0.35), (0.2, 0.2, 0.24)), ((-0.45, 0.0, -0.15), (0.2, 0.2, 0.24)),
+                     ((1.4, 0.0, 1.0), (0.95, 0.85, 0.7)), ((-1.3, 0.0, 1.2), (0.95, 0.85, 0.7)),
+                     ((0.6, 0.0, 1.5), (0.95, 0.85, 0.7)), ((-0.05, 0.0, -0.55), (0.8, 0.78, 0.75))):
+            _post(api + "/strokes", {"brush": "diffuse", "color": {"srgb": list(c)}, "radius": 14,
+                                     "points": [{"p": list(p)}], "camera": cam})
+        pg.wait_for_function("window.ibrushApp.st.strokes.length === 6", timeout=60_000)
+        marked = pg.evaluate("window.ibrushApp.st.strokes[5].id")
+        key = f'#stroke-list li[data-id="{marked}"] button.key'
+        pg.wait_for_selector(key, timeout=60_000)
+        roles = [pg.get_attribute(key, "data-role") + "/" + pg.get_attribute(key, "data-marked")]
+        for _ in range(2):
+            pg.click(key)
+            roles.append(pg.get_attribute(key, "data-role") + "/" + pg.get_attribute(key, "data-marked"))
+        result["marked"], result["roles"] = marked, roles
+        sent = []
+        pg.on("request", lambda r: sent.append(r.post_data_json) if r.url.endswith("/lighting/keylight") else None)
+        pg.click("#keylight-button")
+        pg.wait_for_function("(window.ibrushApp.st.undo || []).includes('key light')", timeout=300_000)
+        pg.wait_for_timeout(1000)
+        pg.click("#auto-exposure")
+        pg.wait_for_timeout(2000)
+        pg.screenshot(path=str(out))
+        result["toast"] = pg.evaluate("document.body.innerText")
+        # the viewer's shadow-mapped sun (docs/sharp-lights.md): on, along the key light
+        result["viewer_sun"] = pg.evaluate(
+            "({on: window.ibrushViewer.uniforms.uSunOn.value, dir: window.ibrushViewer.sun && "
+            "Array.from(window.ibrushViewer.sun.dir)})")
+        with urllib.request.urlopen(api + "/lighting", timeout=60) as r:
+            result["lighting"] = json.loads(r.read())
+        result["errors"] = errors
+        result["request"] = sent[0] if sent else None
     return result
 
 

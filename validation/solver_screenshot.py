@@ -10,15 +10,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
-import subprocess
-import sys
-import tempfile
-import time
 import urllib.request
 from pathlib import Path
 
 import numpy as np
+
+from ibrush.web.bench import served_page
 
 ROOT = Path(__file__).resolve().parents[1]
 SUN = np.array([np.cos(np.radians(35)) * np.cos(np.radians(225)), np.sin(np.radians(35)),
@@ -58,60 +55,33 @@ def ground_points(n: int = 48, seed: int = 3):
 def run(out_dir) -> dict:
     """Paint, screenshot (paper), choose multiscale in the page, screenshot; returns ``{"states": the
     page's state after each, "errors": page errors}``."""
-    from playwright.sync_api import sync_playwright
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     pts, shadow = ground_points()
     result = {"states": []}
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    tmp = Path(tempfile.mkdtemp())
-    proc = subprocess.Popen([sys.executable, "-m", "ibrush", "serve", "statue", "--port", str(port), "--no-browser",
-                             "--sessions", str(tmp)], cwd=ROOT, stdout=open(tmp / "serve.log", "wb"),
-                            stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        for _ in range(600):
-            try:
-                urllib.request.urlopen(url + "/", timeout=2)
-                break
-            except OSError:
-                time.sleep(0.2)
-        with sync_playwright() as pw:
-            b = pw.chromium.launch(executable_path="/usr/bin/chromium", headless=True,
-                                   args=["--no-sandbox", "--disable-gpu"])
-            pg = b.new_context(viewport={"width": 1280, "height": 800}).new_page()
-            errors = []
-            pg.on("pageerror", lambda e: errors.append(str(e)))
-            pg.goto(url + "/")
-            pg.wait_for_function("window.ibrushStats && window.ibrushStats.ready", timeout=300_000)
-            sid = pg.evaluate("window.ibrushApp.sid")
-            cam = pg.evaluate("JSON.parse(JSON.stringify(window.ibrushApp.st.camera))")
-            api = f"{url}/api/sessions/{sid}"
-            for p, sh in zip(pts, shadow):
-                c = (0.3, 0.3, 0.36) if sh else (0.95, 0.85, 0.7)
-                _post(api + "/strokes", {"brush": "diffuse", "color": {"srgb": list(c)}, "radius": 5,
-                                         "points": [{"p": [float(x) for x in p]}], "camera": cam})
-            pg.wait_for_function(f"window.ibrushApp.st.strokes.length === {len(pts)}", timeout=120_000)
-            for name in ("paper", "multiscale"):
-                if name == "multiscale":
-                    pg.select_option("#solver", "multiscale")
-                    pg.wait_for_function("window.ibrushApp.st.solver === 'multiscale' && "
-                                         "(window.ibrushApp.st.undo || []).includes('solver multiscale')",
-                                         timeout=300_000)
-                pg.wait_for_timeout(1500)
-                pg.click("#auto-exposure")
-                pg.wait_for_timeout(2500)
-                pg.screenshot(path=str(out_dir / f"web-solver-{name}.png"))
-                result["states"].append(pg.evaluate("JSON.parse(JSON.stringify(window.ibrushApp.st))"))
-            result["lobe_count_text"] = pg.evaluate("document.getElementById('lobe-count').textContent")
-            result["errors"] = errors
-            b.close()
-    finally:
-        proc.terminate()
-        proc.wait(timeout=30)
+    with served_page("statue", ready_timeout_ms=300_000) as (pg, url, errors):
+        sid = pg.evaluate("window.ibrushApp.sid")
+        cam = pg.evaluate("JSON.parse(JSON.stringify(window.ibrushApp.st.camera))")
+        api = f"{url}/api/sessions/{sid}"
+        for p, sh in zip(pts, shadow):
+            c = (0.3, 0.3, 0.36) if sh else (0.95, 0.85, 0.7)
+            _post(api + "/strokes", {"brush": "diffuse", "color": {"srgb": list(c)}, "radius": 5,
+                                     "points": [{"p": [float(x) for x in p]}], "camera": cam})
+        pg.wait_for_function(f"window.ibrushApp.st.strokes.length === {len(pts)}", timeout=120_000)
+        for name in ("paper", "multiscale"):
+            if name == "multiscale":
+                pg.select_option("#solver", "multiscale")
+                pg.wait_for_function("window.ibrushApp.st.solver === 'multiscale' && "
+                                     "(window.ibrushApp.st.undo || []).includes('solver multiscale')",
+                                     timeout=300_000)
+            pg.wait_for_timeout(1500)
+            pg.click("#auto-exposure")
+            pg.wait_for_timeout(2500)
+            pg.screenshot(path=str(out_dir / f"web-solver-{name}.png"))
+            result["states"].append(pg.evaluate("JSON.parse(JSON.stringify(window.ibrushApp.st))"))
+        result["lobe_count_text"] = pg.evaluate("document.getElementById('lobe-count').textContent")
+        result["errors"] = errors
     return result
 
 

@@ -15,6 +15,7 @@ server, so the browser numbers are a pessimistic indication of what a desktop wi
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import statistics
 import subprocess
@@ -36,6 +37,66 @@ def default_scene() -> str | None:
     if root and (Path(root) / DRAGON).exists():
         return str(Path(root) / DRAGON)
     return None
+
+
+#: Chromium's command-line switches for the headless page (no GPU, no background traffic)
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run"]
+
+
+@contextlib.contextmanager
+def served_page(spec: str, viewport=(1280, 800), ready_timeout_ms: int = 600_000,
+                chromium: str = "/usr/bin/chromium"):
+    """``ibrush serve SPEC`` in a subprocess on a free local port (sessions in a temporary folder,
+    its output in ``serve.log`` beside them) and headless Chromium (Playwright) on the page, waited
+    until the page says it is ready (``window.ibrushStats.ready``).
+
+    Yields ``(page, url, errors)``: the Playwright page (``viewport`` = (width, height) CSS pixels),
+    ``http://127.0.0.1:PORT`` and the list collecting the page's uncaught errors. On exit the
+    browser is closed and the server stopped. A server that exits before answering is a
+    ``RuntimeError`` carrying the end of its log."""
+    import socket
+    import urllib.request
+
+    from playwright.sync_api import sync_playwright
+
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    with tempfile.TemporaryDirectory(prefix="ibrush-page-") as tmp:
+        log_path = Path(tmp) / "serve.log"
+        with open(log_path, "wb") as log:
+            proc = subprocess.Popen([sys.executable, "-m", "ibrush", "serve", spec, "--port", str(port),
+                                     "--no-browser", "--sessions", str(Path(tmp) / "sessions")],
+                                    cwd=Path(__file__).resolve().parents[2], stdout=log, stderr=subprocess.STDOUT)
+        url = f"http://127.0.0.1:{port}"
+        try:
+            for _ in range(600):
+                if proc.poll() is not None:
+                    raise RuntimeError(f"ibrush serve exited: {log_path.read_text()[-2000:]}")
+                try:
+                    urllib.request.urlopen(url + "/api/info", timeout=2)
+                    break
+                except OSError:
+                    time.sleep(0.2)
+            with sync_playwright() as pw:
+                b = pw.chromium.launch(executable_path=chromium, headless=True, args=CHROMIUM_ARGS)
+                try:
+                    pg = b.new_context(viewport={"width": viewport[0], "height": viewport[1]}).new_page()
+                    errors: list[str] = []
+                    pg.on("pageerror", lambda e: errors.append(str(e)))
+                    pg.goto(url + "/")
+                    pg.wait_for_function("window.ibrushStats && window.ibrushStats.ready", timeout=ready_timeout_ms)
+                    yield pg, url, errors
+                finally:
+                    b.close()
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(10)
 
 
 def server_side(spec: str, n_points: int = 120, brush: str = "diffuse") -> dict:
@@ -105,104 +166,75 @@ def server_side(spec: str, n_points: int = 120, brush: str = "diffuse") -> dict:
 
 def browser_side(spec: str, seconds: float = 4.0, orbits: int = 5) -> dict:
     """Paint and orbit with real mouse events in headless Chromium against ``ibrush serve``."""
-    import socket
-    import urllib.request
-
-    from playwright.sync_api import sync_playwright
-
-    with socket.socket() as sk:
-        sk.bind(("127.0.0.1", 0))
-        port = sk.getsockname()[1]
-    sessions = tempfile.mkdtemp()
-    proc = subprocess.Popen([sys.executable, "-m", "ibrush", "serve", spec, "--port", str(port), "--no-browser",
-                             "--sessions", sessions], stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        for _ in range(300):
-            try:
-                urllib.request.urlopen(url + "/api/info", timeout=1)
-                break
-            except OSError:
-                time.sleep(0.2)
-        with sync_playwright() as pw:
-            b = pw.chromium.launch(executable_path="/usr/bin/chromium", args=[
-                "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-                "--disable-sync", "--no-first-run"])
-            pg = b.new_page(viewport={"width": 1280, "height": 800})
-            pg.goto(url + "/")
-            pg.wait_for_function("window.ibrushStats && window.ibrushStats.ready", timeout=600_000)
-            pg.wait_for_timeout(500)
-            box = pg.locator("#view3d").bounding_box()
-            cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
-            # find a point on the model near the centre
-            hit = None
-            for dx in range(0, 200, 10):
-                for sx in (1, -1):
-                    if pg.evaluate(f"!!window.ibrushViewer.pick({cx + sx * dx}, {cy})"):
-                        hit = (cx + sx * dx, cy)
-                        break
-                if hit:
+    with served_page(spec) as (pg, url, _errors):
+        pg.wait_for_timeout(500)
+        box = pg.locator("#view3d").bounding_box()
+        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        # find a point on the model near the centre
+        hit = None
+        for dx in range(0, 200, 10):
+            for sx in (1, -1):
+                if pg.evaluate(f"!!window.ibrushViewer.pick({cx + sx * dx}, {cy})"):
+                    hit = (cx + sx * dx, cy)
                     break
-            pg.keyboard.press("b")
-            pg.mouse.move(*hit)
-            pg.mouse.down()
-            t0 = time.time()
-            i = 0
-            import math
+            if hit:
+                break
+        pg.keyboard.press("b")
+        pg.mouse.move(*hit)
+        pg.mouse.down()
+        t0 = time.time()
+        i = 0
+        import math
 
-            while time.time() - t0 < seconds:
-                i += 1
-                pg.mouse.move(hit[0] + 60 * math.sin(i / 15), hit[1] + 40 * math.sin(i / 23))
-                pg.wait_for_timeout(15)
+        while time.time() - t0 < seconds:
+            i += 1
+            pg.mouse.move(hit[0] + 60 * math.sin(i / 15), hit[1] + 40 * math.sin(i / 23))
+            pg.wait_for_timeout(15)
+        pg.mouse.up()
+        pg.wait_for_timeout(1500)
+        rate = pg.evaluate("window.ibrushStats.paintRate")
+        moves = i / seconds
+        # the same with pointer events dispatched inside the page at 60 Hz (no round trip to
+        # the test driver per event: what a user's mouse delivers)
+        pg.keyboard.press("b")
+        synth = pg.evaluate(f"""() => new Promise((resolve) => {{
+          const c = document.getElementById('view3d'); let i = 0;
+          const ev = (type, x, y) => c.dispatchEvent(new PointerEvent(type, {{ bubbles: true, cancelable: true,
+            clientX: x, clientY: y, button: 0, buttons: type === 'pointerup' ? 0 : 1, pointerId: 1,
+            pointerType: 'mouse', isPrimary: true }}));
+          const x0 = {hit[0]}, y0 = {hit[1] + 25};
+          ev('pointerdown', x0, y0);
+          const t0 = performance.now();
+          const timer = setInterval(() => {{
+            i++;
+            ev('pointermove', x0 + 60 * Math.sin(i / 15), y0 + 40 * Math.sin(i / 23));
+            if (performance.now() - t0 > {1000 * seconds}) {{
+              clearInterval(timer); ev('pointerup', x0, y0);
+              setTimeout(() => resolve([window.ibrushStats.paintRate, i * 1000 / (performance.now() - t0)]), 1500);
+            }}
+          }}, 16);
+        }})""")
+        # orbit and release, measure the refresh after the stop
+        refresh = []
+        for k in range(orbits):
+            x0, y0 = box["x"] + 40, box["y"] + 60
+            pg.keyboard.press("n")
+            pg.mouse.move(x0, y0)
+            pg.mouse.down()
+            for j in range(8):
+                pg.mouse.move(x0 + 12 * j * (1 if k % 2 == 0 else -1), y0 + 3 * j)
+                pg.wait_for_timeout(20)
+            pg.evaluate("window.ibrushStats.refreshMs = null")
             pg.mouse.up()
-            pg.wait_for_timeout(1500)
-            rate = pg.evaluate("window.ibrushStats.paintRate")
-            moves = i / seconds
-            # the same with pointer events dispatched inside the page at 60 Hz (no round trip to
-            # the test driver per event: what a user's mouse delivers)
-            pg.keyboard.press("b")
-            synth = pg.evaluate(f"""() => new Promise((resolve) => {{
-              const c = document.getElementById('view3d'); let i = 0;
-              const ev = (type, x, y) => c.dispatchEvent(new PointerEvent(type, {{ bubbles: true, cancelable: true,
-                clientX: x, clientY: y, button: 0, buttons: type === 'pointerup' ? 0 : 1, pointerId: 1,
-                pointerType: 'mouse', isPrimary: true }}));
-              const x0 = {hit[0]}, y0 = {hit[1] + 25};
-              ev('pointerdown', x0, y0);
-              const t0 = performance.now();
-              const timer = setInterval(() => {{
-                i++;
-                ev('pointermove', x0 + 60 * Math.sin(i / 15), y0 + 40 * Math.sin(i / 23));
-                if (performance.now() - t0 > {1000 * seconds}) {{
-                  clearInterval(timer); ev('pointerup', x0, y0);
-                  setTimeout(() => resolve([window.ibrushStats.paintRate, i * 1000 / (performance.now() - t0)]), 1500);
-                }}
-              }}, 16);
-            }})""")
-            # orbit and release, measure the refresh after the stop
-            refresh = []
-            for k in range(orbits):
-                x0, y0 = box["x"] + 40, box["y"] + 60
-                pg.keyboard.press("n")
-                pg.mouse.move(x0, y0)
-                pg.mouse.down()
-                for j in range(8):
-                    pg.mouse.move(x0 + 12 * j * (1 if k % 2 == 0 else -1), y0 + 3 * j)
-                    pg.wait_for_timeout(20)
-                pg.evaluate("window.ibrushStats.refreshMs = null")
-                pg.mouse.up()
-                pg.wait_for_function("window.ibrushStats.refreshMs !== null", timeout=60_000)
-                refresh.append(pg.evaluate("window.ibrushStats.refreshMs"))
-                pg.wait_for_timeout(300)
-            pg.screenshot(path=str(Path("results/web") / "bench_24k.png")) if Path("results/web").exists() else None
-            b.close()
-        return {"browser_paint_updates_per_s": round(rate, 1) if rate else None,
-                "mouse_moves_per_s": round(moves, 1),
-                "browser_paint_updates_per_s_inpage_events": round(synth[0], 1) if synth[0] else None,
-                "inpage_events_per_s": round(synth[1], 1),
-                "refresh_ms": [round(r) for r in refresh], "refresh_ms_median": round(statistics.median(refresh))}
-    finally:
-        proc.kill()
-        proc.wait(10)
+            pg.wait_for_function("window.ibrushStats.refreshMs !== null", timeout=60_000)
+            refresh.append(pg.evaluate("window.ibrushStats.refreshMs"))
+            pg.wait_for_timeout(300)
+        pg.screenshot(path=str(Path("results/web") / "bench_24k.png")) if Path("results/web").exists() else None
+    return {"browser_paint_updates_per_s": round(rate, 1) if rate else None,
+            "mouse_moves_per_s": round(moves, 1),
+            "browser_paint_updates_per_s_inpage_events": round(synth[0], 1) if synth[0] else None,
+            "inpage_events_per_s": round(synth[1], 1),
+            "refresh_ms": [round(r) for r in refresh], "refresh_ms_median": round(statistics.median(refresh))}
 
 
 def main(argv=None) -> int:
