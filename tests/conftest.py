@@ -20,6 +20,23 @@ def shared_file(*parts) -> Path:
     return p
 
 
+CHROMIUM = "/usr/bin/chromium"
+
+
+def require_browser():
+    """Skip the calling test module (module level) unless the page can run: Debian's Chromium,
+    the PyPI ``playwright`` package and three.js in ibrush/web/node_modules. Returns
+    ``playwright.sync_api``."""
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"{CHROMIUM} is not installed (make setup installs Debian's chromium)", allow_module_level=True)
+    api = pytest.importorskip("playwright.sync_api", reason="the PyPI 'playwright' package is not installed")
+    three = Path(__file__).resolve().parents[1] / "ibrush" / "web" / "node_modules" / "three" / "build" / "three.module.js"
+    if not three.exists():
+        pytest.skip("three.js is not installed in ibrush/web/node_modules (make setup runs npm ci)",
+                    allow_module_level=True)
+    return api
+
+
 @pytest.fixture(scope="session")
 def sphere_scene():
     from ibrush.scene import load_scene

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import CHROMIUM, require_browser
 
-CHROMIUM = "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
         "--disable-sync", "--no-first-run"]
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,11 +29,7 @@ SCENE = "sphere"  # scenes/sphere.toml: 2,562 vertices, diffuse, sky lighting
 
 pytestmark = pytest.mark.browser
 
-if not Path(CHROMIUM).exists():
-    pytest.skip(f"{CHROMIUM} is not installed (make setup installs Debian's chromium)", allow_module_level=True)
-playwright_api = pytest.importorskip("playwright.sync_api", reason="the PyPI 'playwright' package is not installed")
-if not (ROOT / "ibrush" / "web" / "node_modules" / "three" / "build" / "three.module.js").exists():
-    pytest.skip("three.js is not installed in ibrush/web/node_modules (make setup runs npm ci)", allow_module_level=True)
+playwright_api = require_browser()
 
 
 def free_port() -> int:

@@ -1,18 +1,12 @@
 """The Key light button in a real browser (headless Chromium via Playwright, ``ibrush serve statue``)."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
+from conftest import require_browser
 
 pytestmark = pytest.mark.browser
-ROOT = Path(__file__).resolve().parents[1]
 
-if not Path("/usr/bin/chromium").exists():
-    pytest.skip("/usr/bin/chromium is not installed (make setup installs Debian's chromium)", allow_module_level=True)
-pytest.importorskip("playwright.sync_api", reason="the PyPI 'playwright' package is not installed")
-if not (ROOT / "ibrush" / "web" / "node_modules" / "three" / "build" / "three.module.js").exists():
-    pytest.skip("three.js is not installed in ibrush/web/node_modules", allow_module_level=True)
+require_browser()
 
 
 def test_key_light_button_puts_a_sun_in_the_lighting(tmp_path):

@@ -1,19 +1,13 @@
 """The Solver menu in a real browser (headless Chromium via Playwright, ``ibrush serve statue``)."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from conftest import require_browser
 
 pytestmark = pytest.mark.browser
-ROOT = Path(__file__).resolve().parents[1]
 
-if not Path("/usr/bin/chromium").exists():
-    pytest.skip("/usr/bin/chromium is not installed (make setup installs Debian's chromium)", allow_module_level=True)
-pytest.importorskip("playwright.sync_api", reason="the PyPI 'playwright' package is not installed")
-if not (ROOT / "ibrush" / "web" / "node_modules" / "three" / "build" / "three.module.js").exists():
-    pytest.skip("three.js is not installed in ibrush/web/node_modules", allow_module_level=True)
+require_browser()
 
 
 def test_solver_menu_re_solves_with_the_multiscale_solver(tmp_path):
