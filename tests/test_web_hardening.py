@@ -20,6 +20,8 @@ from ibrush.web.catalog import SceneCatalog  # noqa: E402
 from ibrush.web.models import MAX_ENVMAP_BYTES  # noqa: E402
 from ibrush.web.server import create_app  # noqa: E402
 
+from test_web_api import wait_ready  # noqa: E402
+
 SCENE = "builtin:sphere"
 
 
@@ -30,21 +32,10 @@ def client(tmp_path_factory):
         yield c
 
 
-def _ready(client, sid, timeout=240):
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        st = client.get(f"/api/sessions/{sid}").json()
-        if st.get("ready"):
-            return st
-        assert not (st.get("progress") or {}).get("error"), st
-        time.sleep(0.1)
-    raise AssertionError("scene did not load")
-
-
 @pytest.fixture(scope="module")
 def session(client):
     sid = client.post("/api/sessions", json={"scene": SCENE}).json()["id"]
-    return sid, _ready(client, sid)
+    return sid, wait_ready(client, sid)
 
 
 def _state(client, sid):
@@ -129,7 +120,7 @@ def test_white_paint_is_bounded_warned_and_its_delta_readable(client):
     from ibrush.tonemap import PAINT_MAX_RELATIVE, ToneMap, luminance
 
     sid = client.post("/api/sessions", json={"scene": SCENE}).json()["id"]
-    st = _ready(client, sid)
+    st = wait_ready(client, sid)
     tm = ToneMap.from_dict(st["tonemap"])
     r = client.post(f"/api/sessions/{sid}/color", json={"srgb": [1.0, 1.0, 1.0], "intensity": 2.0})
     white = np.array(r.json()["hdr"])

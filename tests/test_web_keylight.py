@@ -1,7 +1,6 @@
 """The key-light tool through the web API: POST /api/sessions/{sid}/lighting/keylight."""
 from __future__ import annotations
 
-import time
 import warnings
 
 import pytest
@@ -16,6 +15,8 @@ with warnings.catch_warnings():
 from ibrush.web.catalog import SceneCatalog  # noqa: E402
 from ibrush.web.server import create_app  # noqa: E402
 
+from test_web_api import wait_ready  # noqa: E402
+
 SCENE = "builtin:statue"
 
 
@@ -24,16 +25,6 @@ def client(tmp_path_factory):
     app = create_app(SceneCatalog(), tmp_path_factory.mktemp("sessions"), SCENE)
     with TestClient(app) as c:
         yield c
-
-
-def _ready(client, sid, timeout=240):
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        st = client.get(f"/api/sessions/{sid}").json()
-        if st.get("ready"):
-            return st
-        time.sleep(0.1)
-    raise AssertionError("scene did not load")
 
 
 def _paint(client, sid, st, p, srgb):
@@ -46,7 +37,7 @@ def _paint(client, sid, st, p, srgb):
 
 def test_key_light_endpoint_sets_an_undoable_sun(client):
     sid = client.post("/api/sessions", json={"scene": SCENE}).json()["id"]
-    st = _ready(client, sid)
+    st = wait_ready(client, sid)
     shadow = _paint(client, sid, st, (0.35, 0.0, -0.35), (0.05, 0.05, 0.05))     # next to the statue base
     lit = [_paint(client, sid, st, p, (0.9, 0.85, 0.8)) for p in ((1.6, 0.0, 1.2), (-1.5, 0.0, 1.4))]
     r = client.post(f"/api/sessions/{sid}/lighting/keylight", json={"lit": lit, "shadow": [shadow]})

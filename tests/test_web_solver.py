@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import time
 import warnings
 
 import numpy as np
@@ -18,17 +17,9 @@ with warnings.catch_warnings():
 from ibrush.web.catalog import SceneCatalog  # noqa: E402
 from ibrush.web.server import create_app  # noqa: E402
 
+from test_web_api import wait_ready  # noqa: E402
+
 SCENE = "builtin:statue"
-
-
-def _ready(client, sid, timeout=240):
-    t0 = time.time()
-    while time.time() - t0 < timeout:
-        st = client.get(f"/api/sessions/{sid}").json()
-        if st.get("ready"):
-            return st
-        time.sleep(0.1)
-    raise AssertionError("scene did not load")
 
 
 def _paint(client, sid, st, p, srgb):
@@ -44,7 +35,7 @@ def test_solver_choice_is_undoable_saved_exported_and_reopened(tmp_path):
     app = create_app(SceneCatalog(), folder, SCENE)
     with TestClient(app) as client:
         sid = client.post("/api/sessions", json={"scene": SCENE}).json()["id"]
-        st = _ready(client, sid)
+        st = wait_ready(client, sid)
         assert st["solver"] == "paper"
         for p, c in (((0.35, 0.0, -0.35), (0.05, 0.05, 0.05)), ((1.6, 0.0, 1.2), (0.9, 0.85, 0.8)),
                      ((-1.5, 0.0, 1.4), (0.85, 0.85, 0.9)), ((0.0, 0.0, 1.8), (0.6, 0.6, 0.6))):
@@ -72,7 +63,7 @@ def test_solver_choice_is_undoable_saved_exported_and_reopened(tmp_path):
         assert bad.status_code == 422
     # a new server on the same folder reopens the session with its solver and lighting
     with TestClient(create_app(SceneCatalog(), folder, SCENE)) as client:
-        st = _ready(client, sid)
+        st = wait_ready(client, sid)
         assert st["solver"] == "multiscale"
         L2 = client.get(f"/api/sessions/{sid}/lighting").json()
         np.testing.assert_allclose(L2["coeffs"], L["coeffs"])
