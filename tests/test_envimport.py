@@ -66,10 +66,10 @@ def test_grouped_solve_scales_only_the_painted_side(envfile, shared_scene):
     env, info = import_environment(d / "env.exr", d / "mask.png", count=162, fit_height=32)
     sc = shared_scene("sphere")
     v = int(np.argmax(sc.vertices[:, 1] + 0.3 * sc.vertices[:, 2]))  # near the top, facing the camera
-    from ibrush.engine.pipeline import engine_for
+    from ibrush.engine.pipeline import engine_for, prt_radiance
 
-    L = env.lighting()  # all scales 1: the imported map as it is
-    shown = engine_for(sc).view(np.array(sc.camera.origin), L.centres, L.bandwidths).radiance(L.coeffs)[v]
+    L = env.lighting()  # all scales 1: the imported map as it is (lobes and the sharp lights split off it)
+    shown = prt_radiance(sc, L, sc.camera.origin, engine=engine_for(sc))[0][v]
     target = shown * np.array([2.0, 1.0, 0.5])
     sol = solve_groups(sc, env, [S.from_vertices(sc, [v], target, id="warm")])
     assert sol.residuals[0]["relative"] < 0.02
@@ -123,7 +123,10 @@ def test_bad_input_exits_2_and_writes_nothing(kind, envfile, tmp_path, capsys):
         write_exr(m, np.ones((32, 32, 3), np.float32))
     elif kind in ("nan", "negative"):
         bad = img.copy()
-        bad[3, 4] = np.nan if kind == "nan" else -1.0
+        if kind == "nan":
+            bad[3, 4] = np.nan
+        else:                     # half the rows negated: signed data, not compression ringing
+            bad[::2] *= -1.0
         m = tmp_path / "bad.exr"
         write_exr(m, bad)
     elif kind == "unreadable":

@@ -30,16 +30,24 @@ def test_split_finds_the_lamps_joins_the_seam_and_keeps_the_power():
     img = _map()
     lights, rem, info = split_sharp(img)
     assert len(lights) == 2 and len(info["regions"]) == 2
-    seam = next(x for x in lights if x.pixels.size > 30)
+    assert sorted(x.kind for x in lights) == ["disc", "region"]
+    seam = next(x for x in lights if x.kind == "region")
     cols = seam.pixels % 128
     assert cols.min() == 0 and cols.max() == 127          # one region across the seam
     # grown by one pixel: the 6 x 7 lamp -> 8 x 9
     assert seam.pixels.size == 8 * 9
     np.testing.assert_allclose(sum(x.power() for x in lights) + _power(rem), _power(img), rtol=1e-6)
-    # the kept pixels are exact and zeroed in the remainder
-    for x in lights:
-        np.testing.assert_array_equal(x.radiance, img.reshape(-1, 3)[x.pixels])
-        assert (rem.reshape(-1, 3)[x.pixels] == 0).all()
+    # the region's pixels are exact and zeroed in the remainder
+    np.testing.assert_array_equal(seam.radiance, img.reshape(-1, 3)[seam.pixels])
+    assert (rem.reshape(-1, 3)[seam.pixels] == 0).all()
+    # the small hot lamp (2 x 2 pixels, grown by one) is a disc: its pixels' power, at their direction
+    disc = next(x for x in lights if x.kind == "disc")
+    om = sphere.latlong_pixel_solid_angles(64, 128)
+    np.testing.assert_allclose(disc.power(), np.einsum("hwc,hw->c", img[29:33, 49:53].astype(np.float64),
+                                                       om[29:33, 49:53]), rtol=1e-5)
+    centre = sphere.latlong_pixel_directions(64, 128)[30:32, 50:52].reshape(-1, 3).mean(0)
+    assert np.degrees(np.arccos(disc.direction @ centre / np.linalg.norm(centre))) < 1.0
+    assert (rem[29:33, 49:53] == 0).all()
     assert 0.5 < info["sharp_power_share"] < 1.0
     # the smooth bump is not a lamp
     assert all(np.linalg.norm(x.direction - [0, 0, 1]) > 0.3 for x in lights)
@@ -69,8 +77,11 @@ def test_mask_groups_cut_the_regions_and_scale_them(tmp_path, shared_engine):
     env.scales[env.labels[0, 0]] = [2.0, 1.0, 0.5]
     L = env.lighting()
     edited = env.edited_original().reshape(-1, 3)
-    for x in L.sharp:
-        np.testing.assert_allclose(x.radiance, edited[x.pixels], rtol=1e-6)
+    for x, x0, g in zip(L.sharp, env.sharp, env.sharp_groups):
+        if x.kind == "region":
+            np.testing.assert_allclose(x.radiance, edited[x.pixels], rtol=1e-6)
+        else:   # the hot lamp's disc is scaled with the group its centre falls in
+            np.testing.assert_allclose(x.radiance, x0.radiance * env.scales[g], rtol=1e-6)
     # save / load keeps the sharp pieces and their groups
     save_environment(env, tmp_path / "s")
     back = load_environment(tmp_path / "s")

@@ -116,9 +116,13 @@ def test_check_envmap_rejects_bad_maps():
     with pytest.raises(IbrushError, match="NaN"):
         check_envmap(bad)
     bad = good.copy()
-    bad[0, 0, 0] = -1
+    bad[::2, ::2] = -0.5          # a quarter of the texels negative: 17 % of the power, not ringing
     with pytest.raises(IbrushError, match="negative"):
         check_envmap(bad)
+    ring = good.copy()
+    ring[3, 4, 1] = -0.01         # compression ringing: clamped to 0 (the loading rule)
+    out = check_envmap(ring)
+    assert out[3, 4, 1] == 0 and (out >= 0).all()
 
 
 @pytest.mark.parametrize("kind", ["square", "nan", "negative", "garbage", "missing", "suffix"])
@@ -132,8 +136,8 @@ def test_validate_cli_bad_envmap_exit_2(tmp_path, kind, capsys):
     elif kind == "nan":
         img[3, 4] = np.nan
         write_exr(p, img)
-    elif kind == "negative":
-        img[3, 4] = -0.5
+    elif kind == "negative":      # signed data, far more than compression ringing
+        img[::2, ::2] = -0.5
         write_exr(p, img)
     elif kind == "garbage":
         p.write_bytes(b"this is not an EXR file" * 10)

@@ -105,7 +105,8 @@ def test_import_mask_paint_export_undo_restore(client, session_root, tmp_path):
 BAD_MAPS = [
     ("wide.exr", lambda tmp: _exr(tmp, np.ones((16, 48, 3))), "2:1"),
     ("nan.exr", lambda tmp: _exr(tmp, _with(np.ones((16, 32, 3)), np.nan)), "NaN"),
-    ("neg.exr", lambda tmp: _exr(tmp, _with(np.ones((16, 32, 3)), -1.0)), "negative"),
+    ("neg.exr", lambda tmp: _exr(tmp, np.where(np.arange(16)[:, None, None] % 2, 1.0, -1.0) * np.ones((16, 32, 3))),
+     "negative"),      # signed data (half the rows negative): refused; compression ringing is clamped
     ("junk.exr", lambda tmp: b"this is not an EXR file", "readable"),
     ("sky.png", lambda tmp: mask_png(), "unsupported"),
 ]

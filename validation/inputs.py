@@ -5,8 +5,8 @@
 * nothing: the scene's default lighting preset;
 * a preset name (``ibrush.lighting.model.preset_names()``);
 * a lighting file (``.json``, format ``ibrush-lighting``);
-* an env-map image (``.exr`` / ``.hdr``, lat-long in Mitsuba's convention, aspect 2:1, finite
-  and non-negative): its sharp lights split off at the map's own resolution
+* an env-map image (``.exr`` / ``.hdr``, lat-long in Mitsuba's convention, aspect 2:1, finite,
+  loaded by the rule of :mod:`ibrush.lighting.lossy`: compression ringing clamped): its sharp lights split off at the map's own resolution
   (:func:`ibrush.lighting.envmap.split_sharp`, as ``ibrush import-env`` does; ``split=False`` for the
   plain fit) and the remainder projected onto the L-SRBFs
   (:func:`validation.reference.lighting_from_envmap`); that lighting is what PRT and the
@@ -25,11 +25,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ibrush.core.errors import IbrushError, read_user_json
-from ibrush.lighting.envmap import split_sharp
+from ibrush.lighting.envmap import load_envmap_report, split_sharp
 from ibrush.lighting.model import Lighting, preset, preset_names
 from ibrush.session.model import Session
 
-from .reference import check_envmap, lighting_from_envmap, read_envmap
+from .reference import check_envmap, lighting_from_envmap
 from .sunsky import parse_spec, sunsky_latlong
 
 ENV_SUFFIXES = (".exr", ".hdr", ".pic", ".rgbe")
@@ -47,9 +47,10 @@ class Inputs:
     camera: object = None
 
 
-def envmap_inputs(img, count: int = 162, name: str = "", source: str = "", split: bool = True) -> Inputs:
-    """An env-map image as a validation input: sharp regions split off (unless ``split=False``),
-    the remainder projected onto ``count`` L-SRBFs."""
+def envmap_inputs(img, count: int = 162, name: str = "", source: str = "", split: bool = True, load=None) -> Inputs:
+    """An env-map image as a validation input: sharp lights split off (unless ``split=False``),
+    the remainder projected onto ``count`` L-SRBFs; ``load``: the file's
+    :class:`~ibrush.lighting.lossy.LoadReport` (kept as ``env_fit_error["load"]``)."""
     img = check_envmap(img)
     if split:
         lights, rem, sinfo = split_sharp(img)
@@ -59,6 +60,8 @@ def envmap_inputs(img, count: int = 162, name: str = "", source: str = "", split
     L.sharp = lights
     if sinfo is not None:
         err = {**err, "split": sinfo}
+    if load is not None:
+        err = {**err, "load": load.to_dict()}
     return Inputs(L, source, "envmap", env_image=img, env_fit_error=err)
 
 
@@ -81,7 +84,8 @@ def resolve(scene, spec=None, count: int = 162, split: bool = True) -> Inputs:
         return _session(scene, p)
     suffix = p.suffix.lower()
     if suffix in ENV_SUFFIXES:
-        return envmap_inputs(read_envmap(p), count, name=p.stem, source=str(p), split=split)
+        img, load = load_envmap_report(p)
+        return envmap_inputs(img, count, name=p.stem, source=str(p), split=split, load=load)
     if suffix == ".json":
         d = read_user_json(p, "lighting")
         fmt = d.get("format") if isinstance(d, dict) else None

@@ -248,8 +248,8 @@ def render_vertex_reference(scene, lighting_or_image, camera=None, *, spp: int =
 
 # --------------------------------------------------------------------------- env-map files
 def check_envmap(img, file=None) -> np.ndarray:
-    """Validate an env-map array: ``(H, 2H, 3)``, finite, non-negative (the library's own check,
-    :func:`ibrush.lighting.envmap.check_latlong`). Raises IbrushError."""
+    """Validate an env-map array: ``(H, 2H, 3)``, finite, compression ringing clamped to 0 (the library's
+    own loading rule, :func:`ibrush.lighting.envmap.check_latlong`). Raises IbrushError."""
     return check_latlong(img, file=file)
 
 

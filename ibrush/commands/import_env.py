@@ -1,14 +1,15 @@
 """``ibrush import-env MAP [--mask MASK] --scene SCENE --out SESSION``: an imported HDR map as a session.
 
-The map (EXR or Radiance HDR, any size, 2:1) is split into its sharp lights (the sun and lamps:
-bright connected regions kept at the map's own resolution, :func:`ibrush.lighting.envmap.split_sharp`;
-``--no-split`` turns that off) and a remainder fitted with L-SRBFs (2562 by default) and, with
+The map (EXR or Radiance HDR, any size, 2:1) is loaded by the rule of :mod:`ibrush.lighting.lossy`
+(lossy-compression ringing clamped to 0, with a warning naming its texels and share of the power),
+split into its sharp lights (suns, the moon, lamps, windows: :func:`ibrush.lighting.split.split_sharp`;
+``--no-split`` turns that off) and a remainder fitted with L-SRBFs (642 by default) and, with
 a mask, split into groups; the session folder holds the usual session files plus the original
 map and its fit, labels and group scales (:func:`ibrush.lighting.envmap.save_environment`). Then
 ``ibrush solve SESSION STROKES.json --out DIR`` edits it: one non-negative scale per group and
-channel (:func:`ibrush.lighting.envmap.solve_groups`). Bad input (not 2:1, NaN or negative texels, an
-unreadable file, a mask of the wrong aspect or with too many labels) exits with code 2 and
-writes nothing.
+channel (:func:`ibrush.lighting.envmap.solve_groups`). Bad input (not 2:1, NaN, more negative power
+than ringing, an unreadable file, a mask of the wrong aspect or with too many labels) exits with code 2
+and writes nothing.
 """
 from __future__ import annotations
 
@@ -24,10 +25,12 @@ from pathlib import Path
 def cmd_import_env(args):
     from ..core.errors import IbrushError
     from ..geometry.scene import load_scene
-    from ..lighting.envmap import import_environment, render_fit_error, save_environment
+    from ..lighting.envmap import IMPORT_COUNT, import_environment, render_fit_error, save_environment
+    from ..lighting.split import describe, light_line
     from ..session.model import Session
 
     sc = load_scene(args.scene)
+    args.count = IMPORT_COUNT if args.count is None else args.count
     if args.count not in (162, 642, 2562):
         raise IbrushError("must be 162, 642 or 2562", field="--count")
     out = Path(args.out)
@@ -58,18 +61,19 @@ def cmd_import_env(args):
         shutil.rmtree(tmp, ignore_errors=True)
     print(f"imported {args.map}: {env.original.shape[1]} x {env.original.shape[0]}, {env.base.n} L-SRBFs, "
           f"{env.n_groups} group(s) {info['lobes_per_group']}, in {info['import_seconds']:.1f} s")
+    load = info.get("load") or {}
+    if load.get("message"):
+        print(f"{'warning' if load['shown'] else 'note'}: {load['message']}", file=sys.stderr)
     sp = info.get("split")
     if sp is not None:
-        regs = sp["regions"]
-        print(f"  sharp lights: {len(regs)} region(s), {sum(r['pixels'] for r in regs)} pixels "
-              f"({100 * sp['sharp_pixel_share']:.1f} % of the map), {100 * sp['sharp_power_share']:.1f} % of the power"
-              f" (luminance threshold {sp['threshold']:.3g})")
-        for r in regs:
-            print(f"    {r['name']}: {r['pixels']} pixels, {100 * r['power_share']:.1f} % of the power, "
-                  f"{r['solid_angle_sr']:.4f} sr, direction {r['direction']}")
+        print(f"  sharp lights: {describe(sp)} (split in {info['split_seconds']:.2f} s)")
+        for e in sp["lights"]:
+            print(f"    {light_line(e)}")
         print(f"  L-SRBFs fitted to the remainder ({100 * (1 - sp['sharp_power_share']):.1f} % of the power)")
-    print(f"  map fit: relative RMSE {100 * info['map_rel_rmse_256']:.1f} % (at 256 rows), "
-          f"power ratio {info['power_ratio'][1]:.3f}")
+    print(f"  smooth fit: {info['count']} L-SRBFs in {info['seconds']:.1f} s, relative RMSE "
+          f"{100 * info['smooth_rel_rmse_256']:.1f} % of the remainder they fit (at 256 rows); power ratio "
+          f"{info['power_ratio'][1]:.3f}" + ("; the sharp lights are the map's own pixels (discs: the same power)"
+                                              if sp and sp["lights"] else ""))
     if "render_rel_rmse" in info:
         print(f"  rendering under the fit vs the original (Mitsuba direct): relative RMSE "
               f"{100 * info['render_rel_rmse']:.1f} % (reference noise {100 * info['reference_noise']:.1f} %)")
@@ -151,7 +155,9 @@ def register(sub):
     p.add_argument("--mask", help="image of the map's aspect: flat colors or integer labels, one group each")
     p.add_argument("--scene", required=True, help="scene .toml, mesh file, or built-in scene name")
     p.add_argument("--out", required=True, help="session folder to write")
-    p.add_argument("--count", type=int, default=2562, help="L-SRBFs of the fit (162, 642, 2562; default 2562)")
+    p.add_argument("--count", type=int, default=None,
+                   help="L-SRBFs of the fit (162, 642, 2562; default 642: within 1 %% of the map's lighting on the "
+                        "measured real maps, in about a second)")
     p.add_argument("--fit-height", type=int, default=128, help="rows of the resampled map that is fitted")
     p.add_argument("--render-error", action="store_true",
                    help="also measure the rendering error of the fit through Mitsuba (a few seconds)")

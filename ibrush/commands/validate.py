@@ -44,6 +44,7 @@ def cmd_validate(args):
     from ..engine.pipeline import engine_for
     from ..geometry.camera import Camera
     from ..geometry.scene import load_scene
+    from ..lighting.split import describe
 
     if args.spp < 1 or (args.vertex_spp is not None and args.vertex_spp < 0) or args.path_spp < 0:
         raise IbrushError("sample counts must be positive", field="--spp")
@@ -94,10 +95,11 @@ def cmd_validate(args):
         st = ev.summary["strokes"]
         print(f"  strokes: {st['within_bound']} of {st['n_measured']} consistent strokes within CIEDE2000 "
               f"{st['bound']} (max {st['max_delta_e']:.2f})")
+    if (inp.env_fit_error or {}).get("load", {}).get("message"):
+        print(f"  {'warning' if inp.env_fit_error['load']['shown'] else 'note'}: {inp.env_fit_error['load']['message']}")
     if "split" in (inp.env_fit_error or {}):
         sp = inp.env_fit_error["split"]
-        print(f"  sharp lights: {len(sp['regions'])} region(s), {100 * sp['sharp_pixel_share']:.1f} % of the pixels, "
-              f"{100 * sp['sharp_power_share']:.1f} % of the power; L-SRBFs fitted to the rest")
+        print(f"  sharp lights: {describe(sp)}; L-SRBFs fitted to the rest")
     if "original_envmap" in ev.summary:
         o = ev.summary["original_envmap"]
         print(f"  against Mitsuba under the original map: PRT {o['prt_vs_original']:.2%} "

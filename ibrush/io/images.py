@@ -32,9 +32,11 @@ def write_exr(path, image) -> None:
 
 
 def read_hdr_image(path) -> np.ndarray:
-    """Read an EXR or Radiance HDR file as ``(H, W, 3)`` float32 linear RGB.
+    """Read an EXR or Radiance HDR file as ``(H, W, 3)`` float32 linear RGB, values as stored.
 
-    Raises :class:`IbrushError` for unreadable files, wrong channel layouts, NaN or negative texels.
+    Raises :class:`IbrushError` for unreadable files, wrong channel layouts, NaN or infinite texels.
+    Negative texels (lossy EXR compression rings around bright lights) are returned as they are: an
+    env map's loading rule (:mod:`ibrush.lighting.lossy`) decides whether they are clamped or refused.
     """
     path = Path(path)
     if not path.exists():
@@ -70,8 +72,6 @@ def read_hdr_image(path) -> np.ndarray:
         img = np.stack([img] * 3, -1)
     if not np.isfinite(img).all():
         raise IbrushError(f"{int((~np.isfinite(img)).any(-1).sum())} texels are NaN or infinite", file=path)
-    if (img < 0).any():
-        raise IbrushError(f"{int((img < 0).any(-1).sum())} texels are negative", file=path)
     return img
 
 

@@ -3,7 +3,9 @@
 * :mod:`.srbf` -- Gaussian SRBFs ``G(w; xi, lam) = exp(lam (w.xi - 1))``, their integrals and bandwidth rules;
 * :mod:`.model` -- :class:`~.model.Lighting` (smooth lobes + sharp lights), presets, files, map fits;
 * :mod:`.sharp` -- :class:`~.sharp.SharpLight` (discs and lat-long regions);
-* :mod:`.envmap` -- importing an HDR map: the sharp-light split, the smooth fit, mask groups.
+* :mod:`.lossy` -- the loading rule of a map (lossy-compression ringing clamped, what is refused);
+* :mod:`.split` -- finding a map's sharp lights (a tree of bright components);
+* :mod:`.envmap` -- importing an HDR map: loading, the split, the smooth fit, mask groups.
 
 The face keeps the names the flat ``ibrush.lighting`` module of 0.1 had.
 """
@@ -11,7 +13,7 @@ import lazy_loader as _lazy
 
 __getattr__, __dir__, __all__ = _lazy.attach(
     __name__,
-    submodules=['envmap', 'model', 'sharp', 'srbf'],
+    submodules=['envmap', 'lossy', 'model', 'sharp', 'split', 'srbf'],
     submod_attrs={
         'model': ['FORMAT', 'VERSION', 'READS', 'Lighting', 'fit_latlong', 'PRESETS', 'preset', 'preset_names', 'load_lighting'],
         'sharp': ['SharpLight'],

@@ -1,7 +1,7 @@
 """Importing a lat-long HDR environment map, fitting L-SRBFs to it, and editing it through a mask.
 
 Fit (:func:`fit_lighting`): the map is area-resampled to ``fit_height x 2 fit_height`` (default
-128 x 256), then the non-negative coefficients of ``count`` uniform L-SRBFs (default 2562) minimise the continuous
+128 x 256), then the non-negative coefficients of ``count`` uniform L-SRBFs (default 642 on import) minimise the continuous
 L2 error (:func:`ibrush.lighting.model.fit_latlong`: closed-form Gram matrix, active-set NNLS).
 
 Mask (:func:`load_mask`): an image of the map's aspect whose flat colors (or integer labels) mark
@@ -9,13 +9,16 @@ regions; every L-SRBF joins the group its centre falls in. Editing from strokes 
 non-negative scale per group and RGB channel (:class:`GroupedEnvironment`), which keeps the
 original structure of the map (paper Figure 13 c-d).
 
-Sharp lights (:func:`split_sharp`, on by default): before the fit, the bright connected regions
-of the map (the sun, studio lamps: luminance above ``max(2 x the map's mean, the level above which
-pixels cover 3 % of the sphere)``, grown by one pixel, each holding at least 0.5 % of the power)
-are taken out and kept at the map's own resolution as region lights
+Loading (:func:`load_envmap_report`): the rule of :mod:`ibrush.lighting.lossy` (lossy-compression ringing
+clamped to 0 with one message, a map refused only when its negative texels carry too much power).
+
+Sharp lights (:func:`ibrush.lighting.split.split_sharp`, on by default): before the fit, the suns,
+lamps and windows (a tree of bright components, each judged against its own surround) are taken out and
+kept as disc lights (small round ones: a sun, the moon) or region lights at the map's own resolution
 (:class:`ibrush.lighting.sharp.SharpLight`); the L-SRBFs are fitted to the remainder. On
 studio_small_03 that keeps two softboxes (1.9 % of the pixels, 94 % of the power). With a mask, a
-region is cut along the mask's groups so that each piece is scaled with its group.
+region is cut along the mask's groups so that each piece is scaled with its group (a disc joins the
+group its centre falls in).
 
 Export: :meth:`GroupedEnvironment.edited_original` is the original image at its own resolution with
 each pixel multiplied by its group's scale (sharp where the mask is sharp: the detail of the
@@ -41,30 +44,29 @@ from ..core.tonemap import luminance
 from ..geometry import sphere
 from ..io.images import read_hdr_image, write_exr
 from ..io.mitsuba_scene import reference_dict, render
+from .lossy import LoadReport, check_map
 from .model import Lighting, fit_latlong
-from .sharp import SharpLight
+from .sharp import SharpLight, latlong_pixel_of as _pixel_of
+from .split import describe, split_sharp
 
 
 def check_latlong(img, file=None) -> np.ndarray:
-    """Validate an ``(H, W, 3)`` lat-long HDR image (2:1, finite, non-negative)."""
-    img = np.asarray(img, np.float32)
-    if img.ndim != 3 or img.shape[2] != 3:
-        raise IbrushError(f"expected an RGB image, got shape {img.shape}", file=file)
-    H, W = img.shape[:2]
-    if W != 2 * H:
-        raise IbrushError(f"a lat-long map must be 2:1 (width = 2 x height), this one is {W} x {H}", file=file)
-    if H < 4:
-        raise IbrushError(f"the map is too small ({W} x {H})", file=file)
-    if not np.isfinite(img).all():
-        raise IbrushError(f"{int((~np.isfinite(img)).any(-1).sum())} texels of the map are NaN or infinite", file=file)
-    if (img < 0).any():
-        raise IbrushError(f"{int((img < 0).any(-1).sum())} texels of the map are negative", file=file)
-    return img
+    """Validate an ``(H, W, 3)`` lat-long HDR image by the loading rule (:func:`ibrush.lighting.lossy.check_map`:
+    2:1, finite, compression ringing clamped to 0 and logged, a map with too much negative power refused);
+    returns the clean ``(H, 2H, 3)`` float32 map."""
+    return check_map(img, file=file)[0]
+
+
+def load_envmap_report(path) -> tuple[np.ndarray, LoadReport]:
+    """Read a lat-long HDR map (EXR or Radiance HDR) and apply the loading rule: ``(clean (H, 2H, 3)
+    float32, LoadReport)``; its ``message`` says what was clamped (the CLI, the app and the API show it)."""
+    return check_map(read_hdr_image(path), file=path)
 
 
 def load_envmap(path) -> np.ndarray:
-    """Read and validate a lat-long HDR map (EXR or Radiance HDR), ``(H, 2H, 3)`` float32."""
-    return check_latlong(read_hdr_image(path), file=path)
+    """Read and validate a lat-long HDR map (EXR or Radiance HDR), ``(H, 2H, 3)`` float32
+    (:func:`load_envmap_report` without the report)."""
+    return load_envmap_report(path)[0]
 
 
 def resample(img, height: int) -> np.ndarray:
@@ -101,119 +103,13 @@ def map_error(lighting: Lighting, img, height: int = 256) -> float:
     return float(np.sqrt(((fit - img) ** 2 * ww).sum() / max((img.astype(np.float64) ** 2 * ww).sum(), 1e-30)))
 
 
-# --------------------------------------------------------------------------- sharp regions
-#: defaults of :func:`split_sharp`
-SPLIT_MEAN_FACTOR = 2.0
-SPLIT_MAX_AREA = 0.03
-SPLIT_MIN_SHARE = 0.005
-SPLIT_DILATE = 1
-SPLIT_MAX_REGIONS = 16
-#: a kept region's mean luminance over that of the ring of pixels around it (a lamp's edge is sharp;
-#: the top of a smooth lobe is not a lamp)
-SPLIT_MIN_CONTRAST = 4.0
-SPLIT_RING = 3
-
-
-def _wrap_labels(lab: np.ndarray) -> np.ndarray:
-    """Merge connected-component labels across the lat-long seam (column 0 and W-1) and within
-    each pole row (one direction each); returns relabelled components 1..n (0 = background)."""
-    n = int(lab.max())
-    parent = np.arange(n + 1)
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    def union(a, b):
-        if a and b:
-            ra, rb = find(a), find(b)
-            if ra != rb:
-                parent[max(ra, rb)] = min(ra, rb)
-
-    H = lab.shape[0]
-    for r in range(H):
-        a, b = lab[r, 0], lab[r, -1]
-        union(int(a), int(b))
-        for dr in (-1, 1):
-            if 0 <= r + dr < H:
-                union(int(a), int(lab[r + dr, -1]))
-    for row in (lab[0], lab[-1]):
-        ids = np.unique(row[row > 0])
-        for x in ids[1:]:
-            union(int(ids[0]), int(x))
-    roots = np.array([find(i) for i in range(n + 1)])
-    _, new = np.unique(roots, return_inverse=True)
-    return new[lab]
-
-
-def split_sharp(img, *, threshold: float | None = None, max_area: float = SPLIT_MAX_AREA,
-                min_share: float = SPLIT_MIN_SHARE, dilate: int = SPLIT_DILATE,
-                max_regions: int = SPLIT_MAX_REGIONS, min_contrast: float = SPLIT_MIN_CONTRAST):
-    """Find the sun and lamps of a lat-long map ``img (H, 2H, 3)``: bright connected regions.
-
-    Pixels whose luminance exceeds ``threshold`` (default: ``max(2 x the solid-angle mean
-    luminance, the level above which pixels cover max_area of the sphere)``), grown by
-    ``dilate`` pixels, split into 8-connected components (joined across the seam and at the
-    poles); components holding at least ``min_share`` of the map's luminous power and at least
-    ``min_contrast`` times brighter on average than the ring of pixels around them (so the top of
-    a smooth lobe stays in the SRBF part) are kept (the ``max_regions`` strongest). Returns ``(lights [SharpLight region], remainder (H, W, 3) float32
-    with those pixels zeroed, info)``; ``info["regions"]`` lists each region's pixels, share of
-    the power and solid angle."""
-    from scipy import ndimage
-
-    img = np.asarray(img, np.float32)
-    H, W = img.shape[:2]
-    om = sphere.latlong_pixel_solid_angles(H, W)
-    Y = luminance(img.astype(np.float64))
-    total = float((Y * om).sum())
-    info = {"threshold": None, "regions": [], "sharp_power_share": 0.0, "sharp_pixel_share": 0.0}
-    if total <= 0:
-        return [], img.copy(), info
-    if threshold is None:
-        order = np.argsort(Y.ravel())[::-1]
-        area = np.cumsum(om.ravel()[order]) / (4 * np.pi)
-        k = int(np.searchsorted(area, max_area))
-        level = float(Y.ravel()[order[min(k, len(order) - 1)]])
-        threshold = max(SPLIT_MEAN_FACTOR * total / (4 * np.pi), level)
-    info["threshold"] = float(threshold)
-    mask = Y > threshold
-    if dilate > 0 and mask.any():
-        mask = ndimage.binary_dilation(mask, structure=np.ones((3, 3), bool), iterations=int(dilate))
-    lab, n = ndimage.label(mask, structure=np.ones((3, 3), int))
-    if n == 0:
-        return [], img.copy(), info
-    lab = _wrap_labels(lab)
-    n = int(lab.max())
-    share = np.bincount(lab.ravel(), weights=(Y * om).ravel(), minlength=n + 1)[1:] / total
-    keep = []
-    for i in np.argsort(share)[::-1]:
-        if share[i] < min_share or len(keep) == max_regions:
-            break
-        m = lab == i + 1
-        ring = ndimage.binary_dilation(m, structure=np.ones((3, 3), bool), iterations=SPLIT_RING) & ~mask
-        inside = float((Y * om)[m].sum() / om[m].sum())
-        around = float((Y * om)[ring].sum() / max(om[ring].sum(), 1e-30)) if ring.any() else 0.0
-        if inside >= min_contrast * around:
-            keep.append(int(i) + 1)
-    lights = []
-    rem = img.copy()
-    for rank, lbl in enumerate(keep):
-        m = lab == lbl
-        light = SharpLight.region_from_mask(img, m, name=f"region {rank + 1}")
-        lights.append(light)
-        rem[m] = 0.0
-        info["regions"].append({"name": light.name, "pixels": int(m.sum()), "power_share": float(share[lbl - 1]),
-                                "solid_angle_sr": float(om[m].sum()),
-                                "direction": [round(float(x), 4) for x in light.direction]})
-    info["sharp_power_share"] = float(sum(r["power_share"] for r in info["regions"]))
-    info["sharp_pixel_share"] = float(sum(r["pixels"] for r in info["regions"]) / (H * W))
-    return lights, rem, info
-
-
+# --------------------------------------------------------------------------- sharp lights and mask groups
 def split_by_labels(light: SharpLight, labels) -> list[tuple[int, SharpLight]]:
-    """A region light cut along a label image of its map's size: ``[(label, piece)]``."""
+    """A region light cut along a label image of its map's size: ``[(label, piece)]``; a disc (a sun)
+    is not cut: it joins the group of the pixel its centre falls in."""
+    if light.kind == "disc":
+        lab = np.asarray(labels)
+        return [(int(lab.reshape(-1)[_pixel_of(light.direction[None], *lab.shape)[0]]), light)]
     lab = np.asarray(labels).reshape(-1)[light.pixels]
     out = []
     for g in np.unique(lab):
@@ -326,18 +222,33 @@ class GroupedEnvironment:
         return (self.original * self.scales[self.labels]).astype(np.float32)
 
 
-def import_environment(map_path, mask_path=None, count: int = 2562, fit_height: int = 128, *, split: bool = True,
-                       split_options: dict | None = None):
-    """Load, validate, split (:func:`split_sharp`, unless ``split=False``), fit and group an env
-    map; returns ``(GroupedEnvironment, info)``."""
-    img = load_envmap(map_path)
-    return import_image(img, mask_path, count, fit_height, split=split, split_options=split_options,
-                        source=str(map_path))
+#: the import's L-SRBF count: after the split, 642 lobes fit the remainder of every measured real map to
+#: within 0.8 % (the lighting alone, statue; 162: 3 %); 2562 gain nothing measurable and cost ~26 s of NNLS
+IMPORT_COUNT = 642
 
 
-def import_image(img, mask_path=None, count: int = 2562, fit_height: int = 128, *, split: bool = True,
+def import_environment(map_path, mask_path=None, count: int = IMPORT_COUNT, fit_height: int = 128, *,
+                       split: bool = True, split_options: dict | None = None):
+    """Load (the loading rule of :mod:`ibrush.lighting.lossy`), split (:func:`split_sharp`, unless
+    ``split=False``), fit and group an env map; returns ``(GroupedEnvironment, info)``; ``info["load"]``
+    is the :class:`~ibrush.lighting.lossy.LoadReport` as a dict (``message``: what was clamped)."""
+    img, rep = load_envmap_report(map_path)
+    env, info = import_image(img, mask_path, count, fit_height, split=split, split_options=split_options,
+                             source=str(map_path))
+    info["load"] = rep.to_dict()
+    return env, info
+
+
+def import_image(img, mask_path=None, count: int = IMPORT_COUNT, fit_height: int = 128, *, split: bool = True,
                  split_options: dict | None = None, source: str = ""):
-    """:func:`import_environment` for a validated lat-long image ``(H, 2H, 3)``."""
+    """:func:`import_environment` for a lat-long image ``(H, 2H, 3)`` (checked by :func:`check_latlong`).
+
+    ``info``: the fit's (:func:`fit_lighting`), ``split`` (:func:`ibrush.lighting.split.split_sharp`'s
+    info) and ``split_seconds``, ``smooth_rel_rmse_256`` (the L-SRBFs against the remainder they fit,
+    at 256 rows: what the fit is responsible for; the sharp lights are the map's own pixels, or a disc
+    of the same power), ``map_rel_rmse_256`` (the whole lighting against the whole map at 256 rows; a
+    sun's few hot pixels dominate it, so it says little about renders), ``power_ratio``, ``groups``,
+    ``lobes_per_group``, ``summary`` (one line: what was kept), maybe ``warning``."""
     img = check_latlong(img)
     labels = load_mask(mask_path, img.shape[:2]) if mask_path else np.zeros(img.shape[:2], np.int32)
     t0 = time.perf_counter()
@@ -356,11 +267,14 @@ def import_image(img, mask_path=None, count: int = 2562, fit_height: int = 128, 
     env = GroupedEnvironment(img, labels, L, groups, np.ones((G, 3)), source=source, sharp=sharp,
                              sharp_groups=sharp_groups)
     full = env.lighting()
+    info["smooth_rel_rmse_256"] = map_error(L, rem)
     info["map_rel_rmse_256"] = map_error(full, img)
     info["power_ratio"] = (full.total_power() / np.maximum(
         (img * sphere.latlong_pixel_solid_angles(*img.shape[:2])[..., None]).sum((0, 1)), 1e-30)).tolist()
     info["groups"] = G
     info["lobes_per_group"] = np.bincount(groups, minlength=G).tolist()
+    info["summary"] = (describe(sinfo) if sinfo is not None else "no split (the whole map is fitted with L-SRBFs)") \
+        + f"; {count} L-SRBFs fit the rest to {info['smooth_rel_rmse_256']:.1%} in {info['seconds']:.1f} s"
     if (np.bincount(groups, minlength=G) == 0).any():
         empty = np.nonzero(np.bincount(groups, minlength=G) == 0)[0].tolist()
         info["warning"] = f"mask groups {empty} contain no L-SRBF centre and cannot be edited"
@@ -398,8 +312,11 @@ def save_environment(env: GroupedEnvironment, folder) -> None:
         with open(tmp, "wb") as fh:
             extra = {}
             for i, x in enumerate(env.sharp):
-                extra[f"sharp{i}_pixels"] = x.pixels
-                extra[f"sharp{i}_radiance"] = x.radiance
+                if x.kind == "disc":   # direction (3), radius (rad), radiance (3)
+                    extra[f"sharp{i}_disc"] = np.concatenate([x.direction, [x.radius], x.radiance])
+                else:
+                    extra[f"sharp{i}_pixels"] = x.pixels
+                    extra[f"sharp{i}_radiance"] = x.radiance
             np.savez_compressed(fh, labels=env.labels, centres=env.base.centres, bandwidths=env.base.bandwidths,
                                 coeffs=env.base.coeffs, groups=env.groups, scales=env.scales,
                                 source=np.array(env.source), sharp_groups=np.asarray(env.sharp_groups, np.int64),
@@ -417,8 +334,10 @@ def load_environment(folder) -> GroupedEnvironment | None:
             original = read_hdr_image(folder / ORIGINAL_NAME)
             sg = [int(g) for g in z["sharp_groups"]] if "sharp_groups" in z.files else []
             h, w = original.shape[:2]
-            sharp = [SharpLight("region", radiance=z[f"sharp{i}_radiance"], name=str(z["sharp_names"][i]), height=h,
-                                width=w, pixels=z[f"sharp{i}_pixels"]) for i in range(len(sg))]
+            sharp = [SharpLight("disc", z[f"sharp{i}_disc"][:3], float(z[f"sharp{i}_disc"][3]), z[f"sharp{i}_disc"][4:7],
+                                str(z["sharp_names"][i])) if f"sharp{i}_disc" in z.files
+                     else SharpLight("region", radiance=z[f"sharp{i}_radiance"], name=str(z["sharp_names"][i]), height=h,
+                                     width=w, pixels=z[f"sharp{i}_pixels"]) for i in range(len(sg))]
             env = GroupedEnvironment(original, z["labels"].astype(np.int32), base,
                                      z["groups"].astype(np.int32), z["scales"].astype(np.float64), str(z["source"]),
                                      sharp, sg)

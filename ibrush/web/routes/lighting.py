@@ -111,7 +111,11 @@ async def lighting_envmap(state: AppDep, sid: str, file: UploadFile = File(...))
             doc.strokes = []
             doc.env = EnvRef.make(key, env.scales)
         s.apply(f"environment map {name}", edit)
-        return {"fit": {k: info[k] for k in ("count", "fit_height", "seconds", "map_rel_rmse_256") if k in info}}
+        load = info.get("load") or {}
+        return {"fit": {k: info[k] for k in ("count", "fit_height", "seconds", "map_rel_rmse_256", "smooth_rel_rmse_256",
+                                              "summary") if k in info},
+                "lights": (info.get("split") or {}).get("lights", []),
+                "warning": load.get("message") if load.get("shown") else None}
 
     return await state.run(sid, fn)
 
