@@ -17,7 +17,7 @@ def test_env_upload_splits_a_lamp_and_the_mask_cuts_it(tmp_path):
     from ibrush.lighting.model import Lighting
 
     def lamp(img):
-        img[6:9, 10:14] = 200.0  # a small bright lamp in the sky half
+        img[6:8, 8:16] = 200.0  # a strip lamp in the sky half (a region: a small round one would be a disc)
 
     def both(img):
         img[14:18, 30:34] = 150.0  # a lamp straddling the mask's sky / ground border (row 16)

@@ -244,9 +244,9 @@ def import_image(img, mask_path=None, count: int = IMPORT_COUNT, fit_height: int
     """:func:`import_environment` for a lat-long image ``(H, 2H, 3)`` (checked by :func:`check_latlong`).
 
     ``info``: the fit's (:func:`fit_lighting`), ``split`` (:func:`ibrush.lighting.split.split_sharp`'s
-    info) and ``split_seconds``, ``smooth_rel_rmse_256`` (the L-SRBFs against the remainder they fit,
-    at 256 rows: what the fit is responsible for; the sharp lights are the map's own pixels, or a disc
-    of the same power), ``map_rel_rmse_256`` (the whole lighting against the whole map at 256 rows; a
+    info) and ``split_seconds``, ``map_rel_rmse_resampled`` (the L-SRBFs against the remainder they fit,
+    at ``fit_height`` rows: what the fit is responsible for; the sharp lights are the map's own pixels, or
+    a disc of the same power), ``map_rel_rmse_256`` (the whole lighting against the whole map at 256 rows; a
     sun's few hot pixels dominate it, so it says little about renders), ``power_ratio``, ``groups``,
     ``lobes_per_group``, ``summary`` (one line: what was kept), maybe ``warning``."""
     img = check_latlong(img)
@@ -267,14 +267,13 @@ def import_image(img, mask_path=None, count: int = IMPORT_COUNT, fit_height: int
     env = GroupedEnvironment(img, labels, L, groups, np.ones((G, 3)), source=source, sharp=sharp,
                              sharp_groups=sharp_groups)
     full = env.lighting()
-    info["smooth_rel_rmse_256"] = map_error(L, rem)
     info["map_rel_rmse_256"] = map_error(full, img)
     info["power_ratio"] = (full.total_power() / np.maximum(
         (img * sphere.latlong_pixel_solid_angles(*img.shape[:2])[..., None]).sum((0, 1)), 1e-30)).tolist()
     info["groups"] = G
     info["lobes_per_group"] = np.bincount(groups, minlength=G).tolist()
     info["summary"] = (describe(sinfo) if sinfo is not None else "no split (the whole map is fitted with L-SRBFs)") \
-        + f"; {count} L-SRBFs fit the rest to {info['smooth_rel_rmse_256']:.1%} in {info['seconds']:.1f} s"
+        + f"; {count} L-SRBFs fit the rest to {info['map_rel_rmse_resampled']:.1%} in {info['seconds']:.1f} s"
     if (np.bincount(groups, minlength=G) == 0).any():
         empty = np.nonzero(np.bincount(groups, minlength=G) == 0)[0].tolist()
         info["warning"] = f"mask groups {empty} contain no L-SRBF centre and cannot be edited"

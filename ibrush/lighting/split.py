@@ -221,8 +221,8 @@ def node_stats(node: Node, Y, om, above) -> Node:
 
 
 def select_lights(Y, om, nodes, *, min_contrast: float = MIN_CONTRAST, min_share: float = MIN_SHARE,
-                  max_area: float = MAX_AREA, peaks: bool = True, disc_max_radius: float = DISC_MAX_RADIUS
-                  ) -> list[int]:
+                  max_area: float = MAX_AREA, peaks: bool = True, disc_max_radius: float = DISC_MAX_RADIUS,
+                  grow: int = GROW) -> list[int]:
     """The nodes that become lights (module docstring, step 2): indices, each light followed by the
     peaks found inside it."""
     total = float((Y * om).sum())
@@ -255,7 +255,9 @@ def select_lights(Y, om, nodes, *, min_contrast: float = MIN_CONTRAST, min_share
         out.append(i)
         if not peaks or nodes[i].area <= cap:
             continue
-        px = nodes[i].pixels
+        m = np.zeros(H * W, bool)   # judged on the pixels it will take (grown), as the disc test after peeling is
+        m[nodes[i].pixels] = True
+        px = np.flatnonzero(grow_mask(m.reshape(H, W), grow))
         _, rad, rnd, _ = disc_fit(px, np.repeat(Y.ravel()[px, None], 3, 1), H, W)
         if is_disc(rad, rnd, H, max_radius=disc_max_radius):  # a small round light has no peaks
             continue
@@ -406,7 +408,7 @@ def split_sharp(img, *, min_contrast: float = MIN_CONTRAST, min_share: float = M
         return [], img.copy(), info
     nodes = component_tree(Y, om, min_share=min_share)
     sel = select_lights(Y, om, nodes, min_contrast=min_contrast, min_share=min_share, max_area=max_area,
-                        peaks=peaks, disc_max_radius=disc_max_radius)
+                        peaks=peaks, disc_max_radius=disc_max_radius, grow=grow)
     peak = {i for i in sel if any(j != i and _is_ancestor(nodes, j, i) for j in sel)}
     cur = img.astype(np.float64)
     found = []   # (share, idx, radiance, node, is a disc)

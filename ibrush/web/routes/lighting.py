@@ -112,7 +112,7 @@ async def lighting_envmap(state: AppDep, sid: str, file: UploadFile = File(...))
             doc.env = EnvRef.make(key, env.scales)
         s.apply(f"environment map {name}", edit)
         load = info.get("load") or {}
-        return {"fit": {k: info[k] for k in ("count", "fit_height", "seconds", "map_rel_rmse_256", "smooth_rel_rmse_256",
+        return {"fit": {k: info[k] for k in ("count", "fit_height", "seconds", "map_rel_rmse_256", "map_rel_rmse_resampled",
                                               "summary") if k in info},
                 "lights": (info.get("split") or {}).get("lights", []),
                 "warning": load.get("message") if load.get("shown") else None}
