@@ -234,3 +234,28 @@ def test_dashboard_unavailable_without_bokeh(monkeypatch):
     assert "unavailable" in distributed.dashboard_line(FakeClient())
     monkeypatch.setattr(importlib.util, "find_spec", real)
     assert distributed.dashboard_line(FakeClient()).endswith("http://127.0.0.1:8787/status")
+
+
+def test_study_file_folder_of_maps(tmp_path):
+    """A lighting-case folder is every .exr / .hdr map in it, sorted (the map catalogue, issue 21)."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from ibrush.core.errors import IbrushError
+    from ibrush.io.images import write_exr
+    from validation.studyfile import load_study, parse_study
+
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    for n in ("b.exr", "a.hdr.exr", "c.exr"):
+        write_exr(maps / n, np.ones((8, 16, 3), np.float32))
+    (maps / "notes.txt").write_text("not a map")
+    st = parse_study({"study": {"scenes": ["sphere"], "lighting_cases": [{"folder": "maps"}, "sunsky"]}}, base=tmp_path)
+    assert [c.label for c in st.lighting_cases] == ["a.hdr", "b", "c", "sunsky"]
+    assert parse_study({"study": {"scenes": ["sphere"], "lighting_cases": [
+        {"folder": "gone", "if_present": True}]}}, base=tmp_path).lighting_cases == []
+    with pytest.raises(IbrushError, match="not a folder"):
+        parse_study({"study": {"scenes": ["sphere"], "lighting_cases": [{"folder": "gone"}]}}, base=tmp_path)
+    cat = load_study(Path(__file__).parents[1] / "validation" / "studies" / "maps.toml")
+    assert cat.scenes == ["statue", "teapot"]

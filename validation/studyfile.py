@@ -11,7 +11,8 @@
                                        # (.exr/.hdr, fitted to the L-SRBFs); { file = "x.hdr",
                                        # if_present = true } is skipped where the file is missing
     lighting_cases = ["sunsky"]        # accuracy: env maps (or "sunsky") at the default settings,
-                                       # imported with their sharp lights, also against the original map
+                                       # imported with their sharp lights, also against the original map;
+                                       # { folder = "maps/", if_present = true }: every map in a folder
     seeds = [[1, 2]]                   # accuracy: one row per pair of reference seeds
     spp = 1024                         # per reference render (two per seed pair)
     vertex_spp = 512                   # accuracy: per-vertex reference
@@ -193,6 +194,25 @@ def _lighting(v, base: Path, file, fld) -> LightingSpec | None:
     return LightingSpec(str(p.resolve()), name or p.stem)
 
 
+def _cases(v, base: Path, file, fld) -> list:
+    """The lighting cases of one ``lighting_cases`` entry: a lighting (:func:`_lighting`), or
+    ``{ folder = "maps/", if_present = true }``: every .exr / .hdr map in that folder, sorted by name
+    (a catalogue of maps; none where an ``if_present`` folder is missing)."""
+    if not (isinstance(v, dict) and "folder" in v):
+        return [_lighting(v, base, file, fld)]
+    if set(v) - {"folder", "if_present"} or not isinstance(v["folder"], str):
+        raise _err("a folder of lighting cases takes 'folder' (a path) and optionally 'if_present'", file, fld)
+    p = Path(v["folder"]) if Path(v["folder"]).is_absolute() else base / v["folder"]
+    if not p.is_dir():
+        if v.get("if_present", False):
+            return []
+        raise _err(f"'{v['folder']}' is not a folder", file, fld)
+    maps = sorted(q for q in p.iterdir() if q.suffix.lower() in (".exr", ".hdr"))
+    if not maps:
+        raise _err(f"'{v['folder']}' holds no .exr or .hdr map", file, fld)
+    return [LightingSpec(str(q.resolve()), q.stem) for q in maps]
+
+
 def parse_study(d: dict, file: str = "<study>", base: Path | None = None) -> Study:
     """A :class:`Study` from the parsed TOML ``d`` (paths relative to ``base``)."""
     base = Path(base) if base is not None else Path.cwd()
@@ -214,8 +234,8 @@ def parse_study(d: dict, file: str = "<study>", base: Path | None = None) -> Stu
     lights = [_lighting(v, base, file, f"study.lightings[{i}]")
               for i, v in enumerate(_list(s.get("lightings", ["scene"]), file, "study.lightings"))]
     lights = [x for x in lights if x is not None]
-    cases = [_lighting(v, base, file, f"study.lighting_cases[{i}]")
-             for i, v in enumerate(_list(s.get("lighting_cases", []), file, "study.lighting_cases", nonempty=False))]
+    cases = [c for i, v in enumerate(_list(s.get("lighting_cases", []), file, "study.lighting_cases", nonempty=False))
+             for c in _cases(v, base, file, f"study.lighting_cases[{i}]")]
     for i, c in enumerate(cases):
         if c is not None and (c.spec == "scene" or c.spec.lower().endswith(".json") or c.spec in _presets()):
             raise _err("a lighting case is an env map (.exr/.hdr) or \"sunsky\"", file, f"study.lighting_cases[{i}]")
