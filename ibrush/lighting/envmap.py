@@ -273,7 +273,7 @@ def import_image(img, mask_path=None, count: int = IMPORT_COUNT, fit_height: int
     info["groups"] = G
     info["lobes_per_group"] = np.bincount(groups, minlength=G).tolist()
     info["summary"] = (describe(sinfo) if sinfo is not None else "no split (the whole map is fitted with L-SRBFs)") \
-        + f"; {count} L-SRBFs fit the rest to {info['map_rel_rmse_resampled']:.1%} in {info['seconds']:.1f} s"
+        + f"; {count} L-SRBFs fit the rest (relative RMSE {info['map_rel_rmse_resampled']:.1%} of it) in {info['seconds']:.1f} s"
     if (np.bincount(groups, minlength=G) == 0).any():
         empty = np.nonzero(np.bincount(groups, minlength=G) == 0)[0].tolist()
         info["warning"] = f"mask groups {empty} contain no L-SRBF centre and cannot be edited"

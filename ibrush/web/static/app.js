@@ -693,7 +693,7 @@ async function envUpload(input, path, busy, confirmText) {
   if (!f) return;
   if (confirmText && app.st.strokes.length && !confirm(confirmText)) return;
   const fd = new FormData(); fd.append("file", f);
-  $("env-msg").hidden = true; $("env-msg").classList.remove("info");
+  $("env-msg").hidden = true;
   $("env-busy-text").textContent = busy(f.name);
   $("env-busy").hidden = false;
   $("envmap-button").disabled = $("mask-button").disabled = true;
@@ -701,9 +701,9 @@ async function envUpload(input, path, busy, confirmText) {
   try {
     const r = await sapi("POST", path, fd, { quiet: true });
     if (r?.mask?.warning) { $("env-msg").textContent = r.mask.warning; $("env-msg").hidden = false; }
-    if (r?.fit?.summary) {  // what the import kept (issue 21), and what the loading rule clamped
-      $("env-msg").textContent = (r.warning ? `${f.name}: ${r.warning}. ` : "") + `Kept ${r.fit.summary}.`;
-      $("env-msg").classList.toggle("info", !r.warning); $("env-msg").hidden = false;
+    if (r?.fit) {  // what the loading rule clamped, and what the import kept (issue 21)
+      if (r.warning) { $("env-msg").textContent = `${f.name}: ${r.warning}`; $("env-msg").hidden = false; }
+      $("env-kept").textContent = `${f.name}: ${r.fit.summary}.`; $("env-kept").hidden = false;
     }
     toast(r?.fit ? `Fitted ${r.fit.count} L-SRBFs in ${((performance.now() - t0) / 1000).toFixed(1)} s` : `Mask ${f.name}: ${r?.mask?.groups} groups`);
   } catch (e) {
