@@ -154,7 +154,7 @@ def check_map(img, file=None) -> tuple[np.ndarray, LoadReport]:
     rep.action = "clamped"
     rep.shown = share >= SILENT_SHARE
     rep.message = (f"{rep.negative_texels} texels ({rep.negative_values} channel values) were negative "
-                   f"(lossy-compression ringing, {share:.2%} of the luminous power) and were set to 0"
+                   f"(lossy-compression ringing, {100 * share:.2g}% of the luminous power) and were set to 0"
                    + (f"; the light holding {rep.worst_light_share:.0%} of the power had {rep.worst_light_damage:.0%} "
                       "of its power in negative texels around it, so its power is uncertain by about that much"
                       if rep.worst_light_damage >= DAMAGE_NAMED else ""))
