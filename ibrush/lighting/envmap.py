@@ -40,6 +40,7 @@ from skimage.transform import resize
 from ..core.cache import atomic_path
 from ..core.compat import moved_names
 from ..core.errors import IbrushError
+from ..core.threads import SOLVER_BLAS_THREADS, blas_threads
 from ..core.tonemap import luminance
 from ..geometry import sphere
 from ..io.images import read_hdr_image, write_exr
@@ -80,10 +81,12 @@ def resample(img, height: int) -> np.ndarray:
 
 def fit_lighting(img, count: int = 2562, fit_height: int = 128) -> tuple[Lighting, dict]:
     """Non-negative L-SRBF fit of a lat-long map resampled to ``fit_height`` rows
-    (:func:`ibrush.lighting.model.fit_latlong`). Returns ``(lighting, info)``."""
+    (:func:`ibrush.lighting.model.fit_latlong`, on one BLAS thread: 2.5 s instead of 3.3 s for 642 lobes at
+    load 12 on the 2-core machine). Returns ``(lighting, info)``."""
     t0 = time.perf_counter()
     small = resample(img, fit_height)
-    L = fit_latlong(small, count, name="imported")
+    with blas_threads(SOLVER_BLAS_THREADS):   # small dense NNLS: one thread is faster on a busy machine
+        L = fit_latlong(small, count, name="imported")
     h, w = small.shape[:2]
     fit = L.to_latlong(h, w)
     ww = sphere.latlong_pixel_solid_angles(h, w)[..., None]
