@@ -71,9 +71,11 @@ def cmd_import_env(args):
             print(f"    {light_line(e)}")
         print(f"  L-SRBFs fitted to the remainder ({100 * (1 - sp['sharp_power_share']):.1f} % of the power)")
     print(f"  smooth fit: {info['count']} L-SRBFs in {info['seconds']:.1f} s, relative RMSE "
-          f"{100 * info['map_rel_rmse_resampled']:.1f} % of the remainder they fit (at {info['fit_height']} rows); power ratio "
-          f"{info['power_ratio'][1]:.3f}" + ("; the sharp lights are the map's own pixels (discs: the same power)"
-                                              if sp and sp["lights"] else ""))
+          f"{100 * info['map_rel_rmse_resampled']:.1f} % pixel by pixel against the remainder they fit (at "
+          f"{info['fit_height']} rows), power ratio {info['power_ratio'][1]:.3f}"
+          + ("; the sharp lights are the map's own pixels (discs: the same power); the edges they leave in the "
+             "remainder dominate that RMSE, not what a render sees (--render-error measures that)"
+             if sp and sp["lights"] else ""))
     if "render_rel_rmse" in info:
         print(f"  rendering under the fit vs the original (Mitsuba direct): relative RMSE "
               f"{100 * info['render_rel_rmse']:.1f} % (reference noise {100 * info['reference_noise']:.1f} %)")
