@@ -17,7 +17,7 @@ from ..io.images import write_exr, write_png
 from ..lighting.model import Lighting
 from .images import environment_background, load_background, render_vertex_colors, to_display
 from .pixel_shadows import render_split
-from .sharp_radiance import for_engine, sharp_radiance
+from .sharp_radiance import for_engine, sharp_radiance, uses_grid
 from .transfer import TransferEngine
 from .visibility import compute_visibility
 
@@ -67,14 +67,18 @@ def prt_radiance(scene, lighting: Lighting, eye, *, engine=None, quality: str = 
     return I, view.front
 
 
-def render_prt(scene, lighting: Lighting, camera=None, *, engine=None, spp=4, pixel_shadows: bool = True) -> Rendered:
+def render_prt(scene, lighting: Lighting, camera=None, *, engine=None, spp=4, pixel_shadows: bool = True,
+               pixel_shading: bool = True) -> Rendered:
     """PRT vertex radiance and its image for ``scene`` under ``lighting`` from ``camera`` (sharp
     lights included, :func:`prt_radiance`).
 
-    With sharp lights and ``pixel_shadows`` (the default) the image multiplies each sharp light's
-    unshadowed per-vertex radiance by its visibility per pixel (:mod:`ibrush.engine.pixel_shadows`), so a
-    sun's cast shadow is as crisp as the pixels, not as the mesh; ``Rendered.radiance`` stays the
-    per-vertex PRT radiance. ``pixel_shadows=False`` rasterises the per-vertex radiance."""
+    With sharp lights and ``pixel_shadows`` (the default) the image shades and shadows each sharp light
+    at the pixel (:mod:`ibrush.engine.pixel_shadows`): the part's BRDF at the pixel's interpolated normal
+    and direction to the eye, times the light's visibility there, so a sun's cast shadow and a small
+    light's glossy highlight are as crisp as the pixels, not as the mesh; ``Rendered.radiance`` stays the
+    per-vertex PRT radiance. ``pixel_shading=False`` keeps the per-pixel visibility but interpolates each
+    light's unshadowed per-vertex radiance instead (the image before issue 22); ``pixel_shadows=False``
+    rasterises the per-vertex radiance."""
     cam = camera or scene.camera
     eng = engine or engine_for(scene)
     if lighting.sharp and pixel_shadows:
@@ -83,7 +87,11 @@ def render_prt(scene, lighting: Lighting, camera=None, *, engine=None, spp=4, pi
         lobes = view.radiance(lighting.coeffs)
         se = for_engine(eng)
         I, front = lobes + se.radiance(eye, lighting.sharp), view.front
-        rgb, alpha = render_split(scene, lobes, se.unshadowed(eye, lighting.sharp), lighting.sharp, cam, spp=spp)
+        vertex_lights = [lt for lt in lighting.sharp if not pixel_shading or uses_grid(lt)]
+        U = iter(se.unshadowed(eye, vertex_lights) if vertex_lights else [])
+        unshadowed = [next(U) if not pixel_shading or uses_grid(lt) else None for lt in lighting.sharp]
+        rgb, alpha = render_split(scene, lobes, unshadowed, lighting.sharp, cam, engine=eng if pixel_shading else None,
+                                  spp=spp)
     else:
         I, front = prt_radiance(scene, lighting, cam.origin, engine=eng)
         rgb, alpha = render_vertex_colors(scene, I, cam, spp=spp)

@@ -1,34 +1,29 @@
-"""The PRT image with the sharp lights' visibility per pixel (crisp cast shadows).
+"""The PRT image with the sharp lights shaded and shadowed at each pixel.
 
 Per vertex (:mod:`ibrush.engine.sharp_radiance`), a sun's cast shadow is a step *between* vertices that the
-rasteriser then interpolates across the receiver's triangles: on a ground of 8 cm triangles the
-edge is a 8 cm ramp, where Mitsuba's is a few millimetres. Real-time engines split a light's
-contribution into a smooth **unshadowed** part, shaded per vertex or per pixel, times a **per-pixel
-visibility** (a shadow map). The PRT image does the same:
+rasteriser then interpolates across the receiver's triangles (on a ground of 8 cm triangles an 8 cm
+ramp, where Mitsuba's edge is a few millimetres), and a glossy highlight of a small light is a peak
+between vertices that linear interpolation flattens (the gold teapot's handle, spout and lid rim). The
+PRT image therefore shades every sharp light at the camera sample itself:
 
-    ``L(p) = lerp(I_lobes)(p) + sum_s lerp(U_s)(p) * v_s(p)``
+    ``L(p) = lerp(I_lobes)(p) + sum_s U_s(p) v_s(p)``
 
-for each camera sample hitting surface point ``p`` (shading normal ``n``), where
+for each camera sample hitting surface point ``p``, where ``lerp(X)`` is the barycentric interpolation
+of per-vertex radiance ``X (n_vertices, 3)`` across the hit triangle (exactly what
+:func:`ibrush.engine.images.render_vertex_colors` draws), ``I_lobes = T' L`` the lobe sum, and ``U_s``
+(the light's quadrature times the part's tabulated BRDF and the cosine at ``p``'s interpolated shading
+normal and direction to the eye) and ``v_s`` (its BRDF x cosine weighted visible share, from shadow rays
+cast with Mitsuba ``ray_test`` from ``p``) are defined in :mod:`ibrush.engine.pixel_lights`, which also
+holds the arrays and the numpy reference. A light shaded per vertex there takes ``U_s`` from the
+interpolated per-vertex unshadowed radiance (``unshadowed``).
 
-* ``lerp(X)`` is the barycentric interpolation of the per-vertex radiance ``X (n_vertices, 3)``
-  across the hit triangle (exactly what :func:`ibrush.engine.images.render_vertex_colors` draws);
-* ``I_lobes`` is the lobe sum ``T' L`` and ``U_s`` the sharp light ``s`` **without** visibility
-  (:meth:`ibrush.engine.sharp_radiance.SharpEngine.unshadowed`: the same quadrature, tabulated BRDF and cosine,
-  ``V = 1``);
-* ``v_s(p) = sum_k cos_k V(p, w_k) / sum_k cos_k`` (``cos_k = max(0, n . w_k)``, 0 where every
-  ``cos_k`` is 0) is the cosine-weighted visible fraction of the light, from ``K`` shadow rays per
-  sample (``SAMPLES_PER_LIGHT``), Mitsuba ``ray_test`` from ``p`` (``si.spawn_ray``: the
-  reference's own offset) toward directions ``w_k`` drawn stratified over the light's support: for
-  a disc uniformly over its cap (the penumbra of a 0.5 deg sun), for a region over its power-weighted
-  quadrature clusters (:func:`ibrush.engine.sharp_radiance.quadrature`, full quality) through an equal-power table
-  of ``TABLE_SIZE`` entries.
-
-The camera samples are Mitsuba's own (the scene's sensor, box filter, ``spp`` independent
-samples per pixel), through a small Python integrator, so the image lines up pixel for pixel with
-the references and with :func:`~ibrush.engine.images.render_vertex_colors`; hits on the back of a
-triangle (shading frame) are black like the area emitter there. The per-vertex radiance the engine
-reports (``Rendered.radiance``, the web stream, per-vertex metrics) keeps the per-vertex
-visibility; only the image sharpens.
+The camera samples are Mitsuba's own (the scene's sensor, box filter) through a small Python
+integrator, so the image lines up pixel for pixel with the references and with
+:func:`~ibrush.engine.images.render_vertex_colors`; hits on the back of a triangle (shading frame)
+are black like the area emitter there. The sampler is :data:`SAMPLER`. The quadrature runs as one
+Dr.Jit symbolic loop per light (its directions and powers gathered per iteration), so the kernel does
+not grow with the quadrature. The per-vertex radiance the engine reports (``Rendered.radiance``, the web
+stream, per-vertex metrics) keeps the per-vertex path; only the image changes.
 
 Units: linear RGB radiance; directions world frame (+Y up), unit.
 """
@@ -37,16 +32,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.backend import drjit, mitsuba
-from ..core.tonemap import luminance
-from ..geometry import sphere
+from ..core.tonemap import LUMINANCE_WEIGHTS
 from ..geometry.raycast import mitsuba_mesh
-from ..lighting.sharp import SharpLight
-from .sharp_radiance import quadrature
+from ..materials.brdftable import table_coords_dr
+from .pixel_lights import TABLE_SIZE, part_brdfs, pixel_light, region_table, shadow_rays  # noqa: F401
 
-#: shadow rays per camera sample and light, by kind
-SAMPLES_PER_LIGHT = {"disc": 4, "region": 16}
-#: entries of a region's equal-power direction table
-TABLE_SIZE = 512
 #: Mitsuba sampler of the camera and shadow samples: low-discrepancy (``ldsampler``) when ``spp`` is a
 #: power of two, else ``multijitter``. At 16 spp they halve the noise of a crisp edge against
 #: ``independent`` (statue under sun + sky, shadow region: 3.9 % vs 9.5 % from Mitsuba).
@@ -55,103 +45,175 @@ SAMPLER = "ldsampler"
 _integrator_class = None
 
 
-def region_table(light: SharpLight, size: int = TABLE_SIZE) -> np.ndarray:
-    """``(size, 3)`` world unit directions: the region's full quadrature clusters, each repeated in
-    proportion to its luminous power (inverse CDF at ``(i + 0.5) / size``), so a uniform index is
-    a power-weighted pick."""
-    dirs, power = quadrature(light, "full")
-    w = np.maximum(np.asarray(luminance(power), np.float64), 0.0)
-    if w.sum() <= 0:
-        w = np.ones(len(dirs))
-    cdf = np.cumsum(w) / w.sum()
-    idx = np.minimum(np.searchsorted(cdf, (np.arange(size) + 0.5) / size), len(dirs) - 1)
-    return np.ascontiguousarray(dirs[idx], np.float32)
+class _Setup:
+    """The Dr.Jit side of one render: per light its quadrature (``mi.Vector3f`` / ``mi.Color3f``,
+    ``Q``) or ``None`` (per vertex), the tables of all lights end to end, per part its BRDF texture
+    or constant, the number of shadow rays."""
+
+    def __init__(self, lights, brdfs):
+        mi, dr = mitsuba(), drjit()
+        self.n = len(lights)
+        self.quad = []
+        for pl in lights:
+            if pl.per_vertex or len(pl.dirs) == 0:
+                self.quad.append(None)
+            else:
+                self.quad.append((mi.Vector3f(np.ascontiguousarray(pl.dirs.T)),
+                                  mi.Color3f(np.ascontiguousarray(pl.power.T)), len(pl.dirs)))
+        self.table_size = len(lights[0].table) if lights else TABLE_SIZE
+        tables = np.concatenate([pl.table for pl in lights]) if lights else np.zeros((0, 3), np.float32)
+        self.tables = mi.Vector3f(np.ascontiguousarray(tables.T, np.float32))
+        self.rays = shadow_rays(lights)
+        self.parts = []
+        for b in brdfs:
+            if b.lambertian:
+                self.parts.append(("const", mi.Color3f(*map(float, b.rgb))))
+            else:
+                data = np.ascontiguousarray(b.table.data[..., :3], np.float32)
+                tex = mi.Texture3f(mi.TensorXf(data), filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp,
+                                   use_accel=False)
+                self.parts.append(("table", (tex, data.shape[:3], bool(b.table.cell_centred))))
 
 
 def _make_integrator_class():
     mi, dr = mitsuba(), drjit()
+    wy = [float(x) for x in LUMINANCE_WEIGHTS]
 
-    class SharpShadowIntegrator(mi.SamplingIntegrator):
-        """First hit: ``vertex_color`` plus, per light ``i``, ``vertex_sharp{i}`` times its
-        stochastic visibility (module docstring). ``self.lights``: list of ``("disc", (frame t,
-        b, d) as mi.Vector3f, cos_max, k)`` or ``("region", table mi.Vector3f, size, k)``."""
+    def lum(c):
+        return wy[0] * c[0] + wy[1] * c[1] + wy[2] * c[2]
+
+    class PixelShadingIntegrator(mi.SamplingIntegrator):
+        """First hit: ``vertex_color`` (the interpolated lobes) plus every sharp light shaded and
+        shadowed at the hit (module docstring). ``self.setup``: a :class:`_Setup`."""
 
         def __init__(self, props):
             super().__init__(props)
-            self.lights = []
+            self.setup = None
 
         def sample(self, scene, sampler, ray, medium=None, active=True):
+            S = self.setup
             si = scene.ray_intersect(ray, active)
             valid = si.is_valid() & (mi.Frame3f.cos_theta(si.wi) > 0)
             L = si.shape.eval_attribute_3("vertex_color", si, valid)
-            n = si.sh_frame.n
-            for i, (kind, data, param, k) in enumerate(self.lights):
-                num = mi.Float(0.0)
-                den = mi.Float(0.0)
-                for j in range(k):
-                    if kind == "disc":
-                        t, b, c = data
-                        u1 = sampler.next_1d(valid)
-                        u2 = (j + sampler.next_1d(valid)) / k
-                        ct = 1.0 - u1 * (1.0 - param)
-                        st = dr.safe_sqrt(1.0 - ct * ct)
-                        s, co = dr.sincos(2.0 * dr.pi * u2)
-                        d = t * (st * co) + b * (st * s) + c * ct
+            if S is None or S.n == 0:
+                return dr.select(valid, L, 0.0), si.is_valid(), []
+            wo = si.wi
+            if len(S.parts) > 1:
+                part = mi.UInt32(dr.round(si.shape.eval_attribute_1("vertex_part", si, valid)))
+            else:
+                part = None
+
+            def brdf(wl, act):
+                """RGB BRDF (cosine excluded) at the hit for local light direction ``wl``."""
+                ok = act & (wl.z > 0)
+                if not S.parts:   # no BRDF given (lights shaded per vertex): the cosine-weighted share
+                    return dr.select(ok, mi.Color3f(1.0), mi.Color3f(0.0))
+                f = mi.Color3f(0.0)
+                for pi, (kind, data) in enumerate(S.parts):
+                    m = ok if part is None else ok & (part == pi)
+                    if kind == "const":
+                        f = dr.select(m, data, f)
                     else:
-                        u = (j + sampler.next_1d(valid)) / k
-                        idx = dr.minimum(mi.UInt32(u * param), param - 1)
-                        d = dr.gather(mi.Vector3f, data, idx, valid)
-                    cos = dr.dot(n, d)
-                    ok = valid & (cos > 0)
-                    blocked = scene.ray_test(si.spawn_ray(d), ok)
-                    den += dr.select(ok, cos, 0.0)
-                    num += dr.select(ok & ~blocked, cos, 0.0)
-                v = dr.select(den > 0, num / dr.maximum(den, 1e-20), 0.0)
-                L += si.shape.eval_attribute_3(f"vertex_sharp{i}", si, valid) * v
+                        tex, shape, cc = data
+                        v = tex.eval(table_coords_dr(wl, wo, shape, cc), m)
+                        f = dr.select(m, mi.Color3f(v[0], v[1], v[2]), f)
+                return f
+
+            U = []
+            for s in range(S.n):
+                q = S.quad[s]
+                if q is None:
+                    U.append(si.shape.eval_attribute_3(f"vertex_sharp{s}", si, valid))
+                    continue
+                dirs, power, count = q
+
+                def cond(i, acc):
+                    return valid & (i < count)
+
+                def body(i, acc):
+                    d = dr.gather(mi.Vector3f, dirs, i)
+                    wl = si.to_local(d)
+                    f = brdf(wl, valid)
+                    acc += dr.gather(mi.Color3f, power, i) * f * dr.maximum(wl.z, 0.0)
+                    return i + 1, acc
+
+                _, acc = dr.while_loop((dr.zeros(mi.UInt32, dr.width(valid)), dr.zeros(mi.Color3f, dr.width(valid))),
+                                       cond, body, labels=("i", "acc"), label=f"sharp light {s}")
+                U.append(acc)
+            Y = [dr.maximum(lum(u), 0.0) for u in U]
+            cum = []
+            tot = mi.Float(0.0)
+            for y in Y:
+                tot = tot + y
+                cum.append(tot)
+            num = [mi.Float(0.0) for _ in range(S.n)]
+            den = [mi.Float(0.0) for _ in range(S.n)]
+            K = S.rays
+            for k in range(K):
+                t = (k + sampler.next_1d(valid)) * (1.0 / K) * tot
+                chosen = mi.UInt32(0)
+                for s in range(S.n - 1):
+                    chosen += dr.select(cum[s] < t, 1, 0)
+                u = sampler.next_1d(valid)
+                idx = chosen * S.table_size + dr.minimum(mi.UInt32(u * S.table_size), S.table_size - 1)
+                d = dr.gather(mi.Vector3f, S.tables, idx, valid)
+                wl = si.to_local(d)
+                ok = valid & (wl.z > 0) & (tot > 0)
+                y = lum(brdf(wl, ok)) * wl.z
+                ok &= y > 0
+                blocked = scene.ray_test(si.spawn_ray(d), ok)
+                for s in range(S.n):
+                    mine = ok & (chosen == s)
+                    den[s] += dr.select(mine, y, 0.0)
+                    num[s] += dr.select(mine & ~blocked, y, 0.0)
+            num_all, den_all = sum(num[1:], num[0]), sum(den[1:], den[0])
+            v_all = dr.select(den_all > 0, num_all / dr.maximum(den_all, 1e-30), 0.0)
+            for s in range(S.n):
+                v = dr.select(den[s] > 0, num[s] / dr.maximum(den[s], 1e-30), v_all)
+                L += U[s] * v
             return dr.select(valid, L, 0.0), si.is_valid(), []
 
         def aov_names(self):
             return []
 
         def to_string(self):
-            return "SharpShadowIntegrator[]"
+            return "PixelShadingIntegrator[]"
 
-    return SharpShadowIntegrator
-
-
-def _light_data(light: SharpLight, samples_per_light: dict):
-    mi = mitsuba()
-    k = int(samples_per_light[light.kind])
-    if light.kind == "disc":
-        c = np.asarray(light.direction, np.float64)
-        t, b = (np.asarray(x, np.float64).reshape(3) for x in sphere.tangent_frame(c))
-        vec = [mi.Vector3f(*map(float, x)) for x in (t, b, c)]
-        return ("disc", vec, float(np.cos(light.radius)), k)
-    table = region_table(light)
-    return ("region", mi.Vector3f(np.ascontiguousarray(table.T)), len(table), k)
+    return PixelShadingIntegrator
 
 
-def render_split(scene, smooth, unshadowed, lights, camera=None, *, spp: int = 16, seed: int = 0,
-                 samples_per_light: dict | None = None):
+def render_split(scene, smooth, unshadowed, lights, camera=None, *, engine=None, spp: int = 16, seed: int = 0):
     """Render the PRT image ``(rgb (H, W, 3), alpha (H, W))`` float32 from per-vertex ``smooth``
-    radiance ``(n_vertices, 3)`` (the lobes) and, for each sharp light of ``lights``, its
-    unshadowed per-vertex radiance ``unshadowed[i] (n_vertices, 3)`` times its per-pixel
-    visibility (module docstring). ``rgb`` is not premultiplied (0 where ``alpha`` is 0), as
-    :func:`ibrush.engine.images.render_vertex_colors` returns it."""
+    radiance ``(n_vertices, 3)`` (the lobes) and the sharp ``lights`` (:class:`~ibrush.lighting.sharp.SharpLight`)
+    shaded and shadowed per pixel (module docstring). With the transfer ``engine`` (its BRDF tables) the
+    lights are shaded at the pixel, except those :func:`~ibrush.engine.pixel_lights.pixel_light` marks per
+    vertex; without it every light is. ``unshadowed[i] (n_vertices, 3)`` is light ``i``'s per-vertex
+    unshadowed radiance (:meth:`~ibrush.engine.sharp_radiance.SharpEngine.unshadowed`), needed for the
+    lights shaded per vertex (``None`` or a list with ``None`` entries where none is). ``rgb`` is not
+    premultiplied (0 where ``alpha`` is 0), as :func:`ibrush.engine.images.render_vertex_colors` returns it."""
     global _integrator_class
 
     mi = mitsuba()
     if _integrator_class is None:
         _integrator_class = _make_integrator_class()
     cam = camera or scene.camera
-    spl = dict(SAMPLES_PER_LIGHT, **(samples_per_light or {}))
+    pls = [pixel_light(light) for light in lights]
+    if engine is None:
+        pls = [pl.__class__(**{**pl.__dict__, "per_vertex": True}) for pl in pls]
+    unshadowed = list(unshadowed) if unshadowed is not None else [None] * len(pls)
     clean = lambda a: np.ascontiguousarray(np.maximum(np.nan_to_num(np.asarray(a, np.float32)), 0.0))  # noqa: E731
     m = mitsuba_mesh(scene.vertices, scene.faces, scene.normals, name="prt",
                      bsdf={"type": "diffuse", "reflectance": 0.0}, vertex_colors=clean(smooth))
-    for i, u in enumerate(unshadowed):
-        m.add_attribute(f"vertex_sharp{i}", 3, mi.Float(clean(u).ravel()))
+    for i, (pl, u) in enumerate(zip(pls, unshadowed)):
+        if pl.per_vertex:
+            if u is None:
+                raise ValueError(f"sharp light {i} is shaded per vertex: give its unshadowed radiance")
+            m.add_attribute(f"vertex_sharp{i}", 3, mi.Float(clean(u).ravel()))
+    brdfs = part_brdfs(engine) if engine is not None else [None]
+    if len(brdfs) > 1:
+        m.add_attribute("vertex_part", 1, mi.Float(np.asarray(scene.vertex_part, np.float32)))
     integ = _integrator_class(mi.Properties())
-    integ.lights = [_light_data(light, spl) for light in lights]
+    integ.setup = _Setup(pls, brdfs if engine is not None else [])
     sensor = cam.mitsuba_dict(spp=spp, seed=seed)
     kind = SAMPLER if SAMPLER != "ldsampler" or (spp & (spp - 1)) == 0 else "multijitter"
     sensor["sampler"] = {"type": kind, "sample_count": int(spp), "seed": int(seed)}
