@@ -94,3 +94,50 @@ def test_no_sharp_lights_keeps_the_vertex_image(shadow_scene):
     a = render_prt(sc, L, engine=eng, spp=4)
     b = render_prt(sc, L, engine=eng, spp=4, pixel_shadows=False)
     np.testing.assert_array_equal(a.rgb, b.rgb)
+
+
+GOLD_SPHERE = """name = "coarse_gold_sphere"
+[mesh]
+builtin = "sphere"
+params = { subdivisions = 2, radius = 1.0 }
+[materials.default]
+type = "roughconductor"
+distribution = "ggx"
+alpha = 0.2
+material = "Au"
+[camera]
+origin = [0.0, 0.6, 3.6]
+target = [0.0, 0.0, 0.0]
+fov = 40
+resolution = [48, 48]
+"""
+
+
+def test_glossy_highlight_of_a_small_light_is_shaded_per_pixel(tmp_path):
+    """A coarse (162-vertex) gold sphere under a 3 degree disc: the highlight is a peak between
+    vertices that interpolated per-vertex radiance flattens; shaded at the pixel it is Mitsuba's."""
+    from ibrush.geometry.scene import load_scene
+
+    (tmp_path / "s.toml").write_text(GOLD_SPHERE)
+    sc = load_scene(tmp_path / "s.toml")
+    eng = engine_for(sc, progress=False)
+    key = np.array([0.3, 0.5, 1.0]) / np.linalg.norm([0.3, 0.5, 1.0])
+    L = Lighting.uniform(162, (1e-3,) * 3).with_sharp(SharpLight.disc(key, np.radians(3.0), power=(2, 2, 2)))
+    pix = render_prt(sc, L, engine=eng, spp=16)
+    vert = render_prt(sc, L, engine=eng, spp=16, pixel_shading=False)
+    np.testing.assert_array_equal(pix.radiance, vert.radiance)  # the per-vertex radiance is unchanged
+    r1, r2 = (render(reference_dict(sc, L, spp=256, seed=s, env_height=16)) for s in (1, 2))
+    ref = 0.5 * (r1[..., :3] + r2[..., :3])
+    obj = (r1[..., 3] > 0.999) & (r2[..., 3] > 0.999) & (pix.alpha > 0.999)
+    noise = np.linalg.norm((r1 - r2)[..., :3][obj]) / np.linalg.norm((r1 + r2)[..., :3][obj])
+
+    def err(r):
+        e = np.linalg.norm((r.rgb - ref)[obj]) / np.linalg.norm(ref[obj])
+        return np.sqrt(max(e * e - noise * noise, 0.0))
+
+    hi = obj & (ref.sum(-1) > 0.5 * ref[obj].sum(-1).max())
+    assert hi.sum() >= 4  # the view holds the highlight
+    peak = lambda r: float(r.rgb[hi].sum(-1).mean() / ref[hi].sum(-1).mean())  # noqa: E731
+    assert err(pix) < 0.04, (err(pix), noise)  # measured 2.8 % (noise 4.3 %)
+    assert err(vert) > 2 * err(pix), (err(vert), err(pix))  # 48 %: the peak at half its height
+    assert abs(peak(pix) - 1) < 0.05 and abs(peak(vert) - 1) > 2 * abs(peak(pix) - 1), (peak(pix), peak(vert))

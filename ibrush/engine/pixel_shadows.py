@@ -64,6 +64,19 @@ class _Setup:
         tables = np.concatenate([pl.table for pl in lights]) if lights else np.zeros((0, 3), np.float32)
         self.tables = mi.Vector3f(np.ascontiguousarray(tables.T, np.float32))
         self.rays = shadow_rays(lights)
+        # shadow rays to a region shaded here go to its quadrature clusters in proportion to their
+        # contribution at the pixel (P_q f cos); the others draw from their equal-power table
+        sampled = [i for i, q in enumerate(self.quad) if q is not None and lights[i].kind == "region"]
+        self.order = sampled + [i for i in range(self.n) if i not in sampled]
+        self.n_is = len(sampled)
+        self.none = 0xFFFFFFFF
+        self.is_quad = self.is_light = None
+        if sampled:
+            d = np.concatenate([lights[i].dirs for i in sampled])
+            self.is_quad = (mi.Vector3f(np.ascontiguousarray(d.T)),
+                            mi.Color3f(np.ascontiguousarray(np.concatenate([lights[i].power for i in sampled]).T)),
+                            len(d))
+            self.is_light = mi.UInt32(np.concatenate([np.full(len(lights[i].dirs), i, np.uint32) for i in sampled]))
         self.parts = []
         for b in brdfs:
             if b.lambertian:
@@ -141,25 +154,48 @@ def _make_integrator_class():
                                        cond, body, labels=("i", "acc"), label=f"sharp light {s}")
                 U.append(acc)
             Y = [dr.maximum(lum(u), 0.0) for u in U]
-            cum = []
+            cum = []   # cumulative luminance over the lights in S.order (the importance-sampled ones first)
             tot = mi.Float(0.0)
-            for y in Y:
-                tot = tot + y
+            for s in S.order:
+                tot = tot + Y[s]
                 cum.append(tot)
+            tot_is = cum[S.n_is - 1] if S.n_is else mi.Float(0.0)
+            K = S.rays
+            ts = [(k + sampler.next_1d(valid)) * (1.0 / K) * tot for k in range(K)]
+            picks = [dr.full(mi.UInt32, S.none, dr.width(valid)) for _ in range(K)]
+            if S.n_is:   # pass 2: the cluster whose cumulative contribution holds t_k
+                dirs_is, power_is, count_is = S.is_quad
+
+                def cond2(i, run, *idx):
+                    return valid & (i < count_is)
+
+                def body2(i, run, *idx):
+                    wl = si.to_local(dr.gather(mi.Vector3f, dirs_is, i))
+                    c = dr.maximum(lum(dr.gather(mi.Color3f, power_is, i) * brdf(wl, valid)) * wl.z, 0.0)
+                    new = run + c
+                    idx = tuple(dr.select((c > 0) & (run <= t) & (t < new), i, j) for t, j in zip(ts, idx))
+                    return (i + 1, new, *idx)
+
+                _, _, *picks = dr.while_loop((dr.zeros(mi.UInt32, dr.width(valid)), dr.zeros(mi.Float, dr.width(valid)),
+                                              *picks), cond2, body2, label="shadow-ray clusters")
             num = [mi.Float(0.0) for _ in range(S.n)]
             den = [mi.Float(0.0) for _ in range(S.n)]
-            K = S.rays
-            for k in range(K):
-                t = (k + sampler.next_1d(valid)) * (1.0 / K) * tot
-                chosen = mi.UInt32(0)
-                for s in range(S.n - 1):
-                    chosen += dr.select(cum[s] < t, 1, 0)
+            for t, pick in zip(ts, picks):
+                chosen = mi.UInt32(S.order[0])
+                for j in range(1, S.n):
+                    chosen = dr.select(cum[j - 1] < t, S.order[j], chosen)
+                importance = t < tot_is
+                got = importance & (pick != S.none)
                 u = sampler.next_1d(valid)
                 idx = chosen * S.table_size + dr.minimum(mi.UInt32(u * S.table_size), S.table_size - 1)
-                d = dr.gather(mi.Vector3f, S.tables, idx, valid)
+                d = dr.gather(mi.Vector3f, S.tables, idx, valid & ~importance)
+                if S.n_is:
+                    d = dr.select(got, dr.gather(mi.Vector3f, S.is_quad[0], pick, got), d)
+                    chosen = dr.select(got, dr.gather(mi.UInt32, S.is_light, pick, got), chosen)
                 wl = si.to_local(d)
-                ok = valid & (wl.z > 0) & (tot > 0)
-                y = lum(brdf(wl, ok)) * wl.z
+                ok = valid & (wl.z > 0) & (tot > 0) & (got | ~importance)
+                # weight: 1 for a ray drawn in proportion to its cluster's contribution, else BRDF x cosine
+                y = dr.select(importance, 1.0, lum(brdf(wl, ok & ~importance)) * wl.z)
                 ok &= y > 0
                 blocked = scene.ray_test(si.spawn_ray(d), ok)
                 for s in range(S.n):
