@@ -21,10 +21,14 @@ the sharp light ``s`` (:class:`ibrush.lighting.sharp.SharpLight`) adds ``U_s(p) 
   luminance. ``v_s`` is the share of the light's (BRDF x cosine weighted) power that reaches ``p``; it is 1
   wherever the light is unoccluded, so there ``U_s v_s`` is exactly the quadrature.
 * How many rays and which light each goes to: ``K = min(MAX_SHADOW_RAYS, sum_s SHADOW_RAYS[kind_s])``
-  rays per camera sample in all, drawn stratified over the lights in proportion to ``Y(U_s(p))`` (ray
-  ``k`` picks the light whose cumulative share holds ``(k + xi_k) / K``), then uniformly from that
-  light's table. ``v_s`` uses the rays that went to ``s``; a light no ray went to takes the ratio over
-  all rays (``sum y V / sum y``), and 0 when no ray had a weight.
+  rays per camera sample in all, stratified over the lights in proportion to ``Y(U_s(p))``: with the
+  lights ordered regions shaded at the pixel first, ray ``k`` takes ``t_k = (k + xi_k) / K sum_s Y(U_s)``
+  and goes to the light whose cumulative share holds it. Inside a region shaded at the pixel the same
+  ``t_k`` picks the quadrature cluster whose cumulative contribution ``Y(P_q f_m cos)`` holds it (a second
+  pass over the clusters), so the rays follow the light's contribution at ``p`` (its glossy lobe) and
+  each weighs ``y_k = 1``; a disc or a per-vertex region draws uniformly from its table with the ``y_k``
+  above. ``v_s`` uses the rays that went to ``s``; a light no ray went to takes the ratio over all rays,
+  and 0 when no ray had a weight.
 
 A light shaded **per vertex** (:attr:`PixelLight.per_vertex`: the multi-scale solver's "grid" regions,
 whose 2,562-direction quadrature is too dear per pixel) replaces ``U_s(p)`` by the barycentric
