@@ -1,4 +1,4 @@
-"""The PRT image with the sharp lights' visibility per pixel (ibrush.engine.pixel_shadows)."""
+"""The PRT image with the sharp lights shaded and shadowed per pixel (ibrush.engine.pixel_shadows)."""
 import numpy as np
 import pytest
 
@@ -18,6 +18,21 @@ def shadow_scene(sphere_plane):
     return sphere_plane.with_camera(Camera(origin=(0.6, 3.0, 2.5), target=(-0.6, 0.3, -0.2), fov=45, resolution=(64, 64)))
 
 
+def _against_mitsuba(sc, L, image, spp):
+    """Mitsuba's image of ``sc`` under ``L`` (two seeds averaged), the object mask (both references and
+    ``image`` opaque), the references' noise and ``err(r)``: ``r``'s noise-corrected object-pixel relRMSE."""
+    r1, r2 = (render(reference_dict(sc, L, spp=spp, seed=s, env_height=16)) for s in (1, 2))
+    ref = 0.5 * (r1[..., :3] + r2[..., :3])
+    obj = (r1[..., 3] > 0.999) & (r2[..., 3] > 0.999) & (image.alpha > 0.999)
+    noise = np.linalg.norm((r1 - r2)[..., :3][obj]) / np.linalg.norm((r1 + r2)[..., :3][obj])
+
+    def err(r):
+        e = np.linalg.norm((r.rgb - ref)[obj]) / np.linalg.norm(ref[obj])
+        return np.sqrt(max(e * e - noise * noise, 0.0))
+
+    return ref, obj, noise, err
+
+
 def test_cast_shadow_is_as_sharp_as_mitsubas(shadow_scene):
     sc = shadow_scene
     eng = engine_for(sc, progress=False)
@@ -25,17 +40,9 @@ def test_cast_shadow_is_as_sharp_as_mitsubas(shadow_scene):
     pix = render_prt(sc, L, engine=eng, spp=16)
     vert = render_prt(sc, L, engine=eng, spp=16, pixel_shadows=False)
     np.testing.assert_array_equal(pix.radiance, vert.radiance)  # the per-vertex radiance is unchanged
-    r1, r2 = (render(reference_dict(sc, L, spp=512, seed=s, env_height=16)) for s in (1, 2))
-    ref = 0.5 * (r1[..., :3] + r2[..., :3])
-    obj = (r1[..., 3] > 0.999) & (r2[..., 3] > 0.999) & (pix.alpha > 0.999)
+    ref, obj, noise, err = _against_mitsuba(sc, L, pix, 512)
     shadow = obj & (ref.sum(-1) < 0.5 * np.median(ref[obj].sum(-1)))
     assert shadow.sum() > 200  # the view holds the cast shadow
-    noise = np.linalg.norm((r1 - r2)[..., :3][obj]) / np.linalg.norm((r1 + r2)[..., :3][obj])
-
-    def err(r):  # noise-corrected object-pixel relative RMSE
-        e = np.linalg.norm((r.rgb - ref)[obj]) / np.linalg.norm(ref[obj])
-        return np.sqrt(max(e * e - noise * noise, 0.0))
-
     assert noise < 0.04
     assert err(pix) < 0.025, (err(pix), noise)       # measured 1.0 % (noise 3.1 %)
     assert err(vert) > 2 * err(pix), (err(vert), err(pix))  # per vertex the edge is a ramp: 4.3 %
@@ -84,7 +91,7 @@ def test_region_light_image_and_table(glossy_scene):
     obj = (pix.alpha > 0.999) & (vert.alpha > 0.999)
     # a lone convex sphere casts no shadow on itself: per pixel and per vertex agree
     rel = np.linalg.norm((pix.rgb - vert.rgb)[obj]) / np.linalg.norm(vert.rgb[obj])
-    assert rel < 0.03, rel
+    assert rel < 0.01, rel  # measured 0.15 %
 
 
 def test_no_sharp_lights_keeps_the_vertex_image(shadow_scene):
@@ -126,18 +133,34 @@ def test_glossy_highlight_of_a_small_light_is_shaded_per_pixel(tmp_path):
     pix = render_prt(sc, L, engine=eng, spp=16)
     vert = render_prt(sc, L, engine=eng, spp=16, pixel_shading=False)
     np.testing.assert_array_equal(pix.radiance, vert.radiance)  # the per-vertex radiance is unchanged
-    r1, r2 = (render(reference_dict(sc, L, spp=256, seed=s, env_height=16)) for s in (1, 2))
-    ref = 0.5 * (r1[..., :3] + r2[..., :3])
-    obj = (r1[..., 3] > 0.999) & (r2[..., 3] > 0.999) & (pix.alpha > 0.999)
-    noise = np.linalg.norm((r1 - r2)[..., :3][obj]) / np.linalg.norm((r1 + r2)[..., :3][obj])
-
-    def err(r):
-        e = np.linalg.norm((r.rgb - ref)[obj]) / np.linalg.norm(ref[obj])
-        return np.sqrt(max(e * e - noise * noise, 0.0))
-
+    ref, obj, noise, err = _against_mitsuba(sc, L, pix, 256)
     hi = obj & (ref.sum(-1) > 0.5 * ref[obj].sum(-1).max())
     assert hi.sum() >= 4  # the view holds the highlight
     peak = lambda r: float(r.rgb[hi].sum(-1).mean() / ref[hi].sum(-1).mean())  # noqa: E731
     assert err(pix) < 0.04, (err(pix), noise)  # measured 2.8 % (noise 4.3 %)
     assert err(vert) > 2 * err(pix), (err(vert), err(pix))  # 48 %: the peak at half its height
     assert abs(peak(pix) - 1) < 0.05 and abs(peak(vert) - 1) > 2 * abs(peak(pix) - 1), (peak(pix), peak(vert))
+
+
+def test_pixel_shading_agrees_with_the_numpy_reference(glossy_scene):
+    """The integrator's ``U_s`` (Dr.Jit BRDF lookups at the interpolated normal) against
+    :func:`ibrush.engine.pixel_lights.unshadowed_at` at the pixel centres: a lone convex sphere, so
+    ``v_s = 1`` and the image is ``U_s`` alone (dark lobes)."""
+    from ibrush.engine.pixel_lights import part_brdfs, pixel_light, unshadowed_at
+    from validation.metrics import pixel_geometry
+
+    sc = glossy_scene.with_camera(Camera(**{**glossy_scene.camera.__dict__, "resolution": (48, 48)}))
+    eng = engine_for(sc, progress=False)
+    key = np.array([-0.4, 0.6, 1.0]) / np.linalg.norm([-0.4, 0.6, 1.0])
+    sun = SharpLight.disc(key, np.radians(2.0), power=(3, 2, 1))
+    pix = render_prt(sc, Lighting.uniform(162, (0.0,) * 3).with_sharp(sun), engine=eng, spp=16)
+    geo = pixel_geometry(sc, sc.camera)
+    want = unshadowed_at(geo.points[geo.hit], geo.normals[geo.hit], sc.camera.origin, geo.part[geo.hit],
+                         [pixel_light(sun)], part_brdfs(eng))[:, 0]
+    # inside the disc, away from the silhouette (a pixel's footprint there mixes sphere and background)
+    inner = geo.hit & (pix.alpha > 0.999)
+    inner[1:-1, 1:-1] &= inner[:-2, 1:-1] & inner[2:, 1:-1] & inner[1:-1, :-2] & inner[1:-1, 2:]
+    got, w = pix.rgb[inner], want[inner[geo.hit]]
+    assert inner.sum() > 500 and w.max() > 5 * np.median(w)  # the view holds the highlight
+    rel = np.linalg.norm(got - w) / np.linalg.norm(w)
+    assert rel < 0.01, rel  # measured 0.15 %
