@@ -29,6 +29,8 @@ Units: linear RGB radiance; directions world frame (+Y up), unit.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ..core.backend import drjit, mitsuba
@@ -235,7 +237,7 @@ def render_split(scene, smooth, unshadowed, lights, camera=None, *, engine=None,
     cam = camera or scene.camera
     pls = [pixel_light(light) for light in lights]
     if engine is None:
-        pls = [pl.__class__(**{**pl.__dict__, "per_vertex": True}) for pl in pls]
+        pls = [dataclasses.replace(pl, per_vertex=True) for pl in pls]
     unshadowed = list(unshadowed) if unshadowed is not None else [None] * len(pls)
     clean = lambda a: np.ascontiguousarray(np.maximum(np.nan_to_num(np.asarray(a, np.float32)), 0.0))  # noqa: E731
     m = mitsuba_mesh(scene.vertices, scene.faces, scene.normals, name="prt",
