@@ -54,7 +54,7 @@ from .sharp_radiance import quadrature, uses_grid
 #: shadow rays a light asks for per camera sample, by kind
 SHADOW_RAYS = {"disc": 4, "region": 16}
 #: shadow rays per camera sample in all, whatever the number of lights
-MAX_SHADOW_RAYS = 16
+MAX_SHADOW_RAYS = 64
 #: entries of a light's equal-power direction table
 TABLE_SIZE = 512
 
