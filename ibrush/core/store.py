@@ -51,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cache import atomic_write
+from .cache import atomic_write, cache_dir
 from .errors import IbrushError
 
 #: the bound of the ibrush caches when ``$IBRUSH_CACHE_LIMIT`` is not set: 10 GiB
@@ -178,6 +178,8 @@ class ContentStore:
         self.shard = int(shard)
         self.stats: Counter = Counter()
         self._size: int | None = None  # bytes under root as last counted (None: not yet)
+        #: ``(path, why)`` of the last damaged entry this object removed (``None``: none yet)
+        self.last_damage: tuple[str, str] | None = None
         self._lock = threading.Lock()
 
     def __reduce__(self):
@@ -288,26 +290,31 @@ class ContentStore:
 
     def get_arrays(self, kind: str, key: str):
         """``(arrays, meta)`` of ``<kind>/<key>.npz``, or ``None`` when it is missing or damaged (then
-        removed, with a warning: module docstring)."""
+        removed, with a warning: module docstring; :attr:`last_damage` says what was wrong)."""
         p = self.path(kind, key, "npz")
         data = self._read(p)
         if data is None:
             self.stats["misses"] += 1
             return None
-        try:
-            with np.load(io.BytesIO(data), allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files if k not in RESERVED}
-                meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
-                digest = str(z["sha256"]) if "sha256" in z.files else None
-        except Exception as exc:  # truncated or overwritten: any failure to read is damage
-            self._damaged(p, f"unreadable ({type(exc).__name__}: {exc})")
-            return None
-        if digest != arrays_key(arrays):
-            self._damaged(p, "without a checksum" if digest is None else "corrupt (checksum mismatch)")
+        arrays, meta, problem = _parse_arrays(data)
+        if problem is not None:
+            self._damaged(p, problem)
             return None
         self.stats["hits"] += 1
         self._touch(p)
         return arrays, meta
+
+    def check_arrays(self, kind: str, key: str, check=None) -> str:
+        """``"cached"``, ``"missing"`` or ``"corrupt"`` for ``<kind>/<key>.npz``, verified as
+        :meth:`get_arrays` does (and by ``check(arrays)``, a problem or ``None``, when given) but changing
+        nothing: a damaged entry stays, for its reader to replace."""
+        data = self._read(self.path(kind, key, "npz"))
+        if data is None:
+            return "missing"
+        arrays, _, problem = _parse_arrays(data)
+        if problem is None and check is not None:
+            problem = check(arrays)
+        return "cached" if problem is None else "corrupt"
 
     # ------------------------------------------------------------------ the bound
     def usage(self) -> int:
@@ -399,7 +406,60 @@ class ContentStore:
                 self.fs.rm(path)
 
     def _damaged(self, path: str, why: str) -> None:
+        self.last_damage = (path, why)
         self.stats["corrupt"] += 1
         self.stats["misses"] += 1
         log.warning("the cache entry %s was %s; removed, it is rebuilt", path, why)
         self._remove(path)
+
+
+def _parse_arrays(data: bytes):
+    """``(arrays, meta, problem)`` of an array entry's bytes; ``problem`` (a phrase) is ``None`` when it verifies."""
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files if k not in RESERVED}
+            meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
+            digest = str(z["sha256"]) if "sha256" in z.files else None
+    except Exception as exc:  # truncated or overwritten: any failure to read is damage
+        return None, None, f"unreadable ({type(exc).__name__}: {exc})"
+    if digest != arrays_key(arrays):
+        return None, None, "without a checksum" if digest is None else "corrupt (checksum mismatch)"
+    return arrays, meta, None
+
+
+# --------------------------------------------------------------------------- the library's own store
+_STORES: dict = {}
+_STORES_LOCK = threading.Lock()
+
+
+def derived_store() -> ContentStore:
+    """The store of the library's derived artefacts (visibility bits, BRDF tables, T-SRBF projections,
+    prepared meshes): the ibrush cache folder itself (:func:`ibrush.core.cache.cache_dir`, so visibility
+    stays at ``<cache>/visibility/<key>.npz``), bounded by :func:`cache_limit` (the bound covers the whole
+    folder, references included). One object per folder and bound in a process, so its size is counted once.
+    The command line, the page, ``ibrush check`` and the studies all read it: an artefact is computed once
+    per content on a machine."""
+    where = (str(cache_dir()), cache_limit())
+    with _STORES_LOCK:
+        st = _STORES.get(where)
+        if st is None:
+            st = _STORES[where] = ContentStore(where[0], max_bytes=where[1])
+        return st
+
+
+def cached_arrays(kind: str, key: str, make, *, meta: dict | None = None, compress: bool = False,
+                  store: ContentStore | None = None):
+    """``(arrays, meta, from_store)``: the verified entry ``<kind>/<key>.npz`` of ``store`` (default
+    :func:`derived_store`), else ``make()`` (a dict of arrays), written there with ``meta`` first. A
+    damaged entry is rebuilt (with the store's warning). An entry that cannot be written (a read-only
+    cache folder, a full disk) is logged and the made arrays returned."""
+    st = derived_store() if store is None else store
+    hit = st.get_arrays(kind, key)
+    if hit is not None:
+        return hit[0], hit[1], True
+    arrays = make()
+    try:
+        st.put_arrays(kind, key, arrays, meta, compress=compress)
+    except OSError as exc:
+        log.warning("could not keep %s/%s in %s (%s)", kind, key, st.url, exc)
+    return arrays, meta or {}, False

@@ -9,11 +9,12 @@ arrays exist in numpy. Each ray starts at
 vertex's tangent plane (``d . n <= 0``) are not cast: the transfer's ``max(0, n . d)`` zeroes them,
 so they are stored as blocked, which halves the work.
 
-Stored bit-packed (``np.packbits`` along directions, ``(n, 6 res^2 / 8)`` uint8) in an ``.npz``
-in the cache folder, keyed by a hash of the mesh content and the settings. A cache file is
-trusted only if its stored key, shape and SHA-256 of the bits match; otherwise (truncated,
-overwritten, another format) it is rebuilt and replaced, and :attr:`Visibility.note` says what was
-wrong (also logged; ``ibrush precompute`` prints it as a warning).
+Stored bit-packed (``np.packbits`` along directions, ``(n, 6 res^2 / 8)`` uint8) as the entry
+``visibility/<key>.npz`` of the library's content store (:func:`ibrush.core.store.derived_store`: the cache
+folder, bounded, least recently used evicted), keyed by a hash of the mesh content and the settings. An entry
+is trusted only if it verifies (the store's SHA-256 of its arrays) and holds this key and shape; otherwise
+(truncated, overwritten, another format) it is rebuilt and replaced, and :attr:`Visibility.note` says what
+was wrong (also logged; ``ibrush precompute`` prints it as a warning).
 """
 from __future__ import annotations
 
@@ -26,11 +27,11 @@ import numpy as np
 from tqdm import tqdm
 
 from ..core.backend import drjit, mitsuba
-from ..core.cache import atomic_path, cache_dir
+from ..core.store import derived_store
 from ..geometry.raycast import hemisphere_ray_test, scene_for
 from ..geometry.sphere import cubemap_directions
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3  # 3: an entry of the content store (2: a file of its own)
 log = logging.getLogger(__name__)
 
 
@@ -85,20 +86,14 @@ def cache_key(scene, resolution: int, eps: float) -> str:
     return h.hexdigest()[:32]
 
 
-def _load_cached(path, key, n, D):
-    """``(bits, problem)``: the cached bits, or ``None`` and what is wrong with the file."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if str(z["key"]) != key:
-                return None, "for other settings (key mismatch)"
-            bits = z["bits"]
-            if bits.shape != (n, (D + 7) // 8) or bits.dtype != np.uint8:
-                return None, f"of the wrong shape {bits.shape}"
-            if hashlib.sha256(bits.tobytes()).hexdigest() != str(z["sha256"]):
-                return None, "corrupt (checksum mismatch)"
-            return bits, None
-    except Exception as exc:  # truncated or overwritten: any failure to read means rebuild
-        return None, f"unreadable ({type(exc).__name__}: {exc})"
+def _check(arrays, key, n, D):
+    """What is wrong with a verified entry's arrays for this key and size (``None``: nothing)."""
+    if str(arrays.get("key")) != key:
+        return "for other settings (key mismatch)"
+    bits = arrays.get("bits")
+    if bits is None or bits.shape != (n, (D + 7) // 8) or bits.dtype != np.uint8:
+        return f"of the wrong shape {None if bits is None else bits.shape}"
+    return None
 
 
 def cast(vertices, normals, scene_mi, directions, eps, *, chunk_rays=1 << 24, progress=True, desc="visibility",
@@ -134,31 +129,32 @@ def compute_visibility(scene, resolution: int = 32, eps: float | None = None, *,
     eps = 1e-4 * scene.bbox_diagonal() if eps is None else float(eps)
     key = cache_key(scene, resolution, eps)
     D = 6 * resolution**2
-    path = cache_dir("visibility") / f"{key}.npz"
+    store = derived_store() if use_cache else None
     note = None
-    if use_cache and path.exists():
-        bits, problem = _load_cached(path, key, scene.n_vertices, D)
-        if bits is not None:
-            return Visibility(bits, resolution, eps, key, 0.0, True)
-        note = f"the visibility cache {path} was {problem}; rebuilt it"
-        log.warning(note)
+    if store is not None:
+        before = store.last_damage
+        hit = store.get_arrays("visibility", key)
+        problem = None if hit is None else _check(hit[0], key, scene.n_vertices, D)
+        if hit is not None and problem is None:
+            return Visibility(hit[0]["bits"], resolution, eps, key, 0.0, True)
+        if hit is None and store.last_damage is not before:
+            problem = store.last_damage[1]
+        if problem is not None:
+            note = f"the visibility cache {store.path('visibility', key, 'npz')} was {problem}; rebuilt it"
+            log.warning(note)
     t0 = time.perf_counter()
     dirs, _ = cubemap_directions(resolution)
     bits = cast(scene.vertices, scene.normals, scene_for(scene), dirs, eps, progress=progress, callback=callback)
     seconds = time.perf_counter() - t0
-    if use_cache:
-        with atomic_path(path, suffix=".npz") as tmp:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, bits=bits, key=np.array(key), sha256=np.array(hashlib.sha256(bits.tobytes()).hexdigest()),
-                         resolution=np.array(resolution), eps=np.array(eps))
+    if store is not None:
+        store.put_arrays("visibility", key, {"bits": bits, "key": np.array(key), "resolution": np.array(resolution),
+                                             "eps": np.array(eps)}, {"seconds": seconds})
     return Visibility(bits, resolution, eps, key, seconds, False, note)
 
 
 def cache_state(scene, resolution: int = 32, eps: float | None = None) -> str:
-    """``"cached"``, ``"missing"`` or ``"corrupt"`` for the scene's visibility cache file."""
+    """``"cached"``, ``"missing"`` or ``"corrupt"`` for the scene's visibility entry (nothing is changed)."""
     eps = 1e-4 * scene.bbox_diagonal() if eps is None else float(eps)
     key = cache_key(scene, resolution, eps)
-    path = cache_dir("visibility") / f"{key}.npz"
-    if not path.exists():
-        return "missing"
-    return "cached" if _load_cached(path, key, scene.n_vertices, 6 * resolution**2)[0] is not None else "corrupt"
+    return derived_store().check_arrays("visibility", key,
+                                        lambda a: _check(a, key, scene.n_vertices, 6 * resolution**2))
