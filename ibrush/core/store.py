@@ -450,16 +450,18 @@ def derived_store() -> ContentStore:
 def cached_arrays(kind: str, key: str, make, *, meta: dict | None = None, compress: bool = False,
                   store: ContentStore | None = None):
     """``(arrays, meta, from_store)``: the verified entry ``<kind>/<key>.npz`` of ``store`` (default
-    :func:`derived_store`), else ``make()`` (a dict of arrays), written there with ``meta`` first. A
+    :func:`derived_store`), else ``make()`` -> a dict of arrays (stored with ``meta``) or ``(arrays, meta)``
+    (a ``meta`` known only once made), written there first. A
     damaged entry is rebuilt (with the store's warning). An entry that cannot be written (a read-only
     cache folder, a full disk) is logged and the made arrays returned."""
     st = derived_store() if store is None else store
     hit = st.get_arrays(kind, key)
     if hit is not None:
         return hit[0], hit[1], True
-    arrays = make()
+    made = make()
+    arrays, meta = made if isinstance(made, tuple) else (made, meta or {})
     try:
         st.put_arrays(kind, key, arrays, meta, compress=compress)
     except OSError as exc:
         log.warning("could not keep %s/%s in %s (%s)", kind, key, st.url, exc)
-    return arrays, meta or {}, False
+    return arrays, meta, False

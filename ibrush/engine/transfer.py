@@ -38,6 +38,7 @@ import numpy as np
 
 from ..core.backend import drjit, mitsuba
 from ..core.cache import bounded_cache, memoize
+from ..core.store import cached_arrays, content_key
 from ..geometry import sphere
 from ..lighting import srbf
 from ..materials.brdftable import BRDFTable, half_diff_from_local, table_coords_dr
@@ -62,14 +63,20 @@ def t_srbf_basis(count: int = 642):
 def projection_matrix(t_count: int, projection: str) -> np.ndarray:
     """The T-SRBF projection ``P`` ``(n_t, n_t)`` float64, read-only: ``pinv(A_TT)`` for
     ``least_squares``, ``diag(1 / rowsum A_TT)`` otherwise. Depends only on the T-SRBF basis, so it is
-    computed once per process (the 642 x 642 pseudo-inverse is the slowest step of an engine set-up
-    on a small mesh)."""
+    computed once per machine (the entry ``projection/<key>.npz`` of :func:`ibrush.core.store.derived_store`,
+    keyed by the basis' centres and bandwidth) and kept per process: the 642 x 642 pseudo-inverse is the
+    slowest step of an engine set-up on a small mesh (0.2 s quiet, seconds when the cores are busy)."""
     c, lam = t_srbf_basis(t_count)
-    A_TT = srbf.product_integral(c, lam, c, lam)
-    if projection in ("independent", "direct"):
-        P = np.diag(1.0 / A_TT.sum(1))
-    else:
-        P = np.linalg.pinv(A_TT, rcond=1e-9, hermitian=True)
+
+    def make():
+        A_TT = srbf.product_integral(c, lam, c, lam)
+        if projection in ("independent", "direct"):
+            return {"P": np.diag(1.0 / A_TT.sum(1))}
+        return {"P": np.linalg.pinv(A_TT, rcond=1e-9, hermitian=True)}
+
+    kind = "least_squares" if projection == "least_squares" else "independent"
+    key = content_key({"t-srbf projection": kind, "rcond": 1e-9, "bandwidth": float(lam)}, np.asarray(c, np.float64))
+    P = cached_arrays("projection", key, make)[0]["P"]
     P.setflags(write=False)
     return P
 

@@ -27,6 +27,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..core.backend import drjit, mitsuba
+from ..core.cache import memoize
 from ..core.store import derived_store
 from ..geometry.raycast import hemisphere_ray_test, scene_for
 from ..geometry.sphere import cubemap_directions
@@ -60,21 +61,48 @@ class Visibility:
 
         Each coarse texel averages ``(R / res)^2`` fine texels, weighted by their solid angles
         (the paper's 128 -> 32 downsampling, one level further, as a filter for the transfer).
+        At the default 32 -> 8 (4 x 4 fine texels a coarse one) the 16 bits of a coarse texel index a
+        table of its visible fraction per bit pattern (:func:`_fraction_table`): no bits are unpacked.
         """
         R = self.resolution
         if R % res:
             raise ValueError(f"transfer resolution {res} must divide the visibility resolution {R}")
         f = R // res
+        rows = np.arange(len(self.bits)) if rows is None else np.asarray(rows)
+        out = np.empty((len(rows), 6 * res * res), np.float32)
+        if f == 4:
+            table = _fraction_table(R, res)
+            pos = np.arange(res * res, dtype=np.intp).reshape(1, 1, res, res)
+            for s in range(0, len(rows), chunk):
+                B = self.bits[rows[s:s + chunk]].reshape(-1, 6, res, f, R // 8)  # face, coarse row, fine row, byte
+                nib = np.stack([B >> 4, B & 15], -1).reshape(len(B), 6, res, f, res).astype(np.intp)  # coarse col
+                code = (nib[:, :, :, 0] << 12) | (nib[:, :, :, 1] << 8) | (nib[:, :, :, 2] << 4) | nib[:, :, :, 3]
+                out[s:s + chunk] = table[pos, code].reshape(len(B), -1)
+            return out
         _, w = cubemap_directions(R)
         w = w.reshape(6, res, f, res, f).astype(np.float32)
         wsum = w.sum(axis=(2, 4))
-        rows = np.arange(len(self.bits)) if rows is None else np.asarray(rows)
-        out = np.empty((len(rows), 6 * res * res), np.float32)
         for s in range(0, len(rows), chunk):
             vis = 1.0 - self.blocked(rows[s:s + chunk]).astype(np.float32)
             vis = vis.reshape(-1, 6, res, f, res, f)
             out[s:s + chunk] = (np.einsum("nabcde,abcde->nabd", vis, w) / wsum).reshape(len(vis), -1)
         return out
+
+
+@memoize(2)
+def _fraction_table(R: int, res: int) -> np.ndarray:
+    """``(res^2, 65536)`` float32, read-only: the visible fraction of coarse texel ``(i, j)`` (``i res + j``, the
+    same on every face) for each pattern of its 4 x 4 fine blocked bits (bit ``15 - (4 r + c)`` = fine row ``r``,
+    column ``c``, as ``np.packbits`` orders them), solid-angle weighted. 16 MB, built in ~0.2 s."""
+    f = R // res
+    _, w = cubemap_directions(R)
+    w = w.reshape(6, res, f, res, f)[0].astype(np.float64)  # the texel solid angles repeat on every face
+    wk = w.transpose(0, 2, 1, 3).reshape(res * res, f * f)  # (coarse texel, fine r * f + c)
+    codes = np.arange(1 << (f * f))
+    bits = (codes[:, None] >> np.arange(f * f)[::-1]) & 1  # (65536, 16): fine texel k blocked
+    table = ((1 - bits) @ wk.T / wk.sum(1)[None, :]).T.astype(np.float32)
+    table.setflags(write=False)
+    return np.ascontiguousarray(table)
 
 
 def cache_key(scene, resolution: int, eps: float) -> str:

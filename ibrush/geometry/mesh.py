@@ -5,10 +5,17 @@ Inputs and outputs are plain arrays: vertices ``(n, 3)`` float64 world-space pos
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import importlib.metadata
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from ..core.store import cached_arrays, content_key
+
+#: the version of a prepared mesh in the content store (part of its key): bump when :func:`prepare` changes
+PREPARE_FORMAT = 1
 
 
 @dataclass
@@ -237,6 +244,25 @@ def prepare(vertices, faces, *, merge_tolerance: float | None = None, target_ver
                          f"edges of {edge:.3g}): float32 positions resolve an edge in only {steps:.0f} steps, "
                          "so shading and shadows can be noisy; move it near the origin")
     return v, f, rep
+
+
+def prepare_once(vertices, faces, *, target_vertices: int | None = None):
+    """:func:`prepare` computed once per content on a machine: the entry ``mesh/<key>.npz`` of
+    :func:`ibrush.core.store.derived_store`, keyed by the arrays, the target and the decimator's version
+    (a decimated 32k scan is ~0.8 s to prepare, ~20 ms to read). Same ``(vertices, faces, report)``."""
+    v = np.ascontiguousarray(vertices, np.float64)
+    f = np.ascontiguousarray(faces, np.int64).reshape(-1, 3)
+    try:
+        decimator = importlib.metadata.version("fast_simplification")
+    except importlib.metadata.PackageNotFoundError:
+        decimator = "none"
+    key = content_key({"prepare": PREPARE_FORMAT, "target_vertices": target_vertices, "decimator": decimator}, v, f)
+    def make():
+        v2, f2, rep = prepare(v, f, target_vertices=target_vertices)
+        return {"vertices": v2, "faces": f2}, {"report": dataclasses.asdict(rep)}
+
+    arrays, meta, _ = cached_arrays("mesh", key, make)
+    return arrays["vertices"], arrays["faces"], PrepReport(**meta["report"])
 
 
 def mesh_hash(vertices, faces, *extra) -> str:

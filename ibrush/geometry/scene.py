@@ -17,6 +17,7 @@ Parts never share vertices (each is prepared on its own), so every vertex has on
 from __future__ import annotations
 
 import copy
+import importlib.metadata
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import IbrushError, read_user_toml
+from ..core.store import cached_arrays, content_key, file_key
 from ..materials.bsdf import validate_bsdf
 from . import builtin
 from . import mesh as meshmod
@@ -31,6 +33,11 @@ from .camera import Camera
 from .raycast import first_hits
 
 MESH_SUFFIXES = {".obj", ".ply", ".glb", ".gltf", ".stl", ".off"}
+#: formats whose geometry is all in the one file (a .gltf may name .bin buffers beside it): their parts are kept
+#: in the content store by the file's bytes
+SELF_CONTAINED = {".obj", ".ply", ".glb", ".stl", ".off"}
+#: the version of a parsed mesh file in the content store (part of its key)
+MESH_FILE_FORMAT = 1
 DEFAULT_MATERIAL = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.7, 0.7]}}
 DEFAULT_LIGHTING = "warm_key_cool_fill"
 SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
@@ -94,14 +101,31 @@ def _load_mesh_file(path: Path, field_name: str, scene_file=None):
     """Mesh file -> list of (part name, vertices, faces) in the file's own frame.
 
     Errors name the scene file (when the mesh comes from one), the field, and the mesh path."""
-    import trimesh
-
     where = scene_file or path
     if not path.exists():
         raise IbrushError(f"mesh file {path} does not exist", file=where, field=field_name)
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise IbrushError(f"unsupported mesh format '{path.suffix}' (use one of {sorted(MESH_SUFFIXES)})",
                           file=where, field=field_name)
+    if path.suffix.lower() in SELF_CONTAINED:  # parsed once per file content (an ASCII scan: ~1 s -> ~20 ms)
+        key = content_key({"mesh-file": MESH_FILE_FORMAT, "suffix": path.suffix.lower(),
+                           "trimesh": importlib.metadata.version("trimesh")}, file_key(path).encode())
+        arrays, meta, _ = cached_arrays("mesh-file", key, lambda: _mesh_file_entry(path, where, field_name))
+        return [(name, arrays[f"v{i}"], arrays[f"f{i}"]) for i, name in enumerate(meta["names"])]
+    return _read_mesh_file(path, where, field_name)
+
+
+def _mesh_file_entry(path, where, field_name):
+    """A mesh file's parts as a content-store entry: arrays ``v<i>``, ``f<i>`` and ``{"names": [...]}``."""
+    parts = _read_mesh_file(path, where, field_name)
+    arrays = {k: a for i, (_, v, f) in enumerate(parts) for k, a in ((f"v{i}", v), (f"f{i}", f))}
+    return arrays, {"names": [name for name, _, _ in parts]}
+
+
+def _read_mesh_file(path, where, field_name):
+    """Parse a mesh file with trimesh (the part of :func:`_load_mesh_file` that is kept)."""
+    import trimesh
+
     try:
         loaded = trimesh.load(str(path), process=False, force=None)
     except Exception as exc:  # trimesh raises many types on corrupt files
@@ -250,7 +274,7 @@ def build_scene(*, name, raw_parts, up="y", scale=1.0, materials=None, camera=No
         elif target_vertices:
             tv = max(4, int(round(target_vertices * len(v) / total_in)))
         try:
-            v2, f2, rep = meshmod.prepare(v @ R.T, f, target_vertices=tv)
+            v2, f2, rep = meshmod.prepare_once(v @ R.T, f, target_vertices=tv)
         except ValueError as exc:
             raise IbrushError(f"{exc} (part '{pname}')", file=file, field="mesh") from None
         report.append(f"part '{pname}': " + "; ".join(rep.lines()))

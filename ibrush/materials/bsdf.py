@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import importlib.metadata
 import json
 
 import numpy as np
@@ -22,6 +23,7 @@ import numpy as np
 from ..core.backend import mitsuba
 from ..core.cache import memoize
 from ..core.errors import IbrushError
+from ..core.store import cached_arrays, content_key
 from .brdftable import (
     TABLE_SHAPE,
     BRDFTable,
@@ -84,38 +86,57 @@ def eval_bsdf(bsdf: dict, wi, wo) -> np.ndarray:
 
 #: BRDF tables kept in memory (17 MB each; an engine keeps its own)
 TABLES_CACHED = 16
+#: the version of a BRDF table entry in the content store (part of its key)
+TABLE_FORMAT = 1
 
 
 @memoize(TABLES_CACHED, key=bsdf_key)
 def tabulate(bsdf: dict) -> BRDFTable:
-    """Tabulate a BSDF through Mitsuba's ``bsdf.eval`` (cached per dict in this process: the
-    :data:`TABLES_CACHED` most recently used; callers share the table)."""
+    """Tabulate a BSDF through Mitsuba's ``bsdf.eval``: computed once per BSDF dict on a machine (the
+    entry ``brdf-table/<key>.npz`` of :func:`ibrush.core.store.derived_store`, keyed by the dict, the
+    table's shape and Mitsuba's version) and kept in this process (the :data:`TABLES_CACHED` most
+    recently used; callers share the table)."""
     if bsdf.get("type") == "merl":
-        table = load_merl_table(bsdf["filename"], bool(bsdf.get("clamp_negative", False)))
-    else:
-        nh, nd, npd = TABLE_SHAPE
-        th = ((np.arange(nh) + 0.5) / nh) ** 2 * (np.pi / 2)
-        td = (np.arange(nd) + 0.5) / nd * (np.pi / 2)
-        pd = (np.arange(npd) + 0.5) / npd * np.pi
-        TH, TD, PD = np.meshgrid(th, td, pd, indexing="ij")
-        wi, wo = local_from_half_diff(TH.ravel(), TD.ravel(), PD.ravel())
-        f = eval_mitsuba(load_bsdf(bsdf), wi, wo)
-        cos_o = wo[:, 2]
-        ok = (cos_o > 1e-6) & (wi[:, 2] > 1e-6)
-        brdf = np.where(ok[:, None], f / np.where(ok, cos_o, 1.0)[:, None], 0.0)
-        data = brdf.reshape(nh, nd, npd, 3).astype(np.float32)
-        # fill below-horizon cells (only reachable through interpolation) from the nearest valid theta_d
-        valid = ok.reshape(nh, nd, npd)
-        for i in range(nh):
-            for k in range(npd):
-                col = valid[i, :, k]
-                if not col.all() and col.any():
-                    last = np.nonzero(col)[0].max()
-                    data[i, last + 1:, k] = data[i, last, k]
-        flat = data.reshape(-1, 3)
-        lambertian = bsdf.get("type") == "diffuse" and bool(np.allclose(flat, flat[:1], rtol=1e-5, atol=0))
-        table = BRDFTable(data, cell_centred=True, lambertian=lambertian)
-    return table
+        return load_merl_table(bsdf["filename"], bool(bsdf.get("clamp_negative", False)))
+    key = content_key({"brdf-table": TABLE_FORMAT, "bsdf": bsdf, "shape": TABLE_SHAPE,
+                       "mitsuba": _mitsuba_version()})
+    arrays, _, _ = cached_arrays("brdf-table", key, lambda: _tabulate_arrays(bsdf))
+    return BRDFTable(arrays["data"], cell_centred=bool(arrays["cell_centred"]), lambertian=bool(arrays["lambertian"]))
+
+
+def _mitsuba_version() -> str:
+    """The installed Mitsuba's version (from its package metadata: Mitsuba itself is not started)."""
+    try:
+        return importlib.metadata.version("mitsuba")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _tabulate_arrays(bsdf: dict) -> dict:
+    """The BRDF table of an analytic BSDF as arrays: ``data`` (90, 90, 180, 3) float32 1/sr, ``cell_centred``,
+    ``lambertian`` (0-d bools)."""
+    nh, nd, npd = TABLE_SHAPE
+    th = ((np.arange(nh) + 0.5) / nh) ** 2 * (np.pi / 2)
+    td = (np.arange(nd) + 0.5) / nd * (np.pi / 2)
+    pd = (np.arange(npd) + 0.5) / npd * np.pi
+    TH, TD, PD = np.meshgrid(th, td, pd, indexing="ij")
+    wi, wo = local_from_half_diff(TH.ravel(), TD.ravel(), PD.ravel())
+    f = eval_mitsuba(load_bsdf(bsdf), wi, wo)
+    cos_o = wo[:, 2]
+    ok = (cos_o > 1e-6) & (wi[:, 2] > 1e-6)
+    brdf = np.where(ok[:, None], f / np.where(ok, cos_o, 1.0)[:, None], 0.0)
+    data = brdf.reshape(nh, nd, npd, 3).astype(np.float32)
+    # fill below-horizon cells (only reachable through interpolation) from the nearest valid theta_d
+    valid = ok.reshape(nh, nd, npd)
+    for i in range(nh):
+        for k in range(npd):
+            col = valid[i, :, k]
+            if not col.all() and col.any():
+                last = np.nonzero(col)[0].max()
+                data[i, last + 1:, k] = data[i, last, k]
+    flat = data.reshape(-1, 3)
+    lambertian = bsdf.get("type") == "diffuse" and bool(np.allclose(flat, flat[:1], rtol=1e-5, atol=0))
+    return {"data": data, "cell_centred": np.array(True), "lambertian": np.array(lambertian)}
 
 
 def tabulation_error(bsdf: dict, n: int = 200_000, seed: int = 0, min_cos: float = 0.05) -> dict:

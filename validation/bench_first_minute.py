@@ -1,0 +1,185 @@
+"""The first minute: the waits a new user feels, each timed as a whole fresh process, cold and warm.
+
+``python -m validation.bench_first_minute [--runs 3] [--baseline DIR] [--out results/bench]``
+
+Each wait is a new Python process (its imports, Mitsuba's start-up and the disk caches included), run
+``--runs`` times; the figure is the median wall time. *Cold*: an empty ibrush cache folder
+(``$IBRUSH_CACHE``) for every run, so every derived artefact (parsed and prepared mesh, visibility, BRDF
+tables, T-SRBF projection) is computed. *Warm*: the cache left by a cold run (a new server on a machine
+that has opened the scene before). Mitsuba's own kernel cache is the machine's and is not emptied.
+
+``--baseline DIR``: a checkout of an earlier commit; its runs alternate with this tree's (A B A B ...,
+paired, so a drift of the machine's load moves both) and the table gives both medians and their ratio.
+The baseline runs *this* file's one-shot waits (``python -P FILE --one NAME``) with ``PYTHONPATH=DIR``:
+they use only names both trees have, so the two measure the same steps.
+
+The waits (``--one NAME`` runs one in this process and prints its stage times as JSON):
+
+* ``open32k`` -- what the web app does when the page opens the 32k-vertex rough-plastic scan: the scene
+  read and prepared (the page can draw the shaded model from here: ``mesh_s``), the visibility, the
+  transfer engine (BRDF tables, projection), the session attached and its first radiance frame (full
+  PRT: ``prt_s``). Times from the process' start.
+* ``check`` -- ``ibrush check scenes/checks.toml`` with the Mitsuba references cached (``--refs DIR``, the
+  reference cache, defaults to the user's: run ``ibrush check`` once before).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+T0 = time.perf_counter()
+ROOT = Path(__file__).resolve().parents[1]
+WAITS = ("open32k", "check")
+
+
+# --------------------------------------------------------------------------- one wait, in this process
+def open32k() -> dict:
+    """Open the 32k scan as the web app's loader and a new session do; stage times (s from process start)."""
+    from ibrush.engine.pipeline import engine_for
+    from ibrush.engine.visibility import compute_visibility
+    from ibrush.geometry.scene import load_scene
+    from ibrush.web.catalog import SceneCatalog
+    from ibrush.web.runtime import LoadedScene
+    from ibrush.web.state import WebSession
+
+    from validation.bench_solver import scan_spec  # the tree on PYTHONPATH: the baseline's own
+
+    out = {}
+    tmp = Path(tempfile.mkdtemp(prefix="ibrush-first-"))
+    try:
+        spec, out["scene"] = scan_spec(tmp)
+        out["import_s"] = time.perf_counter() - T0
+        scene = load_scene(spec)
+        out["mesh_s"] = time.perf_counter() - T0
+        vis = compute_visibility(scene, int(scene.settings.get("visibility_resolution", 32)), progress=False)
+        out["visibility_s"] = time.perf_counter() - T0
+        out["visibility_from_cache"] = bool(vis.from_cache)
+        engine = engine_for(scene, progress=False)
+        out["engine_s"] = time.perf_counter() - T0
+        entry = SceneCatalog(extra=[spec]).get("arg:0")
+        web = WebSession("firstminute0001", tmp / "session", "arg:0")
+        web.attach(LoadedScene(entry, scene, engine))
+        web.frame(fresh=True)
+        out["prt_s"] = time.perf_counter() - T0
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def check(refs: str | None = None) -> dict:
+    """``ibrush check scenes/checks.toml`` in this process (the references from the cache)."""
+    from ibrush.cli import main
+
+    out_dir = Path(tempfile.mkdtemp(prefix="ibrush-first-check-"))
+    try:
+        rc = main(["check", str(ROOT / "scenes" / "checks.toml"), "--out", str(out_dir)])
+    finally:
+        shutil.rmtree(out_dir, ignore_errors=True)
+    return {"rc": rc, "total_s": time.perf_counter() - T0}
+
+
+# --------------------------------------------------------------------------- many runs, fresh processes
+def _run(name: str, tree: Path, cache: Path, refs: str | None) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(tree), IBRUSH_CACHE=str(cache))
+    if refs:
+        env["IBRUSH_REFERENCE_CACHE"] = refs
+    here = Path(__file__).resolve()
+    t = time.perf_counter()
+    p = subprocess.run([sys.executable, "-P", str(here), "--one", name], env=env, capture_output=True, text=True,
+                       cwd=str(tree))
+    wall = time.perf_counter() - t
+    if p.returncode != 0:
+        raise RuntimeError(f"{name} in {tree} failed:\n{p.stderr[-2000:]}")
+    stages = json.loads(p.stdout.strip().splitlines()[-1])
+    return {"wall_s": wall, **stages}
+
+
+def measure(runs: int = 3, baseline: Path | None = None, refs: str | None = None, log=print) -> dict:
+    """``{wait: {tree: [run dicts]}}`` for the cold and warm opens and the cached check (module docstring)."""
+    trees = {"after": ROOT} if baseline is None else {"after": ROOT, "before": Path(baseline).resolve()}
+    warm = {t: Path(tempfile.mkdtemp(prefix=f"ibrush-first-warm-{t}-")) for t in trees}
+    results: dict = {}
+    try:
+        for t, tree in trees.items():  # fill each tree's warm cache (and its own kernel caches) once
+            _run("open32k", tree, warm[t], refs)
+        for wait, cold in (("open32k", True), ("open32k", False), ("check", False)):
+            label = f"{wait} {'cold' if cold else 'warm'}"
+            for _ in range(runs):
+                for t, tree in trees.items():
+                    cache = Path(tempfile.mkdtemp(prefix="ibrush-first-cold-")) if cold else warm[t]
+                    try:
+                        r = _run(wait, tree, cache, refs)
+                    finally:
+                        if cold:
+                            shutil.rmtree(cache, ignore_errors=True)
+                    r["load_average"] = os.getloadavg()[0]
+                    results.setdefault(label, {}).setdefault(t, []).append(r)
+                    log(f"{label} [{t}]: {r['wall_s']:.2f} s")
+    finally:
+        for d in warm.values():
+            shutil.rmtree(d, ignore_errors=True)
+    return results
+
+
+def summary(results: dict) -> list[dict]:
+    """One row per wait and figure: medians of each tree and the paired median ratio after / before."""
+    rows = []
+    for label, by_tree in results.items():
+        keys = [k for k in ("mesh_s", "prt_s", "total_s", "wall_s") if k in by_tree["after"][0]]
+        for k in keys:
+            row = {"wait": label, "figure": k}
+            for t, runs in by_tree.items():
+                row[t] = float(np.median([r[k] for r in runs]))
+            if "before" in by_tree:
+                row["ratio"] = float(np.median([a[k] / b[k] for a, b in zip(by_tree["after"], by_tree["before"])]))
+            rows.append(row)
+    return rows
+
+
+def markdown(rows: list[dict], runs: int) -> list[str]:
+    md = [f"### The first minute (fresh processes, medians of {runs} runs; load average "
+          f"{os.getloadavg()[0]:.1f} at the end)", "",
+          "| wait | figure | before (s) | after (s) | after / before |", "|---|---|---|---|---|"]
+    for r in rows:
+        before = f"{r['before']:.2f}" if "before" in r else "–"
+        ratio = f"{r['ratio']:.2f}" if "ratio" in r else "–"
+        md.append(f"| {r['wait']} | {r['figure']} | {before} | {r['after']:.2f} | {ratio} |")
+    md += ["", "`mesh_s`: the scene read and prepared (the page can draw the shaded model); `prt_s`: the first "
+           "full PRT frame; `wall_s`: the whole process; times from the process' start."]
+    return md
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m validation.bench_first_minute", description=__doc__.split("\n")[0])
+    ap.add_argument("--one", choices=WAITS, help="run one wait in this process and print its stage times")
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--baseline", type=Path, help="a checkout of an earlier commit, timed in turn with this one")
+    ap.add_argument("--refs", help="the Mitsuba reference cache for the check (default: the user's)")
+    ap.add_argument("--out", type=Path, default=ROOT / "results" / "bench")
+    args = ap.parse_args(argv)
+    if args.one:
+        print(json.dumps(open32k() if args.one == "open32k" else check(args.refs)))
+        return 0
+    refs = args.refs or os.environ.get("IBRUSH_REFERENCE_CACHE") or str(
+        Path(os.environ.get("IBRUSH_CACHE", Path.home() / ".cache" / "ibrush")) / "references")
+    results = measure(args.runs, args.baseline, refs)
+    rows = summary(results)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "first_minute.json").write_text(json.dumps({"rows": rows, "runs": results}, indent=1))
+    md = markdown(rows, args.runs)
+    (args.out / "first_minute.md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
