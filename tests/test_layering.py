@@ -27,6 +27,7 @@ DEFERRED = {
     "potpourri3d": "170 ms; geodesic tracing on scans only",
     "fast_simplification": "decimation only",
     "jsonschema": "65 ms; stroke files only",
+    "skimage": "scikit-image's resize pulls scipy.ndimage (~0.4 s, 1.7 s at load 18): imported maps only",
     "matplotlib": "460 ms; figures only",
     "dask": "130 ms; studies only", "distributed": "300 ms; studies only",
     "networkx": "130 ms",

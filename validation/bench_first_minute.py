@@ -13,30 +13,40 @@ paired, so a drift of the machine's load moves both) and the table gives both me
 The baseline runs *this* file's one-shot waits (``python -P FILE --one NAME``) with ``PYTHONPATH=DIR``:
 they use only names both trees have, so the two measure the same steps.
 
-The waits (``--one NAME`` runs one in this process and prints its stage times as JSON):
+The waits (``--one open32k`` runs the first in this process and prints its stage times as JSON):
 
 * ``open32k`` -- what the web app does when the page opens the 32k-vertex rough-plastic scan: the scene
   read and prepared (the page can draw the shaded model from here: ``mesh_s``), the visibility, the
   transfer engine (BRDF tables, projection), the session attached and its first radiance frame (full
   PRT: ``prt_s``). Times from the process' start.
-* ``check`` -- ``ibrush check scenes/checks.toml`` with the Mitsuba references cached (``--refs DIR``, the
-  reference cache, defaults to the user's: run ``ibrush check`` once before).
+* ``check`` -- ``python -m ibrush check scenes/checks.toml`` with the Mitsuba references cached (``--refs DIR``,
+  the reference cache, defaults to the user's: run ``ibrush check`` once before); its derived artefacts warm.
 """
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import shutil
-import subprocess
-import sys
-import tempfile
 import time
-from pathlib import Path
 
-import numpy as np
+T0 = time.perf_counter()  # before the library's imports: a wait includes them
 
-T0 = time.perf_counter()
+import argparse  # noqa: E402
+import json  # noqa: E402
+import os  # noqa: E402
+import shutil  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from ibrush.engine.pipeline import engine_for  # noqa: E402
+from ibrush.engine.visibility import compute_visibility  # noqa: E402
+from ibrush.geometry.scene import load_scene  # noqa: E402
+from ibrush.web.catalog import SceneCatalog  # noqa: E402
+from ibrush.web.runtime import LoadedScene  # noqa: E402
+from ibrush.web.state import WebSession  # noqa: E402
+from validation.bench_solver import scan_spec  # noqa: E402  (with -P: the tree on PYTHONPATH, the baseline's own)
+
 ROOT = Path(__file__).resolve().parents[1]
 WAITS = ("open32k", "check")
 
@@ -44,20 +54,10 @@ WAITS = ("open32k", "check")
 # --------------------------------------------------------------------------- one wait, in this process
 def open32k() -> dict:
     """Open the 32k scan as the web app's loader and a new session do; stage times (s from process start)."""
-    from ibrush.engine.pipeline import engine_for
-    from ibrush.engine.visibility import compute_visibility
-    from ibrush.geometry.scene import load_scene
-    from ibrush.web.catalog import SceneCatalog
-    from ibrush.web.runtime import LoadedScene
-    from ibrush.web.state import WebSession
-
-    from validation.bench_solver import scan_spec  # the tree on PYTHONPATH: the baseline's own
-
-    out = {}
+    out = {"import_s": time.perf_counter() - T0}
     tmp = Path(tempfile.mkdtemp(prefix="ibrush-first-"))
     try:
         spec, out["scene"] = scan_spec(tmp)
-        out["import_s"] = time.perf_counter() - T0
         scene = load_scene(spec)
         out["mesh_s"] = time.perf_counter() - T0
         vis = compute_visibility(scene, int(scene.settings.get("visibility_resolution", 32)), progress=False)
@@ -75,31 +75,26 @@ def open32k() -> dict:
     return out
 
 
-def check(refs: str | None = None) -> dict:
-    """``ibrush check scenes/checks.toml`` in this process (the references from the cache)."""
-    from ibrush.cli import main
-
-    out_dir = Path(tempfile.mkdtemp(prefix="ibrush-first-check-"))
-    try:
-        rc = main(["check", str(ROOT / "scenes" / "checks.toml"), "--out", str(out_dir)])
-    finally:
-        shutil.rmtree(out_dir, ignore_errors=True)
-    return {"rc": rc, "total_s": time.perf_counter() - T0}
-
-
 # --------------------------------------------------------------------------- many runs, fresh processes
 def _run(name: str, tree: Path, cache: Path, refs: str | None) -> dict:
+    """One wait as a fresh process of ``tree``: its stage times and ``wall_s``, the whole process."""
     env = dict(os.environ, PYTHONPATH=str(tree), IBRUSH_CACHE=str(cache))
     if refs:
         env["IBRUSH_REFERENCE_CACHE"] = refs
-    here = Path(__file__).resolve()
+    out_dir = Path(tempfile.mkdtemp(prefix="ibrush-first-out-"))
+    if name == "check":  # exactly what the user runs
+        cmd = [sys.executable, "-m", "ibrush", "check", str(tree / "scenes" / "checks.toml"), "--out", str(out_dir)]
+    else:
+        cmd = [sys.executable, "-P", str(Path(__file__).resolve()), "--one", name]
     t = time.perf_counter()
-    p = subprocess.run([sys.executable, "-P", str(here), "--one", name], env=env, capture_output=True, text=True,
-                       cwd=str(tree))
+    try:
+        p = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=str(tree))
+    finally:
+        shutil.rmtree(out_dir, ignore_errors=True)
     wall = time.perf_counter() - t
     if p.returncode != 0:
-        raise RuntimeError(f"{name} in {tree} failed:\n{p.stderr[-2000:]}")
-    stages = json.loads(p.stdout.strip().splitlines()[-1])
+        raise RuntimeError(f"{name} in {tree} failed (exit {p.returncode}):\n{p.stderr[-2000:]}")
+    stages = json.loads(p.stdout.strip().splitlines()[-1]) if name != "check" else {}
     return {"wall_s": wall, **stages}
 
 
@@ -134,7 +129,7 @@ def summary(results: dict) -> list[dict]:
     """One row per wait and figure: medians of each tree and the paired median ratio after / before."""
     rows = []
     for label, by_tree in results.items():
-        keys = [k for k in ("mesh_s", "prt_s", "total_s", "wall_s") if k in by_tree["after"][0]]
+        keys = [k for k in ("mesh_s", "prt_s", "wall_s") if k in by_tree["after"][0]]
         for k in keys:
             row = {"wait": label, "figure": k}
             for t, runs in by_tree.items():
@@ -160,14 +155,14 @@ def markdown(rows: list[dict], runs: int) -> list[str]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m validation.bench_first_minute", description=__doc__.split("\n")[0])
-    ap.add_argument("--one", choices=WAITS, help="run one wait in this process and print its stage times")
+    ap.add_argument("--one", choices=["open32k"], help="run one wait in this process and print its stage times")
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--baseline", type=Path, help="a checkout of an earlier commit, timed in turn with this one")
     ap.add_argument("--refs", help="the Mitsuba reference cache for the check (default: the user's)")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "bench")
     args = ap.parse_args(argv)
     if args.one:
-        print(json.dumps(open32k() if args.one == "open32k" else check(args.refs)))
+        print(json.dumps(open32k()))
         return 0
     refs = args.refs or os.environ.get("IBRUSH_REFERENCE_CACHE") or str(
         Path(os.environ.get("IBRUSH_CACHE", Path.home() / ".cache" / "ibrush")) / "references")

@@ -71,13 +71,15 @@ class Visibility:
         rows = np.arange(len(self.bits)) if rows is None else np.asarray(rows)
         out = np.empty((len(rows), 6 * res * res), np.float32)
         if f == 4:
-            table = _fraction_table(R, res)
-            pos = np.arange(res * res, dtype=np.intp).reshape(1, 1, res, res)
+            flat = _fraction_table(R, res).ravel()
+            base = (np.arange(res * res, dtype=np.int32) << 16).reshape(1, 1, res, res)  # coarse texel's row
             for s in range(0, len(rows), chunk):
-                B = self.bits[rows[s:s + chunk]].reshape(-1, 6, res, f, R // 8)  # face, coarse row, fine row, byte
-                nib = np.stack([B >> 4, B & 15], -1).reshape(len(B), 6, res, f, res).astype(np.intp)  # coarse col
-                code = (nib[:, :, :, 0] << 12) | (nib[:, :, :, 1] << 8) | (nib[:, :, :, 2] << 4) | nib[:, :, :, 3]
-                out[s:s + chunk] = table[pos, code].reshape(len(B), -1)
+                B = self.bits[rows[s:s + chunk]].reshape(-1, 6, res, f, R // 8).astype(np.int32)  # face, row, fine row, byte
+                # a byte holds 8 fine columns: its high nibble is coarse column 2b, its low one 2b + 1
+                hi = ((B[..., 0, :] >> 4) << 12) | ((B[..., 1, :] >> 4) << 8) | ((B[..., 2, :] >> 4) << 4) | (B[..., 3, :] >> 4)
+                lo = ((B[..., 0, :] & 15) << 12) | ((B[..., 1, :] & 15) << 8) | ((B[..., 2, :] & 15) << 4) | (B[..., 3, :] & 15)
+                code = np.stack([hi, lo], -1).reshape(len(B), 6, res, res)
+                np.take(flat, code + base, out=out[s:s + chunk].reshape(len(B), 6, res, res))
             return out
         _, w = cubemap_directions(R)
         w = w.reshape(6, res, f, res, f).astype(np.float32)

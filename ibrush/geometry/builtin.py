@@ -32,8 +32,6 @@ from collections.abc import Callable, Sequence
 from importlib import resources
 
 import numpy as np
-import trimesh
-from scipy.interpolate import CubicSpline
 
 from ..core.cache import memoize
 
@@ -141,6 +139,8 @@ def sphere(subdivisions: int = 4, radius: float = 1.0, center=(0.0, 0.0, 0.0)) -
     >>> v.shape, f.shape
     ((162, 3), (320, 3))
     """
+    import trimesh  # deferred: tests/test_layering.DEFERRED
+
     subdivisions = _check_int("subdivisions", subdivisions, 0)
     radius = _check_positive("radius", radius)
     c = _check_point("center", center)
@@ -277,6 +277,8 @@ def _polyline(points, spacing: float) -> np.ndarray:
 
 def _spline(points, spacing: float) -> np.ndarray:
     """Smooth (natural cubic, chord-length) curve through `points` (r, y)."""
+    from scipy.interpolate import CubicSpline  # deferred: tests/test_layering.DEFERRED
+
     points = np.asarray(points, dtype=np.float64)
     t = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
     dense = CubicSpline(t, points, bc_type="natural")(np.linspace(0.0, t[-1], 2000))
@@ -344,6 +346,8 @@ def _ellipsoid(center, radii, subdivisions: int) -> Mesh:
 def _limb(p0, p1, r0: float, r1: float, sections: int, spacing: float) -> Mesh:
     """Tapered capsule: spheres of radii `r0` at `p0` and `r1` at `p1` and
     the cone tangent to both."""
+    import trimesh  # deferred: tests/test_layering.DEFERRED
+
     p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
     axis = p1 - p0
     length = float(np.linalg.norm(axis))
@@ -558,6 +562,8 @@ def _capped_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
     The boundary (edges of one face, directed as in their face) and its loops come from trimesh
     (``grouping.group_rows``, ``graph.connected_component_labels``); trimesh has no capped volume
     of an open surface, so the fans are summed here."""
+    import trimesh  # deferred: tests/test_layering.DEFERRED
+
     v0, v1, v2 = (vertices[faces[:, k]] for k in range(3))
     vol = np.einsum("ij,ij->", v0, np.cross(v1, v2)) / 6.0
     edges = trimesh.geometry.faces_to_edges(faces)
@@ -621,6 +627,8 @@ def teapot(segments: int = 8) -> Mesh:
     (welded by position) and holds 4 control points that no patch uses
     (205, 206, 216, 223: copies of the lid's pole moved by 0.002).
     """
+    import trimesh  # deferred: tests/test_layering.DEFERRED
+
     segments = _check_int("segments", segments, 2)
     patches = _teapot_patches()
     n_patches = len(patches)

@@ -13,9 +13,12 @@ Conventions (the one place they are fixed, see ``docs/architecture.md``):
 """
 from __future__ import annotations
 
+import importlib.metadata
+
 import numpy as np
 
 from ..core.cache import memoize
+from ..core.store import cached_arrays, content_key
 
 #: Number of vertices of an icosahedron subdivided k times: 10 * 4**k + 2.
 ICOSPHERE_COUNTS = {10 * 4**k + 2: k for k in range(7)}
@@ -23,9 +26,19 @@ ICOSPHERE_COUNTS = {10 * 4**k + 2: k for k in range(7)}
 
 @memoize(len(ICOSPHERE_COUNTS))
 def _icosphere(subdivisions: int) -> np.ndarray:
-    import trimesh
+    """trimesh's icosphere vertices, normalised, read-only; kept in the content store
+    (:func:`ibrush.core.store.derived_store`, keyed by the subdivisions and trimesh's version) so that a
+    process needing the SRBF directions does not import trimesh (~0.6 s, seconds on a busy machine)."""
+    def make():
+        import trimesh  # deferred (tests/test_layering.DEFERRED)
 
-    v = np.asarray(trimesh.creation.icosphere(subdivisions=subdivisions).vertices, dtype=np.float64)
+        return {"v": np.asarray(trimesh.creation.icosphere(subdivisions=subdivisions).vertices, dtype=np.float64)}
+
+    try:
+        version = importlib.metadata.version("trimesh")
+    except importlib.metadata.PackageNotFoundError:
+        version = "unknown"
+    v = cached_arrays("icosphere", content_key({"icosphere": subdivisions, "trimesh": version}), make)[0]["v"]
     v /= np.linalg.norm(v, axis=1, keepdims=True)
     v.setflags(write=False)
     return v

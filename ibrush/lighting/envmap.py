@@ -35,7 +35,6 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
-from skimage.transform import resize
 
 from ..core.cache import atomic_path
 from ..core.compat import moved_names
@@ -76,6 +75,8 @@ def resample(img, height: int) -> np.ndarray:
     H, W = img.shape[:2]
     if height >= H:
         return np.asarray(img, np.float32)
+    from skimage.transform import resize  # deferred (tests/test_layering.DEFERRED)
+
     return resize(img, (height, 2 * height), order=1, anti_aliasing=True, preserve_range=True).astype(np.float32)
 
 

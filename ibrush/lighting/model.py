@@ -21,6 +21,7 @@ import numpy as np
 
 from ..core.cache import atomic_write, memoize
 from ..core.errors import IbrushError, check_format, read_user_json
+from ..core.store import cached_arrays, content_key
 from ..geometry import sphere
 from ..io.images import write_exr
 from . import srbf
@@ -189,6 +190,10 @@ class Lighting:
 
 
 # --------------------------------------------------------------------------- presets
+#: the version of a lat-long fit in the content store (part of its key): bump when the fit changes
+FIT_FORMAT = 1
+
+
 def fit_latlong(img, count: int = 162, name: str = "", blur: float = 4.0) -> "Lighting":
     """Non-negative fit of ``count`` uniform L-SRBFs to a lat-long image ``(h, 2h, 3)``.
 
@@ -206,10 +211,17 @@ def fit_latlong(img, count: int = 162, name: str = "", blur: float = 4.0) -> "Li
     irradiance over 42 normals is within 7.4 % of the map's for every blur from 0.5 to none, while
     a smooth preset map is fitted to 0.5 % at blur 4 (5 % at 1, 20 % at 0.5): blur 4 is the default.
     """
+    img = np.asarray(img, np.float64)
+    key = content_key({"fit_latlong": FIT_FORMAT, "count": count, "blur": blur}, img)
+    coeffs = cached_arrays("latlong-fit", key, lambda: {"coeffs": _fit_latlong(img, count, blur)})[0]["coeffs"]
+    return Lighting(sphere.icosphere_directions(count), srbf.lighting_bandwidth(count), coeffs, name=name)
+
+
+def _fit_latlong(img, count, blur) -> np.ndarray:
+    """:func:`fit_latlong`'s coefficients ``(count, 3)`` (computed once per image on a machine: the content store)."""
     from scipy.linalg import cholesky, solve_triangular
     from scipy.optimize import nnls
 
-    img = np.asarray(img, np.float64)
     h, w = img.shape[:2]
     d = sphere.latlong_pixel_directions(h, w).reshape(-1, 3)
     wts = sphere.latlong_pixel_solid_angles(h, w).ravel()
@@ -231,7 +243,7 @@ def fit_latlong(img, count: int = 162, name: str = "", blur: float = 4.0) -> "Li
     power = flat.T @ wts
     have = srbf.single_integral(lam) * coeffs.sum(0)
     coeffs *= np.where(have > 0, power / np.maximum(have, 1e-300), 0.0)
-    return Lighting(c, lam, coeffs, name=name)
+    return coeffs
 
 
 def _from_function(fn, count=162, name="", lobes=()) -> Lighting:

@@ -20,7 +20,6 @@ rule a constant coefficient on every lobe gives a sum that is flat to within ~0.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import brentq
 
 from ..core.cache import memoize
 
@@ -97,7 +96,18 @@ def bandwidth_from_variance(variance: float) -> float:
     v = float(variance)
     if not 0.0 < v < 1.0:
         raise ValueError(f"SRBF variance must lie in (0, 1), got {v}")
-    return float(brentq(lambda lam: variance_from_bandwidth(lam) - v, 1e-6, 1e7, xtol=1e-12, rtol=1e-14))
+    # bisection on [1e-6, 1e7] to brentq's tolerance (|error| <= 1e-12 + 1e-14 lam): ~80 steps, no scipy.optimize
+    # import (its ~0.5 s, seconds on a busy machine, was a visible part of every engine's start)
+    lo, hi = 1e-6, 1e7
+    while hi - lo > 1e-12 + 1e-14 * lo:
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            break
+        if variance_from_bandwidth(mid) > v:  # too wide a lobe: the bandwidth lies above
+            lo = mid
+        else:
+            hi = mid
+    return float(0.5 * (lo + hi))
 
 
 def lighting_bandwidth(count: int) -> float:

@@ -15,7 +15,7 @@ Local frame: z is the shading normal, directions point away from the surface.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -101,6 +101,8 @@ class BRDFTable:
     data: np.ndarray
     cell_centred: bool = True
     lambertian: bool = False  # exactly view independent (constant table)
+    #: :meth:`color_components` at its default ``rtol``, when known already (read with the table from the store)
+    components: tuple | None = field(default=None, repr=False, compare=False)
 
     def coords(self, theta_h, theta_d, phi_d):
         nh, nd, npd = self.data.shape[:3]
@@ -145,6 +147,8 @@ class BRDFTable:
         Returns ``(tables (k, 90, 90, 180) float32, colors (k, 3) float64)`` with
         ``data ~= sum_k tables[k][..., None] * colors[k]`` (exact when all 3 are kept).
         """
+        if self.components is not None and rtol == 1e-5:
+            return self.components
         flat = self.data.reshape(-1, 3).astype(np.float64)
         u, s, vt = np.linalg.svd(flat, full_matrices=False)
         k = max(1, int((s > rtol * s[0]).sum())) if s[0] > 0 else 1

@@ -87,7 +87,7 @@ def eval_bsdf(bsdf: dict, wi, wo) -> np.ndarray:
 #: BRDF tables kept in memory (17 MB each; an engine keeps its own)
 TABLES_CACHED = 16
 #: the version of a BRDF table entry in the content store (part of its key)
-TABLE_FORMAT = 1
+TABLE_FORMAT = 2
 
 
 @memoize(TABLES_CACHED, key=bsdf_key)
@@ -101,7 +101,8 @@ def tabulate(bsdf: dict) -> BRDFTable:
     key = content_key({"brdf-table": TABLE_FORMAT, "bsdf": bsdf, "shape": TABLE_SHAPE,
                        "mitsuba": _mitsuba_version()})
     arrays, _, _ = cached_arrays("brdf-table", key, lambda: _tabulate_arrays(bsdf))
-    return BRDFTable(arrays["data"], cell_centred=bool(arrays["cell_centred"]), lambertian=bool(arrays["lambertian"]))
+    return BRDFTable(arrays["data"], cell_centred=bool(arrays["cell_centred"]), lambertian=bool(arrays["lambertian"]),
+                     components=(arrays["component_tables"], arrays["component_colors"]))
 
 
 def _mitsuba_version() -> str:
@@ -114,7 +115,7 @@ def _mitsuba_version() -> str:
 
 def _tabulate_arrays(bsdf: dict) -> dict:
     """The BRDF table of an analytic BSDF as arrays: ``data`` (90, 90, 180, 3) float32 1/sr, ``cell_centred``,
-    ``lambertian`` (0-d bools)."""
+    ``lambertian`` (0-d bools) and its :meth:`~BRDFTable.color_components` (``component_tables``, ``component_colors``)."""
     nh, nd, npd = TABLE_SHAPE
     th = ((np.arange(nh) + 0.5) / nh) ** 2 * (np.pi / 2)
     td = (np.arange(nd) + 0.5) / nd * (np.pi / 2)
@@ -136,7 +137,9 @@ def _tabulate_arrays(bsdf: dict) -> dict:
                 data[i, last + 1:, k] = data[i, last, k]
     flat = data.reshape(-1, 3)
     lambertian = bsdf.get("type") == "diffuse" and bool(np.allclose(flat, flat[:1], rtol=1e-5, atol=0))
-    return {"data": data, "cell_centred": np.array(True), "lambertian": np.array(lambertian)}
+    tables, colors = BRDFTable(data).color_components()  # the engine's split, an SVD of the 17 MB table: kept too
+    return {"data": data, "cell_centred": np.array(True), "lambertian": np.array(lambertian),
+            "component_tables": tables, "component_colors": colors}
 
 
 def tabulation_error(bsdf: dict, n: int = 200_000, seed: int = 0, min_cos: float = 0.05) -> dict:

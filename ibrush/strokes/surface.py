@@ -9,7 +9,6 @@ from __future__ import annotations
 import threading
 
 import numpy as np
-import trimesh
 
 from ..core.cache import bounded_cache
 from ..geometry.geodesic import Tracer
@@ -49,6 +48,8 @@ class SurfaceIndex:
         would find the candidates with an r-tree, the ``rtree`` package, which ibrush does not
         depend on, and one Python call per point.) Of equally close triangles the lowest face id
         wins; a point with no candidate face gets face -1."""
+        import trimesh  # deferred (tests/test_layering.DEFERRED): a session that only opens does not paint
+
         q = np.asarray(points, np.float64).reshape(-1, 3)
         out_p = np.zeros_like(q)
         out_f = np.full(len(q), -1, np.int64)
@@ -79,6 +80,8 @@ class SurfaceIndex:
     def barycentric_on(self, faces, points) -> np.ndarray:
         """Barycentric coordinates ``(n, 3)`` of the closest point to each of ``points (n, 3)`` on its
         own triangle ``faces (n,)``."""
+        import trimesh  # deferred (tests/test_layering.DEFERRED)
+
         tri = self.V[self.F[np.asarray(faces, np.int64)]]
         return _barycentric(tri, trimesh.triangles.closest_point(tri, np.asarray(points, np.float64).reshape(-1, 3)))
 
@@ -117,5 +120,7 @@ def surface_index(scene) -> SurfaceIndex:
 def _barycentric(tri, points):
     """Barycentric coordinates ``(m, 3)`` of ``points (m, 3)`` lying on triangles ``tri (m, 3, 3)``
     (``trimesh.triangles.points_to_barycentric``), clipped to [0, 1] and summing to 1."""
+    import trimesh  # deferred (tests/test_layering.DEFERRED)
+
     bary = np.clip(np.nan_to_num(trimesh.triangles.points_to_barycentric(tri, points)), 0.0, 1.0)
     return bary / np.maximum(bary.sum(1, keepdims=True), 1e-300)

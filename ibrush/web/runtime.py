@@ -16,7 +16,7 @@ import numpy as np
 
 from ..core.errors import IbrushError
 from ..engine.pipeline import engine_for
-from ..engine.visibility import cache_state, compute_visibility
+from ..engine.visibility import compute_visibility
 from ..geometry.scene import load_scene
 
 MESH_MAGIC = b"IBM1"
@@ -118,12 +118,12 @@ class SceneLoader:
             p.phase, p.fraction, p.message = "mesh", 0.02, f"reading {entry.name}"
             scene = load_scene(entry.spec)
             res = int(scene.settings.get("visibility_resolution", 32))
-            state = cache_state(scene, res)
-            p.phase, p.fraction = "visibility", 0.05
-            p.message = ("visibility from the cache" if state == "cached" else
-                         f"visibility: {scene.n_vertices} vertices x {6 * res * res} directions")
+            # the content store verifies the cached bits as it reads them (no second read to ask first);
+            # the message changes when rays are cast
+            p.phase, p.fraction, p.message = "visibility", 0.05, f"visibility of {scene.n_vertices} vertices"
 
             def cb(done, total):
+                p.message = f"visibility: {scene.n_vertices} vertices x {6 * res * res} directions"
                 p.fraction = 0.05 + 0.65 * done / max(total, 1)
 
             compute_visibility(scene, res, progress=False, callback=cb)
