@@ -29,6 +29,7 @@ from ibrush.geometry.scene import build_scene, load_scene
 from ibrush.lighting import model as lighting
 from ibrush.solver.paper import Solver
 
+from . import bench_first_minute as first_minute
 from . import bench_solver as bs
 from .bench_peer import compare
 from .bench_setup import (
@@ -238,8 +239,9 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="two meshes, fewer runs, no 150k mesh, 10 s peer")
     ap.add_argument("--out", default=str(ROOT / "results" / "bench"))
     ap.add_argument("--runs", type=int, default=7)
-    ap.add_argument("--sections", default="table1,solve,bandwidth,scaling,solver,peer",
-                    help="comma-separated subset of table1,solve,bandwidth,scaling,solver,peer")
+    ap.add_argument("--sections", default="first_minute,table1,solve,bandwidth,scaling,solver,peer",
+                    help="comma-separated subset of first_minute,table1,solve,bandwidth,scaling,solver,peer")
+    ap.add_argument("--baseline", type=Path, help="first_minute: a checkout of an earlier commit, timed in turn")
     ap.add_argument("--peer-budget", type=float, default=60.0, help="seconds of Mitsuba optimisation")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -249,6 +251,9 @@ def main(argv=None):
     md = [f"# ibrush benchmarks", "", f"`python -m validation.bench` on {os.cpu_count()} cores "
           f"({time.strftime('%Y-%m-%d')}). Every figure is the median [min–max] of several runs after a warm-up.", ""]
     rows = []
+    if "first_minute" in sections:  # first: fresh processes, before this one's runs warm anything else
+        fm = first_minute.measure(runs, args.baseline, log=lambda m: print(f"[bench] {m}", flush=True))
+        md += first_minute.markdown(first_minute.summary(fm), runs) + [""]
     if "table1" in sections:
         rows = table1(args.quick, runs=runs)
         write_table1(rows, out)

@@ -100,6 +100,8 @@ def _run(name: str, tree: Path, cache: Path, refs: str | None) -> dict:
 
 def measure(runs: int = 3, baseline: Path | None = None, refs: str | None = None, log=print) -> dict:
     """``{wait: {tree: [run dicts]}}`` for the cold and warm opens and the cached check (module docstring)."""
+    refs = refs or os.environ.get("IBRUSH_REFERENCE_CACHE") or str(
+        Path(os.environ.get("IBRUSH_CACHE", Path.home() / ".cache" / "ibrush")) / "references")
     trees = {"after": ROOT} if baseline is None else {"after": ROOT, "before": Path(baseline).resolve()}
     warm = {t: Path(tempfile.mkdtemp(prefix=f"ibrush-first-warm-{t}-")) for t in trees}
     results: dict = {}
@@ -141,7 +143,7 @@ def summary(results: dict) -> list[dict]:
 
 
 def markdown(rows: list[dict], runs: int) -> list[str]:
-    md = [f"### The first minute (fresh processes, medians of {runs} runs; load average "
+    md = [f"## The first minute (fresh processes, medians of {runs} runs; load average "
           f"{os.getloadavg()[0]:.1f} at the end)", "",
           "| wait | figure | before (s) | after (s) | after / before |", "|---|---|---|---|---|"]
     for r in rows:
@@ -164,9 +166,7 @@ def main(argv=None) -> int:
     if args.one:
         print(json.dumps(open32k()))
         return 0
-    refs = args.refs or os.environ.get("IBRUSH_REFERENCE_CACHE") or str(
-        Path(os.environ.get("IBRUSH_CACHE", Path.home() / ".cache" / "ibrush")) / "references")
-    results = measure(args.runs, args.baseline, refs)
+    results = measure(args.runs, args.baseline, args.refs)
     rows = summary(results)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "first_minute.json").write_text(json.dumps({"rows": rows, "runs": results}, indent=1))
