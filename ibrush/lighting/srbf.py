@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.cache import memoize
+from ..core.store import cached_arrays, content_key
 
 #: Variance of the transfer SRBFs (paper §4.1): pi / 40.
 T_SRBF_VARIANCE = np.pi / 40.0
@@ -96,18 +97,15 @@ def bandwidth_from_variance(variance: float) -> float:
     v = float(variance)
     if not 0.0 < v < 1.0:
         raise ValueError(f"SRBF variance must lie in (0, 1), got {v}")
-    # bisection on [1e-6, 1e7] to brentq's tolerance (|error| <= 1e-12 + 1e-14 lam): ~80 steps, no scipy.optimize
-    # import (its ~0.5 s, seconds on a busy machine, was a visible part of every engine's start)
-    lo, hi = 1e-6, 1e7
-    while hi - lo > 1e-12 + 1e-14 * lo:
-        mid = 0.5 * (lo + hi)
-        if mid in (lo, hi):
-            break
-        if variance_from_bandwidth(mid) > v:  # too wide a lobe: the bandwidth lies above
-            lo = mid
-        else:
-            hi = mid
-    return float(0.5 * (lo + hi))
+    # brentq's root, kept in the content store by the variance: a process that only needs the bandwidths (every
+    # engine's start) does not import scipy.optimize (~0.2 s quiet, seconds on a busy machine); the stored
+    # value is brentq's own, bit for bit, so keys made of bandwidths (the reference cache) do not change
+    def make():
+        from scipy.optimize import brentq  # deferred (tests/test_layering.DEFERRED)
+
+        return {"lam": np.array(brentq(lambda lam: variance_from_bandwidth(lam) - v, 1e-6, 1e7, xtol=1e-12, rtol=1e-14))}
+
+    return float(cached_arrays("srbf-bandwidth", content_key({"bandwidth_from_variance": v}), make)[0]["lam"])
 
 
 def lighting_bandwidth(count: int) -> float:
