@@ -70,7 +70,7 @@ class Visibility:
         f = R // res
         rows = np.arange(len(self.bits)) if rows is None else np.asarray(rows)
         out = np.empty((len(rows), 6 * res * res), np.float32)
-        if f == 4:
+        if f == 4 and R % 8 == 0:  # whole bytes per fine row, two coarse texels a byte
             flat = _fraction_table(R, res).ravel()
             base = (np.arange(res * res, dtype=np.int32) << 16).reshape(1, 1, res, res)  # coarse texel's row
             for s in range(0, len(rows), chunk):

@@ -257,6 +257,7 @@ def prepare_once(vertices, faces, *, target_vertices: int | None = None):
     except importlib.metadata.PackageNotFoundError:
         decimator = "none"
     key = content_key({"prepare": PREPARE_FORMAT, "target_vertices": target_vertices, "decimator": decimator}, v, f)
+
     def make():
         v2, f2, rep = prepare(v, f, target_vertices=target_vertices)
         return {"vertices": v2, "faces": f2}, {"report": dataclasses.asdict(rep)}

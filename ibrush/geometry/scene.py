@@ -123,7 +123,7 @@ def _mesh_file_entry(path, where, field_name):
 
 
 def _read_mesh_file(path, where, field_name):
-    """Parse a mesh file with trimesh (the part of :func:`_load_mesh_file` that is kept)."""
+    """Parse a mesh file with trimesh, uncached: ``[(part name, vertices (n, 3) float64, faces (m, 3) int64)]``."""
     import trimesh
 
     try:
