@@ -7,6 +7,7 @@
 * :mod:`.store` -- the one content-addressed on-disk store (:class:`~.store.ContentStore`) and its hasher
   (:func:`~.store.content_key`): verified on load, bounded with least-recently-used eviction, any fsspec URL;
 * :mod:`.budget` -- the memory budget (:class:`~.budget.MemoryBudgetError`);
+* :mod:`.cancel` -- cancellable work: a deadline per action, the process's shutdown (:class:`~.cancel.Cancelled`);
 * :mod:`.alloc` -- numpy's huge pages off when ibrush is imported;
 * :mod:`.backend` -- Mitsuba / Dr.Jit start-up (:func:`~.backend.mitsuba`, :func:`~.backend.drjit`);
 * :mod:`.tonemap` -- luminance, the Reinhard tone map and sRGB (paper eqs. 14-17);
@@ -16,12 +17,13 @@ import lazy_loader as _lazy
 
 __getattr__, __dir__, __all__ = _lazy.attach(
     __name__,
-    submodules=['alloc', 'backend', 'budget', 'cache', 'compat', 'errors', 'store', 'threads', 'tonemap'],
+    submodules=['alloc', 'backend', 'budget', 'cache', 'cancel', 'compat', 'errors', 'store', 'threads', 'tonemap'],
     submod_attrs={
         'errors': ['IbrushError'],
         'cache': ['atomic_write', 'atomic_path', 'bounded_cache', 'memoize', 'BoundedCache', 'cache_dir'],
         'store': ['ContentStore', 'content_key'],
         'budget': ['MemoryBudgetError'],
+        'cancel': ['Cancelled'],
         'backend': ['mitsuba', 'drjit', 'variant'],
         'tonemap': ['ToneMap', 'luminance'],
     },

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..core.backend import drjit, mitsuba
 from ..core.cache import bounded_cache
+from ..core.cancel import checkpoint
 
 #: Mitsuba ray-casting scenes kept (one per mesh; the web app keeps as many engines, engine_for)
 SCENES_CACHED = 5
@@ -71,6 +72,7 @@ def hemisphere_ray_test(mi_scene, points, normals, directions, eps: float, *, ch
     n, nd = len(points), len(directions)
     per = chunk_points if chunk_points is not None else max(1, chunk_rays // max(nd, 1))
     for s in range(0, n, per):
+        checkpoint()  # a long cast is stoppable (ibrush.core.cancel)
         e = min(n, s + per)
         i = dr.arange(mi.UInt32, (e - s) * nd)
         vi = i // nd + dr.opaque(mi.UInt32, s)

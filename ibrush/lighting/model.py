@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.cache import atomic_write, memoize
+from ..core.cancel import checkpoint
 from ..core.errors import IbrushError, check_format, read_user_json
 from ..core.store import cached_arrays, content_key
 from ..geometry import sphere
@@ -80,6 +81,7 @@ class Lighting:
         nz = np.any(self.coeffs != 0, axis=1)  # zero lobes add nothing (a grid with few lit lobes)
         c, b, x = self.centres[nz], self.bandwidths[nz], self.coeffs[nz]
         for s in range(0, len(d), 65536):
+            checkpoint()  # a large map is stoppable (ibrush.core.cancel)
             out[s:s + 65536] = srbf.evaluate(d[s:s + 65536], c, b) @ x
         return out
 

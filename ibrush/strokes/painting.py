@@ -4,6 +4,11 @@ vertices (paper §3.1, §4.3).
 Points are world space (+Y up, scene units), screen points pixels of a camera (column, row; origin
 top-left); a brush radius is in ``"pixels"`` (converted at each point from its depth) or ``"world"``
 units. Every bad input raises :class:`~ibrush.core.errors.IbrushError` naming the stroke and field.
+
+The work is bounded before it starts: a pixel radius needs the points in front of the camera
+(:func:`check_in_view`: behind it the radius would be about zero and the densified polyline
+endless), and a polyline is densified to at most :data:`MAX_BRUSH_SAMPLES` samples
+(:func:`densify` refuses more, naming the limit, before allocating them).
 """
 from __future__ import annotations
 
@@ -12,6 +17,8 @@ import uuid
 
 import numpy as np
 
+from ..core import budget
+from ..core.cancel import checkpoint
 from ..core.errors import IbrushError
 from ..geometry.camera import Camera
 from ..geometry.raycast import first_hits, surface_points
@@ -20,6 +27,11 @@ from .surface import surface_index
 
 #: weights below this are dropped from a stroke's coverage
 MIN_WEIGHT = 1e-3
+#: brush samples one densified polyline may have (one request's new segment, or one stroke re-covered
+#: after a drag): samples lie half a brush radius apart, so this is a stroke 25,000 brush widths long
+#: (a 5,000-pixel stroke with the smallest, 0.5-pixel brush); covering this many takes ~2.5 s on the
+#: 2-core machine on the 30k-vertex statue (the closest surface points dominate)
+MAX_BRUSH_SAMPLES = 50_000
 
 
 def check_on_surface(scene, points, *, field: str = "points", tolerance: float = 0.01, what: str = "point"):
@@ -41,6 +53,32 @@ def check_on_surface(scene, points, *, field: str = "points", tolerance: float =
     return p, f, b
 
 
+def check_in_view(camera: Camera, points, *, field: str = "points", image_margin: float | None = None,
+                  what: str = "point") -> None:
+    """An :class:`IbrushError` naming the first of ``points (n, 3)`` that ``camera`` does not see:
+    not in front of it (depth at most its ``near_clip``), or, with ``image_margin``, projected
+    outside the image grown on every side by that fraction of its longer side. A brush radius in
+    pixels means nothing behind the camera (:func:`world_radii` would make it ~1e-12 world units)."""
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    if not len(p):
+        return
+    col, row, z = camera.project(p)
+    near = max(float(camera.near_clip), 1e-9)
+    bad = ~(z > near)
+    if image_margin is not None:
+        m = float(image_margin) * max(camera.width, camera.height)
+        with np.errstate(invalid="ignore"):
+            bad |= ~((col >= -m) & (col <= camera.width + m) & (row >= -m) & (row <= camera.height + m))
+    far = np.nonzero(bad)[0]
+    if len(far):
+        i = int(far[0])
+        where = ("behind the camera" if not z[i] > near else
+                 f"outside its {camera.width} x {camera.height} image (pixel {col[i]:.0f}, {row[i]:.0f})")
+        raise IbrushError(f"the camera does not see {what} {i} ({', '.join(f'{x:.6g}' for x in p[i])}): it is "
+                          f"{where}; paint with the camera the points were picked in",
+                          field=f"{field}[{i}]" if len(p) > 1 else field)
+
+
 def world_radii(points, camera: Camera, radius: float, units: str) -> np.ndarray:
     """Brush radius in world units at each point ``(m, 3)``: ``radius`` itself for ``"world"``;
     for ``"pixels"``, the world size of ``radius`` pixels at the point's depth in ``camera``."""
@@ -52,23 +90,38 @@ def world_radii(points, camera: Camera, radius: float, units: str) -> np.ndarray
     return float(radius) * 2.0 * np.maximum(z, 1e-9) * t / camera.width
 
 
-def densify(points, spacing) -> tuple[np.ndarray, np.ndarray]:
+def densify(points, spacing, *, max_points: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Insert points along a polyline ``(m, d)`` so that consecutive points are at most
     ``spacing`` apart (scalar or per point ``(m,)``); returns ``(points, source index (n,))``
-    where ``source`` is the index of the segment start each new point came from."""
+    where ``source`` is the index of the segment start each new point came from.
+
+    The count is known before anything is made: over ``max_points`` (default
+    :data:`MAX_BRUSH_SAMPLES`) it is an :class:`IbrushError` naming the limit, and the arrays are
+    checked against the memory budget (:func:`ibrush.core.budget.require`)."""
     p = np.asarray(points, np.float64)
     if len(p) < 2:
         return p.copy(), np.zeros(len(p), np.int64)
+    limit = MAX_BRUSH_SAMPLES if max_points is None else int(max_points)
     sp = np.broadcast_to(np.asarray(spacing, np.float64), (len(p),))
-    out, src = [p[:1]], [np.zeros(1, np.int64)]
-    for i in range(len(p) - 1):
-        seg = p[i + 1] - p[i]
-        L = float(np.linalg.norm(seg))
-        n = max(1, int(math.ceil(L / max(min(sp[i], sp[i + 1]), 1e-12))))
-        t = (np.arange(1, n + 1) / n)[:, None]
-        out.append(p[i] + t * seg)
-        src.append(np.full(n, i, np.int64))
-    return np.concatenate(out), np.concatenate(src)
+    seg = p[1:] - p[:-1]
+    L = np.linalg.norm(seg, axis=1)
+    step = np.maximum(np.minimum(sp[:-1], sp[1:]), 1e-12)
+    with np.errstate(over="ignore", invalid="ignore"):
+        want = np.ceil(L / step)
+    total = 1.0 + float(np.sum(np.maximum(want, 1.0)))
+    if not np.isfinite(total) or total > limit:
+        raise IbrushError(f"the stroke needs {total:,.0f} brush samples (one every half brush radius along it), "
+                          f"over the limit of {limit:,} per stroke: paint a shorter stroke or use a larger brush",
+                          field="points")
+    n = np.maximum(want, 1.0).astype(np.int64)
+    budget.require(int(n.sum() + 1) * (p.shape[1] * 8 * 4 + 8), "the stroke's brush samples")
+    src = np.repeat(np.arange(len(seg), dtype=np.int64), n)
+    # the parameter of each new point along its segment: 1/n, 2/n, ..., 1
+    first = np.cumsum(n) - n
+    k = np.arange(len(src), dtype=np.int64) - first[src] + 1
+    t = (k / n[src])[:, None]
+    out = p[src] + t * seg[src]
+    return np.concatenate([p[:1], out]), np.concatenate([np.zeros(1, np.int64), src])
 
 
 def cover(scene, points, faces, radii, *, bary=None, camera: Camera | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -101,6 +154,8 @@ def cover(scene, points, faces, radii, *, bary=None, camera: Camera | None = Non
     lists = idx.tree.query_ball_point(p, r)
     vv, dd = [], []
     for i, lst in enumerate(lists):
+        if i % 4096 == 0:
+            checkpoint()  # a long stroke is stoppable (ibrush.core.cancel)
         if not lst:
             continue
         lst = np.asarray(lst, np.int64)
@@ -198,6 +253,8 @@ def from_world_points(scene, points, color, brush: str = "diffuse", *, camera: C
     if radius is None:
         radius, radius_units = 2.0 * idx.mean_edge, "world"
     p, f, b = idx.closest_points(q)
+    if radius_units == "pixels":
+        check_in_view(cam, p, image_margin=0.5)
     radii = world_radii(p, cam, radius, radius_units)
     dense, _ = densify(p, 0.5 * radii)
     dp, df, db = idx.closest_points(dense)
@@ -243,6 +300,8 @@ def recover(scene, stroke: Stroke, *, points=None, faces=None, radius=None, radi
     pts = stroke.points if points is None else np.asarray(points, np.float64)
     rad = stroke.radius if radius is None else radius
     units = stroke.radius_units if radius_units is None else radius_units
+    if units == "pixels":  # a pixel radius needs depth: the points may leave the image, not go behind the camera
+        check_in_view(stroke.camera, pts, what="moved point")
     radii = world_radii(pts, stroke.camera, rad, units)
     dense, _ = densify(pts, 0.5 * radii)
     dp, df, db = idx.closest_points(dense)

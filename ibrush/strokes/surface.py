@@ -11,7 +11,12 @@ import threading
 import numpy as np
 
 from ..core.cache import bounded_cache
+from ..core.cancel import checkpoint
 from ..geometry.geodesic import Tracer
+
+
+#: points :meth:`SurfaceIndex.closest_points` handles at once (~0.4 s on the 2-core machine)
+CHUNK = 8192
 
 
 class SurfaceIndex:
@@ -47,10 +52,17 @@ class SurfaceIndex:
         faces, ``trimesh.triangles.closest_point`` the closest point on each. (``trimesh.proximity``
         would find the candidates with an r-tree, the ``rtree`` package, which ibrush does not
         depend on, and one Python call per point.) Of equally close triangles the lowest face id
-        wins; a point with no candidate face gets face -1."""
+        wins; a point with no candidate face gets face -1. Long inputs go in chunks of
+        :data:`CHUNK` points (each point's answer is its own), with a cancellation checkpoint
+        (:func:`ibrush.core.cancel.checkpoint`) between them."""
         import trimesh  # deferred (tests/test_layering.DEFERRED): a session that only opens does not paint
-
         q = np.asarray(points, np.float64).reshape(-1, 3)
+        if len(q) > CHUNK:
+            parts = []
+            for a in range(0, len(q), CHUNK):
+                checkpoint()
+                parts.append(self.closest_points(q[a:a + CHUNK], k))
+            return tuple(np.concatenate(x) for x in zip(*parts))
         out_p = np.zeros_like(q)
         out_f = np.full(len(q), -1, np.int64)
         out_b = np.zeros((len(q), 3))

@@ -20,7 +20,7 @@ from ..core.tonemap import brightness_warning as warn
 from ..core.tonemap import readable_delta
 from ..geometry.camera import to_request as camera_to_request
 from ..strokes.dragging import move_stroke, nearest_edge
-from ..strokes.painting import check_on_surface, cover, densify, from_world_points, world_radii
+from ..strokes.painting import check_in_view, check_on_surface, cover, densify, from_world_points, world_radii
 from ..strokes.surface import surface_index
 
 #: id(stroke) -> (stroke, geometry): the entry holds the stroke, so its id is not reused while it is cached
@@ -94,6 +94,8 @@ def extend_stroke(scene, stroke, points, screen=None):
     idx = surface_index(scene)
     q = np.asarray(points, np.float64).reshape(-1, 3)
     p, f, _ = check_on_surface(scene, q)
+    if stroke.radius_units == "pixels":
+        check_in_view(stroke.camera, p, image_margin=0.5)
     seg = np.vstack([stroke.points[-1:], p]) if len(stroke.points) else p
     radii = world_radii(seg, stroke.camera, stroke.radius, stroke.radius_units)
     dense, _ = densify(seg, 0.5 * radii)

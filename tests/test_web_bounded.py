@@ -1,0 +1,95 @@
+"""Bounded work, honest failures (issue 27): a request that cannot be done in bounded work is refused
+before it starts, with a 4xx naming the limit; an action stopped past its deadline or at shutdown
+changes nothing; a failed save changes nothing and says so."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fastapi")
+pytest.importorskip("httpx")
+
+from apptools import on_model, open_session, paint, serve_app  # noqa: E402
+
+SCENE = "builtin:sphere"
+
+
+@pytest.fixture(scope="module")
+def client(session_root):
+    with serve_app(session_root, SCENE, raise_server_exceptions=False) as c:
+        yield c
+
+
+def _state(client, sid):
+    st = client.get(f"/api/sessions/{sid}").json()
+    return {k: st[k] for k in ("tonemap", "lighting", "strokes", "camera", "can_undo")}
+
+
+def _facing_away(cam: dict) -> dict:
+    """The page camera turned round: same origin, looking the other way (the model behind it)."""
+    o, t = np.array(cam["origin"], float), np.array(cam["target"], float)
+    return {**cam, "target": (2 * o - t).tolist()}
+
+
+@pytest.mark.parametrize("apart", [1.0, 1e-6, 6.1e-5])
+def test_a_stroke_behind_its_camera_is_a_quick_400(client, apart):
+    """Points behind the camera made a pixel brush ~1e-12 world units wide: the densified polyline
+    was endless (MemoryError at 1.0 apart, 31 s with the session locked at 1e-6)."""
+    sid, st = open_session(client, SCENE)
+    p, _, _ = on_model(client, st, [(0.5, 0.5)])
+    from ibrush.strokes.surface import surface_index
+
+    scene = client.app.state.ibrush.loader.get(st["scene_id"]).scene
+    q = surface_index(scene).closest_points([p[0] + apart * np.array([1.0, 0.0, 0.0])])[0][0]
+    before = _state(client, sid)
+    t0 = time.monotonic()
+    r = client.post(f"/api/sessions/{sid}/strokes", json={
+        "brush": "diffuse", "color": {"srgb": [1, 0.2, 0.1]}, "radius": 20,
+        "points": [{"p": p[0].tolist()}, {"p": q.tolist()}], "camera": _facing_away(st["camera"])})
+    took = time.monotonic() - t0
+    assert r.status_code == 400, r.text
+    assert "behind the camera" in r.json()["error"]
+    assert took < 1.0, took
+    assert _state(client, sid) == before
+    # and the session is not held: an undo answers at once
+    t0 = time.monotonic()
+    assert client.post(f"/api/sessions/{sid}/undo").status_code in (200, 400)
+    assert time.monotonic() - t0 < 1.0
+
+
+def test_a_stroke_over_the_brush_sample_limit_is_a_quick_400_naming_it(client):
+    """The smallest brush (0.5 px) on the widest canvas, zig-zagging across the model: every point is
+    seen, but the densified polyline would be hundreds of thousands of samples."""
+    from ibrush.strokes.painting import MAX_BRUSH_SAMPLES
+
+    sid, st = open_session(client, SCENE)
+    cam = {**st["camera"], "width": 8192, "height": 8192}
+    p, _, _ = on_model(client, {**st, "camera": cam}, [(0.3, 0.5), (0.7, 0.5)])
+    zigzag = [{"p": p[i % 2].tolist()} for i in range(40)]
+    before = _state(client, sid)
+    t0 = time.monotonic()
+    r = client.post(f"/api/sessions/{sid}/strokes", json={
+        "brush": "diffuse", "color": {"srgb": [1, 0.2, 0.1]}, "radius": 0.5, "points": zigzag, "camera": cam})
+    took = time.monotonic() - t0
+    assert r.status_code == 400, r.text
+    assert f"{MAX_BRUSH_SAMPLES:,}" in r.json()["error"] and "larger brush" in r.json()["error"]
+    assert took < 1.0, took
+    assert _state(client, sid) == before
+
+
+def test_densify_counts_before_it_allocates():
+    from ibrush.core.errors import IbrushError
+    from ibrush.strokes.painting import densify
+
+    t0 = time.monotonic()
+    with pytest.raises(IbrushError, match="over the limit"):
+        densify(np.array([[0.0, 0, 0], [1.0, 0, 0]]), 1e-12)
+    assert time.monotonic() - t0 < 0.5
+    # under the limit it is what it was: consecutive points at most `spacing` apart, ends kept
+    pts = np.array([[0.0, 0, 0], [1.0, 0, 0], [1.0, 2.0, 0]])
+    d, src = densify(pts, [0.1, 0.3, 0.3])
+    assert np.allclose(d[0], pts[0]) and np.allclose(d[-1], pts[-1])
+    assert np.linalg.norm(np.diff(d, axis=0), axis=1).max() <= 0.3 + 1e-12
+    assert len(d) == 1 + 10 + 7 and list(src) == [0] + [0] * 10 + [1] * 7
