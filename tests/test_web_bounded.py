@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("fastapi")
 pytest.importorskip("httpx")
 
-from apptools import on_model, open_session, paint, serve_app  # noqa: E402
+from apptools import on_model, open_session, serve_app  # noqa: E402
 
 SCENE = "builtin:sphere"
 
@@ -93,3 +93,55 @@ def test_densify_counts_before_it_allocates():
     assert np.allclose(d[0], pts[0]) and np.allclose(d[-1], pts[-1])
     assert np.linalg.norm(np.diff(d, axis=0), axis=1).max() <= 0.3 + 1e-12
     assert len(d) == 1 + 10 + 7 and list(src) == [0] + [0] * 10 + [1] * 7
+
+
+def test_an_action_past_its_deadline_is_a_503_and_changes_nothing(tmp_path):
+    """No request holds a session's lock past the app's ``action_seconds``: here none at all."""
+    with serve_app(tmp_path, SCENE, raise_server_exceptions=False, action_seconds=0.0) as c:
+        sid, st = open_session(c, SCENE)
+        p, _, _ = on_model(c, st, [(0.5, 0.5)])
+        before = _state(c, sid)
+        r = c.post(f"/api/sessions/{sid}/strokes", json={
+            "brush": "diffuse", "color": {"srgb": [1, 0.2, 0.1]}, "radius": 20, "points": [{"p": p[0].tolist()}],
+            "camera": st["camera"]})
+        assert r.status_code == 503, r.text
+        assert "longer than the 0 s an action may take" in r.json()["error"] and r.headers["Retry-After"]
+        assert _state(c, sid) == before
+
+
+def test_sigterm_stops_the_server_within_5_s_mid_request(tmp_path):
+    """An env-map export at the work budget (~25 s on 2 cores) is in flight when SIGTERM comes."""
+    import signal
+    import threading
+
+    import httpx
+
+    from validation.web_soak import Server
+
+    srv = Server(tmp_path / "sessions", SCENE).start()
+    try:
+        http = httpx.Client(base_url=srv.url, timeout=120)
+        sid = http.post("/api/sessions", json={"scene": SCENE}).json()["id"]
+        for _ in range(600):
+            if http.get(f"/api/sessions/{sid}").json().get("ready"):
+                break
+            time.sleep(0.1)
+        answers = []
+        t = threading.Thread(target=lambda: answers.append(
+            http.get(f"/api/sessions/{sid}/export/env.exr", params={"height": 2048})), daemon=True)
+        t.start()
+        time.sleep(2.0)
+        assert t.is_alive(), answers and answers[0].text  # the export is still working
+        t0 = time.monotonic()
+        srv.proc.send_signal(signal.SIGTERM)
+        try:
+            srv.proc.wait(20)
+        except Exception:
+            pass
+        took = time.monotonic() - t0
+        assert srv.proc.poll() is not None and took < 5.0, took
+        t.join(5)
+        if answers:  # the request was answered before the server went: a 503 saying why
+            assert answers[0].status_code == 503 and "shutting down" in answers[0].json()["error"], answers[0].text
+    finally:
+        srv.kill9()

@@ -7,9 +7,14 @@ import webbrowser
 from pathlib import Path
 
 
+#: seconds the server waits on SIGTERM for the requests in flight (they stop at their next checkpoint)
+STOP_SECONDS = 3
+
+
 def cmd_serve(args):
     import uvicorn
 
+    from ..core import cancel
     from ..core.errors import IbrushError
     from ..core.threads import SERVER_BLAS_THREADS, limit_blas_threads
     from ..web.app import default_session_root
@@ -32,8 +37,16 @@ def cmd_serve(args):
     url = f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{args.port}/"
     if host not in ("127.0.0.1", "localhost", "::1"):
         print(f"warning: listening on {host}: anyone who can reach this machine can use the app")
-    config = uvicorn.Config(app, host=host, port=args.port, log_level="warning", ws_max_size=1 << 16)
-    server = uvicorn.Server(config)
+    class _Server(uvicorn.Server):
+        def handle_exit(self, sig, frame):
+            cancel.shutdown()
+            super().handle_exit(sig, frame)
+
+    # SIGTERM / Ctrl+C: the work in flight stops at its next checkpoint (ibrush.core.cancel, each
+    # answered 503, nothing changed) and the server waits at most STOP_SECONDS for it
+    config = uvicorn.Config(app, host=host, port=args.port, log_level="warning", ws_max_size=1 << 16,
+                            timeout_graceful_shutdown=STOP_SECONDS)
+    server = _Server(config)
 
     if not args.no_browser:
         def open_browser():

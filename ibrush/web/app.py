@@ -3,6 +3,9 @@ tab, at most :data:`MAX_SESSIONS_IN_MEMORY` kept in memory), their locks and the
 
 :meth:`App.run` is how every route changes a session: the action runs in a worker thread under
 the session's asyncio lock, then the radiance frame and the state go to the session's sockets.
+The action has :data:`ACTION_SECONDS` (the ``action_seconds`` of :class:`App`) to finish: past
+them its next checkpoint stops it (:mod:`ibrush.core.cancel`, the session as it was, a 503), so no
+request holds a session's lock much longer.
 """
 from __future__ import annotations
 
@@ -14,6 +17,7 @@ from pathlib import Path
 
 import anyio
 
+from ..core.cancel import deadline
 from ..core.errors import IbrushError
 from .catalog import SceneCatalog
 from .exportbudget import ExportSlot
@@ -22,6 +26,9 @@ from .runtime import SceneLoader
 from .state import WebSession, check_session_id, new_session_id, read_session_header
 
 MAX_SESSIONS_IN_MEMORY = 64
+#: seconds one action may hold its session (:meth:`App.run`): the longest the app does (a key-light
+#: search, a solve on a 642-lobe grid) takes a few seconds on the 2-core machine
+ACTION_SECONDS = 30.0
 
 
 def default_session_root() -> Path:
@@ -46,8 +53,10 @@ class App:
     """Server state: the catalog, the scene loader, the sessions and their sockets."""
 
     def __init__(self, catalog: SceneCatalog, session_root: Path, default_scene: str | None = None,
-                 export_work: float = MAX_EXPORT_WORK, export_wait: float = EXPORT_WAIT_SECONDS):
+                 export_work: float = MAX_EXPORT_WORK, export_wait: float = EXPORT_WAIT_SECONDS,
+                 action_seconds: float = ACTION_SECONDS):
         self.catalog = catalog
+        self.action_seconds = float(action_seconds)
         self.export_work = float(export_work)  # lobe evaluations one image export may cost
         self.export_slot = ExportSlot(1, export_wait)
         self.root = Path(session_root).expanduser()
@@ -230,13 +239,18 @@ class App:
     # ---------------------------------------------------------------- running actions
     async def run(self, sid: str, fn, *, push: bool = True, tag: int = 0, fresh: bool = False, ready=True,
                   throttle: bool = False):
-        """Run ``fn(session)`` in a worker thread under the session's lock; then broadcast
-        (the radiance frame, then the state; ``throttle`` for the steps of a drag)."""
+        """Run ``fn(session)`` in a worker thread under the session's lock, within
+        :attr:`action_seconds` (:func:`ibrush.core.cancel.deadline`); then broadcast (the radiance
+        frame, then the state; ``throttle`` for the steps of a drag)."""
         s = self.get(sid)
         if ready and not s.ready:
             raise NotReady("the scene is still loading; wait for the progress bar to finish")
+
+        def bounded():
+            with deadline(self.action_seconds, "the action"):
+                return fn(s)
         async with self.lock(sid):
-            result = await anyio.to_thread.run_sync(lambda: fn(s))
+            result = await anyio.to_thread.run_sync(bounded)
             if push:
                 await self.push(s, tag=tag, fresh=fresh)
         await self.broadcast_state(s, throttle=throttle)

@@ -12,7 +12,8 @@ Errors come back as ``{"error": "<one clear sentence>"}`` with status 400 (bad i
 session is unchanged; also every action on a session whose scene could not be opened, with the
 reason), 404 (no such session / stroke), 409 (not ready yet), 413 (too large),
 422 (a malformed request, with the offending field named) or 503 with ``Retry-After`` (an image
-export waited too long for its turn, :mod:`ibrush.web.exportbudget`).
+export waited too long for its turn, :mod:`ibrush.web.exportbudget`; an action stopped past its
+deadline or by the server's shutdown, :mod:`ibrush.core.cancel`, the session as it was).
 """
 from __future__ import annotations
 
@@ -25,8 +26,9 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from ..core.cancel import Cancelled
 from ..core.errors import IbrushError
-from .app import App, NotFound, NotReady, default_session_root
+from .app import ACTION_SECONDS, App, NotFound, NotReady, default_session_root
 from .catalog import SceneCatalog
 from .exportbudget import Busy
 from .models import EXPORT_WAIT_SECONDS, MAX_BACKGROUND_BYTES, MAX_ENVMAP_BYTES, MAX_EXPORT_WORK, MAX_JSON_BODY
@@ -107,13 +109,15 @@ async def _too_large(send, limit):
 
 
 def create_app(catalog: SceneCatalog | None = None, session_root=None, default_scene: str | None = None,
-               export_work: float = MAX_EXPORT_WORK, export_wait: float = EXPORT_WAIT_SECONDS) -> FastAPI:
+               export_work: float = MAX_EXPORT_WORK, export_wait: float = EXPORT_WAIT_SECONDS,
+               action_seconds: float = ACTION_SECONDS) -> FastAPI:
     """The FastAPI application (see the module docstring and docs/web-app.md). ``export_work``
     (lobe evaluations) and ``export_wait`` (seconds) bound the image downloads
-    (:mod:`ibrush.web.exportbudget`)."""
+    (:mod:`ibrush.web.exportbudget`), ``action_seconds`` how long one action may hold its session
+    (:meth:`ibrush.web.app.App.run`)."""
     catalog = catalog or SceneCatalog()
     session_root = session_root or default_session_root()
-    state = App(catalog, Path(session_root), default_scene, export_work, export_wait)
+    state = App(catalog, Path(session_root), default_scene, export_work, export_wait, action_seconds)
     api = FastAPI(title="ibrush", version="1", description="The Illumination Brush web app: paint on a model, "
                   "get the environment lighting. Binary radiance frames stream over the session WebSocket.",
                   docs_url=None, redoc_url=None)  # their pages load from a CDN; /openapi.json stays
@@ -135,6 +139,12 @@ def create_app(catalog: SceneCatalog | None = None, session_root=None, default_s
     async def _busy(request, exc):
         r = _err(503, str(exc))
         r.headers["Retry-After"] = str(exc.retry_after)
+        return r
+
+    @api.exception_handler(Cancelled)
+    async def _cancelled(request, exc):  # raised before the change was committed: nothing changed
+        r = _err(503, str(exc))
+        r.headers["Retry-After"] = "1"
         return r
 
     @api.exception_handler(IbrushError)
