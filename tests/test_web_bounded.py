@@ -145,3 +145,124 @@ def test_sigterm_stops_the_server_within_5_s_mid_request(tmp_path):
             assert answers[0].status_code == 503 and "shutting down" in answers[0].json()["error"], answers[0].text
     finally:
         srv.kill9()
+
+
+# ----------------------------------------------------------------------------- a full disk
+class FullDisk:
+    """ENOSPC injected into every file written under ``root`` while :attr:`full` (no root needed):
+    the temporary file of an atomic write is made, writing its bytes fails, as on a full disk."""
+
+    def __init__(self, monkeypatch, root):
+        import errno
+        import pathlib
+
+        self.full = False
+        self.refused = 0
+        write = pathlib.Path.write_bytes
+        root = str(root)
+
+        def write_bytes(path, data):
+            if self.full and str(path).startswith(root):
+                self.refused += 1
+                raise OSError(errno.ENOSPC, "No space left on device", str(path))
+            return write(path, data)
+        monkeypatch.setattr(pathlib.Path, "write_bytes", write_bytes)
+
+
+def _files(folder):
+    return sorted(p.name for p in folder.iterdir())
+
+
+def _on_disk(folder) -> int:
+    from ibrush.web.state import read_session_header
+
+    return read_session_header(folder / "session.json")["strokes"]
+
+
+def test_a_full_disk_undoes_the_change_says_so_and_leaves_no_orphan(tmp_path, monkeypatch):
+    disk = FullDisk(monkeypatch, tmp_path)
+    with serve_app(tmp_path, SCENE, raise_server_exceptions=False) as c:
+        sid, st = open_session(c, SCENE)
+        p, _, _ = on_model(c, st, [(0.4, 0.5), (0.5, 0.5), (0.6, 0.5)])
+        folder = tmp_path / sid
+
+        def stroke(i):
+            return c.post(f"/api/sessions/{sid}/strokes", json={
+                "brush": "diffuse", "color": {"srgb": [1, 0.2, 0.1]}, "radius": 12,
+                "points": [{"p": p[i].tolist()}], "camera": st["camera"]})
+
+        assert stroke(0).status_code == 200 and stroke(1).status_code == 200
+        before, files = _state(c, sid), _files(folder)
+        disk.full = True
+        r = stroke(2)
+        assert r.status_code == 507, r.text
+        e = r.json()["error"]
+        assert "disk is full" in e and "undone" in e and "Errno" not in e
+        assert _state(c, sid) == before  # memory = disk: 2 strokes, not 3
+        assert len(before["strokes"]) == _on_disk(folder) == 2
+        assert _files(folder) == files  # no orphan generation
+        for method, path, body in [("post", "undo", None), ("put", "tonemap", {"key": 0.3}),
+                                   ("put", "camera", {"camera": {**st["camera"], "fov": 30.0}})]:
+            r = getattr(c, method)(f"/api/sessions/{sid}/{path}", json=body)
+            assert r.status_code == 507, (path, r.text)
+            assert _state(c, sid) == before and _files(folder) == files
+        assert disk.refused >= 4
+        shown = c.get(f"/api/sessions/{sid}").json()
+        assert shown["saved"] is False and any("read-only" in w for w in shown["warnings"])
+        disk.full = False  # space again: saving resumes
+        assert stroke(2).status_code == 200
+        assert len(_state(c, sid)["strokes"]) == _on_disk(folder) == 3
+        assert c.get(f"/api/sessions/{sid}").json()["saved"] is True
+
+    # a restart on the full disk: the session opens (read-only, saying so) instead of never being ready
+    disk.full = True
+    with serve_app(tmp_path, SCENE, raise_server_exceptions=False) as c:
+        from apptools import wait_ready
+
+        files = _files(folder)
+        shown = wait_ready(c, sid, timeout=120)
+        assert len(shown["strokes"]) == 3 and shown["saved"] is False
+        assert any("disk is full" in w for w in shown["warnings"])
+        r = c.post(f"/api/sessions/{sid}/undo")
+        assert r.status_code == 507 and len(_state(c, sid)["strokes"]) == 3
+        assert _files(folder) == files
+        disk.full = False
+        r = c.post(f"/api/sessions/{sid}/undo")
+        assert r.status_code == 200, r.text
+        assert len(_state(c, sid)["strokes"]) == _on_disk(folder) == 2
+        assert c.get(f"/api/sessions/{sid}").json()["saved"] is True
+
+
+# ----------------------------------------------------------------------------- the WebSocket
+def test_websocket_deep_nesting_and_non_finite_numbers_get_an_error_and_the_socket_stays_open(client):
+    import json
+
+    sid, _ = open_session(client, SCENE)
+    with client.websocket_connect(f"/api/sessions/{sid}/ws") as ws:
+        assert json.loads(ws.receive_text())["type"] == "state"
+        ws.receive_bytes()
+
+        def reply(text):
+            while True:
+                m = ws.receive()
+                if m.get("text") is not None:
+                    return json.loads(m["text"], parse_constant=lambda c: pytest.fail(f"{c} sent"))
+
+        ws.send_text("[" * 1000 + "]" * 1000)
+        r = reply(None)
+        assert r["type"] == "error" and "nested too deeply" in r["error"]
+        for bad in ['{"type": "ping", "t": NaN}', '{"type": "ping", "t": Infinity}', '{"type": "ping", "t": -Infinity}']:
+            ws.send_text(bad)
+            r = json.loads(ws.receive_text(), parse_constant=lambda c: pytest.fail(f"{c} sent"))
+            assert r["type"] == "error" and "finite" in r["error"]
+        ws.send_text(json.dumps({"type": "ping", "t": 7}))
+        assert reply(None) == {"type": "pong", "t": 7}  # the socket is still open and answering
+
+
+def test_the_server_never_writes_nan_to_a_socket():
+    from ibrush.web.app import to_json
+    import json
+
+    text = to_json({"a": float("nan"), "b": [1.0, float("inf"), {"c": -float("inf")}], "d": "NaN"})
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(c)) == {"a": None, "b": [1.0, None, {"c": None}],
+                                                                         "d": "NaN"}

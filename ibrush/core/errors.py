@@ -1,6 +1,7 @@
 """The one exception type ibrush raises for bad input, and how the CLI reports it."""
 from __future__ import annotations
 
+import errno
 import json
 import tomllib
 from pathlib import Path
@@ -25,6 +26,18 @@ class IbrushError(Exception):
             prefix = f"field '{self.field}': "
         super().__init__(prefix + message)
         self.message = prefix + message
+
+
+class SaveError(IbrushError):
+    """A write that failed (the disk full, a quota, a read-only folder): nothing of it is left on
+    disk, what was there before is intact, and the change it was to save was undone (the web app
+    answers 507 when ``full``, else 503). ``full``: the disk or quota is full (ENOSPC / EDQUOT)."""
+
+    def __init__(self, exc: OSError, what: str = "the session"):
+        self.full = getattr(exc, "errno", None) in (errno.ENOSPC, errno.EDQUOT)
+        why = "the disk is full" if self.full else (getattr(exc, "strerror", None) or type(exc).__name__).lower()
+        super().__init__(f"{what} could not be saved ({why}), so the change was undone: the session is as it "
+                         f"was last saved{'; free some disk space and try again' if self.full else ''}")
 
 
 def read_user_text(path, kind: str) -> str:

@@ -20,6 +20,7 @@ history are what is read).
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
@@ -30,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.cache import atomic_write
-from ..core.errors import IbrushError, check_format, read_user_json, read_user_text
+from ..core.errors import IbrushError, SaveError, check_format, read_user_json, read_user_text
 from ..core.tonemap import ToneMap
 from ..geometry.camera import Camera, from_request
 from ..geometry.scene import load_scene
@@ -179,7 +180,8 @@ def save(session, path, memo: "SaveMemo", *, durable: bool = True) -> Path:
     that part changed (a new entry; not the steps of a gesture, an undo or a camera change), so
     an autosave per mouse move stays small. Arrays files are written
     under new names before the JSON that names them with their SHA-256 (the commit point);
-    files no longer named are removed after. ``durable=False`` skips the fsyncs (atomic still;
+    files no longer named are removed after; a write that fails removes what this save wrote and
+    raises :class:`~ibrush.core.errors.SaveError` (the session on disk is the one before). ``durable=False`` skips the fsyncs (atomic still;
     :func:`ibrush.core.cache.atomic_path`). ``memo``: what the session keeps between its saves
     (:class:`SaveMemo`, updated here)."""
     jpath = _json_path(path)
@@ -192,32 +194,40 @@ def save(session, path, memo: "SaveMemo", *, durable: bool = True) -> Path:
     gen = memo.generation
     old = session.history[:-1]
     hist_name = None
-    if sum(arrays[k].nbytes for k in old_keys) >= SPLIT_BYTES:
-        saved = memo.history
-        if (saved is not None and saved[0] == jpath and len(saved[1]) == len(old)
-                and all(x is y for x, y in zip(saved[1], old)) and (jpath.parent / saved[2]).exists()):
-            hist_name, hist_sha = saved[2], saved[3]
-        else:
-            hist_name = f"{jpath.stem}.{gen:06d}.history.npz"
-            data = _npz_bytes({k: arrays[k] for k in old_keys})
-            atomic_write(jpath.parent / hist_name, data, durable)
-            hist_sha = hashlib.sha256(data).hexdigest()
-            memo.history = (jpath, list(old), hist_name, hist_sha)
-        d["history_arrays"] = hist_name
-        d["history_arrays_sha256"] = hist_sha
-    npz_name = f"{jpath.stem}.{gen:06d}.npz"
-    data = _npz_bytes({k: v for k, v in arrays.items() if hist_name is None or k not in old_keys})
-    atomic_write(jpath.parent / npz_name, data, durable)
-    d["arrays"] = npz_name
-    d["arrays_sha256"] = hashlib.sha256(data).hexdigest()
-    d["generation"] = gen
-    atomic_write(jpath, json.dumps(d), durable)
-    for name in existing:
-        if name not in (npz_name, hist_name):
-            try:
+    written, memo_before = [], memo.history
+    try:
+        if sum(arrays[k].nbytes for k in old_keys) >= SPLIT_BYTES:
+            saved = memo.history
+            if (saved is not None and saved[0] == jpath and len(saved[1]) == len(old)
+                    and all(x is y for x, y in zip(saved[1], old)) and (jpath.parent / saved[2]).exists()):
+                hist_name, hist_sha = saved[2], saved[3]
+            else:
+                hist_name = f"{jpath.stem}.{gen:06d}.history.npz"
+                data = _npz_bytes({k: arrays[k] for k in old_keys})
+                atomic_write(jpath.parent / hist_name, data, durable)
+                written.append(hist_name)
+                hist_sha = hashlib.sha256(data).hexdigest()
+                memo.history = (jpath, list(old), hist_name, hist_sha)
+            d["history_arrays"] = hist_name
+            d["history_arrays_sha256"] = hist_sha
+        npz_name = f"{jpath.stem}.{gen:06d}.npz"
+        data = _npz_bytes({k: v for k, v in arrays.items() if hist_name is None or k not in old_keys})
+        atomic_write(jpath.parent / npz_name, data, durable)
+        written.append(npz_name)
+        d["arrays"] = npz_name
+        d["arrays_sha256"] = hashlib.sha256(data).hexdigest()
+        d["generation"] = gen
+        atomic_write(jpath, json.dumps(d), durable)
+    except OSError as exc:  # the JSON still names the files before: this save leaves nothing behind
+        for name in written:
+            with contextlib.suppress(OSError):
                 (jpath.parent / name).unlink()
-            except FileNotFoundError:
-                pass
+        memo.history = memo_before
+        raise SaveError(exc) from exc
+    for name in existing:  # after the commit point: what fails here is left for the next save
+        if name not in (npz_name, hist_name):
+            with contextlib.suppress(OSError):
+                (jpath.parent / name).unlink()
     return jpath
 
 

@@ -315,6 +315,17 @@ class Session:
             self.save(self.autosave)
         return True
 
+    def mark(self) -> tuple:
+        """What :meth:`rollback` returns to: the working state, the camera, the history and the
+        position in it (a front end undoes a change whose save failed)."""
+        return self._state(), self.camera, list(self._history), self._pos, self._gesture
+
+    def rollback(self, mark: tuple) -> None:
+        """Return to a :meth:`mark` (the committed entries after it are dropped)."""
+        st, self.camera, self._history, self._pos, gesture = mark
+        self._restore(st)
+        self._gesture = gesture
+
     def _restore(self, st: State):
         self._strokes = st.strokes
         self._lighting = st.lighting

@@ -10,7 +10,9 @@ request holds a session's lock much longer.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -18,7 +20,7 @@ from pathlib import Path
 import anyio
 
 from ..core.cancel import deadline
-from ..core.errors import IbrushError
+from ..core.errors import IbrushError, SaveError
 from .catalog import SceneCatalog
 from .exportbudget import ExportSlot
 from .models import EXPORT_WAIT_SECONDS, MAX_EXPORT_WORK
@@ -39,6 +41,25 @@ def default_session_root() -> Path:
         return Path(env)
     base = os.environ.get("XDG_DATA_HOME") or (Path.home() / ".local" / "share")
     return Path(base) / "ibrush" / "sessions"
+
+
+def to_json(msg) -> str:
+    """``msg`` as strict JSON text: a non-finite number (which ``json.dumps`` would write as the
+    invalid ``NaN`` / ``Infinity``) becomes ``null``. Every WebSocket message goes through it."""
+    try:
+        return json.dumps(msg, allow_nan=False)
+    except ValueError:
+        return json.dumps(_finite(msg), allow_nan=False)
+
+
+def _finite(x):
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
 
 
 class NotFound(IbrushError):
@@ -80,7 +101,12 @@ class App:
         entry = self.catalog.get(scene_id or self.default_scene)
         sid = new_session_id()
         s = WebSession(sid, self.root / sid, entry.id)
-        s.save()
+        try:
+            s.save()
+        except SaveError:
+            with contextlib.suppress(OSError):
+                s.folder.rmdir()  # leave no empty folder behind
+            raise
         self.sessions[sid] = s
         self._evict()
         self.start_loading(s)
@@ -195,7 +221,7 @@ class App:
 
     # ---------------------------------------------------------------- sockets
     async def broadcast_json(self, sid: str, msg: dict) -> None:
-        text = json.dumps(msg)
+        text = to_json(msg)
         for ws in list(self.sockets.get(sid, ())):
             try:
                 await ws.send_text(text)
@@ -247,8 +273,13 @@ class App:
             raise NotReady("the scene is still loading; wait for the progress bar to finish")
 
         def bounded():
+            mark = s.mark()
             with deadline(self.action_seconds, "the action"):
-                return fn(s)
+                try:
+                    return fn(s)
+                except (SaveError, OSError) as exc:  # memory stays what the disk has
+                    s.rollback(mark)
+                    raise exc if isinstance(exc, SaveError) else SaveError(exc) from exc
         async with self.lock(sid):
             result = await anyio.to_thread.run_sync(bounded)
             if push:

@@ -13,7 +13,9 @@ session is unchanged; also every action on a session whose scene could not be op
 reason), 404 (no such session / stroke), 409 (not ready yet), 413 (too large),
 422 (a malformed request, with the offending field named) or 503 with ``Retry-After`` (an image
 export waited too long for its turn, :mod:`ibrush.web.exportbudget`; an action stopped past its
-deadline or by the server's shutdown, :mod:`ibrush.core.cancel`, the session as it was).
+deadline or by the server's shutdown, :mod:`ibrush.core.cancel`; a save that failed for another
+reason than a full disk), 507 (the disk is full: the change was undone, the session is as last
+saved; it opens read-only until a save works again).
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from ..core.cancel import Cancelled
-from ..core.errors import IbrushError
+from ..core.errors import IbrushError, SaveError
 from .app import ACTION_SECONDS, App, NotFound, NotReady, default_session_root
 from .catalog import SceneCatalog
 from .exportbudget import Busy
@@ -145,6 +147,12 @@ def create_app(catalog: SceneCatalog | None = None, session_root=None, default_s
     async def _cancelled(request, exc):  # raised before the change was committed: nothing changed
         r = _err(503, str(exc))
         r.headers["Retry-After"] = "1"
+        return r
+
+    @api.exception_handler(SaveError)
+    async def _unsaved(request, exc):  # the change was undone: 507 when the disk is full, else 503
+        r = _err(507 if exc.full else 503, str(exc))
+        r.headers["Retry-After"] = "10"
         return r
 
     @api.exception_handler(IbrushError)

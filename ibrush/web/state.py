@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.cache import atomic_write, bounded_cache
-from ..core.errors import IbrushError
+from ..core.errors import IbrushError, SaveError
 from ..core.tonemap import ToneMap, luminance
 from ..engine.sharp_radiance import for_engine, sharp_radiance
 from ..geometry import sphere
@@ -200,6 +200,8 @@ class WebSession:
         self.seq = 0
         self.warnings: list[str] = []
         self._save_lock = threading.Lock()
+        #: why the last save failed (``None`` once one works): the page shows it, the session is read-only
+        self.save_problem: str | None = None
         self.last_solve: dict = {}
         # the radiance, shadow-mapped sun and stroke results of the last state asked for (one entry each)
         self._radiance = bounded_cache(1)
@@ -252,7 +254,10 @@ class WebSession:
                                    camera=camera_from_request(self._camera or camera_to_request(sc.camera)),
                                    count=L.n_grid, engine=loaded.engine, history_limit=MAX_HISTORY + 1,
                                    extra=Document(L).extra(), max_views=3)
-        self.save()
+        try:
+            self.save()
+        except SaveError:
+            pass  # opened as it is on disk; save_problem says so, and every change is refused until a save works
         self.attached = True
 
     def solve(self, doc: "Document") -> "Document":
@@ -344,6 +349,16 @@ class WebSession:
         return out
 
     # ------------------------------------------------------------------ actions and history
+    def mark(self) -> tuple:
+        """What :meth:`rollback` returns to (an action whose save failed is undone in memory too)."""
+        return (None if self.session is None else self.session.mark(), self.stroke_counter, self._camera,
+                self.drag_gesture, self.rotating)
+
+    def rollback(self, mark: tuple) -> None:
+        ses, self.stroke_counter, self._camera, self.drag_gesture, self.rotating = mark
+        if ses is not None and self.session is not None:
+            self.session.rollback(ses)
+
     def apply(self, label: str, fn, gesture: str | None = None) -> None:
         """Run ``fn(draft) -> Document | None`` on a draft of the working state and commit the
         result (one history entry per label+gesture). Any exception leaves the session unchanged."""
@@ -439,7 +454,8 @@ class WebSession:
     # ------------------------------------------------------------------ state for the page
     def public(self, catalog=None, loader=None) -> dict:
         out = {"id": self.id, "scene_id": self.scene_id, "ready": self.ready, "camera": self.camera,
-               "brushes": True, "warnings": list(self.warnings), "created": self.created, "updated": self.updated}
+               "brushes": True, "warnings": list(self.warnings) + ([self.save_problem] if self.save_problem else []),
+               "saved": self.save_problem is None, "created": self.created, "updated": self.updated}
         if catalog is not None:
             try:
                 out["scene_name"] = catalog.get(self.scene_id).name
@@ -494,21 +510,34 @@ class WebSession:
     def save(self) -> None:
         """Save the session (:meth:`ibrush.session.model.Session.save`: arrays, then ``session.json``,
         each atomic). Before the scene is loaded only the app's fields are written (a session
-        file with no state yet, so the folder is found again after a restart)."""
-        self.updated = time.time()
+        file with no state yet, so the folder is found again after a restart). A write that fails
+        is a :class:`~ibrush.core.errors.SaveError` (nothing of it left on disk) and sets
+        :attr:`save_problem` until a save works; undoing the change in memory is the caller's
+        (:meth:`mark` / :meth:`rollback`, as :meth:`ibrush.web.app.App.run` does)."""
+        updated, self.updated = self.updated, time.time()
         with self._save_lock:
-            self.folder.mkdir(parents=True, exist_ok=True)
-            if self.session is None:
-                if self._saved_from is None:
-                    atomic_write(self.path, json.dumps({"format": FORMAT, "version": VERSION, "app": {
-                        **self.app_fields(), "camera": self._camera}}))
-                return
-            self.session.app = self.app_fields()
-            # the steps of a drag are not fsynced (a killed server still loses nothing)
-            self.session.save(self.folder, durable=not self.session.in_gesture)
-            legacy = self.folder / "history.json"  # the app's history file of before version 2
-            if legacy.exists():
-                legacy.unlink()
+            try:
+                self._save()
+            except (SaveError, OSError) as exc:
+                self.updated = updated
+                err = exc if isinstance(exc, SaveError) else SaveError(exc)
+                self.save_problem = (f"{err} (it is read-only until a save works again)")
+                raise err from exc
+            self.save_problem = None
+
+    def _save(self) -> None:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        if self.session is None:
+            if self._saved_from is None:
+                atomic_write(self.path, json.dumps({"format": FORMAT, "version": VERSION, "app": {
+                    **self.app_fields(), "camera": self._camera}}))
+            return
+        self.session.app = self.app_fields()
+        # the steps of a drag are not fsynced (a killed server still loses nothing)
+        self.session.save(self.folder, durable=not self.session.in_gesture)
+        legacy = self.folder / "history.json"  # the app's history file of before version 2
+        if legacy.exists():
+            legacy.unlink()
 
     @classmethod
     def load(cls, folder: Path) -> "WebSession":

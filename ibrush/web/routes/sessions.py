@@ -4,6 +4,7 @@ its region of interest, the colour picker's HDR value, undo / redo, and the sess
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import replace
 
@@ -14,7 +15,7 @@ from fastapi.responses import Response
 from ...core.errors import IbrushError
 from ...geometry.camera import from_request as camera_from_request
 from ...io.roi import region_log_average
-from ..app import NotReady
+from ..app import NotReady, to_json
 from ..models import MAX_WS_MESSAGE, ColorIn, NewSessionIn, RoiIn, ToneIn, ViewIn
 from ..state import Document
 from .common import AppDep, hdr
@@ -128,14 +129,14 @@ async def ws_endpoint(ws: WebSocket, sid: str, dtype: str = "f32"):
         s = state.get(sid)
     except IbrushError as exc:
         await ws.accept()
-        await ws.send_text(json.dumps({"type": "error", "error": str(exc)}))
+        await ws.send_text(to_json({"type": "error", "error": str(exc)}))
         await ws.close(code=4404)
         return
     await ws.accept()
     ws.ibrush_dtype = dtype if dtype in ("f32", "f16") else "f32"
     state.sockets.setdefault(sid, set()).add(ws)
     try:
-        await ws.send_text(json.dumps({"type": "state", "state": s.public(state.catalog, state.loader)}))
+        await ws.send_text(to_json({"type": "state", "state": s.public(state.catalog, state.loader)}))
         if s.ready:
             async with state.lock(sid):
                 frame = await anyio.to_thread.run_sync(lambda: s.frame(ws.ibrush_dtype, 0, True))
@@ -148,11 +149,19 @@ async def ws_endpoint(ws: WebSocket, sid: str, dtype: str = "f32"):
                 break
             reply = handle_ws_message(ws, msg)
             if reply is not None:
-                await ws.send_text(json.dumps(reply))
+                await ws.send_text(to_json(reply))
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:
         state.sockets.get(sid, set()).discard(ws)
+
+
+class _NonFinite(ValueError):
+    pass
+
+
+def _no_constant(name):
+    raise _NonFinite(name)
 
 
 def handle_ws_message(ws, msg) -> dict | None:
@@ -163,14 +172,19 @@ def handle_ws_message(ws, msg) -> dict | None:
     if len(text) > MAX_WS_MESSAGE:
         return {"type": "error", "error": f"message too large (limit {MAX_WS_MESSAGE} bytes)"}
     try:
-        m = json.loads(text)
-    except json.JSONDecodeError:
+        m = json.loads(text, parse_constant=_no_constant)
+    except _NonFinite:
+        return {"type": "error", "error": "numbers must be finite (NaN and Infinity are not JSON)"}
+    except RecursionError:
+        return {"type": "error", "error": "message nested too deeply"}
+    except ValueError:  # json.JSONDecodeError
         return {"type": "error", "error": "messages must be JSON"}
     if not isinstance(m, dict) or not isinstance(m.get("type"), str):
         return {"type": "error", "error": "messages must be objects with a string 'type'"}
     if m["type"] == "ping":
         t = m.get("t")
-        return {"type": "pong", "t": t if isinstance(t, (int, float)) and not isinstance(t, bool) else None}
+        ok = (isinstance(t, int) and not isinstance(t, bool)) or (isinstance(t, float) and math.isfinite(t))
+        return {"type": "pong", "t": t if ok else None}
     if m["type"] == "dtype":
         if m.get("value") not in ("f32", "f16"):
             return {"type": "error", "error": "dtype must be 'f32' or 'f16'"}
