@@ -71,10 +71,12 @@ def test_legacy_app_folder_opens_in_the_app_and_is_saved_in_the_new_format(tmp_p
         np.testing.assert_array_equal(L.coeffs, np.array(d["document"]["lighting"]["coeffs"]))
         assert st["tonemap"]["key"] == 1.5 and st["can_redo"] and st["redo"] == ["exposure"]
         assert st["undo"] == ["recolor stroke 1"]
-        assert c.post(f"/api/sessions/{LEGACY_ID}/redo").json() == {"redone": "exposure"}
+        assert c.post(f"/api/sessions/{LEGACY_ID}/redo").json() == {"redone": "exposure", "action": "exposure",
+                                                                     "stroke": None, "tab": None, "by": None}
         assert c.get(f"/api/sessions/{LEGACY_ID}").json()["tonemap"]["key"] == 2.5
-        for label in ("exposure", "recolor stroke 1", "paint diffuse stroke"):
-            assert c.post(f"/api/sessions/{LEGACY_ID}/undo").json() == {"undone": label}
+        for label, stroke in (("exposure", None), ("recolor stroke 1", "1"), ("paint diffuse stroke", None)):
+            assert c.post(f"/api/sessions/{LEGACY_ID}/undo").json() == {"undone": label, "action": label,
+                                                                        "stroke": stroke, "tab": None, "by": None}
         assert len(c.get(f"/api/sessions/{LEGACY_ID}").json()["strokes"]) == 1
     folder = tmp_path / "root" / LEGACY_ID
     saved = json.loads((folder / "session.json").read_text())

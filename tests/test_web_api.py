@@ -285,7 +285,7 @@ def test_paint_recolor_move_toggle_delete_undo(client):
     L1 = lighting()
     assert L1.coeffs.shape != L0.coeffs.shape or not np.allclose(L1.coeffs, L0.coeffs)
     assert L1.coeffs[:, 0].sum() > 3 * L1.coeffs[:, 2].sum()  # red paint, red light
-    assert st1["undo"] == ["paint diffuse stroke"]  # one history entry for the whole gesture
+    assert st1["undo"] == [f"paint diffuse stroke {s1}"]  # one history entry for the whole gesture
     # recolor
     r = client.patch(f"/api/sessions/{sid}/strokes/{s1}", json={"color": {"srgb": [0.1, 0.2, 1.0]}})
     assert r.status_code == 200, r.text

@@ -31,6 +31,38 @@ def write_exr(path, image) -> None:
             f.write(str(tmp))
 
 
+def _unreadable(suffix: str) -> str:
+    kind = suffix[1:].upper() or "HDR"
+    return f"not a readable {kind} image (damaged or cut short, or another kind of file named .{kind.lower()})"
+
+
+_HDR_SIZE = re.compile(rb"^[-+][XY] (\d+) [-+][XY] (\d+)$")
+
+
+def hdr_image_size(path) -> tuple[int, int]:
+    """``(width, height)`` of an EXR or Radiance HDR file from its header alone (nothing decoded:
+    what a size limit checks before the work); :class:`IbrushError` for a file that is not one."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".exr":
+            with OpenEXR.File(str(path), header_only=True) as f:
+                lo, hi = f.header()["dataWindow"]
+            return int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1)
+        with open(path, "rb") as fh:
+            head = fh.read(65536)
+        lines = head.split(b"\n")
+        if lines and lines[0].startswith(b"#?"):
+            for ln in lines[1:]:
+                m = _HDR_SIZE.match(ln.strip())
+                if m:
+                    a, b = int(m.group(1)), int(m.group(2))
+                    return (b, a) if ln.strip()[1:2] == b"Y" else (a, b)
+    except Exception:
+        pass
+    raise IbrushError(_unreadable(suffix), file=path)
+
+
 def read_hdr_image(path) -> np.ndarray:
     """Read an EXR or Radiance HDR file as ``(H, W, 3)`` float32 linear RGB, values as stored.
 
@@ -66,8 +98,8 @@ def read_hdr_image(path) -> np.ndarray:
             raise IbrushError(f"unsupported HDR image type '{path.suffix}' (use .exr or .hdr)", file=path)
     except IbrushError:
         raise
-    except Exception as exc:
-        raise IbrushError(f"not a readable {suffix[1:].upper()} image ({type(exc).__name__}: {exc})", file=path) from None
+    except Exception:  # the library's own words name its internals, not what to do
+        raise IbrushError(_unreadable(suffix), file=path) from None
     if img.ndim == 2:
         img = np.stack([img] * 3, -1)
     if not np.isfinite(img).all():
@@ -122,7 +154,8 @@ def sanitize_image(data: bytes, max_side: int = 4096, max_pixels: int = MAX_IMAG
             if im.format not in ("PNG", "JPEG", "WEBP"):
                 raise IbrushError(f"unsupported image type {im.format} (use PNG or JPEG)", field="file")
             if im.width * im.height > max_pixels:
-                raise IbrushError(f"image too large ({im.width} x {im.height} pixels)", field="file")
+                raise IbrushError(f"image too large ({im.width} x {im.height} pixels; at most {max_pixels:,})",
+                                  field="file")
             im = im.convert("RGB")
             if max(im.size) > max_side:
                 im.thumbnail((max_side, max_side), Image.LANCZOS)
@@ -133,6 +166,8 @@ def sanitize_image(data: bytes, max_side: int = 4096, max_pixels: int = MAX_IMAG
         raise
     except UnidentifiedImageError:
         raise IbrushError("not a readable image (not a PNG, JPEG or WebP file, or a damaged one)", field="file") from None
-    except (OSError, ValueError, Image.DecompressionBombError) as exc:
+    except Image.DecompressionBombError:  # Pillow's own message quotes twice the limit set
+        raise IbrushError(f"image too large (over the limit of {max_pixels:,} pixels)", field="file") from None
+    except (OSError, ValueError) as exc:
         text = re.sub(r"<_io\.BytesIO object at 0x[0-9a-fA-F]+>", "the upload", str(exc))
         raise IbrushError(f"not a readable image ({text})", field="file") from None

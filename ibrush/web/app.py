@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import contextvars
 import json
 import math
 import os
+import re
 import time
 from pathlib import Path
 
@@ -41,6 +43,11 @@ def default_session_root() -> Path:
         return Path(env)
     base = os.environ.get("XDG_DATA_HOME") or (Path.home() / ".local" / "share")
     return Path(base) / "ibrush" / "sessions"
+
+
+#: the tab a request comes from (its ``X-Ibrush-Tab`` header; set by the routes' dependency)
+REQUEST_TAB: contextvars.ContextVar[str | None] = contextvars.ContextVar("ibrush_request_tab", default=None)
+TAB_ID = re.compile(r"^[A-Za-z0-9_-]{1,40}$")
 
 
 def to_json(msg) -> str:
@@ -264,15 +271,18 @@ class App:
 
     # ---------------------------------------------------------------- running actions
     async def run(self, sid: str, fn, *, push: bool = True, tag: int = 0, fresh: bool = False, ready=True,
-                  throttle: bool = False):
+                  throttle: bool = False, tab: str | None = None):
         """Run ``fn(session)`` in a worker thread under the session's lock, within
         :attr:`action_seconds` (:func:`ibrush.core.cancel.deadline`); then broadcast (the radiance
-        frame, then the state; ``throttle`` for the steps of a drag)."""
+        frame, then the state; ``throttle`` for the steps of a drag). ``tab``: the tab whose action
+        it is (named in the history entry it makes); by default the request's (:data:`REQUEST_TAB`)."""
         s = self.get(sid)
+        tab = tab if tab is not None else REQUEST_TAB.get()
         if ready and not s.ready:
             raise NotReady("the scene is still loading; wait for the progress bar to finish")
 
         def bounded():
+            s.tab = tab
             mark = s.mark()
             with deadline(self.action_seconds, "the action"):
                 try:

@@ -25,7 +25,7 @@ from PIL import Image, UnidentifiedImageError
 
 from ..core.cache import atomic_write, bounded_cache
 from ..core.errors import IbrushError
-from ..io.images import read_hdr_image
+from ..io.images import hdr_image_size
 from ..lighting.envmap import (
     import_environment,
     load_environment,
@@ -84,10 +84,11 @@ def _without_path(msg: str, path, name: str) -> str:
 def import_map(data: bytes, suffix: str, name: str, max_pixels: int):
     """An uploaded EXR/HDR map, validated and fitted: ``(GroupedEnvironment, info)`` (one group)."""
     def run(p):
-        img = read_hdr_image(p)
-        H, W = img.shape[:2]
+        W, H = hdr_image_size(p)  # before decoding anything
         if H < 4 or W < 8 or H * W > max_pixels:
-            raise IbrushError(f"environment map of {W} x {H} pixels is out of range", field="file")
+            raise IbrushError(f"an environment map of {W} x {H} pixels is out of range: at least 8 x 4, at most "
+                              f"{max_pixels:,} pixels (e.g. {int(np.sqrt(max_pixels / 2)) * 2} x "
+                              f"{int(np.sqrt(max_pixels / 2))})")
         # the sun and lamps are split off as sharp lights, as ibrush import-env does (the session
         # stores each region's pixels once in its npz)
         return import_environment(p, None, count=WEB_FIT_COUNT, fit_height=WEB_FIT_HEIGHT)
@@ -100,9 +101,9 @@ def import_map(data: bytes, suffix: str, name: str, max_pixels: int):
         except IbrushError as exc:
             raise IbrushError(f"{name}: {_without_path(str(exc), p, name)}",
                               field="file") from None
-        except (OSError, ValueError) as exc:
-            raise IbrushError(f"{name}: not a readable EXR / HDR image ({_without_path(str(exc), p, name)})",
-                              field="file") from None
+        except (OSError, ValueError, RuntimeError):  # the library's words name its internals
+            raise IbrushError(f"{name}: not a readable EXR / HDR image (damaged or cut short, or another kind "
+                              "of file)", field="file") from None
     env.source = name
     env.base.name = Path(name).stem
     return env, info

@@ -16,6 +16,9 @@ MAX_JSON_BODY = 2 * 1024 * 1024
 MAX_BACKGROUND_BYTES = 16 * 1024 * 1024
 MAX_ENVMAP_BYTES = 64 * 1024 * 1024
 MAX_WS_MESSAGE = 4096
+#: an uploaded env map's pixels, checked from its header before decoding (4096 x 2048: an 8192 x 4096
+#: map took 45 s and +384 MB to import on the 2-core machine; this one about a quarter)
+MAX_ENVMAP_PIXELS = 4096 * 2048
 #: image downloads (:mod:`ibrush.web.exportbudget`): the largest sizes accepted, the work one
 #: request may cost (lobe evaluations: pixels x lobes; ~25-40 s on a 2-core machine) and how
 #: long a request waits for the one export slot before a 503
@@ -32,7 +35,10 @@ Unit = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0)]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """No unknown fields, and no type coercion: a boolean is not a number, a string not a number
+    (what the schema says, ``"type": "number"``, is what the server takes)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class CameraIn(Strict):

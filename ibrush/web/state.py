@@ -202,6 +202,8 @@ class WebSession:
         self._save_lock = threading.Lock()
         #: why the last save failed (``None`` once one works): the page shows it, the session is read-only
         self.save_problem: str | None = None
+        #: the tab (``X-Ibrush-Tab`` header) whose action runs now, named in the history entry it makes
+        self.tab: str | None = None
         self.last_solve: dict = {}
         # the radiance, shadow-mapped sun and stroke results of the last state asked for (one entry each)
         self._radiance = bounded_cache(1)
@@ -361,8 +363,12 @@ class WebSession:
 
     def apply(self, label: str, fn, gesture: str | None = None) -> None:
         """Run ``fn(draft) -> Document | None`` on a draft of the working state and commit the
-        result (one history entry per label+gesture). Any exception leaves the session unchanged."""
+        result (one history entry per label+gesture; the label names the action, its stroke as
+        ``"... stroke <id>"``, and the tab that made it, :attr:`tab`, as ``" (tab <id>)"``, see
+        :func:`describe`). Any exception leaves the session unchanged."""
         self.require_ready()
+        if self.tab:
+            label = f"{label} (tab {self.tab})"
         ses = self.session
         before = ses.state
         try:
@@ -421,6 +427,7 @@ class WebSession:
         return {"angles": res.J.tolist(), "error": float(res.error), "iterations": int(res.iterations)}
 
     def undo(self) -> str:
+        """Undo the session's last entry, whichever tab made it (one history per session); its label."""
         self.require_ready()
         ses = self.session
         if not ses.can_undo:
@@ -555,6 +562,19 @@ class WebSession:
         else:
             s._camera = d.get("camera")
         return s
+
+
+_LABEL = re.compile(r"^(?P<action>.*?)(?: \(tab (?P<tab>[A-Za-z0-9_-]+)\))?$")
+_STROKE = re.compile(r"\bstroke (?P<id>[A-Za-z0-9_-]+)")
+
+
+def describe(label: str) -> dict:
+    """A history entry's label (:meth:`WebSession.apply`) as ``{"action", "stroke", "tab"}``: what
+    was done, to which stroke and by which tab (``None`` where the label does not say)."""
+    m = _LABEL.match(label)
+    action = m.group("action")
+    st = _STROKE.search(action)
+    return {"action": action, "stroke": st.group("id") if st else None, "tab": m.group("tab")}
 
 
 def read_session_header(path: Path) -> dict:

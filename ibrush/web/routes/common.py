@@ -12,12 +12,15 @@ from starlette.requests import HTTPConnection
 
 from ...core.errors import IbrushError
 from ...core.tonemap import paint_color_to_hdr
-from ..app import App, NotFound, NotReady
+from ..app import REQUEST_TAB, TAB_ID, App, NotFound, NotReady
 from ..state import WebSession
 
 
-def current_app(conn: HTTPConnection) -> App:
-    """The :class:`App` of the application serving this request or WebSocket."""
+async def current_app(conn: HTTPConnection) -> App:
+    """The :class:`App` of the application serving this request or WebSocket; notes the tab it
+    comes from (an ``X-Ibrush-Tab`` header the page sends, :data:`~ibrush.web.app.REQUEST_TAB`)."""
+    tab = conn.headers.get("x-ibrush-tab")
+    REQUEST_TAB.set(tab if tab and TAB_ID.match(tab) else None)
     return conn.app.state.ibrush
 
 

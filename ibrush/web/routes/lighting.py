@@ -18,6 +18,7 @@ from ..envedit import EnvRef, apply_mask, import_map, overlay_png
 from ..models import (
     MAX_BACKGROUND_BYTES,
     MAX_ENVMAP_BYTES,
+    MAX_ENVMAP_PIXELS,
     MAX_IMAGE_PIXELS,
     KeyLightIn,
     PresetIn,
@@ -98,7 +99,7 @@ async def lighting_envmap(state: AppDep, sid: str, file: UploadFile = File(...))
     if suffix not in (".exr", ".hdr"):
         raise IbrushError(f"unsupported environment map type '{suffix}' (use .exr or .hdr)", field="file")
 
-    env, info = await anyio.to_thread.run_sync(lambda: import_map(data, suffix, name, MAX_IMAGE_PIXELS))
+    env, info = await anyio.to_thread.run_sync(lambda: import_map(data, suffix, name, MAX_ENVMAP_PIXELS))
 
     def fn(s):
         key = s.envs.add(env, {"name": Path(name).stem, "masked": False, "colours": ["#ffffff"]})

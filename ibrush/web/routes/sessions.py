@@ -15,9 +15,9 @@ from fastapi.responses import Response
 from ...core.errors import IbrushError
 from ...geometry.camera import from_request as camera_from_request
 from ...io.roi import region_log_average
-from ..app import NotReady, to_json
+from ..app import REQUEST_TAB, NotReady, to_json
 from ..models import MAX_WS_MESSAGE, ColorIn, NewSessionIn, RoiIn, ToneIn, ViewIn
-from ..state import Document
+from ..state import Document, describe
 from .common import AppDep, hdr
 
 router = APIRouter()
@@ -111,14 +111,28 @@ async def color(state: AppDep, sid: str, body: ColorIn):
 
 
 # ----------------------------------------------------------------------------- history
-@router.post("/api/sessions/{sid}/undo", summary="Undo the last action")
+async def _history_step(state, sid: str, key: str, step) -> dict:
+    """Undo or redo (one history per session, whichever tab made the entry); the reply and every
+    socket of the session name what it was, its stroke, the tab that made it and the tab that undid it."""
+    tab = REQUEST_TAB.get()
+    label = await state.run(sid, step)
+    out = {key: label, **describe(label), "by": tab}
+    await state.broadcast_json(sid, {"type": "history", **out})
+    return out
+
+
+@router.post("/api/sessions/{sid}/undo", summary="Undo the session's last action (whichever tab made it)",
+             description="The reply names the entry undone: its label, action, stroke id and the tab that "
+                         "made it (the X-Ibrush-Tab header of its request); the session's sockets get the same "
+                         "as a 'history' message.")
 async def undo(state: AppDep, sid: str):
-    return await state.run(sid, lambda s: {"undone": s.undo()})
+    return await _history_step(state, sid, "undone", lambda s: s.undo())
 
 
-@router.post("/api/sessions/{sid}/redo", summary="Redo the last undone action")
+@router.post("/api/sessions/{sid}/redo", summary="Redo the session's last undone action",
+             description="The reply names the entry redone, as for undo.")
 async def redo(state: AppDep, sid: str):
-    return await state.run(sid, lambda s: {"redone": s.redo()})
+    return await _history_step(state, sid, "redone", lambda s: s.redo())
 
 
 # ----------------------------------------------------------------------------- websocket

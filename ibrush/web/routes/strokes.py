@@ -35,7 +35,7 @@ async def stroke_new(state: AppDep, sid: str, body: StrokeIn):
         def edit(doc: Document):
             doc.strokes.append(st)
             s.solve(doc)
-        s.apply(f"paint {body.brush} stroke", edit, body.gesture)
+        s.apply(f"paint {body.brush} stroke {sid_}", edit, body.gesture)
         return {"stroke": painting.stroke_public(st, s.doc.tonemap, s.results().get(st.id), s.loaded.scene),
                 "solve": s.last_solve, "warning": warning}
 
@@ -57,7 +57,7 @@ async def stroke_points(state: AppDep, sid: str, stroke_id: StrokeId, body: Stro
         def edit(doc: Document):
             doc.strokes[i] = st
             s.solve(doc)
-        s.apply("paint stroke", edit, body.gesture)
+        s.apply(f"paint stroke {stroke_id}", edit, body.gesture)
         return {"stroke": {"id": st.id, "n_vertices": st.n_vertices}, "solve": s.last_solve}
 
     return await state.run(sid, fn, throttle=True)

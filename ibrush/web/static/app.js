@@ -44,8 +44,11 @@ function toast(msg, kind = "info", ms = 3800) {
   if (kind === "error") stats.errors.push(msg);
 }
 
+// this tab's id: the server names it in the history entries its actions make (undo says whose it undid)
+const TAB = Math.random().toString(36).slice(2, 10);
+
 async function api(method, path, body, { raw = false, quiet = false } = {}) {
-  const opt = { method, headers: {} };
+  const opt = { method, headers: { "X-Ibrush-Tab": TAB } };
   if (body instanceof FormData) opt.body = body;
   else if (body !== undefined) { opt.body = JSON.stringify(body); opt.headers["Content-Type"] = "application/json"; }
   let res;
@@ -163,6 +166,7 @@ function connect() {
       if (m.type === "state") applyState(m.state);
       else if (m.type === "progress") showProgress(m);
       else if (m.type === "error") toast(m.error, "error");
+      else if (m.type === "history" && m.by !== TAB) toast(`Another tab ${m.undone ? "undid" : "redid"}: ${m.action}${m.tab === TAB ? " (yours)" : ""}`);
     } else onFrame(ev.data);
   };
 }
