@@ -371,3 +371,17 @@ def test_an_env_map_over_the_pixel_limit_is_refused_from_its_header(tmp_path):
     assert hdr_image_size(tmp_path / "m.hdr") == (4096, 2048)
     with pytest.raises(IbrushError, match=r"128 x 64 pixels is out of range: at least 8 x 4, at most 4,000 pixels"):
         import_map((tmp_path / "m.exr").read_bytes(), ".exr", "m.exr", 4000)
+
+
+def test_binary_responses_are_declared_as_such_and_a_405_says_what_is_allowed(client):
+    from ibrush.web.openapi_links import BINARY
+
+    paths = client.get("/openapi.json").json()["paths"]
+    for path, media in BINARY.items():
+        content = paths[path]["get"]["responses"]["200"]["content"]
+        assert list(content) == [media], (path, content)
+        assert content[media]["schema"] == {"type": "string", "format": "binary"}
+    sid, _ = open_session(client, SCENE)
+    r = client.delete(f"/api/sessions/{sid}/undo")
+    assert r.status_code == 405 and r.headers["Allow"] == "POST", (r.status_code, dict(r.headers))
+    assert "error" in r.json()

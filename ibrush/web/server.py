@@ -168,8 +168,10 @@ def create_app(catalog: SceneCatalog | None = None, session_root=None, default_s
         return JSONResponse({"error": "invalid request: " + "; ".join(parts)}, status_code=422)
 
     @api.exception_handler(StarletteHTTPException)
-    async def _http(request, exc):
-        return _err(exc.status_code, str(exc.detail))
+    async def _http(request, exc):  # its headers kept (a 405's Allow)
+        r = _err(exc.status_code, str(exc.detail))
+        r.headers.update(exc.headers or {})
+        return r
 
     @api.exception_handler(Exception)
     async def _any(request, exc):
