@@ -287,9 +287,9 @@ class App:
             with deadline(self.action_seconds, "the action"):
                 try:
                     return fn(s)
-                except (SaveError, OSError) as exc:  # memory stays what the disk has
+                except (SaveError, OSError):  # memory stays what the disk has (the 500's "left as it was" holds)
                     s.rollback(mark)
-                    raise exc if isinstance(exc, SaveError) else SaveError(exc) from exc
+                    raise
         async with self.lock(sid):
             result = await anyio.to_thread.run_sync(bounded)
             if push:
