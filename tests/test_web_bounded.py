@@ -224,7 +224,7 @@ def test_a_full_disk_undoes_the_change_says_so_and_leaves_no_orphan(tmp_path, mo
         files = _files(folder)
         shown = wait_ready(c, sid, timeout=120)
         assert len(shown["strokes"]) == 3 and shown["saved"] is False
-        assert any("disk is full" in w for w in shown["warnings"])
+        assert any("disk is full" in w and "read-only" in w and "undone" not in w for w in shown["warnings"])
         r = c.post(f"/api/sessions/{sid}/undo")
         assert r.status_code == 507 and len(_state(c, sid)["strokes"]) == 3
         assert _files(folder) == files

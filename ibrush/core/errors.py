@@ -36,6 +36,7 @@ class SaveError(IbrushError):
     def __init__(self, exc: OSError, what: str = "the session"):
         self.full = getattr(exc, "errno", None) in (errno.ENOSPC, errno.EDQUOT)
         why = "the disk is full" if self.full else (getattr(exc, "strerror", None) or type(exc).__name__).lower()
+        self.why = why
         super().__init__(f"{what} could not be saved ({why}), so the change was undone: the session is as it "
                          f"was last saved{'; free some disk space and try again' if self.full else ''}")
 

@@ -528,7 +528,8 @@ class WebSession:
             except (SaveError, OSError) as exc:
                 self.updated = updated
                 err = exc if isinstance(exc, SaveError) else SaveError(exc)
-                self.save_problem = (f"{err} (it is read-only until a save works again)")
+                self.save_problem = (f"the session cannot be saved now ({err.why}): it is read-only until a save "
+                                     "works again; what it shows is what is on disk")
                 raise err from exc
             self.save_problem = None
 
