@@ -271,13 +271,13 @@ class App:
 
     # ---------------------------------------------------------------- running actions
     async def run(self, sid: str, fn, *, push: bool = True, tag: int = 0, fresh: bool = False, ready=True,
-                  throttle: bool = False, tab: str | None = None):
+                  throttle: bool = False):
         """Run ``fn(session)`` in a worker thread under the session's lock, within
         :attr:`action_seconds` (:func:`ibrush.core.cancel.deadline`); then broadcast (the radiance
-        frame, then the state; ``throttle`` for the steps of a drag). ``tab``: the tab whose action
-        it is (named in the history entry it makes); by default the request's (:data:`REQUEST_TAB`)."""
+        frame, then the state; ``throttle`` for the steps of a drag). The request's tab
+        (:data:`REQUEST_TAB`) is named in the history entry the action makes."""
         s = self.get(sid)
-        tab = tab if tab is not None else REQUEST_TAB.get()
+        tab = REQUEST_TAB.get()
         if ready and not s.ready:
             raise NotReady("the scene is still loading; wait for the progress bar to finish")
 
