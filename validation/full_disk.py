@@ -24,7 +24,11 @@ import time
 from pathlib import Path
 
 import httpx
+import numpy as np
 
+from ibrush.geometry.camera import from_request
+from ibrush.geometry.raycast import surface_points
+from ibrush.geometry.scene import load_scene
 from validation.web_soak import HOST, _free_port
 
 
@@ -79,12 +83,6 @@ def _disk(folder: Path) -> tuple[int, list[str]]:
 
 
 def _points(st: dict, scene: str, n: int):
-    import numpy as np
-
-    from ibrush.geometry.camera import from_request
-    from ibrush.geometry.raycast import surface_points
-    from ibrush.geometry.scene import load_scene
-
     c = from_request(st["camera"])
     rng = np.random.default_rng(1)
     uv = rng.uniform(0.42, 0.58, (n, 2))
