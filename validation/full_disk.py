@@ -100,6 +100,7 @@ def run(megabytes: float, scene: str, max_strokes: int = 1000) -> dict:
               "tests/test_web_bounded.py without it)", file=sys.stderr)
         sys.exit(2)
     out = {"megabytes": megabytes, "scene": scene}
+    srv = None
     try:
         (mnt / "filler").write_bytes(b"\0" * (1 << 20))
         root = mnt / "sessions"
@@ -149,8 +150,9 @@ def run(megabytes: float, scene: str, max_strokes: int = 1000) -> dict:
         after = http.get(f"/api/sessions/{sid}").json()
         out["space_again"] = {"undo": r.status_code, "saved": after.get("saved"), "memory": len(after["strokes"]),
                               "disk": _disk(folder)[0], "orphans": _disk(folder)[1]}
-        srv.stop()
     finally:
+        if srv is not None and srv.proc.poll() is None:
+            srv.stop()  # a server left running would keep the mount busy
         subprocess.run(["umount", str(mnt)], capture_output=True)
     fs = out.get("failed_stroke") or {}
     out["ok"] = bool(fs.get("status") == 507 and out["memory"] == out["disk"] and not out["orphans"]
