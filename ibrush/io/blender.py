@@ -13,19 +13,10 @@ frame, material inputs, camera matrix, the world EXR) and runs :mod:`ibrush.io.b
 that interpreter. Where no ``bpy`` is found, :func:`blender_python` raises an :class:`IbrushError`
 saying how to get it.
 
-Material mapping (Mitsuba -> Principled BSDF, Blender 4.x socket names); GGX throughout (Blender has
-no Beckmann), Blender roughness ``r`` with ``alpha = r^2``:
-
-===============  ==============================================================================
-diffuse          Base Color = reflectance, Specular IOR Level 0 (pure Lambert)
-roughplastic     Base Color = diffuse_reflectance, IOR = int_ior / ext_ior, Roughness = sqrt(alpha)
-roughconductor   Metallic 1, Base Color = normal-incidence Fresnel of the conductor (Mitsuba's own
-                 spectral eta/k, sampled through Mitsuba), Roughness = sqrt(alpha)
-principled       the same parameters (base_color, roughness, metallic, specular -> IOR,
-                 clearcoat -> Coat, sheen -> Sheen, spec_trans -> Transmission)
-twosided         its inner BSDF (Blender's surfaces are two-sided)
-merl             no analytic equivalent: a grey diffuse stand-in (reported in the notes)
-===============  ==============================================================================
+Materials: one node setup per part that renders as Mitsuba's BSDF (:mod:`ibrush.io.blender_materials`:
+the diffuse part with Mitsuba's own albedo tables baked in, a dielectric lobe with the exact Fresnel, a
+physical conductor with Mitsuba's RGB eta and k; docs/exports.md "Materials" has the recipe and the
+measured agreement).
 """
 from __future__ import annotations
 
@@ -41,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.backend import drjit, mitsuba
 from ..core.errors import IbrushError
+from .blender_materials import conductor_f0, material_job, principled_inputs
 from .equirect import BLENDER_FROM_IBRUSH, standard_latlong, to_blender
 from .images import write_exr
 
@@ -91,94 +82,6 @@ def _run(args, what, timeout=900):
         tail = " | ".join(line for line in r.stderr.strip().splitlines()[-3:])
         raise IbrushError(f"Blender failed while {what}: {tail}")
     return r
-
-
-# --------------------------------------------------------------------------- materials
-def _rgb(value, default):
-    """A Mitsuba colour spec (number, [r, g, b], {type: rgb, value}) -> (3,) list, or None if textured."""
-    if value is None:
-        return [float(default)] * 3
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        return [float(value)] * 3
-    if isinstance(value, (list, tuple)) and len(value) == 3:
-        return [float(x) for x in value]
-    if isinstance(value, dict) and value.get("type") == "rgb":
-        v = value.get("value")
-        return [float(v)] * 3 if isinstance(v, (int, float)) else [float(x) for x in v]
-    return None
-
-
-def _ior(value, default):
-    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else default
-
-
-def _alpha(bsdf, default=0.1):
-    if "alpha" in bsdf:
-        return float(bsdf["alpha"])
-    if "alpha_u" in bsdf or "alpha_v" in bsdf:
-        return 0.5 * (float(bsdf.get("alpha_u", default)) + float(bsdf.get("alpha_v", default)))
-    return default
-
-
-def conductor_f0(bsdf: dict) -> list[float]:
-    """Normal-incidence reflectance ``(3,)`` of a Mitsuba (rough)conductor's ``material`` / ``eta``,
-    ``k``, ``specular_reflectance``: the weight of a smooth conductor's mirror sample, from Mitsuba."""
-    mi, dr = mitsuba(), drjit()
-    d = {"type": "conductor"}
-    for k in ("material", "eta", "k", "specular_reflectance"):
-        if k in bsdf:
-            d[k] = bsdf[k]
-    b = mi.load_dict(d)
-    si = dr.zeros(mi.SurfaceInteraction3f)
-    si.wi = mi.Vector3f(0, 0, 1)
-    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
-    si.n = mi.Normal3f(0, 0, 1)
-    _, w = b.sample(mi.BSDFContext(), si, 0.5, mi.Point2f(0.5, 0.5))
-    return [float(x) for x in np.array(w).ravel()[:3]]
-
-
-def principled_inputs(bsdf: dict) -> tuple[dict, list[str]]:
-    """Principled BSDF socket values (plus ``distribution``) for a Mitsuba BSDF dict, and notes on
-    what could not be matched exactly."""
-    notes = []
-    t = bsdf.get("type")
-    if t == "twosided":
-        inner = next((v for v in bsdf.values() if isinstance(v, dict) and "type" in v), {"type": "diffuse"})
-        return principled_inputs(inner)
-    base = {"Metallic": 0.0, "Roughness": 0.5, "IOR": 1.5, "Specular IOR Level": 0.5, "Coat Weight": 0.0,
-            "Sheen Weight": 0.0, "Transmission Weight": 0.0, "distribution": "GGX"}
-
-    def colour(key, default):
-        c = _rgb(bsdf.get(key), default)
-        if c is None:
-            notes.append(f"{t}: '{key}' is textured; exported as its default {default}")
-            c = [float(default)] * 3
-        return c
-
-    if t == "diffuse":
-        base.update({"Base Color": colour("reflectance", 0.5), "Specular IOR Level": 0.0, "Roughness": 1.0})
-    elif t == "roughplastic":
-        if bsdf.get("distribution", "beckmann") != "ggx":
-            notes.append("roughplastic: Beckmann distribution exported as GGX")
-        base.update({"Base Color": colour("diffuse_reflectance", 0.5),
-                     "IOR": _ior(bsdf.get("int_ior"), 1.49) / _ior(bsdf.get("ext_ior"), 1.000277),
-                     "Roughness": math.sqrt(_alpha(bsdf))})
-    elif t == "roughconductor":
-        if bsdf.get("distribution", "beckmann") != "ggx":
-            notes.append("roughconductor: Beckmann distribution exported as GGX")
-        base.update({"Metallic": 1.0, "Base Color": conductor_f0(bsdf), "Roughness": math.sqrt(_alpha(bsdf))})
-    elif t == "principled":
-        spec = float(bsdf.get("specular", 0.5))
-        eta = _ior(bsdf.get("eta"), (2.0 / (1.0 - math.sqrt(min(0.08 * spec, 0.99)))) - 1.0)
-        base.update({"Base Color": colour("base_color", 0.5), "Roughness": float(bsdf.get("roughness", 0.5)),
-                     "Metallic": float(bsdf.get("metallic", 0.0)), "IOR": eta,
-                     "Coat Weight": float(bsdf.get("clearcoat", 0.0)),
-                     "Sheen Weight": float(bsdf.get("sheen", 0.0)),
-                     "Transmission Weight": float(bsdf.get("spec_trans", 0.0))})
-    else:
-        notes.append(f"{t}: no Principled equivalent; exported as grey diffuse")
-        base.update({"Base Color": [0.5, 0.5, 0.5], "Specular IOR Level": 0.0, "Roughness": 1.0})
-    return base, notes
 
 
 # --------------------------------------------------------------------------- camera and lights
@@ -241,7 +144,7 @@ def export_blend(scene, lighting, path, *, camera=None, env_height: int = 512, s
             npz = tmp / f"part_{len(meshes)}.npz"
             np.savez(npz, vertices=to_blender(scene.vertices[vs]), faces=scene.faces[fs] - p.vertex_start,
                      normals=to_blender(scene.normals[vs]))
-            inputs, n = principled_inputs(p.bsdf)
+            inputs, n = material_job(p.bsdf, max_bounces)
             notes += [f"part '{p.name}': {x}" for x in n]
             meshes.append({"name": p.name, "npz": str(npz), "material": inputs})
         write_exr(tmp / "env.exr", standard_latlong(world_light, env_height))

@@ -11,8 +11,9 @@ says what it made.
 
 Everything in the job is already in Blender's frame (+Z up) and units (:mod:`ibrush.io.blender`
 prepares it): meshes as ``.npz`` (``vertices (n, 3)``, ``faces (m, 3)``, ``normals (n, 3)``), the
-camera's ``matrix_world`` (4 x 4, camera looking down its local -Z with +Y up), Principled BSDF
-inputs by socket name, the world's standard equirectangular EXR, sun lights by direction *toward*
+camera's ``matrix_world`` (4 x 4, camera looking down its local -Z with +Y up), a material job per
+mesh (:mod:`ibrush.io.blender_materials`: Principled BSDF inputs by socket name, or the layered node
+setup), the world's standard equirectangular EXR, sun lights by direction *toward*
 the light, angular diameter (rad) and strength (irradiance, W/m^2).
 """
 import json
@@ -39,15 +40,157 @@ def _mesh(name, npz_path, material):
     me.normals_split_custom_set_from_vertices(N.astype(np.float32).tolist())  # the exported normals
     ob = bpy.data.objects.new(name, me)
     bpy.context.scene.collection.objects.link(ob)
-    mat = bpy.data.materials.new(name + "_material")
-    mat.use_nodes = True
-    bsdf = mat.node_tree.nodes["Principled BSDF"]
-    bsdf.distribution = material.pop("distribution", "GGX")
-    for key, value in material.items():
-        bsdf.inputs[key].default_value = tuple(value) + (1.0,) if isinstance(value, list) and len(value) == 3 \
-            else value
-    me.materials.append(mat)
+    me.materials.append(build_material(name + "_material", material))
     return ob
+
+
+# --------------------------------------------------------------------------- materials
+def _rgba(c):
+    return (float(c[0]), float(c[1]), float(c[2]), 1.0)
+
+
+def _principled(mat, job):
+    bsdf = mat.node_tree.nodes["Principled BSDF"]
+    bsdf.distribution = job.pop("distribution", "GGX")
+    for key, value in job.items():
+        bsdf.inputs[key].default_value = _rgba(value) if isinstance(value, list) and len(value) == 3 else value
+    return mat
+
+
+def _view_lut(nt, lut, x, y):
+    """A socket holding LUT(dot(N, I)): a linear Color Ramp whose stops sit at ``k / (n - 1)``."""
+    geo = nt.nodes.new("ShaderNodeNewGeometry")
+    geo.location = (x, y)
+    dot = nt.nodes.new("ShaderNodeVectorMath")
+    dot.operation = "DOT_PRODUCT"
+    dot.location = (x + 200, y)
+    nt.links.new(geo.outputs["Normal"], dot.inputs[0])
+    nt.links.new(geo.outputs["Incoming"], dot.inputs[1])
+    ramp = nt.nodes.new("ShaderNodeValToRGB")
+    ramp.location = (x + 400, y)
+    ramp.color_ramp.interpolation = "LINEAR"
+    els = ramp.color_ramp.elements
+    n = len(lut)
+    if not 2 <= n <= 32:
+        raise ValueError("a Color Ramp holds 2 to 32 stops")
+    while len(els) < n:
+        els.new(0.5)
+    for k, e in enumerate(els):
+        e.position = k / (n - 1)
+    for k, e in enumerate(sorted(els, key=lambda e: e.position)):  # Blender keeps them sorted by position
+        e.color = _rgba(lut[k])
+    nt.links.new(dot.outputs["Value"], ramp.inputs["Fac"])
+    return ramp.outputs["Color"]
+
+
+def _scaled(nt, socket, colour, scale, x, y):
+    """A socket holding ``socket * scale`` (or the constant ``colour * scale``)."""
+    mul = nt.nodes.new("ShaderNodeVectorMath")
+    mul.operation = "MULTIPLY"
+    mul.location = (x, y)
+    if socket is None:
+        mul.inputs[0].default_value = tuple(float(v) for v in colour)
+    else:
+        nt.links.new(socket, mul.inputs[0])
+    mul.inputs[1].default_value = (float(scale),) * 3
+    return mul.outputs["Vector"]
+
+
+def _add(nt, a, b, x, y):
+    if a is None:
+        return b
+    add = nt.nodes.new("ShaderNodeAddShader")
+    add.location = (x, y)
+    nt.links.new(a, add.inputs[0])
+    nt.links.new(b, add.inputs[1])
+    return add.outputs["Shader"]
+
+
+def _diffuse(nt, d):
+    """colour x LUT(mu_view) x (c Lambert + sum_j s_j Diffuse Toon_j); without a LUT the colour alone,
+    without a light profile Lambert alone."""
+    view = None
+    if d.get("lut"):
+        mul = nt.nodes.new("ShaderNodeVectorMath")
+        mul.operation = "MULTIPLY"
+        mul.location = (-400, 300)
+        mul.inputs[1].default_value = tuple(float(v) for v in d["color"])
+        nt.links.new(_view_lut(nt, d["lut"], -1000, 300), mul.inputs[0])
+        view = mul.outputs["Vector"]
+    light = d.get("light") or {"lambert": 1.0, "toon": []}
+    diff = nt.nodes.new("ShaderNodeBsdfDiffuse")
+    diff.location = (-200, 300)
+    diff.inputs["Roughness"].default_value = float(d.get("roughness", 0.0))
+    nt.links.new(_scaled(nt, view, d["color"], light["lambert"], -300, 450), diff.inputs["Color"])
+    shader = diff.outputs["BSDF"]
+    for j, (size, smooth, scale) in enumerate(light["toon"]):
+        if scale <= 0.0:
+            continue
+        toon = nt.nodes.new("ShaderNodeBsdfToon")
+        toon.component = "DIFFUSE"
+        toon.location = (-200, 600 + 150 * j)
+        toon.inputs["Size"].default_value = float(size)
+        toon.inputs["Smooth"].default_value = float(smooth)
+        nt.links.new(_scaled(nt, view, d["color"], scale, -400, 600 + 150 * j), toon.inputs["Color"])
+        shader = _add(nt, shader, toon.outputs["BSDF"], 0, 600 + 150 * j)
+    return shader
+
+
+def _lobe(nt, lobe, x, y):
+    """One specular lobe of a layered job (see ibrush/io/blender_materials.py), times its weight."""
+    f = lobe["fresnel"]
+    if f == "NONE":  # a Glossy BSDF: Fresnel 1
+        n = nt.nodes.new("ShaderNodeBsdfGlossy")
+        n.inputs["Color"].default_value = _rgba(lobe["color"])
+    elif f == "GLASS":  # the exact dielectric Fresnel with either distribution; refraction goes inside
+        n = nt.nodes.new("ShaderNodeBsdfGlass")
+        n.inputs["IOR"].default_value = float(lobe["ior"][0])
+        n.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    elif f == "PRINCIPLED_DIELECTRIC":  # a black-base Principled BSDF: its dielectric lobe alone
+        n = nt.nodes.new("ShaderNodeBsdfPrincipled")
+        n.inputs["Base Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+        n.inputs["IOR"].default_value = float(lobe["ior"][0])
+    else:  # a Metallic BSDF: PHYSICAL_CONDUCTOR (eta, k) or F82 (colour, edge tint)
+        n = nt.nodes.new("ShaderNodeBsdfMetallic")
+        n.fresnel_type = f
+        if f == "PHYSICAL_CONDUCTOR":
+            n.inputs["IOR"].default_value = tuple(float(v) for v in lobe["ior"])
+            n.inputs["Extinction"].default_value = tuple(float(v) for v in lobe["extinction"])
+        else:
+            n.inputs["Base Color"].default_value = _rgba(lobe["color"])
+            n.inputs["Edge Tint"].default_value = _rgba(lobe.get("edge_tint", [1.0, 1.0, 1.0]))
+    n.distribution = lobe.get("distribution", "GGX")
+    n.inputs["Roughness"].default_value = float(lobe["roughness"])
+    n.location = (x, y)
+    out = n.outputs["BSDF"]
+    w = float(lobe.get("weight", 1.0))
+    if w < 1.0:  # a Mix Shader against nothing: w times the lobe
+        mix = nt.nodes.new("ShaderNodeMixShader")
+        mix.inputs["Fac"].default_value = w
+        mix.location = (x + 250, y)
+        nt.links.new(out, mix.inputs[2])
+        out = mix.outputs["Shader"]
+    return out
+
+
+def build_material(name, job):
+    """A Blender material from a material job (ibrush/io/blender_materials.py): one Principled BSDF
+    (``kind`` "principled") or the sum of a diffuse term and specular lobes (``kind`` "layered")."""
+    import bpy
+
+    mat = bpy.data.materials.new(name)
+    mat.use_nodes = True
+    job = dict(job)
+    if job.pop("kind", "principled") == "principled":
+        return _principled(mat, job)
+    nt = mat.node_tree
+    nt.nodes.remove(nt.nodes["Principled BSDF"])
+    shader = _diffuse(nt, job["diffuse"]) if job.get("diffuse") else None
+    for i, lobe in enumerate(job.get("specular", [])):
+        shader = _add(nt, shader, _lobe(nt, lobe, -450, -200 * i), 150, 100 - 150 * i)
+    if shader is not None:
+        nt.links.new(shader, nt.nodes["Material Output"].inputs["Surface"])
+    return mat
 
 
 def _world(job):

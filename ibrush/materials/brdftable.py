@@ -156,8 +156,10 @@ class BRDFTable:
         return tables, vt[:k]
 
 
-def eval_mitsuba(bsdf_obj, wi, wo) -> np.ndarray:
-    """``bsdf.eval`` (includes cos(theta_o)) on local-frame pairs ``(n, 3)`` -> ``(n, 3)``."""
+def eval_mitsuba(bsdf_obj, wi, wo, component: int | None = None) -> np.ndarray:
+    """``bsdf.eval`` (includes cos(theta_o)) on local-frame pairs ``(n, 3)`` -> ``(n, 3)``; with
+    ``component`` only that lobe of the BSDF (``BSDFContext.component``: roughplastic's 0 is the
+    specular lobe, 1 the diffuse one)."""
     mi = mitsuba()
     dr = drjit()
     n = len(wi)
@@ -166,7 +168,10 @@ def eval_mitsuba(bsdf_obj, wi, wo) -> np.ndarray:
     si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
     si.n = mi.Normal3f(0, 0, 1)
     si.uv = mi.Point2f(0.5, 0.5)
-    f = bsdf_obj.eval(mi.BSDFContext(), si, mi.Vector3f(np.ascontiguousarray(wo, np.float32).T))
+    ctx = mi.BSDFContext()
+    if component is not None:
+        ctx.component = int(component)
+    f = bsdf_obj.eval(ctx, si, mi.Vector3f(np.ascontiguousarray(wo, np.float32).T))
     return np.array(f, np.float64).T
 
 
