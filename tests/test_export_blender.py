@@ -5,6 +5,7 @@ The Cycles tests need Blender's Python module (``make blender`` / ``make test`` 
 ``.venv-blender``); where it is absent they skip and the export fails with one clear error."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -102,6 +103,63 @@ def test_material_mapping():
     assert p["Base Color"] == [0.5] * 3 and "textured" in notes[0]
     p, notes = blender.principled_inputs({"type": "merl", "filename": "x.binary"})
     assert "no Principled equivalent" in notes[0]
+
+
+def test_material_jobs_carry_mitsubas_own_numbers():
+    """The layered jobs (ibrush/io/blender_materials.py): the plastic's view-side LUT is Mitsuba's diffuse
+    albedo (its whole albedo minus its black-base albedo: an independent path to the same number, and the
+    coating's loss at GGX alpha 0.3 that made Cycles +33 to +44 % too bright), its Cycles closures rebuild
+    Mitsuba's light-side dependence, gold keeps Mitsuba's complex eta and k, and what the recipe does not
+    model falls back to one Principled BSDF with a note."""
+    from ibrush.io import blender_materials as bm
+    from ibrush.materials.albedo import diffuse_kernel, directional_albedo
+
+    plastic = {"type": "roughplastic", "distribution": "ggx", "alpha": 0.3,
+               "diffuse_reflectance": {"type": "rgb", "value": [0.12, 0.25, 0.6]}}
+    job, notes = blender.material_job(plastic)
+    assert job["kind"] == "layered" and not notes
+    (lobe,) = job["specular"]
+    assert lobe["fresnel"] == "PRINCIPLED_DIELECTRIC" and np.isclose(lobe["roughness"], math.sqrt(0.3))
+    lut = np.array(job["diffuse"]["lut"])
+    assert lut.shape == (bm.LUT_SIZE, 3)
+    mus = np.array([0.25, 0.5, 1.0])
+    white = dict(plastic, diffuse_reflectance={"type": "rgb", "value": [1.0, 1.0, 1.0]})
+    black = dict(plastic, diffuse_reflectance={"type": "rgb", "value": [0.0, 0.0, 0.0]})
+    want = directional_albedo(white, mus) - directional_albedo(black, mus)
+    got = np.array([np.interp(m, np.linspace(0, 1, bm.LUT_SIZE), lut[:, 0]) for m in mus])
+    np.testing.assert_allclose(got, want[:, 0], rtol=0.01)
+    assert 0.6 < lut[-1, 0] < 0.72 and lut[8, 0] < lut[-1, 0]  # Mitsuba's coating loses a third, more at grazing
+    # the light side: c Lambert + Toon lobes against Mitsuba's kernel, cosine-weighted mean 1 on both sides
+    light = job["diffuse"]["light"]
+    mu, K = diffuse_kernel(white)
+    th = np.arccos(mu)
+    g = light["lambert"] * mu / np.pi + sum(bm._toon_eval(a, b, c, th) for a, b, c in light["toon"])
+    p_cycles = g / (mu / np.pi)
+    p_mitsuba = K[len(mu) // 2] / (2 * np.mean(K[len(mu) // 2] * mu))
+    keep = th < math.radians(75)
+    np.testing.assert_allclose(p_cycles[keep] / (2 * np.mean(p_cycles * mu)), p_mitsuba[keep], rtol=0.01)
+    # gold: Mitsuba's RGB eta, k (blue rises earlier than a Schlick curve from F0 would)
+    job, _ = blender.material_job({"type": "roughconductor", "material": "Au", "alpha": 0.3, "distribution": "ggx"})
+    (lobe,) = job["specular"]
+    assert lobe["fresnel"] == "PHYSICAL_CONDUCTOR" and job["diffuse"] is None
+    np.testing.assert_allclose([lobe["ior"][2], lobe["extinction"][2]], [1.44, 1.60], atol=0.05)
+    job, _ = blender.material_job({"type": "roughconductor", "alpha": 0.1})  # material none: a 100 % reflector
+    assert job["specular"][0]["fresnel"] == "NONE" and job["specular"][0]["distribution"] == "BECKMANN"
+    # Beckmann plastic: a Glass lobe only for direct light, else GGX with a note
+    beck = {"type": "roughplastic", "alpha": 0.2, "diffuse_reflectance": 0.4}
+    job, notes = blender.material_job(beck, 0)
+    assert job["specular"][0]["fresnel"] == "GLASS" and job["specular"][0]["distribution"] == "BECKMANN" and not notes
+    job, notes = blender.material_job(beck, 3)
+    assert job["specular"][0]["fresnel"] == "PRINCIPLED_DIELECTRIC" and "Beckmann" in notes[0]
+    # principled: Disney's diffuse under (1 - metallic), a dielectric and an F82 metallic lobe
+    job, notes = blender.material_job({"type": "principled", "base_color": [0.9, 0.6, 0.3], "roughness": 0.3,
+                                       "metallic": 0.5})
+    assert [lb["fresnel"] for lb in job["specular"]] == ["PRINCIPLED_DIELECTRIC", "F82"] and not notes
+    np.testing.assert_allclose(job["diffuse"]["color"], [0.45, 0.3, 0.15])
+    job, notes = blender.material_job({"type": "principled", "base_color": [0.9, 0.6, 0.3], "clearcoat": 0.5})
+    assert job["kind"] == "principled" and job["Coat Weight"] == 0.5 and "clearcoat" in notes[0]
+    job, notes = blender.material_job({"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": 0.8}})
+    assert job == {"kind": "layered", "diffuse": {"color": [0.8] * 3}, "specular": []} and not notes
 
 
 def test_camera_matrix():
@@ -203,6 +261,29 @@ def test_cycles_matches_mitsuba_under_a_one_sided_light(tmp_path):
     rc = np.unravel_index(np.where(m, lum_c, 0).argmax(), m.shape)
     rm = np.unravel_index(np.where(m, lum_m, 0).argmax(), m.shape)
     assert np.hypot(rc[0] - rm[0], rc[1] - rm[1]) < 0.12 * sc.camera.width
+
+
+@needs_bpy
+@pytest.mark.slow
+@pytest.mark.parametrize("bsdf", [
+    {"type": "roughplastic", "distribution": "ggx", "alpha": 0.3,
+     "diffuse_reflectance": {"type": "rgb", "value": [0.12, 0.25, 0.6]}},
+    {"type": "principled", "base_color": {"type": "rgb", "value": [0.2, 0.4, 0.7]}, "roughness": 0.4},
+    {"type": "roughconductor", "distribution": "ggx", "alpha": 0.3, "material": "Au"},
+], ids=["roughplastic", "principled", "roughconductor"])
+def test_cycles_materials_match_mitsuba_within_3_percent(tmp_path, bsdf):
+    """Issue 22's target: rough plastic (GGX alpha 0.3, the teapot's: one Principled BSDF was +33 to
+    +44 %), principled (-4 to -6 %) and gold (blue -3.8 % under this light) render in Cycles as in
+    Mitsuba, mean object colour per channel within 3 %, under the one-sided lobe."""
+    sc = _sphere_scene(48)
+    sc.parts = [dataclasses.replace(p, bsdf=dict(bsdf)) for p in sc.parts]  # sc is a copy; its parts are shared
+    L = _one_side_lighting()
+    info = blender.export_blend(sc, L, tmp_path / "s.blend", env_height=256)
+    assert info["notes"] == []
+    cy = blender.render_blend(tmp_path / "s.blend", samples=32)
+    mi = _mitsuba_render(sc, L, tmp_path, spp=128)
+    m = (cy[..., 3] > 0.999) & (mi[..., 3] > 0.5)
+    np.testing.assert_allclose(cy[m, :3].mean(0), mi[m, :3].mean(0), rtol=0.03)
 
 
 @needs_bpy
