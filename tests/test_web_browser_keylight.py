@@ -23,6 +23,11 @@ def test_key_light_button_puts_a_sun_in_the_lighting(tmp_path):
 
     assert r["viewer_sun"]["on"] == 1
     np.testing.assert_allclose(r["viewer_sun"]["dir"], sharp[0]["direction"], atol=1e-6)
+    # the map casts the statue's shadow on the ground, and darkens nothing farther than 8 px from a
+    # cast shadow by 3 levels or more over more than 0.5 % of the view (shadow acne: stripes on the
+    # lit ground; what remains is the pedestal's attached shadow, 0.13 %)
+    assert r["shadow"]["cast"] > 0.005, r["shadow"]
+    assert r["shadow"]["acne"] < 0.005, r["shadow"]
     # the sixth stroke (mid-grey, on the lit side by brightness) marked as shadow in the stroke list:
     # its button cycles automatic -> lit -> shadow, and the page posts the explicit marks
     assert r["roles"] == ["lit/false", "lit/true", "shadow/true"]

@@ -13,8 +13,8 @@ THREE.BufferGeometry.prototype.computeBoundsTree = computeBoundsTree;
 
 // Per-vertex HDR radiance, plus one shadow-mapped sun (docs/sharp-lights.md): the server streams the
 // sun's unshadowed radiance U and its per-vertex shadowed radiance I (already inside "radiance"), and
-// the fragment draws radiance - I + U * v with v from a depth map rendered along the sun (3 x 3 PCF),
-// so its cast shadow is as crisp as the pixels, not as the mesh.
+// the fragment draws radiance - I + U * v with v from a depth map rendered along the sun (filtered over
+// the sun's penumbra, sunVisibility), so its cast shadow is as crisp as the pixels, not as the mesh.
 const VERTEX = /* glsl */ `
 attribute vec3 radiance;
 attribute vec3 sunU;
@@ -24,11 +24,14 @@ varying vec3 vRadiance;
 varying vec3 vSunU;
 varying vec3 vSunI;
 varying vec4 vShadow;
+varying vec3 vWorld;
 void main() {
   vRadiance = radiance;
   vSunU = sunU;
   vSunI = sunI;
-  vShadow = uShadowMatrix * modelMatrix * vec4(position, 1.0);
+  vec4 w = modelMatrix * vec4(position, 1.0);
+  vWorld = w.xyz;
+  vShadow = uShadowMatrix * w;
   gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0);
 }`;
 
@@ -38,24 +41,54 @@ uniform float uLogAvg;
 uniform float uSat;
 uniform float uSunOn;
 uniform sampler2D uShadow;
-uniform float uShadowTexel;
 uniform float uShadowBias;
+uniform float uShadowTexelWorld;
+uniform float uShadowSpan;
+uniform float uShadowDepthRange;
+uniform float uSunTan;
+uniform vec3 uSunDir;
 varying vec3 vRadiance;
 varying vec3 vSunU;
 varying vec3 vSunI;
 varying vec4 vShadow;
+varying vec3 vWorld;
 ${GLSL_TONEMAP}
+// 16 points of a Poisson disc in the unit disc (blocker search and filter)
+const vec2 DISC[16] = vec2[16](
+  vec2(-0.942, -0.399), vec2(0.946, -0.769), vec2(-0.094, -0.929), vec2(0.345, 0.294),
+  vec2(-0.916, 0.458), vec2(-0.815, -0.879), vec2(-0.383, 0.277), vec2(0.975, 0.756),
+  vec2(0.443, -0.975), vec2(0.537, -0.474), vec2(-0.265, -0.419), vec2(0.792, 0.191),
+  vec2(-0.242, 0.997), vec2(-0.814, 0.914), vec2(0.200, 0.786), vec2(0.144, -0.141));
+// The sun's visibility at this fragment, like a renderer's: a slope-scaled depth bias from the
+// triangle's own normal (dFdx/dFdy of the world position) and the filter's footprint, so a lit slope
+// never shadows itself (no acne); and a filter sized to the light's angular radius: the mean depth
+// of the blockers found within the widest possible penumbra gives the occluder-receiver distance d,
+// and the depth test is averaged over a disc of radius d tan(radius) (a disc light's penumbra).
 float sunVisibility() {
   vec3 c = vShadow.xyz / vShadow.w * 0.5 + 0.5;
   if (c.x < 0.0 || c.x > 1.0 || c.y < 0.0 || c.y > 1.0 || c.z > 1.0) return 1.0;
-  float lit = 0.0;
-  for (int i = -1; i <= 1; i++) {
-    for (int j = -1; j <= 1; j++) {
-      float d = texture2D(uShadow, c.xy + vec2(float(i), float(j)) * uShadowTexel).r;
-      lit += (c.z - uShadowBias <= d) ? 1.0 : 0.0;
-    }
+  vec3 ng = normalize(cross(dFdx(vWorld), dFdy(vWorld)));
+  float cosT = abs(dot(ng, uSunDir));
+  float tanT = min(sqrt(max(1.0 - cosT * cosT, 0.0)) / max(cosT, 1e-3), 20.0);
+  float zr = c.z * uShadowDepthRange;                       // receiver depth along the sun (world units)
+  // blockers: within the penumbra of an occluder at the sun-side end of the map
+  float search = max(zr * uSunTan, 1.5 * uShadowTexelWorld);
+  float biasS = uShadowBias + (uShadowTexelWorld + search) * tanT / uShadowDepthRange;
+  float sum = 0.0, cnt = 0.0;
+  for (int i = 0; i < 16; i++) {
+    float d = texture2D(uShadow, c.xy + DISC[i] * (search / uShadowSpan)).r;
+    if (d < c.z - biasS) { sum += d; cnt += 1.0; }
   }
-  return lit / 9.0;
+  if (cnt == 0.0) return 1.0;
+  float dist = max(zr - sum / cnt * uShadowDepthRange, 0.0);
+  float w = max(dist * uSunTan, 1.0 * uShadowTexelWorld);   // filter radius (world units)
+  float bias = uShadowBias + (uShadowTexelWorld + w) * tanT / uShadowDepthRange;
+  float lit = 0.0;
+  for (int i = 0; i < 16; i++) {
+    float d = texture2D(uShadow, c.xy + DISC[i] * (w / uShadowSpan)).r;
+    lit += (c.z - bias <= d) ? 1.0 : 0.0;
+  }
+  return lit / 16.0;
 }
 void main() {
   vec3 L = vRadiance;
@@ -63,9 +96,10 @@ void main() {
   gl_FragColor = vec4(ibrushToneMap(L, uKey, uLogAvg, uSat), 1.0);
 }`;
 
-/** Shadow-map size (texels per side) and depth bias (in units of the map's depth range). */
+/** Shadow-map size (texels per side) and the constant part of the depth bias (in units of the map's
+ * depth range; the slope-scaled part comes from each fragment's normal, see sunVisibility). */
 const SHADOW_SIZE = 2048;
-const SHADOW_BIAS = 0.002;
+const SHADOW_BIAS = 0.0002;
 
 // environment backdrop: Mitsuba lat-long convention (row 0 = +Y, u = 0 looks down -Z)
 const ENV_VERTEX = /* glsl */ `
@@ -121,7 +155,8 @@ export class Viewer extends EventTarget {
     this.uniforms = {
       uKey: { value: 2 }, uLogAvg: { value: 1 }, uSat: { value: 0.6 },
       uSunOn: { value: 0 }, uShadow: { value: null }, uShadowMatrix: { value: new THREE.Matrix4() },
-      uShadowTexel: { value: 1 / SHADOW_SIZE }, uShadowBias: { value: SHADOW_BIAS },
+      uShadowBias: { value: SHADOW_BIAS }, uShadowSpan: { value: 1 }, uShadowTexelWorld: { value: 1 },
+      uShadowDepthRange: { value: 1 }, uSunTan: { value: 0 }, uSunDir: { value: new THREE.Vector3(0, 1, 0) },
     };
     this.sun = null; // the shadow-mapped sun of the last frame (setSun)
     this._shadowDirty = false;
@@ -281,6 +316,11 @@ export class Viewer extends EventTarget {
     cam.updateProjectionMatrix();
     cam.updateMatrixWorld();
     this.uniforms.uShadowMatrix.value.multiplyMatrices(cam.projectionMatrix, cam.matrixWorldInverse);
+    this.uniforms.uShadowSpan.value = 2 * r; // the map's width in world units
+    this.uniforms.uShadowTexelWorld.value = (2 * r) / SHADOW_SIZE;
+    this.uniforms.uShadowDepthRange.value = cam.far - cam.near;
+    this.uniforms.uSunTan.value = Math.tan(Math.min(this.sun.radius || 0, 0.5));
+    this.uniforms.uSunDir.value.copy(d);
     this.uniforms.uShadow.value = this.shadowTarget.depthTexture;
     const prev = this.renderer.getRenderTarget();
     this.renderer.setRenderTarget(this.shadowTarget);
