@@ -46,8 +46,8 @@ def test_env_upload_splits_a_lamp_and_the_mask_cuts_it(tmp_path):
         np.testing.assert_allclose(N.total_power(), M.total_power(), rtol=1e-6)
 
 
-def _sun_section(buf: bytes, n: int, code: int):
-    """The shadow-mapped sun after the preview (docs/web-app.md "Wire formats")."""
+def _sun_sections(buf: bytes, n: int, code: int) -> list:
+    """The shadow-mapped suns after the preview (docs/web-app.md "Wire formats"): ``[(d (4,), U, I)]``."""
     import struct
 
     seq, n_, code_, nl, ph, pw, flags, tag, nbase, nsun, _ = struct.unpack("<11I", buf[4:48])
@@ -55,16 +55,24 @@ def _sun_section(buf: bytes, n: int, code: int):
     size = n * 3 * np.dtype(dt).itemsize
     pad = lambda k: k + (-k) % 4  # noqa: E731
     off = 48 + pad(size) + nl * 28 + pad(ph * pw * 6)
-    if nsun == 0:
-        assert len(buf) == off
-        return None
-    d = np.frombuffer(buf, np.float32, 4, off)
-    off += 16
-    U = np.frombuffer(buf, dt, n * 3, off).reshape(n, 3)
-    off += pad(size)
-    I = np.frombuffer(buf, dt, n * 3, off).reshape(n, 3)
-    assert len(buf) == off + pad(size)
-    return d, U, I
+    out = []
+    for _ in range(nsun):
+        d = np.frombuffer(buf, np.float32, 4, off)
+        off += 16
+        U = np.frombuffer(buf, dt, n * 3, off).reshape(n, 3)
+        off += pad(size)
+        I = np.frombuffer(buf, dt, n * 3, off).reshape(n, 3)
+        off += pad(size)
+        out.append((d, U, I))
+    assert len(buf) == off
+    return out
+
+
+def _sun_section(buf: bytes, n: int, code: int):
+    """The one shadow-mapped sun of a frame, or None."""
+    got = _sun_sections(buf, n, code)
+    assert len(got) <= 1
+    return got[0] if got else None
 
 
 def test_frame_carries_the_shadow_mapped_sun(tmp_path):
@@ -99,3 +107,29 @@ def test_frame_carries_the_shadow_mapped_sun(tmp_path):
         with client.websocket_connect(f"/api/sessions/{sid}/ws") as sock:
             fr = next_frame(sock)
         np.testing.assert_allclose(fr["radiance"], ws.radiance(), rtol=1e-6, atol=1e-7)
+
+
+def test_every_visible_sun_gets_a_shadow_map(tmp_path):
+    """Two suns: both shadow-mapped, brightest first, each with its own U and I; a third one at 1 % of
+    the brightest's power (its shadow would not show) and a wide disc stay per vertex."""
+    from ibrush.engine.sharp_radiance import for_engine
+    from ibrush.lighting.model import SUN_RADIUS, SharpLight
+
+    with serve_app(tmp_path / "sessions", SCENE) as client:
+        sid, _ = open_session(client, SCENE)
+        ws = client.app.state.ibrush.sessions[sid]
+        a = SharpLight.disc([0.3, 0.9, 0.3], SUN_RADIUS, power=(3, 3, 3), name="a")
+        b = SharpLight.disc([-0.6, 0.6, 0.2], np.deg2rad(1.0), power=(2, 2, 2), name="b")
+        faint = SharpLight.disc([0.0, 0.8, -0.6], SUN_RADIUS, power=(0.03, 0.03, 0.03), name="faint")
+        wide = SharpLight.disc([0, 1, 0], np.deg2rad(10), power=(5, 5, 5), name="wide")
+        ws.session.set_lighting(ws.session.lighting.with_sharp(faint).with_sharp(b).with_sharp(wide).with_sharp(a), "suns")
+        n = ws.loaded.scene.n_vertices
+        got = _sun_sections(ws.frame("f32"), n, 1)
+        assert len(got) == 2
+        se = for_engine(ws.loaded.engine)
+        for (d, U, I), light in zip(got, (a, b)):
+            np.testing.assert_allclose(d[:3], light.direction, atol=1e-6)
+            assert d[3] == pytest.approx(light.radius, rel=1e-6)
+            (U0,) = se.unshadowed(ws.eye(), [light])
+            np.testing.assert_allclose(U, U0, rtol=1e-6, atol=1e-6 * float(U0.max()))
+            np.testing.assert_allclose(I, se.radiance(ws.eye(), [light]), rtol=1e-6, atol=1e-6 * float(U0.max()))

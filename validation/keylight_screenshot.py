@@ -30,7 +30,7 @@ def _post(url, body):
 def run(out) -> dict:
     """Paint, mark, press the button, screenshot to ``out``; returns ``{"lighting": the session's lighting
     JSON after the key light, "toast": the page's message, "viewer_sun": the viewer's shadow-mapped
-    sun ``{on, dir}``, "errors": page errors, "request": the body the page posted to /lighting/keylight,
+    suns ``{on: how many, dir: the first's}``, "errors": page errors, "request": the body the page posted to /lighting/keylight,
     "marked": the marked stroke's id, "roles": the key buttons' roles before and after marking,
     "shadow": :func:`shadow_check`}``."""
 
@@ -64,7 +64,7 @@ def run(out) -> dict:
         result["toast"] = pg.evaluate("document.body.innerText")
         # the viewer's shadow-mapped sun (docs/sharp-lights.md): on, along the key light
         result["viewer_sun"] = pg.evaluate(
-            "({on: window.ibrushViewer.uniforms.uSunOn.value, dir: window.ibrushViewer.sun && "
+            "({on: window.ibrushViewer.uniforms.uSunCount.value, dir: window.ibrushViewer.sun && "
             "Array.from(window.ibrushViewer.sun.dir)})")
         result["shadow"] = shadow_check(pg)
         with urllib.request.urlopen(api + "/lighting", timeout=60) as r:

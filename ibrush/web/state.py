@@ -52,8 +52,12 @@ SESSION_ID = re.compile(r"^[A-Za-z0-9_-]{8,64}$")
 FRAME_MAGIC = b"IBR1"
 PREVIEW_HEIGHT = 64
 DTYPES = {"f32": (1, np.dtype("<f4")), "f16": (2, np.dtype("<f2"))}
-#: sharp lights at most this wide (angular radius, radians) can be the page's shadow-mapped sun
+#: sharp lights at most this wide (angular radius, radians) can be the page's shadow-mapped suns
 SHADOW_MAP_MAX_RADIUS = float(np.deg2rad(2.0))
+#: the page shadow-maps at most this many of them (the brightest), each at least this share of the
+#: brightest one's luminous power (a dimmer one's shadow is not visible next to it)
+SHADOW_MAP_MAX_LIGHTS = 4
+SHADOW_MAP_MIN_SHARE = 0.02
 
 
 def new_session_id() -> str:
@@ -164,19 +168,24 @@ class Display:
             I = I + sharp_radiance(self.loaded.engine, eye, L, "coarse" if stale_ok else "full")
         return I
 
-    def shadow_sun(self, eye, L, stale_ok: bool = False):
-        """The sharp light the page shadow-maps (the brightest at most :data:`SHADOW_MAP_MAX_RADIUS`
-        wide, disc or region) as ``(light, U (n, 3), I (n, 3))``: its unshadowed and its
-        per-vertex shadowed radiance toward ``eye`` (the page draws ``radiance - I + U v`` with
-        ``v`` from its shadow map; docs/web-app.md "Wire formats"), or ``None``."""
-        pick = [x for x in L.sharp if x.radius <= SHADOW_MAP_MAX_RADIUS]
+    def shadow_suns(self, eye, L, stale_ok: bool = False) -> list:
+        """The sharp lights the page shadow-maps, brightest first: every one at most
+        :data:`SHADOW_MAP_MAX_RADIUS` wide (disc or region) with at least :data:`SHADOW_MAP_MIN_SHARE`
+        of the brightest one's luminous power, at most :data:`SHADOW_MAP_MAX_LIGHTS`; each as
+        ``(light, U (n, 3), I (n, 3))``: its unshadowed and its per-vertex shadowed radiance toward
+        ``eye`` (the page draws ``radiance - sum I + sum U v`` with each ``v`` from its own shadow map;
+        docs/web-app.md "Wire formats"). Empty without such a light."""
+        pick = sorted((x for x in L.sharp if x.radius <= SHADOW_MAP_MAX_RADIUS),
+                      key=lambda x: -float(luminance(x.power())))
         if not pick:
-            return None
-        sun = max(pick, key=lambda x: float(luminance(x.power())))
+            return []
+        top = float(luminance(pick[0].power()))
+        pick = [x for x in pick if float(luminance(x.power())) >= SHADOW_MAP_MIN_SHARE * top]
+        pick = pick[:SHADOW_MAP_MAX_LIGHTS]
         q = "coarse" if stale_ok else "full"
         se = for_engine(self.loaded.engine)
-        (U,) = se.unshadowed(eye, [sun], q)
-        return sun, U, se.radiance(eye, [sun], q)
+        U = se.unshadowed(eye, pick, q)
+        return [(x, u, se.radiance(eye, [x], q)) for x, u in zip(pick, U)]
 
 
 class WebSession:
@@ -205,7 +214,7 @@ class WebSession:
         #: the tab (``X-Ibrush-Tab`` header) whose action runs now, named in the history entry it makes
         self.tab: str | None = None
         self.last_solve: dict = {}
-        # the radiance, shadow-mapped sun and stroke results of the last state asked for (one entry each)
+        # the radiance, shadow-mapped suns and stroke results of the last state asked for (one entry each)
         self._radiance = bounded_cache(1)
         self._sun = bounded_cache(1)
         self._results = bounded_cache(1)
@@ -317,12 +326,12 @@ class WebSession:
                sharp_key(L), bool(self.rotating))
         return self._radiance.get_or_make(key, lambda: self.display.radiance(self.eye(), L, stale_ok=self.rotating))
 
-    def shadow_sun(self):
-        """:meth:`Display.shadow_sun` for the current view and lighting (cached like :meth:`radiance`)."""
+    def shadow_suns(self) -> list:
+        """:meth:`Display.shadow_suns` for the current view and lighting (cached like :meth:`radiance`)."""
         self.require_ready()
         L = self.session.lighting
         key = (self.eye().tobytes(), sharp_key(L), bool(self.rotating))
-        return self._sun.get_or_make(key, lambda: self.display.shadow_sun(self.eye(), L, stale_ok=self.rotating))
+        return self._sun.get_or_make(key, lambda: self.display.shadow_suns(self.eye(), L, stale_ok=self.rotating))
 
     def frame(self, dtype: str = "f32", tag: int = 0, fresh: bool = False) -> bytes:
         """The binary radiance frame (see docs/web-app.md "Wire formats")."""
@@ -333,9 +342,9 @@ class WebSession:
         self.seq += 1
         flags = 1 if fresh else 0
         n = len(I)
-        sun = self.shadow_sun() if L.sharp else None
+        suns = self.shadow_suns() if L.sharp else []
         head = FRAME_MAGIC + struct.pack("<11I", self.seq, n, code, L.n, prev.shape[0], prev.shape[1], flags,
-                                         int(tag) & 0xFFFFFFFF, L.n_base, 0 if sun is None else 1, 0)
+                                         int(tag) & 0xFFFFFFFF, L.n_base, len(suns), 0)
 
         def arr(a):
             b = np.ascontiguousarray(np.nan_to_num(a, nan=0.0, posinf=6e4 if code == 2 else 3e38), dt).tobytes()
@@ -345,8 +354,7 @@ class WebSession:
         pv = np.ascontiguousarray(np.minimum(prev, 6e4), "<f2").tobytes()
         pv += b"\0" * ((-len(pv)) % 4)
         out = head + arr(I) + lobes + pv
-        if sun is not None:  # the shadow-mapped sun: direction, angular radius, U, per-vertex I
-            light, U, Iv = sun
+        for light, U, Iv in suns:  # each shadow-mapped sun: direction, angular radius, U, per-vertex I
             out += np.array([*light.direction, light.radius], "<f4").tobytes() + arr(U) + arr(Iv)
         return out
 

@@ -247,9 +247,9 @@ function onFrame(buf) {
   const lobes = new Float32Array(buf.slice(off, off + nl * 28)); off += nl * 28;
   const half = new Uint16Array(buf.slice(off, off + ph * pw * 6)); off += ph * pw * 6; off += (4 - (off % 4)) % 4;
   const prevImg = halfToFloat(half);
-  // the shadow-mapped sun (header slot 9): direction, radius, its unshadowed and per-vertex radiance
-  let sun = null;
-  if (u(9) === 1 && off + 16 <= buf.byteLength) {
+  // the shadow-mapped suns (header slot 9: how many): each its direction, radius, unshadowed and per-vertex radiance
+  const suns = [];
+  for (let k = 0; k < u(9) && off + 16 <= buf.byteLength; k++) {
     const d = new Float32Array(buf.slice(off, off + 16)); off += 16;
     const vec = () => {
       let a;
@@ -257,9 +257,9 @@ function onFrame(buf) {
       return a;
     };
     const U = vec(), I = vec();
-    sun = { dir: [d[0], d[1], d[2]], radius: d[3], U, I };
+    suns.push({ dir: [d[0], d[1], d[2]], radius: d[3], U, I });
   }
-  viewer.setSun(sun);
+  viewer.setSuns(suns);
   env.set(ph, pw, prevImg, lobes, nBase);
   env.half = half;
   if (app.backdrop === "envmap" || !app.painting) viewer.setEnvPreview(ph, pw, half);

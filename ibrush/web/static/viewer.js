@@ -11,91 +11,114 @@ import { GLSL_TONEMAP, toCss, toneMap } from "./tonemap.js";
 
 THREE.BufferGeometry.prototype.computeBoundsTree = computeBoundsTree;
 
-// Per-vertex HDR radiance, plus one shadow-mapped sun (docs/sharp-lights.md): the server streams the
-// sun's unshadowed radiance U and its per-vertex shadowed radiance I (already inside "radiance"), and
-// the fragment draws radiance - I + U * v with v from a depth map rendered along the sun (filtered over
-// the sun's penumbra, sunVisibility), so its cast shadow is as crisp as the pixels, not as the mesh.
+// Per-vertex HDR radiance, plus up to MAX_SUNS shadow-mapped suns (docs/sharp-lights.md): the server
+// streams each sun's unshadowed radiance U_k and its per-vertex shadowed radiance I_k (already inside
+// "radiance"), and the fragment draws radiance - sum I_k + sum U_k v_k with each v_k from a depth map
+// rendered along that sun (filtered over its penumbra, sunVisibility), so the cast shadows are as
+// crisp as the pixels, not as the mesh.
 const VERTEX = /* glsl */ `
 attribute vec3 radiance;
-attribute vec3 sunU;
 attribute vec3 sunI;
-uniform mat4 uShadowMatrix;
+attribute vec3 sunU0;
+attribute vec3 sunU1;
+attribute vec3 sunU2;
+attribute vec3 sunU3;
 varying vec3 vRadiance;
-varying vec3 vSunU;
 varying vec3 vSunI;
-varying vec4 vShadow;
+varying vec3 vSunU[4];
 varying vec3 vWorld;
 void main() {
   vRadiance = radiance;
-  vSunU = sunU;
   vSunI = sunI;
+  vSunU[0] = sunU0; vSunU[1] = sunU1; vSunU[2] = sunU2; vSunU[3] = sunU3;
   vec4 w = modelMatrix * vec4(position, 1.0);
   vWorld = w.xyz;
-  vShadow = uShadowMatrix * w;
-  gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0);
+  gl_Position = projectionMatrix * viewMatrix * w;
 }`;
 
 const FRAGMENT = /* glsl */ `
 uniform float uKey;
 uniform float uLogAvg;
 uniform float uSat;
-uniform float uSunOn;
-uniform sampler2D uShadow;
+uniform int uSunCount;
+uniform sampler2D uShadow0;
+uniform sampler2D uShadow1;
+uniform sampler2D uShadow2;
+uniform sampler2D uShadow3;
+uniform mat4 uShadowMatrix[4];
+uniform vec3 uSunDir[4];
+uniform float uSunTan[4];
 uniform float uShadowBias;
 uniform float uShadowTexelWorld;
 uniform float uShadowSpan;
 uniform float uShadowDepthRange;
-uniform float uSunTan;
-uniform vec3 uSunDir;
 varying vec3 vRadiance;
-varying vec3 vSunU;
 varying vec3 vSunI;
-varying vec4 vShadow;
+varying vec3 vSunU[4];
 varying vec3 vWorld;
 ${GLSL_TONEMAP}
 // 16 points of a Poisson disc in the unit disc (blocker search and filter)
 const vec2 DISC[16] = vec2[16](
-  vec2(-0.942, -0.399), vec2(0.946, -0.769), vec2(-0.094, -0.929), vec2(0.345, 0.294),
-  vec2(-0.916, 0.458), vec2(-0.815, -0.879), vec2(-0.383, 0.277), vec2(0.975, 0.756),
+  vec2(-0.942, -0.399), vec2(0.946, -0.769), vec2(0.975, 0.756), vec2(-0.242, 0.997),
+  vec2(-0.916, 0.458), vec2(-0.815, -0.879), vec2(-0.383, 0.277), vec2(0.345, 0.294),
   vec2(0.443, -0.975), vec2(0.537, -0.474), vec2(-0.265, -0.419), vec2(0.792, 0.191),
-  vec2(-0.242, 0.997), vec2(-0.814, 0.914), vec2(0.200, 0.786), vec2(0.144, -0.141));
-// The sun's visibility at this fragment, like a renderer's: a slope-scaled depth bias from the
+  vec2(-0.094, -0.929), vec2(-0.814, 0.914), vec2(0.200, 0.786), vec2(0.144, -0.141));
+// A sun's visibility at this fragment, like a renderer's: a slope-scaled depth bias from the
 // triangle's own normal (dFdx/dFdy of the world position) and the filter's footprint, so a lit slope
 // never shadows itself (no acne); and a filter sized to the light's angular radius: the mean depth
 // of the blockers found within the widest possible penumbra gives the occluder-receiver distance d,
 // and the depth test is averaged over a disc of radius d tan(radius) (a disc light's penumbra).
-float sunVisibility() {
-  vec3 c = vShadow.xyz / vShadow.w * 0.5 + 0.5;
+float sunVisibility(sampler2D map, mat4 M, vec3 dir, float tanR, vec3 ng) {
+  vec4 p = M * vec4(vWorld, 1.0);
+  vec3 c = p.xyz / p.w * 0.5 + 0.5;
   if (c.x < 0.0 || c.x > 1.0 || c.y < 0.0 || c.y > 1.0 || c.z > 1.0) return 1.0;
-  vec3 ng = normalize(cross(dFdx(vWorld), dFdy(vWorld)));
-  float cosT = abs(dot(ng, uSunDir));
+  float cosT = abs(dot(ng, dir));
   float tanT = min(sqrt(max(1.0 - cosT * cosT, 0.0)) / max(cosT, 1e-3), 20.0);
   float zr = c.z * uShadowDepthRange;                       // receiver depth along the sun (world units)
   // blockers: within the penumbra of an occluder at the sun-side end of the map
-  float search = max(zr * uSunTan, 1.5 * uShadowTexelWorld);
+  float search = max(zr * tanR, 1.5 * uShadowTexelWorld);
   float biasS = uShadowBias + (uShadowTexelWorld + search) * tanT / uShadowDepthRange;
+  // the centre and the first 4 taps (one per quadrant) first: all clear is fully lit, the common case,
+  // at 5 taps (a blocker narrower than the gaps between them, off the centre, is missed there)
   float sum = 0.0, cnt = 0.0;
-  for (int i = 0; i < 16; i++) {
-    float d = texture2D(uShadow, c.xy + DISC[i] * (search / uShadowSpan)).r;
+  float d0 = texture2D(map, c.xy).r;
+  if (d0 < c.z - biasS) { sum += d0; cnt += 1.0; }
+  for (int i = 0; i < 4; i++) {
+    float d = texture2D(map, c.xy + DISC[i] * (search / uShadowSpan)).r;
     if (d < c.z - biasS) { sum += d; cnt += 1.0; }
   }
   if (cnt == 0.0) return 1.0;
+  for (int i = 4; i < 16; i++) {
+    float d = texture2D(map, c.xy + DISC[i] * (search / uShadowSpan)).r;
+    if (d < c.z - biasS) { sum += d; cnt += 1.0; }
+  }
   float dist = max(zr - sum / cnt * uShadowDepthRange, 0.0);
-  float w = max(dist * uSunTan, 1.0 * uShadowTexelWorld);   // filter radius (world units)
+  float w = max(dist * tanR, uShadowTexelWorld);            // filter radius (world units)
   float bias = uShadowBias + (uShadowTexelWorld + w) * tanT / uShadowDepthRange;
   float lit = 0.0;
   for (int i = 0; i < 16; i++) {
-    float d = texture2D(uShadow, c.xy + DISC[i] * (w / uShadowSpan)).r;
+    float d = texture2D(map, c.xy + DISC[i] * (w / uShadowSpan)).r;
     lit += (c.z - bias <= d) ? 1.0 : 0.0;
   }
   return lit / 16.0;
 }
 void main() {
   vec3 L = vRadiance;
-  if (uSunOn > 0.5) L = max(L - vSunI + vSunU * sunVisibility(), 0.0);
+  if (uSunCount > 0) {
+    vec3 ng = normalize(cross(dFdx(vWorld), dFdy(vWorld)));
+    // a sun that does not light this fragment (U = 0: facing away) costs no tap
+    vec3 S = vec3(0.0);
+    if (dot(vSunU[0], vec3(1.0)) > 0.0) S += vSunU[0] * sunVisibility(uShadow0, uShadowMatrix[0], uSunDir[0], uSunTan[0], ng);
+    if (uSunCount > 1 && dot(vSunU[1], vec3(1.0)) > 0.0) S += vSunU[1] * sunVisibility(uShadow1, uShadowMatrix[1], uSunDir[1], uSunTan[1], ng);
+    if (uSunCount > 2 && dot(vSunU[2], vec3(1.0)) > 0.0) S += vSunU[2] * sunVisibility(uShadow2, uShadowMatrix[2], uSunDir[2], uSunTan[2], ng);
+    if (uSunCount > 3 && dot(vSunU[3], vec3(1.0)) > 0.0) S += vSunU[3] * sunVisibility(uShadow3, uShadowMatrix[3], uSunDir[3], uSunTan[3], ng);
+    L = max(L - vSunI + S, 0.0);
+  }
   gl_FragColor = vec4(ibrushToneMap(L, uKey, uLogAvg, uSat), 1.0);
 }`;
 
+/** At most this many shadow-mapped suns (web.state.SHADOW_MAP_MAX_LIGHTS). */
+const MAX_SUNS = 4;
 /** Shadow-map size (texels per side) and the constant part of the depth bias (in units of the map's
  * depth range; the slope-scaled part comes from each fragment's normal, see sunVisibility). */
 const SHADOW_SIZE = 2048;
@@ -154,11 +177,16 @@ export class Viewer extends EventTarget {
     this.tm = { key: 2, log_average: 1, saturation: 0.6, delta: 1e-4 };
     this.uniforms = {
       uKey: { value: 2 }, uLogAvg: { value: 1 }, uSat: { value: 0.6 },
-      uSunOn: { value: 0 }, uShadow: { value: null }, uShadowMatrix: { value: new THREE.Matrix4() },
-      uShadowBias: { value: SHADOW_BIAS }, uShadowSpan: { value: 1 }, uShadowTexelWorld: { value: 1 },
-      uShadowDepthRange: { value: 1 }, uSunTan: { value: 0 }, uSunDir: { value: new THREE.Vector3(0, 1, 0) },
+      uSunCount: { value: 0 }, uShadowBias: { value: SHADOW_BIAS }, uShadowSpan: { value: 1 },
+      uShadowTexelWorld: { value: 1 }, uShadowDepthRange: { value: 1 },
+      uShadowMatrix: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Matrix4()) },
+      uSunDir: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Vector3(0, 1, 0)) },
+      uSunTan: { value: new Array(MAX_SUNS).fill(0) },
     };
-    this.sun = null; // the shadow-mapped sun of the last frame (setSun)
+    for (let k = 0; k < MAX_SUNS; k++) this.uniforms[`uShadow${k}`] = { value: null };
+    this.suns = []; // the shadow-mapped suns of the last frame (setSuns); this.sun: the first or null
+    this.sun = null;
+    this.shadows = []; // per sun: {target, dir} (its depth map and the direction it was drawn for)
     this._shadowDirty = false;
     this.material = new THREE.ShaderMaterial({ vertexShader: VERTEX, fragmentShader: FRAGMENT, uniforms: this.uniforms });
     this.mesh = null;
@@ -186,7 +214,7 @@ export class Viewer extends EventTarget {
       if (this._anim) this._stepAnimation();
       if (this._needsRender) {
         this._needsRender = false;
-        if (this._shadowDirty) this._renderShadowMap();
+        if (this._shadowDirty) this._renderShadowMaps();
         this.renderer.render(this.scene, this.camera);
         const cbs = this._frameListeners; this._frameListeners = [];
         for (const cb of cbs) cb(performance.now());
@@ -241,7 +269,7 @@ export class Viewer extends EventTarget {
     const rad = new THREE.BufferAttribute(this.radiance, 3);
     rad.setUsage(THREE.DynamicDrawUsage);
     geom.setAttribute("radiance", rad);
-    for (const name of ["sunU", "sunI"]) {
+    for (const name of ["sunI", "sunU0", "sunU1", "sunU2", "sunU3"]) {
       const a = new THREE.BufferAttribute(new Float32Array(n * 3), 3);
       a.setUsage(THREE.DynamicDrawUsage);
       geom.setAttribute(name, a);
@@ -269,35 +297,46 @@ export class Viewer extends EventTarget {
     this.camera.updateProjectionMatrix();
     this._ensureEnvMesh();
     if (this.shadowMesh) { this.shadowScene.remove(this.shadowMesh); this.shadowMesh = null; }
-    if (this.sun) this.setSun(this.sun);
+    for (const sh of this.shadows) sh.dir = null; // new mesh: every map is redrawn
+    if (this.suns.length) this.setSuns(this.suns);
     this.requestRender();
   }
 
-  /** The shadow-mapped sun of a radiance frame: ``{dir (toward the sun), radius, U, I}`` (n x 3
-   * each: unshadowed and per-vertex shadowed radiance), or null (then the per-vertex radiance is drawn). */
-  setSun(sun) {
-    const changed = !sun || !this.sun || sun.dir.some((x, i) => x !== this.sun.dir[i]);
-    this.sun = sun;
-    if (!this.mesh || !sun || sun.U.length !== this.radiance.length) {
-      this.uniforms.uSunOn.value = 0;
+  /** The shadow-mapped suns of a radiance frame, brightest first: ``[{dir (toward the sun), radius, U,
+   * I}]`` (n x 3 each: unshadowed and per-vertex shadowed radiance); empty: the per-vertex radiance is
+   * drawn. At most MAX_SUNS are used. */
+  setSuns(suns) {
+    suns = (suns || []).slice(0, MAX_SUNS);
+    this.suns = suns;
+    this.sun = suns[0] || null;
+    if (!this.mesh || !suns.length || suns.some((s) => s.U.length !== this.radiance.length)) {
+      this.uniforms.uSunCount.value = 0;
       this.requestRender();
       return;
     }
     const g = this.mesh.geometry;
-    g.getAttribute("sunU").array.set(sun.U); g.getAttribute("sunU").needsUpdate = true;
-    g.getAttribute("sunI").array.set(sun.I); g.getAttribute("sunI").needsUpdate = true;
-    if (changed || !this.shadowMesh) this._shadowDirty = true;
-    this.uniforms.uSunOn.value = 1;
+    const I = g.getAttribute("sunI");
+    I.array.fill(0);
+    suns.forEach((s, k) => {
+      const a = g.getAttribute(`sunU${k}`);
+      a.array.set(s.U); a.needsUpdate = true;
+      for (let i = 0; i < s.I.length; i++) I.array[i] += s.I[i];
+      const sh = this.shadows[k];
+      if (!sh || !sh.dir || s.dir.some((x, i) => x !== sh.dir[i])) this._shadowDirty = true;
+      this.uniforms.uSunTan.value[k] = Math.tan(Math.min(s.radius || 0, 0.5));
+    });
+    I.needsUpdate = true;
+    if (!this.shadowMesh) this._shadowDirty = true;
+    this.uniforms.uSunCount.value = suns.length;
     this.requestRender();
   }
 
-  /** Depth of the mesh seen from the sun (orthographic, fitted to the bounding sphere). */
-  _renderShadowMap() {
+  /** Depth of the mesh seen from each sun whose direction changed (orthographic, fitted to the
+   * bounding sphere). */
+  _renderShadowMaps() {
     this._shadowDirty = false;
-    if (!this.mesh || !this.sun) return;
-    if (!this.shadowTarget) {
-      this.shadowTarget = new THREE.WebGLRenderTarget(SHADOW_SIZE, SHADOW_SIZE);
-      this.shadowTarget.depthTexture = new THREE.DepthTexture(SHADOW_SIZE, SHADOW_SIZE);
+    if (!this.mesh || !this.suns.length) return;
+    if (!this.shadowScene) {
       this.shadowScene = new THREE.Scene();
       this.shadowCamera = new THREE.OrthographicCamera(-1, 1, 1, -1, 0.01, 10);
     }
@@ -307,25 +346,34 @@ export class Viewer extends EventTarget {
       this.shadowScene.add(this.shadowMesh);
     }
     const r = this.radius, c = this.center;
-    const d = new THREE.Vector3(...this.sun.dir).normalize();
     const cam = this.shadowCamera;
     cam.left = -r; cam.right = r; cam.top = r; cam.bottom = -r; cam.near = 0.01 * r; cam.far = 4 * r;
-    cam.position.copy(c).addScaledVector(d, 2 * r);
-    cam.up.set(Math.abs(d.y) > 0.99 ? 1 : 0, Math.abs(d.y) > 0.99 ? 0 : 1, 0);
-    cam.lookAt(c);
-    cam.updateProjectionMatrix();
-    cam.updateMatrixWorld();
-    this.uniforms.uShadowMatrix.value.multiplyMatrices(cam.projectionMatrix, cam.matrixWorldInverse);
     this.uniforms.uShadowSpan.value = 2 * r; // the map's width in world units
     this.uniforms.uShadowTexelWorld.value = (2 * r) / SHADOW_SIZE;
     this.uniforms.uShadowDepthRange.value = cam.far - cam.near;
-    this.uniforms.uSunTan.value = Math.tan(Math.min(this.sun.radius || 0, 0.5));
-    this.uniforms.uSunDir.value.copy(d);
-    this.uniforms.uShadow.value = this.shadowTarget.depthTexture;
     const prev = this.renderer.getRenderTarget();
-    this.renderer.setRenderTarget(this.shadowTarget);
-    this.renderer.clear();
-    this.renderer.render(this.shadowScene, cam);
+    this.suns.forEach((sun, k) => {
+      if (!this.shadows[k]) {
+        const target = new THREE.WebGLRenderTarget(SHADOW_SIZE, SHADOW_SIZE);
+        target.depthTexture = new THREE.DepthTexture(SHADOW_SIZE, SHADOW_SIZE);
+        this.shadows[k] = { target, dir: null };
+      }
+      const sh = this.shadows[k];
+      if (sh.dir && !sun.dir.some((x, i) => x !== sh.dir[i])) return; // still right
+      const d = new THREE.Vector3(...sun.dir).normalize();
+      cam.position.copy(c).addScaledVector(d, 2 * r);
+      cam.up.set(Math.abs(d.y) > 0.99 ? 1 : 0, Math.abs(d.y) > 0.99 ? 0 : 1, 0);
+      cam.lookAt(c);
+      cam.updateProjectionMatrix();
+      cam.updateMatrixWorld();
+      this.uniforms.uShadowMatrix.value[k].multiplyMatrices(cam.projectionMatrix, cam.matrixWorldInverse);
+      this.uniforms.uSunDir.value[k].copy(d);
+      this.uniforms[`uShadow${k}`].value = sh.target.depthTexture;
+      this.renderer.setRenderTarget(sh.target);
+      this.renderer.clear();
+      this.renderer.render(this.shadowScene, cam);
+      sh.dir = [...sun.dir];
+    });
     this.renderer.setRenderTarget(prev);
   }
 
