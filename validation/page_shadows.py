@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 
+import imageio.v3 as iio
 import numpy as np
 
 from ibrush.web.bench import served_page
@@ -52,8 +53,6 @@ _TIME_CHANGES = """async ([frames, moveSuns]) => {
 
 
 def _luma(pg) -> np.ndarray:
-    import imageio.v3 as iio
-
     rgb = iio.imread(pg.locator("#view3d").screenshot(), extension=".png")[..., :3].astype(np.float64)
     return rgb @ np.array([0.2126, 0.7152, 0.0722])
 
