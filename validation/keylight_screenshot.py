@@ -13,10 +13,8 @@ import json
 import urllib.request
 from pathlib import Path
 
-import imageio.v3 as iio
-import numpy as np
-
 from ibrush.web.bench import served_page
+from validation.page_shadows import shadow_check
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,7 +30,7 @@ def run(out) -> dict:
     JSON after the key light, "toast": the page's message, "viewer_sun": the viewer's shadow-mapped
     suns ``{on: how many, dir: the first's}``, "errors": page errors, "request": the body the page posted to /lighting/keylight,
     "marked": the marked stroke's id, "roles": the key buttons' roles before and after marking,
-    "shadow": :func:`shadow_check`}``."""
+    "shadow": :func:`validation.page_shadows.shadow_check`}``."""
 
     result = {}
     with served_page("statue", ready_timeout_ms=300_000) as (pg, url, errors):
@@ -57,11 +55,15 @@ def run(out) -> dict:
         pg.on("request", lambda r: sent.append(r.post_data_json) if r.url.endswith("/lighting/keylight") else None)
         pg.click("#keylight-button")
         pg.wait_for_function("(window.ibrushApp.st.undo || []).includes('key light')", timeout=300_000)
+        # the toast lives 3.8 s: read it as soon as it shows (a software rasteriser under load is slow
+        # to draw the frames between here and the screenshot)
+        pg.wait_for_function("document.body.innerText.includes('° up')", timeout=60_000)
+        toast = pg.evaluate("document.body.innerText")
         pg.wait_for_timeout(1000)
         pg.click("#auto-exposure")
         pg.wait_for_timeout(2000)
         pg.screenshot(path=str(out))
-        result["toast"] = pg.evaluate("document.body.innerText")
+        result["toast"] = toast
         # the viewer's shadow-mapped sun (docs/sharp-lights.md): on, along the key light
         result["viewer_sun"] = pg.evaluate(
             "({on: window.ibrushViewer.uniforms.uSunCount.value, dir: window.ibrushViewer.sun && "
@@ -72,37 +74,6 @@ def run(out) -> dict:
         result["errors"] = errors
         result["request"] = sent[0] if sent else None
     return result
-
-
-def _view(pg) -> np.ndarray:
-    """The 3-D view as the page shows it, ``(h, w)`` luminance of the 8-bit sRGB pixels."""
-    pg.evaluate("window.ibrushViewer.requestRender()")
-    pg.evaluate("window.ibrushViewer.nextFrame()")
-    pg.wait_for_timeout(300)
-    rgb = iio.imread(pg.locator("#view3d").screenshot(), extension=".png")[..., :3].astype(np.float64)
-    return rgb @ np.array([0.2126, 0.7152, 0.0722])
-
-
-def shadow_check(pg, umbra: float = 20.0, margin_px: int = 8) -> dict:
-    """The sun's shadow map against no shadow map: the view drawn as it is (``A``) and with the depth
-    bias so large that nothing is shadowed (``B``); ``D = B - A`` is what the map darkens, in 8-bit
-    levels. ``cast``: the fraction of the view's pixels darkened by more than ``umbra`` levels (a cast
-    shadow is there); ``acne``: the fraction darkened by 3 levels or more farther than ``margin_px``
-    from any such pixel (self-shadowing on lit surfaces: stripes, speckles); ``acne_max``: the largest
-    darkening there."""
-    from scipy.ndimage import binary_dilation
-
-    v = "window.ibrushViewer"
-    bias = pg.evaluate(f"{v}.uniforms.uShadowBias.value")
-    a = _view(pg)
-    pg.evaluate(f"{v}.uniforms.uShadowBias.value = 1.0")
-    b = _view(pg)
-    pg.evaluate(f"{v}.uniforms.uShadowBias.value = {bias}")
-    d = b - a
-    near = binary_dilation(d > umbra, iterations=margin_px)
-    far = ~near
-    return {"cast": float((d > umbra).mean()), "acne": float(((d >= 3) & far).mean()),
-            "acne_max": float(d[far].max(initial=0.0))}
 
 
 def main(argv=None) -> int:

@@ -52,19 +52,40 @@ _TIME_CHANGES = """async ([frames, moveSuns]) => {
 }"""
 
 
-def _luma(pg) -> np.ndarray:
+def view_luminance(pg) -> np.ndarray:
+    """The 3-D view as the page shows it after its next frame, ``(h, w)`` luminance of the 8-bit sRGB
+    pixels."""
+    pg.evaluate("window.ibrushViewer.nextFrame()")
+    pg.wait_for_timeout(300)
     rgb = iio.imread(pg.locator("#view3d").screenshot(), extension=".png")[..., :3].astype(np.float64)
     return rgb @ np.array([0.2126, 0.7152, 0.0722])
 
 
-def _draw(pg, suns, bias=None) -> np.ndarray:
+def shadow_check(pg, umbra: float = 20.0, margin_px: int = 8, with_mask: bool = False) -> dict:
+    """The viewer's shadow maps against none: the view drawn as it is (``A``) and with the depth bias
+    so large that nothing is shadowed (``B``); ``D = B - A`` is what the maps darken, in 8-bit levels.
+    ``cast``: the fraction of the view's pixels darkened by more than ``umbra`` levels (a cast shadow
+    is there); ``acne``: the fraction darkened by 3 levels or more farther than ``margin_px`` from any
+    such pixel (self-shadowing on lit surfaces: stripes, speckles); ``acne_max``: the largest
+    darkening there; ``penumbra_px``: pixels darkened by 3 to ``umbra`` levels per pixel darkened by
+    more (the penumbra's share); with ``with_mask`` also ``"darkened"``: ``D >= 3`` ``(h, w)``."""
+    from scipy.ndimage import binary_dilation
+
     v = "window.ibrushViewer"
-    if bias is not None:
-        pg.evaluate(f"{v}.uniforms.uShadowBias.value = {bias}")
-    pg.evaluate(_SET_SUNS, [[list(d), r] for d, r in suns])
-    pg.evaluate(f"{v}.nextFrame()")
-    pg.wait_for_timeout(200)
-    return _luma(pg)
+    bias = pg.evaluate(f"{v}.uniforms.uShadowBias.value")
+    a = view_luminance(pg)
+    pg.evaluate(f"{v}.uniforms.uShadowBias.value = 1.0")
+    b = view_luminance(pg)
+    pg.evaluate(f"{v}.uniforms.uShadowBias.value = {bias}")
+    d = b - a
+    dark = d > umbra
+    far = ~binary_dilation(dark, iterations=margin_px)
+    out = {"cast": float(dark.mean()), "acne": float(((d >= 3) & far).mean()),
+           "acne_max": float(d[far].max(initial=0.0)),
+           "penumbra_px": float(((d >= 3) & ~dark).sum() / max(dark.sum(), 1))}
+    if with_mask:
+        out["darkened"] = d >= 3
+    return out
 
 
 #: the timed configurations: (name, suns, whether they move every change)
@@ -73,34 +94,23 @@ TIMED = (("per_vertex", (), False), ("one_sun", SUNS[:1], False), ("two_suns", S
 
 
 def run(frames: int = 3, rounds: int = 5, timings: bool = True) -> dict:
-    """``{"cast": [per sun alone: fraction of the view it darkens by > 20 levels], "both": the fraction
-    darkened by >= 3 levels with both suns on, "union": the fraction either darkens so alone, "acne": [per sun: fraction darkened by >= 3
-    levels farther than 8 px from its cast shadow], "penumbra_px": [per sun: pixels darkened by 3-20
-    levels over those darkened by > 20: the penumbra's share], "ms": {"per_vertex", "one_sun", "two_suns",
-    "four_suns", "four_suns_moving"}: a lighting change, median ms (``frames`` per round, ``rounds``
-    rounds interleaved; only with ``timings``), "ratio_to_per_vertex": the median over rounds of each one's ratio to the
-    per-vertex draw of the same round, "software_gl", "errors"}``."""
-    from scipy.ndimage import binary_dilation
-
+    """``{"cast", "acne", "penumbra_px"}``: :func:`shadow_check`'s, per sun of :data:`SUNS` alone;
+    ``"both"``: the fraction of the view darkened by >= 3 levels with both suns on, ``"union"``: the
+    fraction either darkens so alone; with ``timings``: ``"ms"`` ``{"per_vertex", "one_sun", "two_suns",
+    "four_suns", "four_suns_moving"}``, a lighting change, median ms (``frames`` per round, ``rounds``
+    rounds interleaved) and ``"ratio_to_per_vertex"``, the median over rounds of each one's ratio to the
+    per-vertex draw of the same round; ``"software_gl"``, ``"errors"``."""
     out: dict = {"cast": [], "acne": [], "penumbra_px": []}
     with served_page("statue", ready_timeout_ms=300_000) as (pg, _url, errors):
-        bias = pg.evaluate("window.ibrushViewer.uniforms.uShadowBias.value")
         dark = []
         for s in SUNS:
-            a = _draw(pg, [s])
-            b = _draw(pg, [s], bias=1.0)   # nothing shadowed
-            pg.evaluate(f"window.ibrushViewer.uniforms.uShadowBias.value = {bias}")
-            d = b - a
-            umbra = d > 20
-            far = ~binary_dilation(umbra, iterations=8)
-            out["cast"].append(float(umbra.mean()))
-            out["acne"].append(float(((d >= 3) & far).mean()))
-            out["penumbra_px"].append(float(((d >= 3) & (d <= 20)).sum() / max(umbra.sum(), 1)))
-            dark.append(d >= 3)
-        a = _draw(pg, list(SUNS))
-        b = _draw(pg, list(SUNS), bias=1.0)
-        pg.evaluate(f"window.ibrushViewer.uniforms.uShadowBias.value = {bias}")
-        out["both"] = float(((b - a) >= 3).mean())
+            pg.evaluate(_SET_SUNS, [[list(d), r] for d, r in [s]])
+            c = shadow_check(pg, with_mask=True)
+            for key in ("cast", "acne", "penumbra_px"):
+                out[key].append(c[key])
+            dark.append(c["darkened"])
+        pg.evaluate(_SET_SUNS, [[list(d), r] for d, r in SUNS])
+        out["both"] = float(shadow_check(pg, with_mask=True)["darkened"].mean())
         out["union"] = float((dark[0] | dark[1]).mean())
         ms = {name: [] for name, _, _ in TIMED}
         for _ in range(rounds if timings else 0):   # interleaved: the machine's load drifts between configurations
