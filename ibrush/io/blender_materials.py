@@ -64,6 +64,15 @@ def _rgb(value, default):
     return None
 
 
+def _colour(bsdf, key, default, notes) -> list[float]:
+    """``bsdf[key]`` as ``(3,)``; a textured one is its ``default``, with a note appended to ``notes``."""
+    c = _rgb(bsdf.get(key), default)
+    if c is None:
+        notes.append(f"{bsdf.get('type')}: '{key}' is textured; exported as its default {default}")
+        c = [float(default)] * 3
+    return c
+
+
 def _ior(value, default):
     return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else default
 
@@ -116,11 +125,7 @@ def principled_inputs(bsdf: dict) -> tuple[dict, list[str]]:
             "Sheen Weight": 0.0, "Transmission Weight": 0.0, "distribution": "GGX"}
 
     def colour(key, default):
-        c = _rgb(bsdf.get(key), default)
-        if c is None:
-            notes.append(f"{t}: '{key}' is textured; exported as its default {default}")
-            c = [float(default)] * 3
-        return c
+        return _colour(bsdf, key, default, notes)
 
     if t == "diffuse":
         base.update({"Base Color": colour("reflectance", 0.5), "Specular IOR Level": 0.0, "Roughness": 1.0})
@@ -214,11 +219,7 @@ def material_job(bsdf: dict, max_bounces: int | None = 0) -> tuple[dict, list[st
     notes: list[str] = []
 
     def colour(key, default):
-        c = _rgb(bsdf.get(key), default)
-        if c is None:
-            notes.append(f"{t}: '{key}' is textured; exported as its default {default}")
-            c = [float(default)] * 3
-        return c
+        return _colour(bsdf, key, default, notes)
 
     if t == "diffuse":
         return {"kind": "layered", "diffuse": {"color": colour("reflectance", 0.5)}, "specular": []}, notes
