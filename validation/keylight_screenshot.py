@@ -54,7 +54,7 @@ def run(out) -> dict:
         sent = []
         pg.on("request", lambda r: sent.append(r.post_data_json) if r.url.endswith("/lighting/keylight") else None)
         pg.click("#keylight-button")
-        pg.wait_for_function("(window.ibrushApp.st.undo || []).includes('key light')", timeout=300_000)
+        pg.wait_for_function("(window.ibrushApp.st.undo || []).some(l => l.startsWith('key light'))", timeout=300_000)
         # the toast lives 3.8 s: read it as soon as it shows (a software rasteriser under load is slow
         # to draw the frames between here and the screenshot)
         pg.wait_for_function("document.body.innerText.includes('° up')", timeout=60_000)

@@ -72,7 +72,7 @@ def run(out_dir) -> dict:
             if name == "multiscale":
                 pg.select_option("#solver", "multiscale")
                 pg.wait_for_function("window.ibrushApp.st.solver === 'multiscale' && "
-                                     "(window.ibrushApp.st.undo || []).includes('solver multiscale')",
+                                     "(window.ibrushApp.st.undo || []).some(l => l.startsWith('solver multiscale'))",
                                      timeout=300_000)
             pg.wait_for_timeout(1500)
             pg.click("#auto-exposure")
