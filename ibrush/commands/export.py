@@ -49,10 +49,8 @@ def _from_solve_dir(folder: Path):
 
 def cmd_export(args):
     from ..core.errors import IbrushError
-    from ..engine import bake
     from ..geometry.scene import load_scene
     from ..io import blender
-    from ..io.export import export_mitsuba
     from ..lighting.model import load_lighting
 
     src = Path(args.scene)
@@ -82,21 +80,39 @@ def cmd_export(args):
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise IbrushError("exists and is not a folder", file=out, field="--out")
+    bounces = None if args.bounces == -1 else args.bounces
+    names = write_exports(sc, L, cam, out, want, env_height=args.env_height, spp=args.spp, samples=args.samples,
+                          bounces=bounces, suns=not args.no_suns)
+    print(f"wrote {', '.join(names)} to {out}")
+    return 0
+
+
+def write_exports(sc, L, cam, out: Path, want, *, env_height: int = 512, spp: int = 256, samples: int = 128,
+                  bounces: int | None = 0, suns: bool = True, engine=None) -> list:
+    """Write the formats of ``want`` (a subset of ``{"blender", "gltf", "mitsuba"}``) of scene ``sc``
+    under lighting ``L`` seen from camera ``cam`` into folder ``out``, plus ``export.json``; all is
+    assembled in a temporary sibling folder and moved into place only when every file was written.
+    ``bounces`` None keeps Blender's default transport; ``engine`` (the scene's PRT engine, optional)
+    bakes the glTF vertex colours without building another. Returns the names written into ``out``."""
+    from ..engine import bake
+    from ..io import blender
+    from ..io.export import export_mitsuba
+
+    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent)).resolve()
     names, summary = [], {"scene": sc.name, "scene_file": sc.spec, "camera": cam.to_dict()}
     try:
         if "mitsuba" in want:
-            export_mitsuba(sc, L, tmp / "mitsuba", camera=cam, env_height=args.env_height, spp=args.spp)
+            export_mitsuba(sc, L, tmp / "mitsuba", camera=cam, env_height=env_height, spp=spp)
             names.append("mitsuba")
         if "gltf" in want:
-            info = bake.export_gltf(sc, L, tmp, camera=cam, env_height=args.env_height)
+            info = bake.export_gltf(sc, L, tmp, camera=cam, env_height=env_height, engine=engine)
             summary["gltf"] = {"glb": "model.glb", "env": "env.exr", "tonemap": info["tonemap"]}
             names += ["model.glb", "env.exr"]
         if "blender" in want:
-            bounces = None if args.bounces == -1 else args.bounces
-            info = blender.export_blend(sc.with_camera(cam), L, tmp / "scene.blend", env_height=args.env_height,
-                                        samples=args.samples, max_bounces=bounces, sun_lights=not args.no_suns)
+            info = blender.export_blend(sc.with_camera(cam), L, tmp / "scene.blend", env_height=env_height,
+                                        samples=samples, max_bounces=bounces, sun_lights=suns)
             summary["blender"] = {"suns": info["suns"], "notes": info["notes"], "max_bounces": bounces}
             for n in info["notes"]:
                 print(f"note: {n}", file=sys.stderr)
@@ -111,8 +127,7 @@ def cmd_export(args):
             os.replace(tmp / name, dst)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    print(f"wrote {', '.join(names)} to {out}")
-    return 0
+    return names
 
 
 def register(sub):
