@@ -1,4 +1,4 @@
-"""``ibrush precompute | render | info | demo``."""
+"""``ibrush precompute | render | info`` (``demo``: :mod:`ibrush.commands.demo`)."""
 from __future__ import annotations
 
 import json
@@ -80,26 +80,6 @@ def cmd_info(args):
     return 0
 
 
-def cmd_demo(args):
-    from ..engine.pipeline import render_prt, write_image
-    from ..geometry.scene import default_scene_path, load_scene_file
-    from ..lighting.model import preset
-
-    sc = load_scene_file(default_scene_path())
-    L = preset(sc.default_lighting)
-    out = Path(args.out)
-    t0 = time.perf_counter()
-    r = render_prt(sc, L)
-    png = write_image(out / "demo.png", r, sc)
-    exr = out / "demo_env.exr"
-    L.write_exr(exr, 256)
-    print(f"rendered the default scene '{sc.name}' ({sc.n_vertices} vertices) under '{L.name}' "
-          f"in {time.perf_counter() - t0:.1f} s")
-    print(f"  image:    {png.resolve()}")
-    print(f"  env map:  {exr.resolve()}")
-    return 0
-
-
 def register(sub):
     p = sub.add_parser("precompute", help="compute and cache the visibility of a scene")
     p.add_argument("scene", help="scene .toml, mesh file, or built-in scene name")
@@ -117,7 +97,3 @@ def register(sub):
     p.add_argument("scene")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_info)
-
-    p = sub.add_parser("demo", help="render the default scene to out/demo.png and out/demo_env.exr")
-    p.add_argument("--out", default="out")
-    p.set_defaults(func=cmd_demo)
