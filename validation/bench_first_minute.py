@@ -21,6 +21,11 @@ The waits (``--one open32k`` runs the first in this process and prints its stage
   PRT: ``prt_s``). Times from the process' start.
 * ``check`` -- ``python -m ibrush check scenes/checks.toml`` with the Mitsuba references cached (``--refs DIR``,
   the reference cache, defaults to the user's: run ``ibrush check`` once before); its derived artefacts warm.
+* ``demo`` -- ``python -m ibrush demo`` (:mod:`ibrush.commands.demo`: the statue's strokes solved, compared
+  with Mitsuba, exported; Blender where ``bpy`` is installed). *Cold* here is a fresh clone after set-up: the
+  reference cache is the empty cache folder's too, so the 128 px Mitsuba reference is rendered; *warm* reuses
+  the cache folder, reference included. Its ``steps`` (engine, solve, validate, figure, export) and
+  ``cpu_s`` (the process' and its children's CPU seconds) come from ``demo.json``.
 """
 from __future__ import annotations
 
@@ -48,7 +53,7 @@ from ibrush.web.state import WebSession  # noqa: E402
 from validation.bench_solver import scan_spec  # noqa: E402  (with -P: the tree on PYTHONPATH, the baseline's own)
 
 ROOT = Path(__file__).resolve().parents[1]
-WAITS = ("open32k", "check")
+WAITS = ("open32k", "check", "demo")
 
 
 # --------------------------------------------------------------------------- one wait, in this process
@@ -84,22 +89,32 @@ def _run(name: str, tree: Path, cache: Path, refs: str | None) -> dict:
     out_dir = Path(tempfile.mkdtemp(prefix="ibrush-first-out-"))
     if name == "check":  # exactly what the user runs
         cmd = [sys.executable, "-m", "ibrush", "check", str(tree / "scenes" / "checks.toml"), "--out", str(out_dir)]
+    elif name == "demo":
+        cmd = [sys.executable, "-m", "ibrush", "demo", "--out", str(out_dir)]
     else:
         cmd = [sys.executable, "-P", str(Path(__file__).resolve()), "--one", name]
     t = time.perf_counter()
     try:
         p = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=str(tree))
+        wall = time.perf_counter() - t
+        if p.returncode != 0:
+            raise RuntimeError(f"{name} in {tree} failed (exit {p.returncode}):\n{p.stderr[-2000:]}")
+        if name == "open32k":
+            stages = json.loads(p.stdout.strip().splitlines()[-1])
+        elif name == "demo" and (out_dir / "demo.json").exists():  # (an older tree's demo writes none)
+            d = json.loads((out_dir / "demo.json").read_text())
+            stages = {"cpu_s": d["cpu_seconds"], "steps": d["steps"], "rel_rmse": d["rel_rmse"]}
+        else:
+            stages = {}
     finally:
         shutil.rmtree(out_dir, ignore_errors=True)
-    wall = time.perf_counter() - t
-    if p.returncode != 0:
-        raise RuntimeError(f"{name} in {tree} failed (exit {p.returncode}):\n{p.stderr[-2000:]}")
-    stages = json.loads(p.stdout.strip().splitlines()[-1]) if name != "check" else {}
     return {"wall_s": wall, **stages}
 
 
-def measure(runs: int = 3, baseline: Path | None = None, refs: str | None = None, log=print) -> dict:
-    """``{wait: {tree: [run dicts]}}`` for the cold and warm opens and the cached check (module docstring)."""
+def measure(runs: int = 3, baseline: Path | None = None, refs: str | None = None, log=print,
+            waits=WAITS) -> dict:
+    """``{wait: {tree: [run dicts]}}`` for the cold and warm opens, the cached check and the cold and warm
+    demo (module docstring); ``waits``: the subset of :data:`WAITS` to time."""
     refs = refs or os.environ.get("IBRUSH_REFERENCE_CACHE") or str(
         Path(os.environ.get("IBRUSH_CACHE", Path.home() / ".cache" / "ibrush")) / "references")
     trees = {"after": ROOT} if baseline is None else {"after": ROOT, "before": Path(baseline).resolve()}
@@ -107,14 +122,19 @@ def measure(runs: int = 3, baseline: Path | None = None, refs: str | None = None
     results: dict = {}
     try:
         for t, tree in trees.items():  # fill each tree's warm cache (and its own kernel caches) once
-            _run("open32k", tree, warm[t], refs)
-        for wait, cold in (("open32k", True), ("open32k", False), ("check", False)):
+            for wait in ("open32k", "demo"):
+                if wait in waits:
+                    _run(wait, tree, warm[t], None if wait == "demo" else refs)
+        for wait, cold in (("open32k", True), ("open32k", False), ("check", False), ("demo", True), ("demo", False)):
+            if wait not in waits:
+                continue
             label = f"{wait} {'cold' if cold else 'warm'}"
             for _ in range(runs):
                 for t, tree in trees.items():
                     cache = Path(tempfile.mkdtemp(prefix="ibrush-first-cold-")) if cold else warm[t]
                     try:
-                        r = _run(wait, tree, cache, refs)
+                        # the demo keeps its references in its cache folder: cold is a fresh clone's
+                        r = _run(wait, tree, cache, None if wait == "demo" else refs)
                     finally:
                         if cold:
                             shutil.rmtree(cache, ignore_errors=True)
@@ -131,12 +151,14 @@ def summary(results: dict) -> list[dict]:
     """One row per wait and figure: medians of each tree and the paired median ratio after / before."""
     rows = []
     for label, by_tree in results.items():
-        keys = [k for k in ("mesh_s", "prt_s", "wall_s") if k in by_tree["after"][0]]
+        keys = [k for k in ("mesh_s", "prt_s", "wall_s", "cpu_s") if k in by_tree["after"][0]]
         for k in keys:
             row = {"wait": label, "figure": k}
             for t, runs in by_tree.items():
+                if k not in runs[0]:
+                    continue
                 row[t] = float(np.median([r[k] for r in runs]))
-            if "before" in by_tree:
+            if "before" in row:
                 row["ratio"] = float(np.median([a[k] / b[k] for a, b in zip(by_tree["after"], by_tree["before"])]))
             rows.append(row)
     return rows
@@ -151,7 +173,8 @@ def markdown(rows: list[dict], runs: int) -> list[str]:
         ratio = f"{r['ratio']:.2f}" if "ratio" in r else "–"
         md.append(f"| {r['wait']} | {r['figure']} | {before} | {r['after']:.2f} | {ratio} |")
     md += ["", "`mesh_s`: the scene read and prepared (the page can draw the shaded model); `prt_s`: the first "
-           "full PRT frame; `wall_s`: the whole process; times from the process' start."]
+           "full PRT frame; `wall_s`: the whole process; `cpu_s` (the demo): the CPU seconds of "
+           "its work (the Blender child included, imports not); times from the process' start."]
     return md
 
 
@@ -162,11 +185,15 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline", type=Path, help="a checkout of an earlier commit, timed in turn with this one")
     ap.add_argument("--refs", help="the Mitsuba reference cache for the check (default: the user's)")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "bench")
+    ap.add_argument("--waits", default=",".join(WAITS), help=f"comma-separated subset of {','.join(WAITS)}")
     args = ap.parse_args(argv)
     if args.one:
         print(json.dumps(open32k()))
         return 0
-    results = measure(args.runs, args.baseline, args.refs)
+    waits = tuple(w for w in args.waits.split(",") if w)
+    if set(waits) - set(WAITS):
+        ap.error(f"--waits: unknown {sorted(set(waits) - set(WAITS))}")
+    results = measure(args.runs, args.baseline, args.refs, waits=waits)
     rows = summary(results)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "first_minute.json").write_text(json.dumps({"rows": rows, "runs": results}, indent=1))
