@@ -175,7 +175,7 @@ def cmd_demo(args):
     if s["blender_skipped"]:
         print(f"note: Blender export skipped: {s['blender_skipped']}", file=sys.stderr)
     print(f"{s['scene']}: {s['n_strokes']} strokes solved (multiscale, {s['n_lights']} L-SRBFs, "
-          f"{s['solve_seconds']:.1f} s); PRT vs Mitsuba relRMSE {s['rel_rmse']:.1%} (reference noise "
+          f"{s['steps']['solve']:.1f} s with the solver's set-up); PRT vs Mitsuba relRMSE {s['rel_rmse']:.1%} (reference noise "
           f"{s['noise']:.1%}); exported {', '.join(s['exports'])}; {s['seconds']:.1f} s "
           f"({s['cpu_seconds']:.1f} s CPU) -> {args.out}/demo.png, demo_env.exr, demo_export/")
     return 0
