@@ -252,7 +252,16 @@ def test_nnls_gram_matches_scipy(seed):
     f = lambda v: 0.5 * v @ H @ v - g @ v  # noqa: E731
     assert np.all(x >= 0)
     assert f(x) <= f(xs) + 1e-9 * max(1.0, abs(f(xs)))
-    np.testing.assert_allclose(x, xs, atol=1e-6 * max(1.0, np.abs(xs).max()))
+    # the oracle: scipy's support with its values solved exactly (H is positive definite, so the
+    # minimiser is unique). scipy's own values depend on the processor: under OpenBLAS's
+    # SandyBridge (1 thread) and Katmai (2 threads) kernels, seed 4 ends 3.3e-5 off its KKT point
+    # on the right support (issue 23); the solved support is the minimiser to 1e-14 everywhere
+    P = xs > 0
+    xo = np.zeros(n)
+    xo[P] = np.linalg.solve(H[np.ix_(P, P)], g[P])
+    if not (xo >= 0).all():
+        xo = xs
+    np.testing.assert_allclose(x, xo, atol=1e-6 * max(1.0, np.abs(xo).max()))
     # KKT: gradient >= 0 where x == 0, == 0 where x > 0
     grad = H @ x - g
     assert np.all(grad[x == 0] > -1e-8 * max(1, np.abs(g).max()))
@@ -470,3 +479,55 @@ def test_stroke_residual_is_the_brush_weighted_mean_and_rms_over_reachable_verti
     np.testing.assert_allclose(rms, [np.sqrt((1 * 1 + 3 * 1) / 4), 0, 0])
     assert rel == pytest.approx(1.0 / 2.0) and n == 2 and status == "partial"
     assert stroke_residual([1, 1, 1], [1.0], [[0, 0, 0]], [False])[4] == "unreachable"
+
+
+def test_a_rows_value_does_not_depend_on_the_vertices_computed_with_it(glossy):
+    """Issue 23: a vertex's row of T' (base grid and an added lobe's column) is the same whether it
+    was computed alone, in a small batch or with every other vertex: BLAS rounds a float32 row
+    differently depending on the product it sits in (OpenBLAS's Haswell/Zen kernels: blocks of 12
+    rows), and the solve amplifies that into 1e-4 differences between an incremental and a fresh
+    solve. The rows are float64 products, equal to 1e-13 of the largest entry (float32 rounding of
+    the same rows: 5e-7)."""
+    ids = _patch(glossy, (0.2, 0.4, 1.0), 0.35)
+    lobe = [(np.array([0.3, 0.5, 0.81]) / np.linalg.norm([0.3, 0.5, 0.81]), 40.0)]
+    eye = np.array(glossy.camera.origin)
+    one = Solver(glossy).view(eye)
+    one.column(*lobe[0])  # the lobe's column then grows with each batch (RowView.ensure)
+    for i, m in zip(range(0, len(ids), 13), (1, 5, 13, 70, 3) * 50):
+        one.ensure(ids[i:i + m])
+    one.ensure(ids)
+    every = Solver(glossy).view(eye)
+    every.ensure(ids)
+    a, b = one.component_rows(ids, lobe), every.component_rows(ids, lobe)
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * np.abs(b).max())
+
+
+@pytest.mark.parametrize("seed", [4, 10])
+def test_removing_the_only_stroke_that_sees_some_lights_gives_a_fresh_solve(sphere, seed):
+    """Issue 23: at 642 lobes a small stroke sees lights the others do not; subtracted from the
+    normal equations it leaves rounding (1e-16 of its part) on their diagonal. The lights with a
+    data term are decided from the strokes' rows, not from that diagonal (where the rounding
+    crossed ``reg (1 + 1e-9)`` and left coefficients of up to 1e-6 on lights no stroke sees)."""
+    rng = np.random.default_rng(seed)
+    eye = np.array(sphere.camera.origin)
+    front = np.nonzero(np.einsum("ij,ij->i", eye - sphere.vertices, sphere.normals) > 0.05)[0]
+    ext = np.ptp(sphere.vertices, 0).max()
+
+    def near(p, r):
+        return front[np.linalg.norm(sphere.vertices[front] - p, axis=1) < r]
+
+    a_ids = near(sphere.vertices[rng.choice(front)], 0.15 * ext)
+    x_ids = np.setdiff1d(near(sphere.vertices[rng.choice(front)], 0.04 * ext), a_ids)
+    assert 0 < len(x_ids) < len(a_ids)  # X is subtracted, not rebuilt from the rows
+    A = S.from_vertices(sphere, a_ids, (0.6, 0.5, 0.4), id="A")
+    X = S.from_vertices(sphere, x_ids, (0.9, 0.3, 0.2), id="X")
+    sv = Solver(sphere, count=642)
+    sv.solve([A, X])
+    rows = {k[0]: r for k, r in sv._rows.items()}
+    assert (rows["X"].lights & ~rows["A"].lights).any()
+    warm = sv.solve([A])
+    cold = Solver(sphere, count=642).solve([A], warm=False)
+    assert sv.system.stats["rebuilds"] == 0
+    np.testing.assert_allclose(warm.lighting.coeffs, cold.lighting.coeffs, rtol=1e-6,
+                               atol=1e-9 * max(1.0, cold.lighting.coeffs.max()))
+    assert not warm.lighting.coeffs[~rows["A"].lights].any()  # no light A does not see is lit

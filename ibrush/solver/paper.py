@@ -357,10 +357,10 @@ class Solver(StrokeFront):
         lobes, owners, cols = self._columns(active)
         timings["views"], timings["rows"] = self._prepare_views(active)
         ta = time.perf_counter()
-        recs, H, g, reg, factors = self._assemble(active, lobes, cols)
+        recs, H, g, seen, factors = self._assemble(active, lobes, cols)
         timings["assemble"] = time.perf_counter() - ta
         tn = time.perf_counter()
-        X, iters, methods = self._nnls(H, g, reg, factors, self._warm_start(cols) if warm else None)
+        X, iters, methods = self._nnls(H, g, seen, factors, self._warm_start(cols) if warm else None)
         timings["nnls"] = time.perf_counter() - tn
         del H
         self._prev = (cols, X.copy())
@@ -399,9 +399,9 @@ class Solver(StrokeFront):
 
     def _assemble(self, active, lobes, cols):
         """Per-stroke rows, the system updated by differences, then this solve's ``H`` (with the
-        regulariser), ``g (3, n_l)`` and the regulariser ``kappa W^2 (n_l,)``: ``(recs, H, g, reg,
-        factors)``; ``H`` and its Cholesky ``factors`` are kept while the strokes' vertices and weights
-        do not change (a recolour changes only ``g``)."""
+        regulariser ``kappa W^2``), ``g (3, n_l)`` and the lights each channel's fitted rows see
+        ``seen (3, n_l)`` bool: ``(recs, H, g, seen, factors)``; ``H`` and its Cholesky ``factors`` are
+        kept while the strokes' vertices and weights do not change (a recolour changes only ``g``)."""
         live = {(s.id, eye_key(s.eye)) for s in active}
         for k in [k for k in self._rows if k not in live]:
             del self._rows[k]
@@ -425,9 +425,11 @@ class Solver(StrokeFront):
         nl = len(cols)
         g = np.zeros((3, nl))
         W = np.zeros(nl)
+        seen = np.zeros((3, nl), bool)  # per channel: the lights some fitted row sees (the live lights)
         for s, r in zip(active, recs):
             if r.reach_w <= 0:
                 continue
+            seen |= r.clights
             f = 1.0 if self.normalize == "sum" else 1.0 / (n_fit * r.reach_w)
             g += f * s.color[:, None] * r.msum
             W += f * (r.Ws if s.brush == "specular" else r.Wd)
@@ -444,7 +446,7 @@ class Solver(StrokeFront):
             H[:, idx, idx] += reg[None, :]
             factors = [{}, {}, {}]  # Cholesky factors of passive blocks of this H, per channel
             self._H = (hkey, H, factors)
-        return recs, H, g, reg, factors
+        return recs, H, g, seen, factors
 
     def _warm_start(self, cols):
         """The previous solution's passive set mapped onto the current columns ``(3, n_l)`` bool
@@ -459,20 +461,23 @@ class Solver(StrokeFront):
                 passive[:, j] = px[:, pos[k]] > 0
         return passive
 
-    def _nnls(self, H, g, reg, factors, passive):
+    def _nnls(self, H, g, seen, factors, passive):
         """The NNLS per RGB channel (:func:`nnls_gram`): ``(X (3, n_l), iterations, methods)``.
-        Lights no painted vertex sees in a channel have no data term (zero row and column, g = 0):
-        x = 0 is optimal for them, so they leave the NNLS. Warm: each channel from its own previous
-        passive set; cold: each from the previous channel's solution. (On two worker threads the
-        channels gained nothing on the 2-core machine: the cold red channel dominates and BLAS's
-        spinning threads compete.)"""
+        Lights no painted vertex sees in a channel (``seen (3, n_l)``, from the strokes' rows) have no
+        data term (zero row and column, g = 0): x = 0 is optimal for them, so they leave the NNLS.
+        They are decided from the rows (exact), not from ``H``'s diagonal: ``H`` is kept by
+        differences, and a subtracted stroke leaves rounding (1e-16 of its part) on the lights only
+        it saw, which a test against the regulariser would count as a data term of the incremental
+        ``H`` only (issue 23: coefficients up to 1e-6 on lights no stroke sees, at 642 lobes).
+        Warm: each channel from its own previous passive set; cold: each from the previous
+        channel's solution. (On two worker threads the channels gained nothing on the 2-core
+        machine: the cold red channel dominates and BLAS's spinning threads compete.)"""
         nl = g.shape[1]
-        idx = np.arange(nl)
         X = np.zeros((3, nl))
         iters, methods = [0, 0, 0], ["none"] * 3
         for c in range(3):
             p0 = passive[c] if passive is not None else (X[c - 1] > 0 if c else None)
-            live_l = np.nonzero(H[c][idx, idx] > reg * (1.0 + 1e-9))[0]
+            live_l = np.flatnonzero(seen[c])
             if len(live_l) == 0:
                 continue
             lk = live_l.tobytes()

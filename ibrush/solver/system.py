@@ -115,12 +115,14 @@ class StrokeRows:
 
     ``ids (m,)``, ``w (m,)``, ``cols`` (column keys), ``crm (k, m, n_l)`` float64 masked component
     rows, ``col (k, m, 3)`` float32 colour factors, ``reach (m,)`` bool, ``lights (n_l,)`` bool (the
-    lights some of its rows see), ``msum (3, n_l)``, ``Wd, Ws (n_l,)``, ``sum_w``, ``reach_w`` (brush
-    weight of the reachable vertices), ``n_reach``, ``eye`` (the camera position of its view, ``(3,)``).
+    lights some of its rows see), ``clights (3, n_l)`` bool (per RGB channel: the lights some of
+    its rows see through a colour factor that is not 0 in that channel, :func:`channel_lights`),
+    ``msum (3, n_l)``, ``Wd, Ws (n_l,)``, ``sum_w``, ``reach_w`` (brush weight of the reachable
+    vertices), ``n_reach``, ``eye`` (the camera position of its view, ``(3,)``).
     """
 
-    __slots__ = ("eye", "ids", "w", "cols", "crm", "col", "reach", "lights", "msum", "Wd", "Ws", "sum_w", "reach_w",
-                 "n_reach")
+    __slots__ = ("eye", "ids", "w", "cols", "crm", "col", "reach", "lights", "clights", "msum", "Wd", "Ws", "sum_w",
+                 "reach_w", "n_reach")
 
     @property
     def m(self) -> int:
@@ -159,6 +161,7 @@ def build_rows(terms, ids, w, cols, eye=None) -> StrokeRows:
     r.eye = eye
     r.ids, r.w, r.cols = np.asarray(ids, np.int64), np.asarray(w, np.float64), cols
     r.crm, r.col, r.reach, r.lights = crm, col, reach, lights
+    r.clights = channel_lights(crm, col, lights)
     r.msum = _msum(r.w, crm, col) if len(ids) else np.zeros((3, len(cols)))
     r.Wd, r.Ws = r.w @ Wv[0], r.w @ Wv[1]
     r.sum_w = float(r.w.sum())
@@ -205,9 +208,26 @@ def update_rows(old: StrokeRows, ids, w, terms_of) -> tuple[StrokeRows, np.ndarr
     r.col[:, fresh] = col_v[:, pos_new[fresh]]
     r.reach[fresh] = reach_v[pos_new[fresh]]
     r.lights = _lights(r.crm)
+    r.clights = channel_lights(r.crm, r.col, r.lights)
     r.reach_w = float(w[r.reach].sum())
     r.n_reach = int(r.reach.sum())
     return r, vids, dws
+
+
+def channel_lights(crm, col, lights) -> np.ndarray:
+    """``(3, n_l)`` bool: per RGB channel, the lights some of the component rows ``crm (k, m, n_l)``
+    see (nonzero) through a colour factor ``col (k, m, 3)`` that is not 0 in that channel; ``lights``:
+    :func:`_lights` of ``crm``. These are the lights with a data term in the channel's normal
+    equations: decided from the rows themselves (exact), never from the accumulated sums, whose
+    rounding after a subtraction is not 0 (the live lights of :meth:`ibrush.solver.paper.Solver._nnls`)."""
+    out = np.zeros((3, crm.shape[2]), bool)
+    for c in range(3):
+        nz = col[:, :, c] != 0  # (k, m)
+        if nz.all():
+            out[c] = lights
+        elif nz.any():
+            out[c] = np.any((crm != 0) & nz[:, :, None], axis=(0, 1))
+    return out
 
 
 def _lights(crm) -> np.ndarray:

@@ -5,12 +5,13 @@ vertices face it and their colour factors for *every* vertex (cheap: one dot pro
 lookup per vertex), and the transfer samples and base-grid rows of ``T'`` only for the vertices
 asked for (:meth:`RowView.ensure`), computed through
 :meth:`ibrush.engine.transfer.TransferEngine.transfer_samples` with ``rows=``. Memory is
-``painted vertices x (D + n_l)`` float32 per colour component, never ``n_vertices x n_l``; the
-full ``T'`` of a view is a display concern (:class:`DisplayViews`).
+``painted vertices x (4 D + 8 n_l)`` bytes per colour component, never ``n_vertices x n_l``;
+the full ``T'`` of a view is a display concern (:class:`DisplayViews`).
 
 Shapes: ``k`` colour components (:attr:`ibrush.engine.transfer.TransferEngine.k`), ``D`` transfer
-directions, ``nb`` base L-SRBFs; rows are float32 as the engine's ``T'``; :meth:`component_rows`
-returns float64 for the solver's algebra.
+directions, ``nb`` base L-SRBFs; samples are float32 as the engine's, rows float64 (the product
+``samples @ K`` is taken in float64, :func:`_product`), as :meth:`component_rows` returns them for
+the solver's algebra.
 """
 from __future__ import annotations
 
@@ -62,15 +63,16 @@ class RowView:
         self.eye = np.asarray(eye, np.float64)
         self.front, self.colors = engine.front_and_colors(self.eye)
         self.K = engine.kernel(base_centres, base_bandwidths)  # (D, nb) float32
+        self._K64 = self.K.astype(np.float64)  # the kernel of the float64 row products (_product)
         self.tmax = float(tmax)
         n = len(self.front)
         self._slot = np.full(n, -1, np.int64)  # vertex id -> row slot
         self._count = 0
         k, D, nb = engine.k, self.K.shape[0], self.K.shape[1]
         self._samples = np.zeros((k, 0, D), np.float32)
-        self._base = np.zeros((k, 0, nb), np.float32)
-        self._bmax = np.zeros((k, 0), np.float32)  # max_j |base row|, per slot (row_scale)
-        self.extra: dict[bytes, np.ndarray] = {}  # lobe key -> (k, slots) float32
+        self._base = np.zeros((k, 0, nb))  # float64 (see _product)
+        self._bmax = np.zeros((k, 0))  # max_j |base row|, per slot (row_scale)
+        self.extra: dict[bytes, np.ndarray] = {}  # lobe key -> (k, slots) float64
         self._lobes: dict[bytes, tuple] = {}
         self.seconds = time.perf_counter() - t0  # creation; row computation is in row_seconds
         self.row_seconds = 0.0
@@ -93,17 +95,17 @@ class RowView:
             return
         cap = max(need, 2 * cap, 64)
         k, D, nb = self._samples.shape[0], self._samples.shape[2], self._base.shape[2]
-        budget.require(4 * k * cap * (D + nb + len(self.extra)), "the solver's rows of T' for the painted vertices",
-                       held=self.nbytes)
+        budget.require(k * cap * (4 * D + 8 * (nb + 1 + len(self.extra))),
+                       "the solver's rows of T' for the painted vertices", held=self.nbytes)
         s = np.zeros((k, cap, D), np.float32)
-        b = np.zeros((k, cap, nb), np.float32)
-        bm = np.zeros((k, cap), np.float32)
+        b = np.zeros((k, cap, nb))
+        bm = np.zeros((k, cap))
         s[:, :self._count] = self._samples[:, :self._count]
         b[:, :self._count] = self._base[:, :self._count]
         bm[:, :self._count] = self._bmax[:, :self._count]
         self._samples, self._base, self._bmax = s, b, bm
         for key, col in self.extra.items():
-            c = np.zeros((k, cap), np.float32)
+            c = np.zeros((k, cap))
             c[:, :self._count] = col[:, :self._count]
             self.extra[key] = c
 
@@ -125,7 +127,7 @@ class RowView:
         fs = slots[front]
         self._samples[:, fs] = samples
         for k in range(samples.shape[0]):
-            rows = _product(samples[k], self.K)
+            rows = _product(samples[k], self._K64)
             self._base[k, fs] = rows
             self._bmax[k, fs] = np.abs(rows).max(1)
         for key, col in self.extra.items():
@@ -145,7 +147,7 @@ class RowView:
         return self._slot[ids]
 
     def column(self, centre, bw) -> np.ndarray:
-        """The added lobe's column ``(k, slots)`` float32 for the known rows (by slot)."""
+        """The added lobe's column ``(k, slots)`` float64 for the known rows (by slot)."""
         key = lobe_key(centre, bw)
         if key not in self.extra:
             self._lobes[key] = (np.asarray(centre, np.float64).copy(), float(bw))
@@ -155,7 +157,7 @@ class RowView:
                 self.extra.pop(old)
                 self._lobes.pop(old, None)
             cap = self._samples.shape[1]
-            col = np.zeros((self._samples.shape[0], cap), np.float32)
+            col = np.zeros((self._samples.shape[0], cap))
             col[:, :self._count] = _product(self._samples[:, :self._count], kvec)
             self.extra[key] = col
         return self.extra[key]
@@ -191,24 +193,34 @@ class RowView:
         return out
 
 
-#: a float32 product of fewer rows is padded to this many (see :func:`_product`)
-MIN_PRODUCT_ROWS = 64
+#: rows converted to float64 per product of :func:`_product` (bounds its temporaries)
+PRODUCT_ROWS = 2048
 
 
 def _product(A, B) -> np.ndarray:
-    """``A @ B`` in float32 for ``A (..., m, D)`` and ``B (D, c)`` or ``(D,)``, with fewer than
-    :data:`MIN_PRODUCT_ROWS` rows padded with zero rows: BLAS then takes its general kernel, whose
-    value for a row does not depend on the other rows (its small-size and matrix-vector paths
-    round differently). So a row equals the one the display's full ``T'`` has (the same product
-    over every vertex, measured bit for bit), and the solver's result does not depend on the
-    order in which vertices were first painted."""
+    """``A @ B`` in float64 for float32 samples ``A (..., m, D)`` and a float32 kernel ``B (D, c)``
+    or ``(D,)``, :data:`PRODUCT_ROWS` rows at a time.
+
+    Why float64: a vertex's row is computed with whichever other vertices are new in the same
+    call (the solver's incremental path: a few at a time, as they are painted; a fresh solve: all
+    at once), and BLAS rounds a row differently depending on the product it sits in -- its size,
+    the row's position in the kernel's register blocking (OpenBLAS's Haswell/Zen ``sgemm``: blocks
+    of 12 rows, a tail block rounds otherwise), matrix-vector vs matrix-matrix paths. In float32
+    that is up to a few ulps (5e-7 relative, measured), which the NNLS amplifies by the passive
+    block's condition number (1e4-1e5) into 1e-4 relative differences between an incremental and
+    a fresh solve (issue 23: red on an AMD EPYC). Each product ``float32 x float32`` is exact in
+    float64 and the sum's rounding differs only at 1e-16 relative, so the solve's result does not
+    depend (to ~1e-12) on the order in which vertices were first painted, on any processor or
+    thread count."""
+    A = np.asarray(A)
+    B64 = np.asarray(B, np.float64)
     m = A.shape[-2]
-    if m >= MIN_PRODUCT_ROWS:
-        return A @ B
-    pad = np.zeros(A.shape[:-2] + (MIN_PRODUCT_ROWS, A.shape[-1]), np.float32)
-    pad[..., :m, :] = A
-    out = pad @ B
-    return out[..., :m, :] if np.ndim(B) == 2 else out[..., :m]
+    vec = B64.ndim == 1
+    out = np.empty(A.shape[:-1] + (() if vec else (B64.shape[1],)))
+    for i in range(0, m, PRODUCT_ROWS):
+        e = min(m, i + PRODUCT_ROWS)
+        np.matmul(A[..., i:e, :].astype(np.float64), B64, out=out[..., i:e] if vec else out[..., i:e, :])
+    return out
 
 
 def transfer_bound(engine, K) -> float:
