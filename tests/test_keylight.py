@@ -141,3 +141,40 @@ def test_key_light_size_from_penumbra_strokes(setup):
     fixed = ks.search(pick("lit"), pick("shadow"), pick("other"), fit_radius=False)
     assert not fixed.radius_fitted and fixed.radius == pytest.approx(SUN_RADIUS)
     assert fixed.residual > 2 * res.residual
+
+
+def test_key_light_stays_through_later_edits(setup):
+    """Issue 23: after the key light, toggling one stroke off and on gives back the very state the key
+    light left (the lobes are solved around the fixed sun, by the session's own solve, both times),
+    and that state fits the strokes: the sun is not counted twice (the old solve fitted the lobes
+    without the sun, a full sky on top of it: the shadow strokes 100 x too bright)."""
+    from ibrush.session.model import Session
+    from ibrush.solver.keylight import set_key_light
+
+    sc, ks = setup
+    d = np.array([0.45, 0.8, 0.3])
+    d /= np.linalg.norm(d)
+    rad = np.array([1.0, 0.9, 0.8]) * 2.0 / cap_solid_angle(SUN_RADIUS)
+    sky = np.zeros((162, 3))
+    sky[ks.smooth.centres[:, 1] > 0.3] = 0.02
+    lit, shadow, others = _paint(sc, ks, d, rad, sky)
+    sess = Session(sc)
+    for s in lit + shadow + others:
+        sess.add_stroke(s, solve=False)
+    set_key_light(sess, [s.id for s in lit], [s.id for s in shadow], search=ks)
+    before = sess.lighting
+    res0 = sess.stroke_results()
+    sess.set_enabled(lit[0].id, False)
+    sess.set_enabled(lit[0].id, True)
+    after = sess.lighting
+    assert len(after.sharp) == 1
+    np.testing.assert_array_equal(after.sharp[0].radiance, before.sharp[0].radiance)
+    np.testing.assert_allclose(after.coeffs, before.coeffs, rtol=1e-6, atol=1e-9 * before.coeffs.max())
+    res1 = sess.stroke_results()
+    for k, r in res0.items():
+        np.testing.assert_allclose(res1[k].rendered, r.rendered, rtol=1e-6, atol=1e-9)
+    # the strokes are fitted, the shadow ones included (the sun is not in their light)
+    seen = [s for s in lit + shadow if res1[s.id].status != "unreachable"]
+    assert len(seen) >= 4
+    for s in seen:
+        assert res1[s.id].relative < 0.5, (s.id, res1[s.id].relative)

@@ -43,3 +43,51 @@ def test_key_light_endpoint_sets_an_undoable_sun(client):
     assert fixed.json()["radius_fitted"] is False and fixed.json()["radius_deg"] == pytest.approx(1.5)
     L = client.get(f"/api/sessions/{sid}/lighting").json()
     assert L["sharp"][0]["radius"] == pytest.approx(1.5 * 3.141592653589793 / 180)
+
+
+def _as_saved(session_root, sid):
+    """The lighting and per-stroke results ``ibrush solve SESSION`` derives from the saved session
+    (:func:`ibrush.commands.solve.solve_saved_session`'s path: load, solve, stroke results)."""
+    from ibrush.session.model import Session
+
+    ses = Session.load(session_root / sid)
+    ses.solve(commit=False)
+    return ses.lighting, {k: r.rendered for k, r in ses.stroke_results().items()}
+
+
+def test_key_light_stays_through_a_toggle_and_on_the_command_line(client, session_root):
+    """Issue 23: key light, then one stroke toggled off and on: the lighting and the stroke list are
+    what they were (the lobes are solved around the fixed sun both times; they used to become a full
+    sky over the sun, the shadow stroke 100 x too bright), and the saved session solves to it."""
+    import numpy as np
+
+    sid, st = open_session(client, SCENE)
+    shadow = paint_at(client, sid, st, (0.35, 0.0, -0.35), (0.05, 0.05, 0.05))
+    lit = [paint_at(client, sid, st, p, (0.9, 0.85, 0.8)) for p in ((1.6, 0.0, 1.2), (-1.5, 0.0, 1.4))]
+    assert client.post(f"/api/sessions/{sid}/lighting/keylight", json={"lit": lit, "shadow": [shadow]}).status_code == 200
+
+    def state():
+        L = client.get(f"/api/sessions/{sid}/lighting").json()
+        rows = {s["id"]: s for s in client.get(f"/api/sessions/{sid}").json()["strokes"]}
+        return L, rows
+
+    L0, rows0 = state()
+    for on in (False, True):
+        r = client.patch(f"/api/sessions/{sid}/strokes/{lit[0]}", json={"enabled": on})
+        assert r.status_code == 200, r.text
+    L1, rows1 = state()
+    assert len(L1["sharp"]) == 1 and L1["sharp"][0] == L0["sharp"][0]
+    c0, c1 = np.array(L0["coeffs"]), np.array(L1["coeffs"])
+    np.testing.assert_allclose(c1, c0, rtol=1e-6, atol=1e-9 * c0.max())
+    for k, row in rows0.items():
+        np.testing.assert_allclose(rows1[k]["rendered"], row["rendered"], rtol=1e-6, atol=1e-9)
+    for k in lit:  # the sun alone lights them (calibrated to the engine's rendering of it)
+        assert rows1[k]["residual"] < 0.01, (k, rows1[k]["delta"])
+    # the lobes do not light the shadow stroke: what it gets is the sun's penumbra at its edge (the
+    # search's visibility samples vs. the engine's ray casts), not 100 x its colour
+    assert np.mean(rows1[shadow]["rendered"]) < 5 * np.mean(rows1[shadow]["hdr"]), rows1[shadow]["delta"]
+    Lc, rendered = _as_saved(session_root, sid)
+    assert len(Lc.sharp) == 1
+    np.testing.assert_allclose(Lc.coeffs, c1, rtol=1e-6, atol=1e-9 * c1.max())
+    for k, row in rows1.items():
+        np.testing.assert_allclose(rendered[k], row["rendered"], rtol=1e-6, atol=1e-9)

@@ -440,7 +440,7 @@ class Session:
         (default: :attr:`solver_kind`) without changing the session: ``(lighting, solution)``.
         With a base and no enabled stroke the lighting is a copy of the base (``solution``
         reports the strokes, ``None`` without strokes). A solved lighting carries copies of the
-        ``sharp`` lights the user placed (the paper's solve fits its lobes without them; the
+        ``sharp`` lights the user placed (every solver fits its lobes around them; the
         multi-scale solve takes what they give each stroke off its colour first); the sharp lights a
         multi-scale solve made before (:func:`ibrush.solver.registry.solver_made`) are replaced by the
         new solve's."""

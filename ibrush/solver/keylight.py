@@ -276,6 +276,30 @@ class KeyLightSearch:
         res.lighting.sharp = [x.copy() for x in fixed] + res.lighting.sharp
         return res
 
+    def calibrate(self, res: KeyLightResult, front, lit) -> None:
+        """Scale the found sun's radiance (per RGB channel, in place in ``res.lighting``) so that the
+        engine's rendering of it gives the ``lit`` strokes what this search's model of it gives them:
+        the search rates the disc on :data:`DISC_SAMPLES` visibility samples with a Lambertian BRDF,
+        the engine (:meth:`ibrush.solver.front.StrokeFront.sharp_at_strokes` of ``front``: ray-cast
+        visibility, the material's BRDF) renders it a few per cent apart, and a session's solves fit
+        the lobes around the sun as the engine renders it: uncalibrated, the lobes made up that
+        difference and lit the shadow strokes with it. The factor is clipped to ``[0.5, 2]``."""
+        lit = [s for s in lit if s.n_vertices]
+        if not lit or not res.lighting.sharp:
+            return
+        sun = res.lighting.sharp[-1]
+        ids = self._vertices(lit)
+        reach = self.reach(ids, disc_directions(sun.direction, sun.radius)).mean(1)
+        model = self._stroke_mean(lit, ids, self._brdf_scale(lit, ids) * reach[:, None])
+        model = model.sum(0) * cap_solid_angle(sun.radius) * np.asarray(sun.radiance, np.float64)
+        got = np.zeros(3)
+        for s, I in zip(lit, front.sharp_at_strokes(lit, [sun])):
+            w = np.asarray(s.weights, np.float64)
+            got += (w[:, None] * I).sum(0) / w.sum()
+        k = np.clip(np.where(got > 0, model / np.where(got > 0, got, 1.0), 1.0), 0.5, 2.0)
+        sun.radiance = np.asarray(sun.radiance, np.float64) * k
+        res.radiance = sun.radiance.copy()
+
     def _fit_size(self, strokes, ids, f, smooth, d, radius, bounds, refine_to):
         """Step 4 of the module docstring: ``(direction, radius, fit, fitted, residual at the user's radius)``."""
         lo, hi = float(bounds[0]), float(bounds[1])
@@ -349,11 +373,20 @@ def set_key_light(session, lit_ids, shadow_ids, *, search: KeyLightSearch | None
                   **kw) -> KeyLightResult:
     """The key-light tool on a :class:`ibrush.session.model.Session`: strokes ``lit_ids`` / ``shadow_ids``
     (stroke ids of the session) mark where the sun should and should not reach; every other enabled
-    stroke feeds the smooth part. The result becomes the session's lighting as one history state
-    (``"key light"``: undoable; saved with the session and exported like every sharp light, since it
-    is a :class:`ibrush.lighting.sharp.SharpLight` disc), and later solves keep the sun and refit the lobes.
-    ``kw``: :meth:`KeyLightSearch.search` keywords. Unknown ids raise :class:`IbrushError`."""
+    stroke feeds the smooth part. The sun becomes a fixed light of the session and its lobes are then
+    solved around it by the session's own solve (:meth:`ibrush.session.model.Session.solve`), as every
+    later edit solves them: so an edit and its undo (a stroke toggled off and on) give back this very
+    state, and ``ibrush solve SESSION`` re-derives it. The result is one history state (``"key light"``:
+    undoable; saved with the session and exported like every sharp light, since it is a
+    :class:`ibrush.lighting.sharp.SharpLight` disc); the returned result's ``lighting`` is the
+    session's. ``kw``: :meth:`KeyLightSearch.search` keywords. Unknown ids raise :class:`IbrushError`."""
     ks = search or KeyLightSearch(session.scene, count=session.count)
     res = ks.solve(session.strokes, lit=lit_ids, shadow=shadow_ids, **kw)
-    session.set_lighting(res.lighting, "key light", commit=commit)
+    ks.calibrate(res, session.solver, [session.stroke(i) for i in lit_ids])
+    session.set_lighting(res.lighting, "key light", commit=False)
+    if any(s.enabled and s.n_vertices for s in session.strokes):
+        session.solve(commit=False)
+    res.lighting = session.lighting
+    if commit:
+        session.commit("key light", force=True)
     return res

@@ -327,26 +327,34 @@ class Solver(StrokeFront):
 
         Disabled strokes and strokes without vertices are skipped (and reported). With no
         stroke to fit, returns the scene's default lighting and a warning. ``warm`` starts
-        the NNLS from the previous solve's passive set. ``fixed``: sharp lights the lighting
-        carries as they are (copies, first in its ``sharp``); the paper's solve fits its lobes without
-        them (§4.2). The small dense algebra runs with
+        the NNLS from the previous solve's passive set. ``fixed``: sharp lights that stay as they are
+        (a key light the user set, an imported sun): the lobes are fitted around them -- what they give
+        each painted vertex (:meth:`sharp_at_strokes`, exact ray-cast visibility) is taken off that
+        vertex's target in ``g`` -- and they are part of the returned lighting (copies, first in its
+        ``sharp``) and of its results, so a solve after any edit keeps what the key light did (issue
+        23: without them in the fit, toggling one stroke turned the smooth part into a full sky). The
+        small dense algebra runs with
         ``blas_threads`` BLAS threads (1 by default: on a busy 2-core machine multi-threaded
         BLAS made these n_l-sized products and factorisations 10-30 times slower). Raises
         :class:`~ibrush.core.budget.MemoryBudgetError` before allocating more than the memory budget.
         """
+        strokes, fixed = list(strokes), list(fixed or ())
+        active = [s for s in strokes if s.enabled and s.n_vertices]
+        sun = dict(zip([s.id for s in active], self.sharp_at_strokes(active, fixed))) if fixed and active else {}
         self._threads = self.gram_threads if self.gram_threads is not None else _idle_cores()
         with gram_threads(self._threads):
             if self.blas_threads is None:
-                sol = self._solve(strokes, warm)
+                sol = self._solve(strokes, warm, sun)
             else:
                 with blas_controller().limit(limits=self.blas_threads, user_api="blas"):
-                    sol = self._solve(strokes, warm)
+                    sol = self._solve(strokes, warm, sun)
         sol.lighting.sharp = [x.copy() for x in fixed] + sol.lighting.sharp
         return sol
 
-    def _solve(self, strokes, warm: bool) -> Solution:
+    def _solve(self, strokes, warm: bool, sun: dict) -> Solution:
         """The phases of a solve, one method each: columns, views and rows, the normal equations,
-        the NNLS per channel, the lighting, the residuals."""
+        the NNLS per channel, the lighting, the residuals. ``sun``: stroke id -> the fixed sharp
+        lights' radiance ``(m, 3)`` at its vertices (taken off the targets, added to the results)."""
         t0 = time.perf_counter()
         timings = {}
         strokes = list(strokes)
@@ -357,7 +365,7 @@ class Solver(StrokeFront):
         lobes, owners, cols = self._columns(active)
         timings["views"], timings["rows"] = self._prepare_views(active)
         ta = time.perf_counter()
-        recs, H, g, seen, factors = self._assemble(active, lobes, cols)
+        recs, H, g, seen, factors = self._assemble(active, lobes, cols, sun)
         timings["assemble"] = time.perf_counter() - ta
         tn = time.perf_counter()
         X, iters, methods = self._nnls(H, g, seen, factors, self._warm_start(cols) if warm else None)
@@ -366,7 +374,7 @@ class Solver(StrokeFront):
         self._prev = (cols, X.copy())
         L = self._lighting(X, lobes)
         tres = time.perf_counter()
-        results, warnings, n_painted = self._residuals(strokes, active, recs, owners, X)
+        results, warnings, n_painted = self._residuals(strokes, active, recs, owners, X, sun)
         timings["residuals"] = time.perf_counter() - tres
         timings["total"] = time.perf_counter() - t0
         sec = timings["total"] - timings["views"]
@@ -397,9 +405,10 @@ class Solver(StrokeFront):
             views[k].ensure(np.concatenate([s.vertex_ids for s in g]))
         return t_views, time.perf_counter() - tr
 
-    def _assemble(self, active, lobes, cols):
+    def _assemble(self, active, lobes, cols, sun):
         """Per-stroke rows, the system updated by differences, then this solve's ``H`` (with the
-        regulariser ``kappa W^2``), ``g (3, n_l)`` and the lights each channel's fitted rows see
+        regulariser ``kappa W^2``), ``g (3, n_l)`` (each stroke's colour less the fixed lights'
+        radiance ``sun[id]`` at its vertices) and the lights each channel's fitted rows see
         ``seen (3, n_l)`` bool: ``(recs, H, g, seen, factors)``; ``H`` and its Cholesky ``factors`` are
         kept while the strokes' vertices and weights do not change (a recolour changes only ``g``)."""
         live = {(s.id, eye_key(s.eye)) for s in active}
@@ -432,6 +441,8 @@ class Solver(StrokeFront):
             seen |= r.clights
             f = 1.0 if self.normalize == "sum" else 1.0 / (n_fit * r.reach_w)
             g += f * s.color[:, None] * r.msum
+            if s.id in sun:
+                g -= f * r.weighted_sum(sun[s.id])
             W += f * (r.Ws if s.brush == "specular" else r.Wd)
         W += self.epsilon
         reg = self.kappa * W * W
@@ -498,9 +509,10 @@ class Solver(StrokeFront):
         bws = np.concatenate([self.base_bandwidths, [b for _, b in lobes]])
         return Lighting(centres, bws, X.T.copy(), name="solved", n_base=self.n_base)
 
-    def _residuals(self, strokes, active, recs, owners, X) -> tuple[list, list, int]:
-        """The residuals of the fitted model (the masked rows), one function for all
-        (:mod:`ibrush.solver.residuals`): ``(results in stroke order, warnings, painted vertices)``."""
+    def _residuals(self, strokes, active, recs, owners, X, sun) -> tuple[list, list, int]:
+        """The residuals of the fitted model (the masked rows, plus the fixed lights' ``sun``), one
+        function for all (:mod:`ibrush.solver.residuals`): ``(results in stroke order, warnings,
+        painted vertices)``."""
         results, warnings = [], []
         n_painted = 0
         by_id = {s.id: r for s, r in zip(active, recs)}
@@ -511,7 +523,10 @@ class Solver(StrokeFront):
                 continue
             r = by_id[s.id]
             n_painted += s.n_vertices
-            res = _res.result(s, r.radiance(X), r.reach, lobe_of.get(s.id))
+            I = r.radiance(X)
+            if s.id in sun:
+                I += sun[s.id]
+            res = _res.result(s, I, r.reach, lobe_of.get(s.id))
             results.append(res)
             if (w := _res.reach_warning(res)) is not None:
                 warnings.append(w)

@@ -137,6 +137,11 @@ class StrokeRows:
         crm, col = (self.crm, self.col) if sel is None else (self.crm[:, sel], self.col[:, sel])
         return channel_rows(col, crm)
 
+    def weighted_sum(self, values) -> np.ndarray:
+        """``sum_v w_v values_vc r_vc`` ``(3, n_l)`` for per-vertex ``values (m, 3)`` (a radiance the
+        fit takes off the target, e.g. the fixed sharp lights'), as :attr:`msum` is for ones."""
+        return _msum(self.w[:, None] * np.asarray(values, np.float64), self.crm, self.col)
+
     def radiance(self, X) -> np.ndarray:
         """The fitted model's radiance ``(m, 3)`` for coefficients ``X (3, n_l)``."""
         out = np.zeros((self.m, 3))
@@ -146,11 +151,12 @@ class StrokeRows:
 
 
 def _msum(w, crm, col) -> np.ndarray:
-    """``m_c = sum_v w_v r_vc`` ``(3, n_l)`` from the component rows ``crm (k, m, n_l)`` and their
-    colours ``col (k, m, 3)`` (one pass over each component's rows)."""
-    out = (w[:, None] * col[0].astype(np.float64)).T @ crm[0]
+    """``m_c = sum_v w_vc r_vc`` ``(3, n_l)`` from the component rows ``crm (k, m, n_l)`` and their
+    colours ``col (k, m, 3)`` (one pass over each component's rows); ``w (m,)`` or ``(m, 3)`` (per channel)."""
+    w = w[:, None] if w.ndim == 1 else w
+    out = (w * col[0].astype(np.float64)).T @ crm[0]
     for j in range(1, crm.shape[0]):
-        out += (w[:, None] * col[j].astype(np.float64)).T @ crm[j]
+        out += (w * col[j].astype(np.float64)).T @ crm[j]
     return out
 
 

@@ -169,7 +169,9 @@ async def lighting_keylight(state: AppDep, sid: str, body: KeyLightIn):
     """Search the sun's direction (ray-cast visibility over 10,242 directions, then refinement), its
     size (``fit_size``: from penumbra strokes; else ``radius_deg``), its power and the smooth lobes
     (:mod:`ibrush.solver.keylight`); ``lit`` / ``shadow``: explicit stroke ids (the page sends the strokes
-    marked in its stroke list, the others by brightness). The result is one undoable history state."""
+    marked in its stroke list, the others by brightness). The sun becomes a fixed light and the lobes are
+    solved around it by the session's solve, as after every later edit (so a toggle and its undo give this
+    state back). The result is one undoable history state."""
     def fn(s):
         by_id = {st.id: st for st in s.doc.strokes}
         for i in body.lit + body.shadow:
@@ -180,9 +182,11 @@ async def lighting_keylight(state: AppDep, sid: str, body: KeyLightIn):
         ks = KeyLightSearch(s.loaded.scene, count=s.session.count)
         res = ks.solve(s.doc.strokes, lit=body.lit, shadow=body.shadow, radius=float(np.deg2rad(body.radius_deg)),
                        fit_radius=body.fit_size)
+        ks.calibrate(res, s.session.solver, [by_id[i] for i in body.lit])
 
-        def edit(doc: Document):
+        def edit(doc: Document):  # the sun is fixed; the lobes are solved around it as every later edit does
             doc.lighting = res.lighting.copy()
+            s.solve(doc)
         s.apply("key light", edit)
         return {"direction": res.direction.tolist(), "radiance": res.radiance.tolist(),
                 "radius_deg": float(np.rad2deg(res.radius)), "radius_fitted": res.radius_fitted,
