@@ -4,6 +4,7 @@ import json
 import numpy as np
 import pytest
 
+from conftest import scene_of
 from ibrush.core.errors import IbrushError
 from ibrush.core.tonemap import ToneMap
 from ibrush.session.model import Session
@@ -153,8 +154,13 @@ def test_corrupt_and_foreign_sessions_are_clear_errors(scene, glossy_scene, tmp_
     with pytest.raises(IbrushError, match="missing"):
         Session.load(d, scene)
     npz.write_bytes(data)
+    # issue 23: a mesh of the same surface, prepared otherwise (another subdivision here), re-covers
+    # the strokes from their points with one warning; a surface the strokes are not on is refused
+    other = Session.load(d, glossy_scene)
+    assert len(other.warnings) == 1 and "1 strokes re-covered" in other.warnings[0]
+    assert other.strokes[0].n_vertices > 0 and int(other.strokes[0].vertex_ids.max()) < glossy_scene.n_vertices
     with pytest.raises(IbrushError, match="another mesh"):
-        Session.load(d, glossy_scene)
+        Session.load(d, scene_of("builtin:plane"))
     j = json.loads(good)
     del j["history"]
     jp.write_text(json.dumps(j))

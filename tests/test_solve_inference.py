@@ -64,10 +64,15 @@ def test_solve_takes_the_scene_from_the_stroke_file(files, capsys, tmp_path, mon
 def test_an_explicit_scene_wins_and_is_checked(files, capsys, tmp_path):
     d, _ = files
     other = tmp_path / "other.toml"
-    other.write_text(SCENE_TOML.replace("subdivisions = 3", "subdivisions = 2"))
+    other.write_text(SCENE_TOML.replace("radius = 1.0", "radius = 1.5"))  # a surface the strokes are not on
     rc, _, stderr = _run(capsys, other, d / "paint" / "strokes.json", "--out", tmp_path / "o")
     assert rc == 2 and "field 'scene.mesh_hash'" in stderr and "another scene or mesh" in stderr
     assert not (tmp_path / "o").exists()
+    # issue 23: the same surface prepared otherwise (another subdivision): re-covered, one warning
+    other.write_text(SCENE_TOML.replace("subdivisions = 3", "subdivisions = 2"))
+    rc, _, stderr = _run(capsys, other, d / "paint" / "strokes.json", "--out", tmp_path / "o")
+    assert rc == 0, stderr
+    assert stderr.count("warning: the mesh changed since this stroke file was saved") == 1
 
 
 def test_a_missing_or_absent_scene_reference_is_one_clear_error(files, capsys, tmp_path):

@@ -51,6 +51,9 @@ def _solve(args):
     from ..strokes import load_strokes
 
     session = session_path(args.scene)
+    if session is None and args.strokes is not None and session_path(args.strokes) is not None:
+        # ibrush solve SCENE SESSION: a session whose scene only 'ibrush serve' knew (a folder or argument)
+        return solve_saved_session(args, session_path(args.strokes), scene=load_scene(args.scene))
     inferred = None
     if args.strokes is None and session is None:
         if _looks_like_strokes(args.scene):  # ibrush solve STROKES.json: the scene from the stroke file
@@ -68,6 +71,8 @@ def _solve(args):
         return solve_saved_session(args, session)  # a saved session alone: as the app solves it
     sc = inferred or load_scene(args.scene)
     strokes, meta = load_strokes(args.strokes, sc)
+    for w in meta["warnings"]:  # e.g. strokes saved on an earlier preparation of the mesh, re-covered
+        print(f"warning: {w}", file=sys.stderr)
     # the options win; else the settings the stroke file was solved with (the web app writes them)
     saved = meta.get("solver") or {}
     base = saved.get("base") if args.l_srbfs is None else None
@@ -117,13 +122,15 @@ def _solve(args):
     return 0
 
 
-def solve_saved_session(args, folder: Path):
+def solve_saved_session(args, folder: Path, scene=None):
     """``ibrush solve SESSION --out DIR``: a saved session (:class:`ibrush.session.model.Session`, also
     a folder of the web app) re-solved exactly as the app solves it: its strokes on its base
     lighting's grid with its solver settings, rendered from its camera with its tone map, and
     its per-stroke results by :meth:`Session.stroke_results` (what the app's stroke list shows).
     A session editing an imported map keeps its saved lighting (the map's groups are solved by
-    the app)."""
+    the app).
+    ``scene``: the session's scene when the session cannot name it (``ibrush solve SCENE SESSION``: a
+    scene from a folder or argument of ``ibrush serve``)."""
     from ..core.errors import IbrushError
     from ..session.model import Session
 
@@ -132,7 +139,7 @@ def solve_saved_session(args, folder: Path):
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise IbrushError("exists and is not a folder", file=out, field="--out")
-    ses = Session.load(folder)  # a folder or its session.json
+    ses = Session.load(folder, scene)  # a folder or its session.json
     for w in ses.warnings:
         print(f"warning: {w}", file=sys.stderr)
     if args.solver is not None:  # the option wins over the session's own solver
@@ -269,8 +276,9 @@ def register(sub):
     p.add_argument("scene", metavar="[SCENE] STROKES", help="scene .toml, mesh file, built-in scene name, or a saved "
                    "session (a session made by 'ibrush import-env': the strokes edit the imported map's groups); "
                    "or just the stroke file: the scene is the one it names (scene.file, relative to it)")
-    p.add_argument("strokes", nargs="?", default=None, help="stroke file (.json, format 'ibrush-strokes'); "
-                   "optional after a session (its own strokes)")
+    p.add_argument("strokes", nargs="?", default=None, help="stroke file (.json, format 'ibrush-strokes'), "
+                   "or a saved session on SCENE (one whose scene came from a folder of 'ibrush serve'); optional "
+                   "after a session (its own strokes)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--l-srbfs", type=int, default=None, choices=(162, 642, 2562),
                    help="base L-SRBFs (default: the grid the stroke file was solved on, else 162)")

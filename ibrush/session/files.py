@@ -39,6 +39,7 @@ from ..lighting.model import Lighting, preset
 from ..lighting.sharp import SharpLight
 from ..solver.registry import check_solver
 from ..strokes.files import strokes_from_dict
+from ..strokes.painting import recover_on_mesh, recovery_warning
 from ..strokes.record import Stroke
 from .state import State, extra_items
 
@@ -274,18 +275,16 @@ def load(path, scene=None) -> Saved:
         sd = d["scene"]
         if scene is None:
             scene = load_scene(sd["ref"])
-        if scene.mesh_hash != sd["mesh_hash"]:
-            raise IbrushError(f"the session belongs to another mesh (session mesh_hash {sd['mesh_hash'][:12]}..., "
-                              f"scene '{scene.name}' has {scene.mesh_hash[:12]}...)", file=jpath,
-                              field="scene.mesh_hash")
+        other = scene.mesh_hash != sd["mesh_hash"]  # strokes re-covered from their points, or refused
         strokes = {}
         for k, m in d["strokes"].items():
             strokes[k] = Stroke(m["id"], arrays[f"{k}.vertex_ids"], arrays[f"{k}.weights"], m["color"], m["brush"],
                                 Camera.from_dict(m["camera"]), arrays[f"{k}.points"], m["radius"],
                                 m["radius_units"], m["enabled"], arrays[f"{k}.faces"], arrays.get(f"{k}.screen"))
-            if len(strokes[k].vertex_ids) and int(strokes[k].vertex_ids.max()) >= scene.n_vertices:
+            if not other and len(strokes[k].vertex_ids) and int(strokes[k].vertex_ids.max()) >= scene.n_vertices:
                 raise IbrushError(f"stroke '{m['id']}': vertex ids outside the mesh", file=jpath,
                                   field=f"strokes.{k}")
+        warnings = _recover(scene, strokes, sd["mesh_hash"], jpath, "scene.mesh_hash") if other else []
         lights = {}
         regions: dict = {}
         for k, m in d["lightings"].items():
@@ -326,12 +325,27 @@ def load(path, scene=None) -> Saved:
         return Saved(scene, sd.get("ref"), Camera.from_dict(d["camera"]), int(solver.get("count", 162)),
                      None if de is None else float(de), int(d.get("history_limit", 200)),
                      d.get("app") if isinstance(d.get("app"), dict) else None, cur, history, pos,
-                     int(d.get("generation", 0)))
+                     int(d.get("generation", 0)), warnings=warnings)
     except IbrushError:
         raise
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise IbrushError(f"session file is corrupt ({type(exc).__name__}: {exc})", file=jpath) from None
 
+
+
+def _recover(scene, strokes: dict, saved_hash: str, jpath, field, moves_only: bool = False) -> list:
+    """Strokes (a dict, replaced in place) of a session saved on another preparation of ``scene``'s
+    mesh, re-covered from their points and cameras (:func:`ibrush.strokes.painting.recover_on_mesh`):
+    the one warning saying so (with ``moves_only``: how far each moved), or an :class:`IbrushError`
+    when they cannot be placed on this mesh."""
+    keys = list(strokes)
+    try:
+        placed, moves = recover_on_mesh(scene, [strokes[k] for k in keys])
+    except IbrushError as exc:
+        raise IbrushError(f"{exc.message} (session mesh_hash {saved_hash[:12]}..., scene '{scene.name}' has "
+                          f"{scene.mesh_hash[:12]}...)", file=jpath, field=field) from None
+    strokes.update(zip(keys, placed))
+    return moves if moves_only else [recovery_warning(scene, placed, moves)]
 
 
 def _load_sharp(m, arrays, regions, jpath, field):
@@ -395,7 +409,7 @@ def web_scene_ref(scene_id: str, file=None) -> str:
     if isinstance(scene_id, str) and scene_id.startswith("builtin:"):
         return scene_id.split(":", 1)[1]
     raise IbrushError(f"the session's scene '{scene_id}' came from a folder or argument of 'ibrush serve'; "
-                      "give the scene file as well (e.g. ibrush validate SCENE --lighting SESSION)",
+                      "give the scene file as well (ibrush solve SCENE SESSION, ibrush validate SCENE --lighting SESSION)",
                       file=file, field="scene_id")
 
 
@@ -411,9 +425,7 @@ def _load_web_v1(jpath: Path, d: dict, scene=None) -> Saved:
         if scene is None:
             scene = load_scene(web_scene_ref(d["scene_id"], jpath))
         mh = d.get("mesh_hash")
-        if mh and mh != scene.mesh_hash:
-            raise IbrushError(f"the session belongs to another mesh (session mesh_hash {mh[:12]}..., scene "
-                              f"'{scene.name}' has {scene.mesh_hash[:12]}...)", file=jpath, field="mesh_hash")
+        other = bool(mh) and mh != scene.mesh_hash  # strokes re-covered from their points, or refused
         undo, redo, warnings = [], [], []
         hp = jpath.parent / "history.json"
         if hp.exists():
@@ -425,13 +437,24 @@ def _load_web_v1(jpath: Path, d: dict, scene=None) -> Saved:
                 warnings.append(f"the undo history could not be read ({exc}); the document is intact")
         strokes_seen: dict = {}
         lights_seen: dict = {}
+        moves: list = []  # per re-covered stroke (placed), how far it moved
+        placed: list = []
         head = {"format": "ibrush-strokes", "version": 1,
                 "scene": {"name": scene.name, "mesh_hash": scene.mesh_hash, "n_vertices": scene.n_vertices}}
 
         def stroke(sd):
             k = json.dumps(sd, sort_keys=True)
             if k not in strokes_seen:
-                strokes_seen[k] = strokes_from_dict({**head, "strokes": [sd]}, scene, file=jpath)[0][0]
+                if other:  # the ids are another mesh's: placed by its points (_recover)
+                    sd = {x: v for x, v in sd.items() if x not in ("vertices", "weights", "faces")}
+                    sd["vertices"], sd["weights"] = [0], [1.0]
+                st = strokes_from_dict({**head, "strokes": [sd]}, scene, file=jpath)[0][0]
+                if other:
+                    one = {k: st}
+                    moves.append(_recover(scene, one, mh, jpath, "mesh_hash", moves_only=True)[0])
+                    st = one[k]
+                    placed.append(st)
+                strokes_seen[k] = st
             return strokes_seen[k]
 
         def lighting(ld):
@@ -473,6 +496,8 @@ def _load_web_v1(jpath: Path, d: dict, scene=None) -> Saved:
         except (IbrushError, KeyError, TypeError, ValueError, IndexError) as exc:
             warnings.append(f"the undo history could not be restored ({exc})")
             hist, pos = [State(cur.strokes, cur.lighting, "start", cur.base, cur.tonemap, cur.extra)], 0
+        if moves:
+            warnings.append(recovery_warning(scene, placed, moves))
         base = cur.base
         count = (base.n_base if base is not None and base.n_base else 162)
         return Saved(scene, None, camera, count, None, 201, app, hist[pos], hist, pos, warnings=warnings)

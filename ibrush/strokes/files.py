@@ -18,7 +18,7 @@ from ..core.errors import IbrushError, read_user_json
 from ..core.tonemap import ToneMap
 from ..geometry.camera import Camera
 from ..lighting.model import Lighting
-from .painting import check_vertex_ids, from_screen, from_world_points
+from .painting import check_vertex_ids, from_screen, from_world_points, recover_on_mesh, recovery_warning
 from .record import DEFAULT_RADIUS_PX, Stroke
 from .surface import surface_index
 
@@ -111,16 +111,16 @@ def strokes_from_dict(d, scene, file=None) -> tuple[list[Stroke], dict]:
 
     Returns ``(strokes, meta)`` with ``meta = {"tonemap": ToneMap | None, "scene": {...}, "solver":
     {"count", "diffuse_exponent", "base": Lighting (lobes only) | None} | None}``.
-    Raises :class:`IbrushError` for a malformed file, an unknown version, a stroke of another
-    mesh (``mesh_hash`` mismatch), vertex ids outside the mesh, non-finite or negative colours.
+    Raises :class:`IbrushError` for a malformed file, an unknown version, vertex ids outside the
+    mesh, non-finite or negative colours, and strokes of another mesh (``mesh_hash`` mismatch) that
+    cannot be placed on this one: a file saved on an earlier preparation of the same mesh opens with
+    its strokes re-covered from their points and cameras (:func:`~ibrush.strokes.painting.recover_on_mesh`)
+    and one warning in ``meta["warnings"]`` (``meta["moves"]``: how far each re-covered stroke moved).
     """
     validate_dict(d, file)
     sd = d["scene"]
-    if sd["mesh_hash"] != scene.mesh_hash:
-        raise IbrushError(f"the strokes belong to another scene or mesh (file: '{sd.get('name', '?')}' "
-                          f"mesh_hash {sd['mesh_hash'][:12]}..., scene '{scene.name}' has {scene.mesh_hash[:12]}...)",
-                          file=file, field="scene.mesh_hash")
-    out, seen = [], set()
+    other = sd["mesh_hash"] != scene.mesh_hash  # re-covered from the points (recover_on_mesh), or refused
+    out, seen, moved = [], set(), []
     for i, s in enumerate(d["strokes"]):
         sid = str(s["id"])
         label = f"strokes[{i}]"
@@ -132,8 +132,16 @@ def strokes_from_dict(d, scene, file=None) -> tuple[list[Stroke], dict]:
         except (TypeError, ValueError) as exc:
             raise IbrushError(f"stroke '{sid}' (#{i}): bad camera ({exc})", file=file, field=f"{label}.camera") from None
         common = dict(color=s["color"], brush=s.get("brush", "diffuse"), id=sid, enabled=s.get("enabled", True))
+        if other and "vertices" in s and "points" not in s:
+            raise IbrushError(_other_mesh(sd, scene) + f": stroke '{sid}' (#{i}) has no points to place it on this "
+                              "mesh by", file=file, field="scene.mesh_hash")
         try:
-            if "vertices" in s:
+            if "vertices" in s and other:  # the ids are another mesh's: placed by the points below
+                st = Stroke(sid, np.zeros(0, np.int64), np.zeros(0), s["color"], common["brush"], cam,
+                            np.asarray(s["points"], np.float64), s.get("radius", surface_index(scene).mean_edge),
+                            s.get("radius_units", "world"), common["enabled"], None, s.get("screen"))
+                moved.append(len(out))
+            elif "vertices" in s:
                 check_vertex_ids(scene, np.asarray(s["vertices"], np.int64), sid, file, f"{label}.vertices")
                 w = s.get("weights")
                 if w is not None and len(w) != len(s["vertices"]):
@@ -166,6 +174,15 @@ def strokes_from_dict(d, scene, file=None) -> tuple[list[Stroke], dict]:
             fld = exc.field if (exc.field or "").startswith("strokes[") else f"{label}.{exc.field or 'id'}"
             raise IbrushError(f"stroke '{sid}' (#{i}): {raw}", file=file, field=fld) from None
         out.append(st)
+    warnings = []
+    if other:
+        try:
+            placed, moves = recover_on_mesh(scene, [out[i] for i in moved], what="stroke file")
+        except IbrushError as exc:
+            raise IbrushError(f"{_other_mesh(sd, scene)}: {exc.message}", file=file, field="scene.mesh_hash") from None
+        for i, st in zip(moved, placed):
+            out[i] = st
+        warnings.append(recovery_warning(scene, placed, moves, "stroke file"))
     tm = None
     if "tonemap" in d:
         try:
@@ -186,7 +203,12 @@ def strokes_from_dict(d, scene, file=None) -> tuple[list[Stroke], dict]:
             base = Lighting(c, b, np.zeros((len(c), 3)), name="base", n_base=len(c))
         solver = {"count": sv.get("count"), "diffuse_exponent": sv.get("diffuse_exponent"), "base": base,
                   "solver": sv.get("solver")}
-    return out, {"tonemap": tm, "scene": dict(sd), "solver": solver}
+    return out, {"tonemap": tm, "scene": dict(sd), "solver": solver, "warnings": warnings, "moves": moves if other else []}
+
+
+def _other_mesh(sd, scene) -> str:
+    return (f"the strokes belong to another scene or mesh (file: '{sd.get('name', '?')}' mesh_hash "
+            f"{sd['mesh_hash'][:12]}..., scene '{scene.name}' has {scene.mesh_hash[:12]}...)")
 
 
 def load_strokes(path, scene) -> tuple[list[Stroke], dict]:

@@ -312,3 +312,55 @@ def recover(scene, stroke: Stroke, *, points=None, faces=None, radius=None, radi
     if faces is None:
         _, faces, _ = idx.closest_points(pts)
     return stroke.replace(vertex_ids=ids, weights=w, points=pts, faces=faces, radius=rad, radius_units=units)
+
+
+#: a saved stroke point farther than this fraction of the mesh's bounding-box diagonal from the surface of
+#: the mesh it is opened on cannot be placed there (:func:`recover_on_mesh`)
+MAX_MOVE = 0.02
+
+
+def recover_on_mesh(scene, strokes, *, what: str = "session") -> tuple[list, list]:
+    """Strokes saved on another preparation of ``scene``'s mesh (its ``mesh_hash`` differs: a newer
+    loader made the winding consistent, merged vertices, ...) placed on this one: each stroke's world
+    points go to their closest surface points and its brush is swept again from its own camera
+    (:func:`recover`; the saved vertex ids are not used), so a session or stroke file survives an
+    upgrade. Returns ``(strokes, moves)``: per stroke, the largest distance a point moved (scene
+    units; :func:`recovery_warning` says it). A stroke whose points lie farther than :data:`MAX_MOVE`
+    of the bounding-box diagonal from this surface cannot be placed: an :class:`IbrushError` (the
+    file belongs to another mesh)."""
+    idx = surface_index(scene)
+    diag = _diagonal(scene)
+    out, moves = [], []
+    for s in strokes:
+        pts = np.asarray(s.points, np.float64).reshape(-1, 3)
+        if len(pts) == 0:
+            raise IbrushError(f"the {what} belongs to another mesh, and stroke '{s.id}' has no points to place "
+                              "it by", field="mesh_hash")
+        cp, faces, _ = idx.closest_points(pts)
+        move = float(np.linalg.norm(cp - pts, axis=1).max())
+        if not move <= MAX_MOVE * diag:
+            raise IbrushError(f"the {what} belongs to another mesh: stroke '{s.id}' lies {move:.3g} from this "
+                              f"surface ({100 * move / diag:.1f} % of its size)", field="mesh_hash")
+        out.append(recover(scene, s.replace(vertex_ids=np.zeros(0, np.int64), weights=np.zeros(0)), points=cp,
+                           faces=faces))
+        moves.append(move)
+    return out, moves
+
+
+def recovery_warning(scene, strokes, moves, what: str = "session") -> str:
+    """The one warning of a file whose ``strokes`` :func:`recover_on_mesh` re-covered (``moves``:
+    theirs; the versions of one stroke in a history count once, by its id)."""
+    diag = _diagonal(scene)
+    per: dict = {}
+    for s, m in zip(strokes, moves):
+        per[s.id] = max(per.get(s.id, 0.0), m)
+    moves = list(per.values())
+    top = max(moves, default=0.0)
+    n_moved = sum(m > 1e-7 * diag for m in moves)
+    return (f"the mesh changed since this {what} was saved (its mesh_hash differs): {len(moves)} strokes "
+            f"re-covered from their points and cameras, {n_moved} of them moved, by at most {top:.3g} "
+            f"({100 * top / diag:.2g} % of the mesh's size)")
+
+
+def _diagonal(scene) -> float:
+    return float(np.linalg.norm(np.ptp(np.asarray(scene.vertices, np.float64), axis=0)))
