@@ -146,7 +146,7 @@ def solve_saved_session(args, folder: Path, scene=None):
         ses.set_solver(args.solver, solve=False, commit=False)
     t0 = time.perf_counter()
     sol = None
-    if ses.extra.get("env") is None:
+    if ses.extra.get("env") is None and not ses.held:  # a turned lighting is the state's as it is
         sol = ses.solve(commit=False)
         for w in (sol.warnings if sol is not None else ()):
             print(f"warning: {w}", file=sys.stderr)

@@ -153,7 +153,7 @@ def document(session) -> tuple[dict, dict, set]:
     def entry(h: State) -> dict:
         return {"label": h.label, "strokes": [skey(s) for s in h.strokes], "lighting": lkey(h.lighting),
                 "base": None if h.base is None else lkey(h.base), "tonemap": h.tonemap.to_dict(),
-                "extra": dict(h.extra), "solver": h.solver}
+                "extra": dict(h.extra), "solver": h.solver, **({"held": True} if h.held else {})}
 
     history = [entry(h) for h in history_states[:-1]]
     old_keys = set(arrays)
@@ -306,7 +306,7 @@ def load(path, scene=None) -> Saved:
                 raise IbrushError("'extra' must be an object", file=jpath, field="history.extra")
             return State(tuple(strokes[x] for x in h["strokes"]), lights[h["lighting"]], label,
                          None if b is None else lights[b], tm, extra_items(h.get("extra")),
-                         check_solver(h.get("solver", kind0), jpath, "history.solver"))
+                         check_solver(h.get("solver", kind0), jpath, "history.solver"), h.get("held") is True)
 
         cur = state(d["current"])
         history = [state(h, h["label"]) for h in d["history"]]

@@ -130,6 +130,7 @@ class Session:
         self._tonemap = tonemap or ToneMap()
         self._extra = extra_items(extra)
         self._solver_kind = check_solver(solver)
+        self._held = False  # the lighting was turned, not solved (State.held)
         self._history: list[State] = [self._state("start")]
         self._pos = 0
 
@@ -170,7 +171,8 @@ class Session:
         return self._engine
 
     def _state(self, label: str = "") -> State:
-        return State(self._strokes, self._lighting, label, self._base, self._tonemap, self._extra, self._solver_kind)
+        return State(self._strokes, self._lighting, label, self._base, self._tonemap, self._extra, self._solver_kind,
+                     self._held)
 
     @property
     def state(self) -> State:
@@ -333,6 +335,7 @@ class Session:
         self._tonemap = st.tonemap
         self._extra = st.extra
         self._solver_kind = st.solver
+        self._held = st.held
         self._rotation = None
         self._gesture = None
 
@@ -358,8 +361,13 @@ class Session:
         return True
 
     # ------------------------------------------------------------------ edits
+    @property
+    def held(self) -> bool:
+        """The working lighting was turned by a rotation and is kept as it is (:attr:`State.held`)."""
+        return self._held
+
     def set_state(self, *, strokes=_KEEP, lighting=_KEEP, base=_KEEP, tonemap=_KEEP, extra=_KEEP,
-                  solver=_KEEP) -> None:
+                  solver=_KEEP, held=_KEEP) -> None:
         """Replace parts of the working state (uncommitted): what a front end does after
         building an edit elsewhere (the web app's actions)."""
         if strokes is not _KEEP:
@@ -374,6 +382,8 @@ class Session:
             self._extra = extra_items(extra)
         if solver is not _KEEP:
             self._solver_kind = check_solver(solver)
+        if held is not _KEEP:
+            self._held = bool(held)
 
     def set_solver(self, kind: str, *, solve: bool = True, commit: bool = True):
         """Solve the strokes with the solver ``kind`` from now on (``"paper"`` or ``"multiscale"``,
@@ -462,6 +472,7 @@ class Session:
         the user placed or imported stay as they are (the solve fits the lobes)."""
         L, sol = self.solve_strokes(self._strokes, sharp=self._lighting.sharp)
         self._lighting = L
+        self._held = False
         self.last_solution = sol
         if commit:
             self.commit("solve")
@@ -507,6 +518,7 @@ class Session:
         ``final`` the strokes are re-targeted (:meth:`retarget`). Commits with ``gesture``."""
         start = self.gesture_base(gesture)
         self._lighting = start.lighting.rotated(R)
+        self._held = True
         if start.base is not None:
             self._base = start.base.rotated(R)
         if final and retarget and self._strokes:
@@ -533,6 +545,7 @@ class Session:
             raise IbrushError("no rotation in progress (call begin_rotation first)", field="rotation")
         step = self._rotation.drag(cursor, iterations)
         self._lighting = step.lighting
+        self._held = True
         if self._rotation_base is not None:
             self._base = self._rotation_base.rotated(step.R)
         return step

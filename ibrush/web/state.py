@@ -87,6 +87,8 @@ class Document:
     env: object = None
     #: the solver of the strokes: "paper" or "multiscale" (ibrush.solver.registry)
     solver: str = "paper"
+    #: the lighting was turned by a rotation, not solved (ibrush.session.state.State.held)
+    held: bool = False
 
     @classmethod
     def of(cls, st) -> "Document":
@@ -97,7 +99,7 @@ class Document:
             raise IbrushError("bad background file name", field="background")
         env = x.get("env")
         return cls(st.lighting, st.tonemap, list(st.strokes), bg, int(x.get("next_stroke_id", 1)), st.base,
-                   None if env is None else EnvRef.from_dict(env), st.solver)
+                   None if env is None else EnvRef.from_dict(env), st.solver, st.held)
 
     def extra(self) -> dict:
         return {"background": self.background, "next_stroke_id": self.next_stroke_id,
@@ -289,6 +291,7 @@ class WebSession:
         base = doc.base_lighting if doc.base_lighting is not None else doc.lighting
         L, sol = self.session.solve_strokes(doc.strokes, base=base, sharp=doc.lighting.sharp, solver=doc.solver)
         doc.lighting = L
+        doc.held = False
         if sol is not None:
             self.last_solve = {"seconds": round(float(sol.seconds), 5), "painted": int(sol.n_painted),
                                "lights": int(sol.n_lights), "solver": doc.solver, "sharp": len(L.sharp)}
@@ -392,10 +395,10 @@ class WebSession:
                                           "mask groups (undo the mask or start from a preset first)", field="env")
                     new.env = None
             ses.set_state(strokes=new.strokes, lighting=new.lighting, base=new.base_lighting, tonemap=new.tonemap,
-                          extra=new.extra(), solver=new.solver)
+                          extra=new.extra(), solver=new.solver, held=new.held)
         except BaseException:
             ses.set_state(strokes=before.strokes, lighting=before.lighting, base=before.base,
-                          tonemap=before.tonemap, extra=dict(before.extra), solver=before.solver)
+                          tonemap=before.tonemap, extra=dict(before.extra), solver=before.solver, held=before.held)
             raise
         ses.commit(label, gesture=gesture, force=True)
         self.save()
@@ -418,6 +421,7 @@ class WebSession:
             res = ses.rotate((int(to[0]), np.asarray(to[1], float)))
 
             def edit(doc: Document):
+                doc.held = True  # the turned lighting is the state's (State.held)
                 if final:
                     ses.end_rotation(commit=False)
                     doc.strokes = list(ses.strokes)
@@ -428,7 +432,7 @@ class WebSession:
             self.drag_gesture = None
             self.rotating = False
             ses.set_state(strokes=before.strokes, lighting=before.lighting, base=before.base, tonemap=before.tonemap,
-                          extra=dict(before.extra))
+                          extra=dict(before.extra), held=before.held)
             raise
         if final:
             self.drag_gesture = None

@@ -78,6 +78,7 @@ async def lighting_rotate(state: AppDep, sid: str, body: RotateIn):
 
         def edit(doc: Document):
             doc.lighting = base.lighting.rotated(R)
+            doc.held = True  # kept as it is, not re-solved (State.held)
             if base.base_lighting is not None:
                 doc.base_lighting = base.base_lighting.rotated(R)
             if body.final:  # strokes take the colours they show now (Session.end_rotation's rule)
