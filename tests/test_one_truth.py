@@ -100,3 +100,100 @@ def test_the_command_line_itself_agrees(client, session_root, tmp_path):
     coeffs = page_state(client, sid)[0]
     got = np.array(json.loads((out / "lighting.json").read_text())["coeffs"])
     np.testing.assert_allclose(got, coeffs, rtol=RTOL, atol=RTOL * np.abs(coeffs).max())
+
+
+# ----------------------------------------------------------------------------- the state machine
+def machine(client, root):
+    """The rule-based state machine over the page's API (module docstring) for ``client`` / ``root``."""
+    from hypothesis import strategies as st
+    from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
+
+    colors = st.tuples(*[st.floats(0.05, 1.0, allow_nan=False)] * 3)
+    fracs = st.lists(st.tuples(st.floats(0.38, 0.62), st.floats(0.38, 0.62)), min_size=1, max_size=3)
+
+    class Session(RuleBasedStateMachine):
+        def __init__(self):
+            super().__init__()
+            self.sid, self.st = open_session(client, SCENE)
+            self.stack = [self.coeffs()]  # the page's lighting of each history state
+            self.pos = 0
+
+        def coeffs(self):
+            return page_state(client, self.sid)[0]
+
+        def strokes(self):
+            return page_state(client, self.sid)[3]["strokes"]
+
+        def committed(self):
+            del self.stack[self.pos + 1:]
+            self.stack.append(self.coeffs())
+            self.pos = len(self.stack) - 1
+
+        @rule(color=colors, brush=st.sampled_from(["diffuse", "diffuse", "specular"]), fr=fracs)
+        def paint(self, color, brush, fr):
+            paint(client, self.sid, self.st, color=color, brush=brush, fracs=fr)
+            self.committed()
+
+        @precondition(lambda self: len(self.stack) > 0)
+        @rule(i=st.integers(0, 5), data=st.data())
+        def edit(self, i, data):
+            s = self.strokes()
+            if not s:
+                return
+            x = s[i % len(s)]
+            kind = data.draw(st.sampled_from(["toggle", "recolor", "brush", "delete"]))
+            url = f"/api/sessions/{self.sid}/strokes/{x['id']}"
+            if kind == "delete":
+                r = client.delete(url)
+            else:
+                body = {"toggle": {"enabled": not x["enabled"]},
+                        "recolor": {"color": {"srgb": list(data.draw(colors))}},
+                        "brush": {"brush": "specular" if x["brush"] == "diffuse" else "diffuse"}}[kind]
+                r = client.patch(url, json=body)
+            assert r.status_code == 200, r.text
+            self.committed()
+
+        @rule(deg=st.floats(-60, 60), axis=st.sampled_from([(0, 1, 0), (1, 0, 0), (0.3, 1, 0.2)]))
+        def rotate(self, deg, axis):
+            r = client.post(f"/api/sessions/{self.sid}/lighting/rotate", json={"matrix": _rotation(deg, axis),
+                                                                              "final": True})
+            assert r.status_code == 200, r.text
+            self.committed()
+
+        @precondition(lambda self: self.pos > 0)
+        @rule()
+        def undo(self):
+            assert client.post(f"/api/sessions/{self.sid}/undo").status_code == 200
+            self.pos -= 1
+            np.testing.assert_array_equal(self.coeffs(), self.stack[self.pos])  # exactly the previous state
+
+        @precondition(lambda self: self.pos < len(self.stack) - 1)
+        @rule()
+        def redo(self):
+            assert client.post(f"/api/sessions/{self.sid}/redo").status_code == 200
+            self.pos += 1
+            np.testing.assert_array_equal(self.coeffs(), self.stack[self.pos])
+
+        @invariant()
+        def one_truth(self):
+            from ibrush.session.model import Session as S
+
+            assert_agree(client, self.sid, root / self.sid)
+            np.testing.assert_array_equal(S.load(root / self.sid).lighting.coeffs, self.coeffs())  # reopened
+
+    return Session
+
+
+def run_machine(client, root, examples: int, steps: int, database=None):
+    from hypothesis import HealthCheck, settings
+    from hypothesis.stateful import run_state_machine_as_test
+
+    run_state_machine_as_test(machine(client, root), settings=settings(
+        max_examples=examples, stateful_step_count=steps, deadline=None, database=database,
+        suppress_health_check=list(HealthCheck)))
+
+
+def test_random_operation_sequences_agree(client, session_root):
+    from hypothesis.database import DirectoryBasedExampleDatabase
+
+    run_machine(client, session_root, 25, 8, DirectoryBasedExampleDatabase(Path(__file__).parent / ".hypothesis"))
