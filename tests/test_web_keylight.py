@@ -91,3 +91,30 @@ def test_key_light_stays_through_a_toggle_and_on_the_command_line(client, sessio
     np.testing.assert_allclose(Lc.coeffs, c1, rtol=1e-6, atol=1e-9 * c1.max())
     for k, row in rows1.items():
         np.testing.assert_allclose(rendered[k], row["rendered"], rtol=1e-6, atol=1e-9)
+
+
+def test_the_sun_travels_in_the_stroke_file(client, session_root, tmp_path):
+    """Issue 23: the page's "Strokes (JSON)" carries the key light (solver.fixed), and ``ibrush solve``
+    of that file solves around it to the page's lighting and prints it."""
+    import json
+
+    import numpy as np
+    from ibrush.cli import main as cli_main
+
+    sid, st = open_session(client, SCENE)
+    shadow = paint_at(client, sid, st, (0.35, 0.0, -0.35), (0.05, 0.05, 0.05))
+    lit = [paint_at(client, sid, st, p, (0.9, 0.85, 0.8)) for p in ((1.6, 0.0, 1.2), (-1.5, 0.0, 1.4))]
+    assert client.post(f"/api/sessions/{sid}/lighting/keylight", json={"lit": lit, "shadow": [shadow]}).status_code == 200
+    d = client.get(f"/api/sessions/{sid}/export/strokes.json").json()
+    assert len(d["solver"]["fixed"]) == 1 and d["solver"]["fixed"][0]["kind"] == "disc"
+    p = tmp_path / "strokes.json"
+    p.write_text(json.dumps(d))
+    rc = cli_main(["solve", "statue", str(p), "--out", str(tmp_path / "out"), "--quiet", "--env-height", "16",
+                   "--spp", "4"])
+    assert rc == 0
+    got = json.loads((tmp_path / "out" / "lighting.json").read_text())
+    page = client.get(f"/api/sessions/{sid}/lighting").json()
+    assert len(got["sharp"]) == 1
+    np.testing.assert_allclose(got["sharp"][0]["radiance"], page["sharp"][0]["radiance"], rtol=1e-12)
+    c = np.array(page["coeffs"])
+    np.testing.assert_allclose(np.array(got["coeffs"]), c, rtol=1e-6, atol=1e-6 * c.max())

@@ -93,7 +93,7 @@ def _solve(args):
     solver = make_solver(args.solver, sc, engine, count=args.l_srbfs, base=base,
                          diffuse_exponent=args.diffuse_exponent)
     t0 = time.perf_counter()
-    sol = solver.solve(strokes)
+    sol = solver.solve(strokes, fixed=saved.get("fixed") or [])  # the sun the page solved them around
     for w in sol.warnings:
         print(f"warning: {w}", file=sys.stderr)
     L = sol.lighting

@@ -201,12 +201,16 @@ class Session:
 
     def solver_settings(self) -> dict:
         """What reproduces this session's solves elsewhere (the stroke file's ``solver``): the
-        solver kind, the lobe count, the diffuse exponent and, with a base lighting, its grid."""
+        solver kind, the lobe count, the diffuse exponent, with a base lighting its grid, and the
+        sharp lights the user set or imported (``fixed``: the solves fit around them)."""
         out = {"solver": self._solver_kind, "count": self.count, "diffuse_exponent": self.diffuse_exponent}
         if self._base is not None:
             nb = self._base.n_grid
             out["count"] = nb
             out["base"] = {"centres": self._base.centres[:nb].tolist(), "bandwidths": self._base.bandwidths[:nb].tolist()}
+        fixed = [x.to_dict() for x in self._lighting.sharp if not solver_made(x)]
+        if fixed:  # the sun the strokes are solved around travels with them (issue 23)
+            out["fixed"] = fixed
         return out
 
     @property

@@ -18,6 +18,7 @@ from ..core.errors import IbrushError, read_user_json
 from ..core.tonemap import ToneMap
 from ..geometry.camera import Camera
 from ..lighting.model import Lighting
+from ..lighting.sharp import SharpLight
 from .painting import check_vertex_ids, from_screen, from_world_points, recover_on_mesh, recovery_warning
 from .record import DEFAULT_RADIUS_PX, Stroke
 from .surface import surface_index
@@ -201,8 +202,9 @@ def strokes_from_dict(d, scene, file=None) -> tuple[list[Stroke], dict]:
                 raise IbrushError("the base grid needs one unit centre per bandwidth", file=file, field="solver.base")
 
             base = Lighting(c, b, np.zeros((len(c), 3)), name="base", n_base=len(c))
+        fixed = [SharpLight.from_dict(x, file, f"solver.fixed[{i}]") for i, x in enumerate(sv.get("fixed", []))]
         solver = {"count": sv.get("count"), "diffuse_exponent": sv.get("diffuse_exponent"), "base": base,
-                  "solver": sv.get("solver")}
+                  "solver": sv.get("solver"), "fixed": fixed}
     return out, {"tonemap": tm, "scene": dict(sd), "solver": solver, "warnings": warnings, "moves": moves if other else []}
 
 

@@ -335,12 +335,12 @@ def recover_on_mesh(scene, strokes, *, what: str = "session") -> tuple[list, lis
         pts = np.asarray(s.points, np.float64).reshape(-1, 3)
         if len(pts) == 0:
             raise IbrushError(f"the {what} belongs to another mesh, and stroke '{s.id}' has no points to place "
-                              "it by", field="mesh_hash")
+                              "it by")
         cp, faces, _ = idx.closest_points(pts)
         move = float(np.linalg.norm(cp - pts, axis=1).max())
         if not move <= MAX_MOVE * diag:
             raise IbrushError(f"the {what} belongs to another mesh: stroke '{s.id}' lies {move:.3g} from this "
-                              f"surface ({100 * move / diag:.1f} % of its size)", field="mesh_hash")
+                              f"surface ({100 * move / diag:.1f} % of its size)")
         out.append(recover(scene, s.replace(vertex_ids=np.zeros(0, np.int64), weights=np.zeros(0)), points=cp,
                            faces=faces))
         moves.append(move)
