@@ -27,3 +27,19 @@ def test_the_preset_drop_down_shows_its_text(page, width):
     shot(page, f"issue23-preset-{width}")
     assert box["width"] >= box["text"] + 12, box  # the text and the arrow fit
     assert box["right"] <= box["group"] + 1, box  # and it stays inside its panel
+
+
+def test_the_pre_paint_warning_leaves_the_colour_swatch_alone(page):
+    """The warning under the colour row takes its own line: the swatch keeps its size (it was squashed
+    beside a long warning)."""
+    page.set_viewport_size({"width": 1280, "height": 800})
+    size = "(() => { const r = document.getElementById('swatch').getBoundingClientRect(); return [r.width, r.height]; })()"
+    before = page.evaluate(size)
+    page.evaluate("""(() => { const w = document.getElementById('hdr-warning'); w.hidden = false;
+        w.textContent = 'Warning: this color is 40x as bright as the model is there now (+5.3 EV): the lighting will '
+                      + 'brighten by about that much'; })()""")
+    page.wait_for_timeout(100)
+    shot(page, "issue23-warning-swatch")
+    after = page.evaluate(size)
+    page.evaluate("document.getElementById('hdr-warning').hidden = true")
+    assert after == before and before[0] >= 20, (before, after)

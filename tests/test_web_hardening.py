@@ -137,3 +137,19 @@ def test_serve_preloads_the_scene_a_restarted_page_reopens(tmp_path):
         WebSession(sid, root / sid, scene).save()
         time.sleep(0.02)
     assert started(App(SceneCatalog(), root, "builtin:glossy_sphere")) == ["builtin:sphere"]
+
+
+def test_a_specular_strokes_pre_paint_warning_is_its_own(sphere_scene):
+    """Issue 23: the same brightness jump painted with the specular brush says so (the highlight's
+    light), instead of the diffuse stroke's text again (one toast "(x2)" in the page)."""
+    from ibrush import strokes as S
+    from ibrush.web.painting import brightness_warning
+
+    sphere = sphere_scene
+    ids = np.arange(20)
+    radiance = np.full((sphere.n_vertices, 3), 0.01)
+    d = brightness_warning(S.from_vertices(sphere, ids, (1.0, 1.0, 1.0), "diffuse"), radiance)
+    s = brightness_warning(S.from_vertices(sphere, ids, (1.0, 1.0, 1.0), "specular"), radiance)
+    assert d and s and d != s
+    assert s.startswith("specular stroke: ") and "highlight" in s and "as bright as the model is there now" in s
+    assert brightness_warning(S.from_vertices(sphere, ids, (0.01, 0.01, 0.01), "specular"), radiance) is None

@@ -80,13 +80,18 @@ def new_stroke(scene, sid: str, brush: str, color, radius_px: float, points, cam
 
 def brightness_warning(stroke, radiance) -> str | None:
     """:func:`ibrush.core.tonemap.brightness_warning` for a new stroke against the display radiance
-    ``(n, 3)`` it is painted on (brush-weighted mean over its vertices), before it is solved."""
+    ``(n, 3)`` it is painted on (brush-weighted mean over its vertices), before it is solved; a
+    specular stroke's says what it changes (the highlight, through a lobe of its own), so it is not
+    the diffuse stroke's text again (which the page counts as one toast, "(x2)": issue 23)."""
     ids = np.asarray(stroke.vertex_ids)
     if len(ids) == 0:
         return None
     w = np.asarray(stroke.weights, np.float64)
     now = (np.asarray(radiance, np.float64)[ids] * w[:, None]).sum(0) / max(w.sum(), 1e-300)
-    return warn(stroke.color, now)
+    msg = warn(stroke.color, now)
+    if msg is None or stroke.brush != "specular":
+        return msg
+    return "specular stroke: " + msg.replace("the lighting will", "the highlight's light (a lobe of its own) will")
 
 
 def extend_stroke(scene, stroke, points, screen=None):
