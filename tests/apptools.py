@@ -85,18 +85,20 @@ def on_model(client, st, fracs):
     return p, prim, bary
 
 
-def paint(client, sid, st, color=(1.0, 0.1, 0.05), brush="diffuse", fracs=((0.45, 0.45), (0.5, 0.47), (0.55, 0.5))):
+def paint(client, sid, st, color=(1.0, 0.1, 0.05), brush="diffuse", fracs=((0.45, 0.45), (0.5, 0.47), (0.55, 0.5)),
+          gesture="paint1"):
     """A stroke painted through the API as the page does (its first point, then one request per
-    further point, one gesture), on the model under canvas positions ``fracs``; returns its id."""
+    further point, one gesture: strokes painted one after the other with the same ``gesture`` are one
+    history entry), on the model under canvas positions ``fracs``; returns its id."""
     p, _, _ = on_model(client, st, fracs)
     r = client.post(f"/api/sessions/{sid}/strokes", json={
         "brush": brush, "color": {"srgb": list(color)}, "radius": 20, "points": [{"p": p[0].tolist()}],
-        "camera": st["camera"], "gesture": "paint1"})
+        "camera": st["camera"], "gesture": gesture})
     assert r.status_code == 200, r.text
     stroke_id = r.json()["stroke"]["id"]
     for q in p[1:]:
         r = client.post(f"/api/sessions/{sid}/strokes/{stroke_id}/points",
-                        json={"points": [{"p": q.tolist()}], "gesture": "paint1"})
+                        json={"points": [{"p": q.tolist()}], "gesture": gesture})
         assert r.status_code == 200, r.text
     return stroke_id
 

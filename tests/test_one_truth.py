@@ -117,6 +117,7 @@ def machine(client, root):
             self.sid, self.st = open_session(client, SCENE)
             self.stack = [self.coeffs()]  # the page's lighting of each history state
             self.pos = 0
+            self.n = 0
 
         def coeffs(self):
             return page_state(client, self.sid)[0]
@@ -131,7 +132,8 @@ def machine(client, root):
 
         @rule(color=colors, brush=st.sampled_from(["diffuse", "diffuse", "specular"]), fr=fracs)
         def paint(self, color, brush, fr):
-            paint(client, self.sid, self.st, color=color, brush=brush, fracs=fr)
+            self.n += 1  # each stroke its own gesture, so its own history entry (as the page's mouse gestures)
+            paint(client, self.sid, self.st, color=color, brush=brush, fracs=fr, gesture=f"paint{self.n}")
             self.committed()
 
         @precondition(lambda self: len(self.stack) > 0)
