@@ -63,14 +63,15 @@ import numpy as np
 
 from ibrush.core.cache import atomic_write
 from ibrush.core.errors import IbrushError
+from ibrush.engine.images import auto_tonemap, to_display
 from ibrush.engine.transfer import TransferEngine
 
 from . import metrics
 from . import studyscenes as cases
 from .distributed import Task, run_graph, summary_line
 from .metrics import PixelGeometry
-from .reference import render_reference, render_vertex_reference
-from .report import compare_figure, evaluate
+from .reference import downsample_envmap, render_reference, render_vertex_reference
+from .report import ReferenceNoise, compare_figure, evaluate
 from .store import Store, content_key
 from .studyfile import DEFAULTS, LightingSpec, Study, bounds_status, builtin, load_study
 from .studyscenes import HDR_MAP, is_rough, original_image
@@ -90,7 +91,9 @@ KEY_COLUMNS = ["scene", "lighting", "seeds", "parameter", "value"]
 SETTING_COLUMNS = ["t_srbfs", "projection", "visibility_resolution", "transfer_resolution", "l_srbfs", "roughness"]
 METRIC_COLUMNS = ["rel_rmse", "rel_rmse_noise_corrected", "p50", "p95", "p99", "vertex_rel_rmse", "shadow_rel_rmse",
                   "highlight_rel_rmse", "reference_noise", "vertex_reference_noise", "original_rel_rmse",
-                  "original_fit_rel_rmse", "original_noise"]
+                  "original_fit_rel_rmse", "original_noise", "original_rel_rmse_noise_corrected",
+                  "original_fit_rel_rmse_noise_corrected", "original_shadow_rel_rmse", "original_shadow_rel_rmse_noise_corrected", "sharp_discs",
+                  "sharp_regions", "sharp_power_share"]
 COLUMNS = KEY_COLUMNS + SETTING_COLUMNS + METRIC_COLUMNS + ["spp", "n_vertices", "bounds"]
 TIMING_COLUMNS = KEY_COLUMNS + ["precompute_s", "view_s", "lighting_s", "cell_s", "reference_s", "visibility_s"]
 
@@ -217,13 +220,13 @@ def reference_task(store, task) -> dict:
     L = cases.build_lighting(s["lighting"], s["scene_name"], s["l_srbfs"])
     seeds = tuple(s["seeds"])
     ref = render_reference(sc, L, spp=s["spp"], seeds=seeds)
-    vref = render_vertex_reference(sc, L, spp=s["vertex_spp"], seeds=seeds)
+    vref = render_vertex_reference(sc, L, spp=s["vertex_spp"], seeds=seeds) if s["vertex_spp"] else None
     t0 = time.perf_counter()
     geo = metrics.pixel_geometry(sc, sc.camera)
     metrics.blocked_light(sc, L, geo)
     t_geo = time.perf_counter() - t0
     store.put_npz("refs", task.key, geo_hit=geo.hit, geo_points=geo.points, geo_normals=geo.normals,
-                  geo_part=geo.part, geo_face=geo.face, seconds=np.array(ref.seconds + vref.seconds + t_geo))
+                  geo_part=geo.part, geo_face=geo.face, seconds=np.array(ref.seconds + (vref.seconds if vref else 0.0) + t_geo))
     return {}
 
 
@@ -243,7 +246,8 @@ def load_reference(store, key, sc, L, spec):
     geo = PixelGeometry(z["geo_hit"], z["geo_points"], z["geo_normals"], z["geo_part"], z["geo_face"])
     seeds = tuple(spec["seeds"])
     ref = render_reference(sc, L, spp=spec["spp"], seeds=seeds)
-    vref = render_vertex_reference(sc, L, spp=spec["vertex_spp"], seeds=seeds)
+    # vertex_spp = 0: no per-vertex reference (vref None, its columns NaN)
+    vref = render_vertex_reference(sc, L, spp=spec["vertex_spp"], seeds=seeds) if spec["vertex_spp"] else None
     return ref, vref, geo, metrics.blocked_light(sc, L, geo), float(z["seconds"])
 
 
@@ -278,14 +282,29 @@ def cell_task(store, task) -> dict:
     if s.get("original"):
         original = render_reference(sc, cases.original_image(s["original"]), spp=s["spp"], seeds=tuple(s["seeds"]))
         original.measure_noise(ev.obj)
-        extra = {"original_rel_rmse": metrics.rel_rmse(ev.prt_rgb, original.rgb, ev.obj),
+        prt_vs = metrics.rel_rmse(ev.prt_rgb, original.rgb, ev.obj)
+        shadow = ev.arrays["shadow"]
+        s_err = metrics.rel_rmse(ev.prt_rgb, original.rgb, shadow) if shadow.any() else float("nan")
+        split = cases.split_info(s["original"])
+        extra = {"original_rel_rmse": prt_vs,
                  "original_fit_rel_rmse": metrics.rel_rmse(ref.rgb, original.rgb, ev.obj),
-                 "original_noise": original.noise}
+                 "original_noise": original.noise,
+                 "original_rel_rmse_noise_corrected": metrics.noise_corrected(prt_vs, original.noise),
+                 "original_fit_rel_rmse_noise_corrected": metrics.noise_corrected(
+                     metrics.rel_rmse(ref.rgb, original.rgb, ev.obj), float(np.hypot(ref.noise, original.noise))),
+                 "original_shadow_rel_rmse": s_err,
+                 "original_shadow_rel_rmse_noise_corrected": metrics.noise_corrected(
+                     s_err, ReferenceNoise.of(original, shadow)) if shadow.any() else float("nan"),
+                 "sharp_discs": split["n_discs"], "sharp_regions": split["n_regions"],
+                 "sharp_power_share": split["sharp_power_share"]}
+        # the catalogue's contact sheet (write_outputs): PRT and Mitsuba under the original, linear RGB
+        store.put_npz("catalogue", task.key, prt=ev.prt_rgb.astype(np.float32),
+                      original=original.rgb.astype(np.float32), obj=ev.obj)
     metrics_ = {**extra, "rel_rmse": im["rel_rmse"], "rel_rmse_noise_corrected": im["rel_rmse_noise_corrected"],
-                **im["pixel_rel_error"], "vertex_rel_rmse": ev.summary["vertices"]["rel_rmse"],
+                **im["pixel_rel_error"], "vertex_rel_rmse": ev.summary.get("vertices", {}).get("rel_rmse", float("nan")),
                 "shadow_rel_rmse": im.get("shadow", {}).get("rel_rmse", float("nan")),
                 "highlight_rel_rmse": im.get("highlight", {}).get("rel_rmse", float("nan")),
-                "reference_noise": ref.noise, "vertex_reference_noise": vref.noise, "spp": ref.spp,
+                "reference_noise": ref.noise, "vertex_reference_noise": vref.noise if vref else float("nan"), "spp": ref.spp,
                 "n_vertices": sc.n_vertices}
     row = {**s["row"], **{k: st[k] for k in SETTING_COLUMNS}, **metrics_}
     timings = {**s["row"], "precompute_s": pre, "view_s": t_view, "lighting_s": t_light, "reference_s": t_ref,
@@ -502,6 +521,97 @@ def _savefig(fig, path) -> None:
     atomic_write(path, buf.getvalue())
 
 
+def catalogue_markdown(rows) -> str:
+    """The map catalogue (the lighting cases of the rows, issue 21): per map what the import kept as
+    sharp lights, then per scene PRT vs Mitsuba under the original map, the lighting alone and the
+    shadow region against the original (noise-corrected), in %."""
+    lit = [r for r in rows if r["parameter"] == "lighting" and r.get("original_rel_rmse")]
+    if not lit:
+        return ""
+    scenes = list(dict.fromkeys(r["scene"] for r in lit))
+    maps = list(dict.fromkeys(r["value"] for r in lit))
+    head = "| map | kept (discs + regions, power share) | " + " | ".join(
+        f"{sc}: PRT vs original | {sc}: the lighting alone | {sc}: shadow region" for sc in scenes) + " |"
+    lines = [head, "|---|---|" + "---:|" * (3 * len(scenes))]
+    for m in maps:
+        first = next(r for r in lit if r["value"] == m)
+        kept = (f"{int(_f(first, 'sharp_discs'))} + {int(_f(first, 'sharp_regions'))}, "
+                f"{100 * _f(first, 'sharp_power_share'):.1f} %")
+        cells = []
+        for sc in scenes:
+            r = next((r for r in lit if r["value"] == m and r["scene"] == sc), None)
+            if r is None:
+                cells += ["–"] * 3
+                continue
+            cells += [f"{100 * _f(r, k):.2f} ({100 * _f(r, raw):.2f})" if np.isfinite(_f(r, k)) else "–"
+                      for k, raw in (("original_rel_rmse_noise_corrected", "original_rel_rmse"),
+                                     ("original_fit_rel_rmse_noise_corrected", "original_fit_rel_rmse"),
+                                     ("original_shadow_rel_rmse_noise_corrected", "original_shadow_rel_rmse"))]
+        lines.append(f"| {m} | {kept} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _map_display(img, height: int = 64) -> np.ndarray:
+    """A lat-long map ``(H, W, 3)`` as ``(height, 2 height, 3)`` sRGB floats in [0, 1] (area-averaged,
+    exposed so that the 99th-percentile luminance is white)."""
+    x = downsample_envmap(img, height)
+    lum = x @ np.array([0.2126, 0.7152, 0.0722])
+    return np.clip(x / max(float(np.percentile(lum, 99)), 1e-30), 0, 1) ** (1 / 2.2)
+
+
+def contact_sheet(out: Path, rows, store, tasks) -> bool:
+    """``catalogue.png``: one row per map of the lighting cases: the map, its split (the smooth
+    remainder, the pixels the sharp lights took tinted red), then per scene PRT beside Mitsuba under
+    the original map (one tone map per pair, from Mitsuba's object pixels). False without such rows."""
+    cells = [(t, r) for t, r in zip([t for t in tasks if t.is_cell], rows)
+             if r["parameter"] == "lighting" and t.spec.get("original") and store.exists("catalogue", t.key, "npz")]
+    if not cells:
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    maps = list(dict.fromkeys(t.spec["original"] for t, _ in cells))
+    scenes = list(dict.fromkeys(r["scene"] for _, r in cells))
+    ncol = 2 + 2 * len(scenes)
+    fig, axs = plt.subplots(len(maps), ncol, figsize=(2.0 * ncol + 1.0, 1.75 * len(maps) + 0.4), squeeze=False,
+                            gridspec_kw={"width_ratios": [2, 2] + [1] * (2 * len(scenes))})
+    for i, spec in enumerate(maps):
+        img, rem, taken = cases.split_images(spec)
+        ax = axs[i]
+        ax[0].imshow(_map_display(img))
+        ax[0].set_ylabel(Path(spec).stem, fontsize=8)
+        ax[0].set_title("map" if i == 0 else "", fontsize=8)
+        rd = _map_display(rem)
+        tk = downsample_envmap(np.repeat(taken[..., None], 3, -1).astype(np.float64), rd.shape[0])[..., 0] > 0
+        rd[tk] = 0.4 * rd[tk] + 0.6 * np.array([1.0, 0.0, 0.0])
+        ax[1].imshow(rd)
+        info = cases.split_info(spec)
+        ax[1].set_title(f"split: {info['n_discs']} disc(s) + {info['n_regions']} region(s), "
+                        f"{100 * info['sharp_power_share']:.0f} % sharp", fontsize=7)
+        for j, sc in enumerate(scenes):
+            hit = [(t, r) for t, r in cells if t.spec["original"] == spec and r["scene"] == sc]
+            for a in ax[2 + 2 * j: 4 + 2 * j]:
+                a.set_xticks([]), a.set_yticks([])
+            if not hit:
+                continue
+            t, r = hit[0]
+            z = store.get_npz("catalogue", t.key)
+            obj = z["obj"].astype(np.float32)
+            tm = auto_tonemap(z["original"], obj)
+            ax[2 + 2 * j].imshow(to_display(z["prt"], obj, tm))
+            ax[3 + 2 * j].imshow(to_display(z["original"], obj, tm))
+            ax[2 + 2 * j].set_title(f"{sc} PRT, {100 * _f(r, 'original_rel_rmse_noise_corrected'):.1f} %", fontsize=7)
+            ax[3 + 2 * j].set_title(f"{sc} Mitsuba (original)", fontsize=7)
+        for a in ax[:2]:
+            a.set_xticks([]), a.set_yticks([])
+    fig.tight_layout()
+    _savefig(fig, out / "catalogue.png")
+    plt.close(fig)
+    return True
+
+
 def plots(out: Path, rows, timings=None, study=None) -> None:
     import matplotlib
 
@@ -589,7 +699,11 @@ def write_outputs(out: Path, rows, *, timings=None, stats=None, store=None, task
         _write_csv(out / "timings.csv", timings, TIMING_COLUMNS)
         atomic_write(out / "timings.md", timings_markdown(rows, timings, stats))
     plots(out, rows, timings, study)
+    cat = catalogue_markdown(rows)
+    if cat:
+        atomic_write(out / "catalogue.md", "# ibrush map catalogue\n\n" + cat)
     if store is not None and tasks is not None:
+        contact_sheet(out, rows, store, tasks)
         label = dict(_cases(rows))
         first = {}
         for t, r in zip([t for t in tasks if t.is_cell], rows):

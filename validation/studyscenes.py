@@ -23,6 +23,7 @@ import numpy as np
 from ibrush.core.cache import memoize
 from ibrush.engine.visibility import Visibility, cache_key, compute_visibility
 from ibrush.geometry.scene import load_scene
+from ibrush.lighting.envmap import split_sharp
 from ibrush.lighting.model import Lighting, preset
 
 from .inputs import envmap_inputs
@@ -121,6 +122,28 @@ def _image(spec):
     if spec.lower().endswith((".exr", ".hdr")):
         return read_envmap(spec)
     return None
+
+
+def split_info(spec: str) -> dict:
+    """What the import keeps of an env-map lighting spec's map as sharp lights
+    (:func:`ibrush.lighting.envmap.split_sharp`'s info: ``n_discs``, ``n_regions``,
+    ``sharp_power_share``, ``lights`` ...; cached per process)."""
+    return _split_info(spec)
+
+
+@memoize(16)
+def _split_info(spec):
+    return split_sharp(original_image(spec))[2]
+
+
+def split_images(spec: str) -> tuple:
+    """``(image, remainder, taken)`` of an env-map lighting spec for pictures of the split: the
+    original map and the smooth remainder the L-SRBFs fit, ``(H, W, 3)``, and ``(H, W)`` bool, the
+    pixels the sharp lights took something from (a region's pixels, a disc's excess over its fill)."""
+    img = original_image(spec)
+    _, rem, _ = split_sharp(img)
+    d = np.abs(np.asarray(img, np.float64) - rem).sum(-1)
+    return img, rem, d > 1e-6 * max(float(np.asarray(img).sum(-1).max()), 1e-30)
 
 
 def lighting_key(L) -> str:
