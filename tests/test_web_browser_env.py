@@ -53,7 +53,7 @@ def test_20_import_env_and_mask_then_paint_group_scales(page, server, tmp_path):
     assert page.is_hidden("#env-msg")
     # what the import kept is said under the preview (issue 21): the sun's region and the fit of the rest
     kept = page.inner_text("#env-kept")
-    assert "sky.exr: 1 region(s) and 0 disc(s)" in kept and "642 L-SRBFs fit the rest" in kept, kept
+    assert "sky.exr: 1 region(s) and 0 disc(s)" in kept and "642 L-SRBFs chosen" in kept, kept
     page.set_input_files("#mask-file", str(mask))
     page.wait_for_function("window.ibrushApp.st.env.masked && window.ibrushEnv.overlay", timeout=30_000)
     settle(page)

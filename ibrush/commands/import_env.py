@@ -3,7 +3,8 @@
 The map (EXR or Radiance HDR, any size, 2:1) is loaded by the rule of :mod:`ibrush.lighting.lossy`
 (lossy-compression ringing clamped to 0, with a warning naming its texels and share of the power),
 split into its sharp lights (suns, the moon, lamps, windows: :func:`ibrush.lighting.split.split_sharp`;
-``--no-split`` turns that off) and a remainder fitted with L-SRBFs (642 by default) and, with
+``--no-split`` turns that off) and a remainder fitted with L-SRBFs (162, 642 or 2,562: the first whose fit meets the shading-error
+bound of :mod:`ibrush.lighting.lobe_count`, unless ``--count`` names one) and, with
 a mask, split into groups; the session folder holds the usual session files plus the original
 map and its fit, labels and group scales (:func:`ibrush.lighting.envmap.save_environment`). Then
 ``ibrush solve SESSION STROKES.json --out DIR`` edits it: one non-negative scale per group and
@@ -25,13 +26,13 @@ from pathlib import Path
 def cmd_import_env(args):
     from ..core.errors import IbrushError
     from ..geometry.scene import load_scene
-    from ..lighting.envmap import IMPORT_COUNT, import_environment, render_fit_error, save_environment
+    from ..lighting.envmap import import_environment, render_fit_error, save_environment
+    from ..lighting.lobe_count import COUNTS, choice_line
     from ..lighting.split import describe, light_line
     from ..session.model import Session
 
     sc = load_scene(args.scene)
-    args.count = IMPORT_COUNT if args.count is None else args.count
-    if args.count not in (162, 642, 2562):
+    if args.count is not None and args.count not in COUNTS:
         raise IbrushError("must be 162, 642 or 2562", field="--count")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -76,6 +77,8 @@ def cmd_import_env(args):
           + ("; the sharp lights are the map's own pixels (discs: the same power); the edges they leave in the "
              "remainder dominate that RMSE, not what a render sees (--render-error measures that)"
              if sp and sp["lights"] else ""))
+    if "count_choice" in info:
+        print(f"  lobe count: {choice_line(info['count_choice'])}")
     if "render_rel_rmse" in info:
         print(f"  rendering under the fit vs the original (Mitsuba direct): relative RMSE "
               f"{100 * info['render_rel_rmse']:.1f} % (reference noise {100 * info['reference_noise']:.1f} %)")
@@ -158,8 +161,8 @@ def register(sub):
     p.add_argument("--scene", required=True, help="scene .toml, mesh file, or built-in scene name")
     p.add_argument("--out", required=True, help="session folder to write")
     p.add_argument("--count", type=int, default=None,
-                   help="L-SRBFs of the fit (162, 642, 2562; default 642: within 1 %% of the map's lighting on the "
-                        "measured real maps, in about a second)")
+                   help="L-SRBFs of the fit (162, 642, 2562; default: the first of them whose fit meets the "
+                        "import's shading-error bound, ibrush.lighting.lobe_count)")
     p.add_argument("--fit-height", type=int, default=128, help="rows of the resampled map that is fitted")
     p.add_argument("--render-error", action="store_true",
                    help="also measure the rendering error of the fit through Mitsuba (a few seconds)")

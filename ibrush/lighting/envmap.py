@@ -1,7 +1,7 @@
 """Importing a lat-long HDR environment map, fitting L-SRBFs to it, and editing it through a mask.
 
 Fit (:func:`fit_lighting`): the map is area-resampled to ``fit_height x 2 fit_height`` (default
-128 x 256), then the non-negative coefficients of ``count`` uniform L-SRBFs (default 642 on import) minimise the continuous
+128 x 256), then the non-negative coefficients of ``count`` uniform L-SRBFs (on import 162, 642 or 2562, chosen by :mod:`ibrush.lighting.lobe_count`) minimise the continuous
 L2 error (:func:`ibrush.lighting.model.fit_latlong`: closed-form Gram matrix, active-set NNLS).
 
 Mask (:func:`load_mask`): an image of the map's aspect whose flat colors (or integer labels) mark
@@ -44,6 +44,7 @@ from ..core.tonemap import luminance
 from ..geometry import sphere
 from ..io.images import read_hdr_image, write_exr
 from ..io.mitsuba_scene import reference_dict, render
+from .lobe_count import COUNTS, choice_line, choose_count
 from .lossy import LoadReport, check_map
 from .model import Lighting, fit_latlong
 from .sharp import SharpLight, latlong_pixel_of as _pixel_of
@@ -226,25 +227,26 @@ class GroupedEnvironment:
         return (self.original * self.scales[self.labels]).astype(np.float32)
 
 
-#: the import's L-SRBF count: after the split, 642 lobes fit the remainder of every measured real map to
-#: within 0.8 % (the lighting alone, statue; 162: 3 %); 2562 gain nothing measurable and cost ~26 s of NNLS
+#: the import's L-SRBF count when the caller names one (``count=None``, the default, chooses 162 / 642 /
+#: 2562 by :func:`ibrush.lighting.lobe_count.choose_count`): after the split, 642 lobes fit the remainder of
+#: every measured real map to within 0.8 % (the lighting alone, statue; 162: 3 %); 2562 cost ~26 s of NNLS
 IMPORT_COUNT = 642
 
 
-def import_environment(map_path, mask_path=None, count: int = IMPORT_COUNT, fit_height: int = 128, *,
-                       split: bool = True, split_options: dict | None = None):
+def import_environment(map_path, mask_path=None, count: int | None = None, fit_height: int = 128, *,
+                       split: bool = True, split_options: dict | None = None, counts=COUNTS):
     """Load (the loading rule of :mod:`ibrush.lighting.lossy`), split (:func:`split_sharp`, unless
     ``split=False``), fit and group an env map; returns ``(GroupedEnvironment, info)``; ``info["load"]``
     is the :class:`~ibrush.lighting.lossy.LoadReport` as a dict (``message``: what was clamped)."""
     img, rep = load_envmap_report(map_path)
     env, info = import_image(img, mask_path, count, fit_height, split=split, split_options=split_options,
-                             source=str(map_path))
+                             source=str(map_path), counts=counts)
     info["load"] = rep.to_dict()
     return env, info
 
 
-def import_image(img, mask_path=None, count: int = IMPORT_COUNT, fit_height: int = 128, *, split: bool = True,
-                 split_options: dict | None = None, source: str = ""):
+def import_image(img, mask_path=None, count: int | None = None, fit_height: int = 128, *, split: bool = True,
+                 split_options: dict | None = None, source: str = "", counts=COUNTS):
     """:func:`import_environment` for a lat-long image ``(H, 2H, 3)`` (checked by :func:`check_latlong`).
 
     ``info``: the fit's (:func:`fit_lighting`), ``split`` (:func:`ibrush.lighting.split.split_sharp`'s
@@ -252,12 +254,19 @@ def import_image(img, mask_path=None, count: int = IMPORT_COUNT, fit_height: int
     at ``fit_height`` rows: what the fit is responsible for; the sharp lights are the map's own pixels, or
     a disc of the same power), ``map_rel_rmse_256`` (the whole lighting against the whole map at 256 rows; a
     sun's few hot pixels dominate it, so it says little about renders), ``power_ratio``, ``groups``,
-    ``lobes_per_group``, ``summary`` (one line: what was kept), maybe ``warning``."""
+    ``lobes_per_group``, ``summary`` (one line: what was kept), maybe ``warning``. ``count=None`` chooses
+    the lobe count (:func:`ibrush.lighting.lobe_count.choose_count`: the first of ``counts`` (162 / 642 /
+    2562) whose fit meets the shading-error bound; ``info["count_choice"]`` says which and what it cost)."""
     img = check_latlong(img)
     labels = load_mask(mask_path, img.shape[:2]) if mask_path else np.zeros(img.shape[:2], np.int32)
     t0 = time.perf_counter()
     lights, rem, sinfo = split_sharp(img, **(split_options or {})) if split else ([], img, None)
-    L, info = fit_lighting(rem, count, fit_height)
+    if count is None:
+        L, info = choose_count(lambda r, n: fit_lighting(r, n, fit_height), rem, img, counts=counts,
+                                resample=resample)
+    else:
+        L, info = fit_lighting(rem, count, fit_height)
+    count = info["count"]
     if sinfo is not None:
         info["split"] = sinfo
         info["split_seconds"] = time.perf_counter() - t0 - info["seconds"]
@@ -277,7 +286,9 @@ def import_image(img, mask_path=None, count: int = IMPORT_COUNT, fit_height: int
     info["groups"] = G
     info["lobes_per_group"] = np.bincount(groups, minlength=G).tolist()
     info["summary"] = (describe(sinfo) if sinfo is not None else "no split (the whole map is fitted with L-SRBFs)") \
-        + f"; {count} L-SRBFs fit the rest (relative RMSE {info['map_rel_rmse_resampled']:.1%} of it) in {info['seconds']:.1f} s"
+        + (f"; {choice_line(info['count_choice'])}" if "count_choice" in info else
+           f"; {count} L-SRBFs fit the rest (relative RMSE {info['map_rel_rmse_resampled']:.1%} of it) in "
+           f"{info['seconds']:.1f} s")
     if (np.bincount(groups, minlength=G) == 0).any():
         empty = np.nonzero(np.bincount(groups, minlength=G) == 0)[0].tolist()
         info["warning"] = f"mask groups {empty} contain no L-SRBF centre and cannot be edited"

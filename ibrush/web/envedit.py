@@ -35,9 +35,10 @@ from ..lighting.envmap import (
     srbf_groups,
 )
 
-#: the web app's fit: 642 L-SRBFs on a 64 x 128 resampling (0.8 s for a 1k map on this machine;
-#: 2562 lobes took 21 s, too slow for an interactive import; the CLI uses 2562)
-WEB_FIT_COUNT = 642
+#: the web app's fit: 162 or 642 L-SRBFs (the first whose fit meets the shading-error bound,
+#: :mod:`ibrush.lighting.lobe_count`) on a 64 x 128 resampling (642: 0.8 s for a 1k map on this machine;
+#: 2562 lobes took 21 s, too slow for an interactive import; the CLI may choose 2562)
+WEB_FIT_COUNTS = (162, 642)
 WEB_FIT_HEIGHT = 64
 KEY = re.compile(r"^[0-9a-f]{16}$")
 OVERLAY_SIZE = (256, 128)  # the lat-long preview canvas
@@ -91,7 +92,7 @@ def import_map(data: bytes, suffix: str, name: str, max_pixels: int):
                               f"{int(np.sqrt(max_pixels / 2))})")
         # the sun and lamps are split off as sharp lights, as ibrush import-env does (the session
         # stores each region's pixels once in its npz)
-        return import_environment(p, None, count=WEB_FIT_COUNT, fit_height=WEB_FIT_HEIGHT)
+        return import_environment(p, None, counts=WEB_FIT_COUNTS, fit_height=WEB_FIT_HEIGHT)
 
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / f"upload{suffix}"
