@@ -259,3 +259,39 @@ def test_study_file_folder_of_maps(tmp_path):
         parse_study({"study": {"scenes": ["sphere"], "lighting_cases": [{"folder": "gone"}]}}, base=tmp_path)
     cat = load_study(Path(__file__).parents[1] / "validation" / "studies" / "maps.toml")
     assert cat.scenes == ["statue", "teapot"]
+
+
+def test_map_catalogue_run_writes_its_table_and_contact_sheet(tmp_path):
+    """A lighting-case folder run at vertex_spp = 0 (the map catalogue's settings; it divided by zero
+    before) writes catalogue.md (what the split kept, PRT and the lighting alone against the original,
+    the shadow region) and the contact sheet catalogue.png, one row per map."""
+    import numpy as np
+    from PIL import Image
+
+    from ibrush.geometry import sphere
+    from ibrush.io.images import write_exr
+    from validation.study import run_study
+    from validation.studyfile import parse_study
+
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    d = sphere.latlong_pixel_directions(32, 64)
+    sun = np.exp(2000.0 * (d @ np.array([0.3, 0.8, 0.52]) / np.linalg.norm([0.3, 0.8, 0.52]) - 1.0))
+    write_exr(maps / "sun.exr", (0.2 + 200.0 * sun[..., None] * np.ones(3)).astype(np.float32))
+    write_exr(maps / "flat.exr", np.full((32, 64, 3), 0.5, np.float32))
+    st = parse_study({"study": {"kind": "accuracy", "scenes": ["sphere"], "lightings": ["scene"],
+                                "lighting_cases": [{"folder": "maps"}], "seeds": [[1, 2]], "spp": 2,
+                                "vertex_spp": 0, "resolution": [16, 16]},
+                      "settings": {"defaults": {"visibility_resolution": 8, "transfer_resolution": 4,
+                                                "t_srbfs": 162}, "sweep": {}}}, base=tmp_path)
+    out = tmp_path / "out"
+    rows, _ = run_study(st, out, scheduler="serial", progress=False, log=None)
+    assert [r["value"] for r in rows] == ["flat", "sun"]
+    table = (out / "catalogue.md").read_text()
+    lines = [ln for ln in table.splitlines() if ln.startswith("| flat") or ln.startswith("| sun")]
+    assert len(lines) == 2 and "| flat | 0 + 0, 0.0 % |" in lines[0]
+    assert lines[1].startswith("| sun |") and "0 + 0" not in lines[1]  # the sun is kept as a sharp light
+    assert "sphere: the lighting alone" in table
+    assert all(np.isfinite(float(r["original_rel_rmse"])) for r in rows)
+    w, h = Image.open(out / "catalogue.png").size
+    assert h > 100 and w > 2 * h  # two map rows of six panels
