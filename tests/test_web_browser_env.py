@@ -46,14 +46,16 @@ def test_20_import_env_and_mask_then_paint_group_scales(page, server, tmp_path):
     assert page.is_disabled("#mask-button")
 
     page.set_input_files("#envmap-file", str(sky))
-    page.wait_for_function("window.ibrushApp.st.env && window.ibrushApp.st.lighting.n === 642", timeout=60_000)
+    # the import chooses 162 lobes here (issue 21): the sun holds 43 % of the power, the sky is smooth
+    page.wait_for_function("window.ibrushApp.st.env && window.ibrushApp.st.lighting.n === 162", timeout=60_000)
     # the session's new state can reach the page (WebSocket) before the upload's HTTP reply ends the busy
     # indicator: wait for that reply, then the indicator must be gone and no error shown
     page.wait_for_function("document.getElementById('env-busy').hidden", timeout=20_000)
     assert page.is_hidden("#env-msg")
     # what the import kept is said under the preview (issue 21): the sun's region and the fit of the rest
     kept = page.inner_text("#env-kept")
-    assert "sky.exr: 1 region(s) and 0 disc(s)" in kept and "642 L-SRBFs chosen" in kept, kept
+    assert "sky.exr: 1 region(s) and 0 disc(s)" in kept, kept
+    assert "162 L-SRBFs chosen (within the 1 % shading-error bound" in kept, kept
     page.set_input_files("#mask-file", str(mask))
     page.wait_for_function("window.ibrushApp.st.env.masked && window.ibrushEnv.overlay", timeout=30_000)
     settle(page)

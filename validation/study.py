@@ -92,7 +92,8 @@ SETTING_COLUMNS = ["t_srbfs", "projection", "visibility_resolution", "transfer_r
 METRIC_COLUMNS = ["rel_rmse", "rel_rmse_noise_corrected", "p50", "p95", "p99", "vertex_rel_rmse", "shadow_rel_rmse",
                   "highlight_rel_rmse", "reference_noise", "vertex_reference_noise", "original_rel_rmse",
                   "original_fit_rel_rmse", "original_noise", "original_rel_rmse_noise_corrected",
-                  "original_fit_rel_rmse_noise_corrected", "original_shadow_rel_rmse", "original_shadow_rel_rmse_noise_corrected", "sharp_discs",
+                  "original_fit_rel_rmse_noise_corrected", "original_shadow_rel_rmse",
+                  "original_shadow_rel_rmse_noise_corrected", "sharp_discs",
                   "sharp_regions", "sharp_power_share"]
 COLUMNS = KEY_COLUMNS + SETTING_COLUMNS + METRIC_COLUMNS + ["spp", "n_vertices", "bounds"]
 TIMING_COLUMNS = KEY_COLUMNS + ["precompute_s", "view_s", "lighting_s", "cell_s", "reference_s", "visibility_s"]
@@ -226,7 +227,8 @@ def reference_task(store, task) -> dict:
     metrics.blocked_light(sc, L, geo)
     t_geo = time.perf_counter() - t0
     store.put_npz("refs", task.key, geo_hit=geo.hit, geo_points=geo.points, geo_normals=geo.normals,
-                  geo_part=geo.part, geo_face=geo.face, seconds=np.array(ref.seconds + (vref.seconds if vref else 0.0) + t_geo))
+                  geo_part=geo.part, geo_face=geo.face,
+                  seconds=np.array(ref.seconds + (vref.seconds if vref else 0.0) + t_geo))
     return {}
 
 
@@ -301,10 +303,12 @@ def cell_task(store, task) -> dict:
         store.put_npz("catalogue", task.key, prt=ev.prt_rgb.astype(np.float32),
                       original=original.rgb.astype(np.float32), obj=ev.obj)
     metrics_ = {**extra, "rel_rmse": im["rel_rmse"], "rel_rmse_noise_corrected": im["rel_rmse_noise_corrected"],
-                **im["pixel_rel_error"], "vertex_rel_rmse": ev.summary.get("vertices", {}).get("rel_rmse", float("nan")),
+                **im["pixel_rel_error"],
+                "vertex_rel_rmse": ev.summary.get("vertices", {}).get("rel_rmse", float("nan")),
                 "shadow_rel_rmse": im.get("shadow", {}).get("rel_rmse", float("nan")),
                 "highlight_rel_rmse": im.get("highlight", {}).get("rel_rmse", float("nan")),
-                "reference_noise": ref.noise, "vertex_reference_noise": vref.noise if vref else float("nan"), "spp": ref.spp,
+                "reference_noise": ref.noise, "vertex_reference_noise": vref.noise if vref else float("nan"),
+                "spp": ref.spp,
                 "n_vertices": sc.n_vertices}
     row = {**s["row"], **{k: st[k] for k in SETTING_COLUMNS}, **metrics_}
     timings = {**s["row"], "precompute_s": pre, "view_s": t_view, "lighting_s": t_light, "reference_s": t_ref,

@@ -3,8 +3,8 @@
 The map (EXR or Radiance HDR, any size, 2:1) is loaded by the rule of :mod:`ibrush.lighting.lossy`
 (lossy-compression ringing clamped to 0, with a warning naming its texels and share of the power),
 split into its sharp lights (suns, the moon, lamps, windows: :func:`ibrush.lighting.split.split_sharp`;
-``--no-split`` turns that off) and a remainder fitted with L-SRBFs (162, 642 or 2,562: the first whose fit meets the shading-error
-bound of :mod:`ibrush.lighting.lobe_count`, unless ``--count`` names one) and, with
+``--no-split`` turns that off) and a remainder fitted with L-SRBFs (162, 642 or 2,562: the first whose fit
+meets the shading-error bound of :mod:`ibrush.lighting.lobe_count`, unless ``--count`` names one) and, with
 a mask, split into groups; the session folder holds the usual session files plus the original
 map and its fit, labels and group scales (:func:`ibrush.lighting.envmap.save_environment`). Then
 ``ibrush solve SESSION STROKES.json --out DIR`` edits it: one non-negative scale per group and

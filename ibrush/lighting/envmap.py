@@ -1,7 +1,8 @@
 """Importing a lat-long HDR environment map, fitting L-SRBFs to it, and editing it through a mask.
 
 Fit (:func:`fit_lighting`): the map is area-resampled to ``fit_height x 2 fit_height`` (default
-128 x 256), then the non-negative coefficients of ``count`` uniform L-SRBFs (on import 162, 642 or 2562, chosen by :mod:`ibrush.lighting.lobe_count`) minimise the continuous
+128 x 256), then the non-negative coefficients of ``count`` uniform L-SRBFs (on import 162, 642 or 2562,
+chosen by :mod:`ibrush.lighting.lobe_count`) minimise the continuous
 L2 error (:func:`ibrush.lighting.model.fit_latlong`: closed-form Gram matrix, active-set NNLS).
 
 Mask (:func:`load_mask`): an image of the map's aspect whose flat colors (or integer labels) mark
@@ -227,9 +228,9 @@ class GroupedEnvironment:
         return (self.original * self.scales[self.labels]).astype(np.float32)
 
 
-#: the import's L-SRBF count when the caller names one (``count=None``, the default, chooses 162 / 642 /
-#: 2562 by :func:`ibrush.lighting.lobe_count.choose_count`): after the split, 642 lobes fit the remainder of
-#: every measured real map to within 0.8 % (the lighting alone, statue; 162: 3 %); 2562 cost ~26 s of NNLS
+#: the import's fixed L-SRBF count before it chose one (kept for callers that name it; ``count=None``, the
+#: default, chooses 162 / 642 / 2562 by :func:`ibrush.lighting.lobe_count.choose_count`): after the split,
+#: 642 lobes fit the remainder of every measured real map to within 1.4 % (the lighting alone)
 IMPORT_COUNT = 642
 
 
@@ -261,6 +262,7 @@ def import_image(img, mask_path=None, count: int | None = None, fit_height: int 
     labels = load_mask(mask_path, img.shape[:2]) if mask_path else np.zeros(img.shape[:2], np.int32)
     t0 = time.perf_counter()
     lights, rem, sinfo = split_sharp(img, **(split_options or {})) if split else ([], img, None)
+    t_split = time.perf_counter() - t0
     if count is None:
         L, info = choose_count(lambda r, n: fit_lighting(r, n, fit_height), rem, img, counts=counts,
                                 resample=resample)
@@ -269,7 +271,7 @@ def import_image(img, mask_path=None, count: int | None = None, fit_height: int 
     count = info["count"]
     if sinfo is not None:
         info["split"] = sinfo
-        info["split_seconds"] = time.perf_counter() - t0 - info["seconds"]
+        info["split_seconds"] = t_split
     groups = srbf_groups(L, labels)
     G = int(labels.max()) + 1
     sharp, sharp_groups = [], []
