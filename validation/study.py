@@ -27,7 +27,12 @@ under the generated ``sunsky`` map (:mod:`validation.sunsky`), both imported as 
 (sharp regions split off, the rest on the L-SRBFs, :func:`validation.inputs.envmap_inputs`);
 these rows also hold ``original_rel_rmse`` (PRT against Mitsuba under the *original* map) and
 ``original_fit_rel_rmse`` (Mitsuba under the approximation against Mitsuba under the original),
-with the original reference's noise. ``--only lighting`` runs just these.
+with the original reference's noise, the shadow region against the original and what the split
+kept (``sharp_discs``, ``sharp_regions``, ``sharp_power_share``). ``--only lighting`` runs just these;
+a study file's ``{ folder = ... }`` lighting case is a folder of maps, and the run then also writes
+the map catalogue: ``catalogue.md`` (one row per map, both noise-corrected and raw) and
+``catalogue.png`` (each map, its split, PRT beside Mitsuba under the original;
+``validation/studies/maps.toml``, issue 21).
 
 It runs as a graph of tasks (:mod:`validation.distributed`) on a Dask ``LocalCluster`` sized to
 this machine by default, on an existing cluster with ``--scheduler tcp://HOST:8786``, or in this
@@ -285,15 +290,16 @@ def cell_task(store, task) -> dict:
         original = render_reference(sc, cases.original_image(s["original"]), spp=s["spp"], seeds=tuple(s["seeds"]))
         original.measure_noise(ev.obj)
         prt_vs = metrics.rel_rmse(ev.prt_rgb, original.rgb, ev.obj)
+        fit_vs = metrics.rel_rmse(ref.rgb, original.rgb, ev.obj)
         shadow = ev.arrays["shadow"]
         s_err = metrics.rel_rmse(ev.prt_rgb, original.rgb, shadow) if shadow.any() else float("nan")
         split = cases.split_info(s["original"])
         extra = {"original_rel_rmse": prt_vs,
-                 "original_fit_rel_rmse": metrics.rel_rmse(ref.rgb, original.rgb, ev.obj),
+                 "original_fit_rel_rmse": fit_vs,
                  "original_noise": original.noise,
                  "original_rel_rmse_noise_corrected": metrics.noise_corrected(prt_vs, original.noise),
                  "original_fit_rel_rmse_noise_corrected": metrics.noise_corrected(
-                     metrics.rel_rmse(ref.rgb, original.rgb, ev.obj), float(np.hypot(ref.noise, original.noise))),
+                     fit_vs, float(np.hypot(ref.noise, original.noise))),
                  "original_shadow_rel_rmse": s_err,
                  "original_shadow_rel_rmse_noise_corrected": metrics.noise_corrected(
                      s_err, ReferenceNoise.of(original, shadow)) if shadow.any() else float("nan"),
@@ -693,7 +699,8 @@ def _write_csv(path, rows, columns) -> None:
 
 def write_outputs(out: Path, rows, *, timings=None, stats=None, store=None, tasks=None, study=None) -> None:
     """``results.csv``, ``results.md``, ``error_vs_parameter.png``, ``compare_*.png`` (identical for the
-    same study file and seeds however it ran) and ``timings.csv``, ``timings.md``, ``time_vs_error.png``."""
+    same study file and seeds however it ran), ``timings.csv``, ``timings.md``, ``time_vs_error.png`` and,
+    with lighting cases, ``catalogue.md`` and ``catalogue.png``."""
     out = Path(out)
     if not rows:
         return
