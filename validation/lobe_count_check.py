@@ -11,7 +11,6 @@ table on stdout.
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
 import numpy as np
@@ -34,8 +33,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scene", default="statue")
     args = ap.parse_args(argv)
     sc = small_scene(args.scene, resolution=(args.size, args.size))
-    print(f"| map | count | proxy: diffuse | glossy | the lighting alone, {args.scene} (raw) | fit s |")
-    print("|---|---:|---:|---:|---:|---:|")
+    print(f"| map | count | proxy: diffuse | glossy | the lighting alone, {args.scene} (raw) |")
+    print("|---|---:|---:|---:|---:|")
     for p in sorted(Path(args.maps).glob("*")):
         if p.suffix.lower() not in (".exr", ".hdr"):
             continue
@@ -45,9 +44,7 @@ def main(argv=None) -> int:
         obj = metrics.object_mask(orig.alpha)
         orig.measure_noise(obj)
         for n in args.counts:
-            t0 = time.perf_counter()
             L, _ = fit_lighting(rem, n, 128)
-            t_fit = time.perf_counter() - t0
             e = shading_error(L.to_latlong(PROXY_HEIGHT, 2 * PROXY_HEIGHT), resample(rem, PROXY_HEIGHT),
                               resample(img, PROXY_HEIGHT))
             L.sharp = lights
@@ -56,7 +53,7 @@ def main(argv=None) -> int:
             raw = metrics.rel_rmse(ap_.rgb, orig.rgb, obj)
             nc = metrics.noise_corrected(raw, float(np.hypot(ap_.noise, orig.noise)))
             print(f"| {p.stem} | {n} | {100 * e['diffuse']:.2f} | {100 * e['glossy']:.2f} | {100 * nc:.2f} "
-                  f"({100 * raw:.2f}) | {t_fit:.1f} |", flush=True)
+                  f"({100 * raw:.2f}) |", flush=True)
     return 0
 
 
