@@ -128,6 +128,27 @@ def cubemap_directions(res: int) -> tuple[np.ndarray, np.ndarray]:
     return d.copy(), w.copy()
 
 
+def cubemap_texel_of(directions, res: int) -> np.ndarray:
+    """Flat index ``(m,)`` int64 of the texel of a ``res`` cube map (the order of
+    :func:`cubemap_directions`) that holds each direction ``(m, 3)`` (any length, not zero): the face of
+    the largest absolute coordinate (ties to the earlier face), then the texel of the face coordinates.
+
+    >>> d, _ = cubemap_directions(4)
+    >>> bool((cubemap_texel_of(d, 4) == np.arange(96)).all())
+    True
+    """
+    d = np.asarray(directions, np.float64).reshape(-1, 3)
+    axis = np.argmax(np.abs(d), axis=1)
+    face = 2 * axis + (d[np.arange(len(d)), axis] < 0)
+    major, ua, va = (_CUBE_FACES[face, k] for k in range(3))
+    dm = np.einsum("ij,ij->i", d, major)
+    s = np.einsum("ij,ij->i", d, ua) / dm
+    t = np.einsum("ij,ij->i", d, va) / dm
+    j = np.clip(((s + 1.0) * 0.5 * res).astype(np.int64), 0, res - 1)
+    i = np.clip(((t + 1.0) * 0.5 * res).astype(np.int64), 0, res - 1)
+    return (face * res + i) * res + j
+
+
 def cubemap_downsample_index(res: int, factor: int) -> np.ndarray:
     """For each texel of a ``res`` cube map, the index of the coarse texel of a
     ``res // factor`` map that contains it. Shape ``(6 res^2,)`` int64."""
