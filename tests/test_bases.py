@@ -186,3 +186,27 @@ def test_multiscale_fit_of_a_dictionary_lobe():
     P = srbf.single_integral(L.bandwidths)[:, None] * L.coeffs
     assert P[big, 0] > 0.9 * P[:, 0].sum()
     assert np.allclose(P.sum(0), maps.MapSamples.of(img).power(), rtol=0.05)
+
+
+# --------------------------------------------------------------------------- on the engine
+def test_engine_relighting_is_the_quadrature_of_the_approximated_map():
+    """Through the study's engine path, ``sum_j t_j l_j`` equals ``sum_d T(d) dOmega L~(d)`` with ``L~`` the
+    approximation at the transfer directions: for SH by linearity, for Haar with every term by orthonormality."""
+    from ibrush.engine.transfer import TransferEngine
+    from ibrush.engine.visibility import compute_visibility
+    from validation.bases import linear_radiance
+    from validation.scenes import small_scene
+
+    sc = small_scene("glossy_sphere", resolution=(16, 16))
+    eng = TransferEngine(sc, compute_visibility(sc, 8, use_cache=False, progress=False), transfer_resolution=8,
+                         projection="direct", t_count=162)
+    eye = np.array(sc.camera.origin, float)
+    rng = np.random.default_rng(6)
+    img = rng.gamma(1.0, size=(32, 64, 3))
+    samples, colors, front = eng.transfer_samples(eye)
+    for ap in (make("sh", 3).fit(img), haar.HaarBasis(8, k=6 * 64).fit(img)):
+        I, _, _ = linear_radiance(eng, ap, eye)
+        Ld = ap.evaluate(eng.dirs)                                          # (D, 3)
+        want = sum(colors[k, front] * (samples[k].astype(np.float64) @ Ld) for k in range(len(samples)))
+        assert np.allclose(I[front], want, rtol=1e-4, atol=1e-6 * np.abs(want).max()), ap.basis
+        assert not I[~front].any()

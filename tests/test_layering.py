@@ -37,7 +37,7 @@ DEFERRED = {
     "bpy": "Blender: optional, its own interpreter", "mathutils": "Blender",
     "playwright": "headless Chromium: optional",
     "numpy": "numpy._core / numpy.core: the huge-page switch of either numpy major version (alloc.py)",
-    "validation": "the reference renders and studies: only `ibrush validate`, `ibrush check` and `ibrush demo` load them",
+    "validation": "the reference renders and studies: only `ibrush validate`, `ibrush check`, `ibrush demo` and `ibrush study` load them",
 }
 
 

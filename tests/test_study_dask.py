@@ -119,26 +119,24 @@ def test_two_workers_equal_serial(serial, client, tmp_path):
     _same(serial[0], tmp_path)
 
 
-def test_killed_worker_same_result(serial, client, tmp_path):
-    from validation.store import Store
-    from validation.study import run_study
-
+def run_killing_a_worker(run, client, store, first_kinds):
+    """``run()`` in a thread; once an object of one of ``first_kinds`` is in ``store`` and a worker is busy with
+    another task, SIGKILL that worker. Returns what ``run`` returned."""
     done = {}
 
     def go():
         try:
-            done["result"] = run_study(tiny_study(), tmp_path, client=client, progress=False, log=None)
+            done["result"] = run()
         except BaseException as exc:  # surfaced below
             done["error"] = exc
 
     th = threading.Thread(target=go)
     th.start()
-    store = Store(tmp_path)
     killed = None
     t_end = time.time() + 120
     while time.time() < t_end and killed is None and th.is_alive():
         busy = [w for w, keys in client.processing().items() if keys]
-        if store.keys("refs", "npz") or store.keys("visibility", "npz"):
+        if any(store.keys(k, "npz") for k in first_kinds):
             if busy:  # a result is in the store and a worker is in the middle of another task: kill it
                 pid = client.run(os.getpid, workers=[busy[0]])[busy[0]]
                 os.kill(pid, signal.SIGKILL)
@@ -147,7 +145,15 @@ def test_killed_worker_same_result(serial, client, tmp_path):
     th.join(300)
     assert killed is not None, "the run finished before a worker could be killed"
     assert "error" not in done, done.get("error")
-    rows, stats = done["result"]
+    return done["result"]
+
+
+def test_killed_worker_same_result(serial, client, tmp_path):
+    from validation.store import Store
+    from validation.study import run_study
+
+    rows, stats = run_killing_a_worker(lambda: run_study(tiny_study(), tmp_path, client=client, progress=False,
+                                                         log=None), client, Store(tmp_path), ("refs", "visibility"))
     assert rows == serial[1]
     _same(serial[0], tmp_path)
     # every task finished exactly once (counted from the store's log, not from what the client heard):
@@ -178,6 +184,107 @@ def test_cached_rerun_renders_nothing(serial, client, tmp_path):
     new = {k: sum(after[w][k] - before[w][k] for w in after) for k in ("render", "image", "vertex")}
     assert new == {"render": 1, "image": 0, "vertex": 0}  # the cell's PRT image only; references from the store
     _same(serial[0], tmp_path)
+
+
+# --------------------------------------------------------------------------- the bases study (issue 24)
+BASES_OUTPUTS = ("results.csv", "results.md", "error_sphere_sunsky.png")
+BASES_TASKS = {"visibility": 1, "basesrefs": 1, "fits": 4, "basescells": 4}
+
+
+def tiny_bases_study():
+    from validation.bases import parse_bases_study
+
+    return parse_bases_study({
+        "study": {"kind": "bases", "scenes": ["glossy_sphere"], "maps": ["sunsky"], "spp": 2, "resolution": [24, 24],
+                  "visibility_resolution": 32},
+        "bases": {"sh": [2], "haar32": [12], "srbf": [42], "sg": [1]}}, file="tiny_bases.toml")
+
+
+@pytest.fixture(scope="module")
+def bases_serial(tmp_path_factory):
+    from validation.bases import run_study
+
+    out = tmp_path_factory.mktemp("bases_serial")
+    rows, stats = run_study(tiny_bases_study(), out, scheduler="serial", progress=False, log=None)
+    assert stats.computed == BASES_TASKS
+    return out, rows
+
+
+def _same_bases(a, b):
+    for f in BASES_OUTPUTS:
+        assert (a / f.replace("sphere", "glossy_sphere")).read_bytes() == \
+            (b / f.replace("sphere", "glossy_sphere")).read_bytes(), f
+
+
+def test_bases_tiny_study_shape(bases_serial):
+    out, rows = bases_serial
+    assert [(r["scene"], r["map"], r["basis"], r["value"]) for r in rows] == [
+        ("glossy_sphere", "sunsky", b, v) for b, v in (("sh", "2"), ("haar32", "12"), ("srbf", "42"), ("sg", "1"))]
+    assert [r["terms"] for r in rows] == ["4", "12", "42", "1"]
+    assert [r["transfer_floats"] for r in rows] == ["4", "6144", "42", "1"]
+    for r in rows:
+        for part in ("total", "lighting", "transfer"):
+            assert 0 < float(r[f"{part}_object"]) < 10, (r["basis"], part)
+        assert 0 < float(r["noise_original"]) < 1
+    text = (out / "results.md").read_text()
+    assert "### glossy_sphere / sunsky" in text and text.count("\n| sh | order 2 |") == 1
+    assert "relight_s" in (out / "timings.csv").read_text().splitlines()[0]
+
+
+def test_bases_two_workers_equal_serial(bases_serial, client, tmp_path):
+    from validation.bases import run_study
+
+    rows, stats = run_study(tiny_bases_study(), tmp_path, client=client, progress=False, log=None)
+    assert stats.computed == BASES_TASKS and rows == bases_serial[1]
+    _same_bases(bases_serial[0], tmp_path)
+
+
+def test_bases_killed_worker_same_result(bases_serial, client, tmp_path):
+    from validation.bases import run_study
+    from validation.store import Store
+
+    rows, stats = run_killing_a_worker(lambda: run_study(tiny_bases_study(), tmp_path, client=client, progress=False,
+                                                         log=None), client, Store(tmp_path), ("visibility", "fits"))
+    assert rows == bases_serial[1]
+    _same_bases(bases_serial[0], tmp_path)
+    assert stats.computed == BASES_TASKS and stats.repeated == []
+
+
+def test_bases_study_file_errors(tmp_path, capsys):
+    from validation.bases import main
+
+    head = '[study]\nkind = "bases"\nscenes = ["sphere"]\nmaps = ["sunsky"]\n'
+    cases = [
+        (head + '[bases]\nsh = [20]\n', "field 'bases.sh[0]'"),
+        (head + '[bases]\nhaar32 = ["1x"]\n', "field 'bases.haar32[0]'"),
+        (head + '[bases]\nwavelets = [1]\n', "field 'bases.wavelets[0]'"),
+        (head + 'visibility_resolution = 32\n[bases]\nhaar64 = ["1%"]\n', "field 'bases.haar64[0]'"),
+        (head + 'seeds = [3, 3]\n[bases]\nsh = [2]\n', "field 'study.seeds'"),
+        ('[study]\nkind = "bases"\nscenes = ["sphere"]\nmaps = ["warm_key_cool_fill"]\n[bases]\nsh = [2]\n',
+         "field 'study.maps[0]'"),
+        (head, "field 'bases'"),
+    ]
+    for i, (text, expected) in enumerate(cases):
+        f = tmp_path / f"b{i}.toml"
+        f.write_text(text)
+        out = tmp_path / f"out{i}"
+        assert main(["--study", str(f), "--out", str(out), "--scheduler", "serial"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"error: {f}") and expected in err and len(err.splitlines()) == 1, err
+        assert not out.exists()
+
+
+def test_bases_builtin_study_file():
+    from validation.bases import BUILTIN, SMALL, load_bases_study, small_study
+
+    st = load_bases_study(BUILTIN)
+    names = [b for b, _ in st.bases]
+    assert set(names) == {"sh", "haar32", "haar64", "srbf", "sg", "sharp", "multiscale"}
+    assert "sunsky" in [m.label for m in st.maps] and st.visibility_resolution == 64
+    if len(st.maps) > 1:  # ../shared/data is there: the studio map, three web maps, the bunny scan
+        assert len(st.scenes) >= 3 and len(st.maps) >= 4 and "studio" in [m.label for m in st.maps]
+    small = small_study()
+    assert [m.label for m in small.maps] == SMALL["maps"] and len(small.bases) == sum(map(len, SMALL["bases"].values()))
 
 
 # --------------------------------------------------------------------------- study files, no rendering
