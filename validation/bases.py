@@ -78,7 +78,7 @@ SRBF_ENGINE = {"t_count": 642, "transfer_resolution": 8, "projection": "least_sq
 #: vertices per block of transfer samples (a 6 x 64^2 block of 256 vertices is 25 MB per colour component)
 BLOCK = 256
 #: what ``ibrush study bases`` runs: one scene and map, a few settings of every basis (under 5 minutes on 2 cores)
-SMALL = {"scenes": ["statue"], "maps": ["sunsky"], "spp": 64, "resolution": [96, 96],
+SMALL = {"scenes": ["statue"], "maps": ["sunsky"], "spp": 64, "resolution": [96, 96], "visibility_resolution": 32,
          "bases": {"sh": [2, 4, 8], "haar32": ["0.1%", "1%"], "srbf": [162], "sg": [1, 5], "sharp": [162],
                    "multiscale": [1]}}
 REGIONS = ("object", "shadow", "highlight")
@@ -575,7 +575,8 @@ def small_study(scene=None, lighting=None) -> BasesStudy:
     mesh file / validation scene name, an env map file or ``"sunsky"``)."""
     d = {"study": {"kind": "bases", "name": "small bases study", "scenes": [scene] if scene else SMALL["scenes"],
                    "maps": [lighting] if lighting else SMALL["maps"], "spp": SMALL["spp"],
-                   "resolution": SMALL["resolution"]}, "bases": SMALL["bases"]}
+                   "resolution": SMALL["resolution"], "visibility_resolution": SMALL["visibility_resolution"]},
+         "bases": SMALL["bases"]}
     return parse_bases_study(d, file="ibrush study bases", base=Path.cwd())
 
 
