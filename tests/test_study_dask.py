@@ -274,6 +274,19 @@ def test_bases_study_file_errors(tmp_path, capsys):
         assert not out.exists()
 
 
+def test_ibrush_study_bases_input_errors(tmp_path, capsys):
+    from ibrush.cli import main
+
+    for argv, expected in ((["--lighting", str(tmp_path / "none.exr")], "study.maps[0]"),
+                           (["--scene", str(tmp_path / "none.ply")], "study.scenes[0]"),
+                           (["--study", "validation/studies/bases.toml", "--scene", "statue"], "--study")):
+        out = tmp_path / "out"
+        assert main(["study", "bases", "--out", str(out), *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("error:") and expected in err and len(err.splitlines()) == 1, err
+        assert not out.exists()
+
+
 def test_bases_builtin_study_file():
     from validation.bases import BUILTIN, SMALL, load_bases_study, small_study
 

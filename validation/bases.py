@@ -509,6 +509,31 @@ def markdown(rows, timings=None, study=None) -> str:
     return "\n".join(lines)
 
 
+def summary_markdown(rows) -> str:
+    """One row per basis and setting: the median and the largest noise-corrected error over every scene and map
+    (object pixels: total, lighting alone, transfer; the cast-shadow and highlight pixels: total)."""
+    keys = list(dict.fromkeys((r["basis"], r["value"]) for r in rows))
+    n_cases = len(_cases(rows))
+    lines = [f"### Over all {n_cases} scene / map cases", "",
+             "Noise-corrected object-pixel relRMSE in %, median (largest) over the cases.", "",
+             "| basis | setting | terms (median) | storage | total | lighting | transfer | shadow total | "
+             "highlight total |", "|---|---|---|---|---|---|---|---|---|"]
+    for b, v in keys:
+        rs = [r for r in rows if (r["basis"], r["value"]) == (b, v)]
+
+        def stat(col):
+            x = np.array([_f(r, col) for r in rs])
+            x = x[np.isfinite(x)]
+            return "–" if not len(x) else f"{100 * np.median(x):.2f} ({100 * x.max():.2f})"
+
+        terms = np.median([_f(r, "terms") for r in rs])
+        lines.append(f"| {b} | {v} | {terms:.0f} | {rs[0]['transfer_floats']} | "
+                     f"{stat('total_object_noise_corrected')} | {stat('lighting_object_noise_corrected')} | "
+                     f"{stat('transfer_object_noise_corrected')} | {stat('total_shadow_noise_corrected')} | "
+                     f"{stat('total_highlight_noise_corrected')} |")
+    return "\n".join(lines) + "\n"
+
+
 def _savefig(fig, path) -> None:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90, metadata={"Software": None})
@@ -566,7 +591,8 @@ def write_outputs(out: Path, rows, timings, study=None) -> None:
     _write_csv(out / "results.csv", rows, COLUMNS)
     _write_csv(out / "timings.csv", timings, TIMING_COLUMNS)
     title = study.name if study is not None else "bases study"
-    atomic_write(out / "results.md", f"# ibrush: {title}\n\n" + markdown(rows, timings, study))
+    atomic_write(out / "results.md", f"# ibrush: {title}\n\n" + summary_markdown(rows) + "\n"
+                 + markdown(rows, timings, study))
     plots(out, rows, timings)
 
 
