@@ -39,8 +39,6 @@ dashed: the lighting alone). Times (``timings.csv``) are wall-clock on whatever 
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import sys
 import time
 from dataclasses import dataclass, field
@@ -65,7 +63,8 @@ from .distributed import Task, run_graph, summary_line
 from .reference import ENV_HEIGHT, render_reference
 from .scenes import SCENES
 from .store import Store, content_key
-from .studyfile import STUDIES, _lighting, _scene
+from .study import _f, _fmt, _mitsuba_version, _savefig, _write_csv
+from .studyfile import STUDIES, _err, _lighting, _scene
 
 #: the built-in study file
 BUILTIN = STUDIES / "bases.toml"
@@ -109,10 +108,6 @@ class BasesStudy:
     visibility_resolution: int = VISIBILITY_RESOLUTION
     file: str = ""
     labels: dict = field(default_factory=dict)  # scene spec -> short name
-
-
-def _err(msg, file, fld):
-    return IbrushError(msg, file=file, field=fld)
 
 
 def parse_bases_study(d: dict, file: str = "<study>", base: Path | None = None) -> BasesStudy:
@@ -231,10 +226,6 @@ def map_image(spec: str) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- the graph
-def _mitsuba() -> str:
-    return version("mitsuba")
-
-
 def _image_key(spec: str) -> str:
     return content_key({}, map_image(spec).astype(np.float32))
 
@@ -260,7 +251,7 @@ def build_tasks(study: BasesStudy) -> list:
         for m in study.maps:
             ikey = _image_key(m.spec)
             rkey = add(Task(content_key({"what": "bases reference", "scene": sdesc, "image": ikey, "spp": study.spp,
-                                         "seeds": list(study.seeds), "mitsuba": _mitsuba()}),
+                                         "seeds": list(study.seeds), "mitsuba": _mitsuba_version()}),
                             "basesrefs", "npz", "validation.bases:reference_task",
                             {"scene": sspec, "image": m.spec, "spp": study.spp, "seeds": list(study.seeds)}, (),
                             f"reference {study.labels.get(name, name)} / {m.label}"))
@@ -430,17 +421,6 @@ def cell_task(store, task) -> dict:
 
 
 # --------------------------------------------------------------------------- running and outputs
-def _fmt(v):
-    if isinstance(v, (float, np.floating)):
-        return f"{float(v):.6g}"
-    return "" if v is None else str(v)
-
-
-def _f(r, k):
-    try:
-        return float(r[k])
-    except (KeyError, ValueError, TypeError):
-        return float("nan")
 
 
 def run_study(study: BasesStudy, out, *, store=None, scheduler="serial", n_workers=None, progress=True,
@@ -462,14 +442,6 @@ def run_study(study: BasesStudy, out, *, store=None, scheduler="serial", n_worke
     write_outputs(out, rows, timings, study)
     return rows, stats
 
-
-def _write_csv(path, rows, columns) -> None:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: r.get(k, "") for k in columns})
-    atomic_write(Path(path), buf.getvalue())
 
 
 def _pct(x) -> str:
@@ -533,11 +505,6 @@ def summary_markdown(rows) -> str:
                      f"{stat('total_highlight_noise_corrected')} |")
     return "\n".join(lines) + "\n"
 
-
-def _savefig(fig, path) -> None:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, metadata={"Software": None})
-    atomic_write(path, buf.getvalue())
 
 
 def _slug(x: str) -> str:
