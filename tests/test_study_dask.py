@@ -187,39 +187,49 @@ def test_cached_rerun_renders_nothing(serial, client, tmp_path):
 
 
 # --------------------------------------------------------------------------- the bases study (issue 24)
-BASES_OUTPUTS = ("results.csv", "results.md", "error_sphere_sunsky.png")
+BASES_OUTPUTS = ("results.csv", "results.md", "error_glossy_sphere_tinysky.png")
 BASES_TASKS = {"visibility": 1, "basesrefs": 1, "fits": 4, "basescells": 4}
 
 
-def tiny_bases_study():
+def tiny_bases_study(map_path):
+    """A glossy sphere under a 32-row sun and sky (``map_path``), 24 x 24 pixels, 2 spp, four bases."""
     from validation.bases import parse_bases_study
 
     return parse_bases_study({
-        "study": {"kind": "bases", "scenes": ["glossy_sphere"], "maps": ["sunsky"], "spp": 2, "resolution": [24, 24],
-                  "visibility_resolution": 32},
+        "study": {"kind": "bases", "scenes": ["glossy_sphere"], "maps": [str(map_path)], "spp": 2,
+                  "resolution": [24, 24], "visibility_resolution": 32},
         "bases": {"sh": [2], "haar32": [12], "srbf": [42], "sg": [1]}}, file="tiny_bases.toml")
 
 
 @pytest.fixture(scope="module")
-def bases_serial(tmp_path_factory):
+def tiny_map(tmp_path_factory):
+    from ibrush.io.images import write_exr
+    from validation.sunsky import sunsky_latlong
+
+    path = tmp_path_factory.mktemp("tinysky") / "tinysky.exr"
+    write_exr(path, sunsky_latlong(32))
+    return path
+
+
+@pytest.fixture(scope="module")
+def bases_serial(tmp_path_factory, tiny_map):
     from validation.bases import run_study
 
     out = tmp_path_factory.mktemp("bases_serial")
-    rows, stats = run_study(tiny_bases_study(), out, scheduler="serial", progress=False, log=None)
+    rows, stats = run_study(tiny_bases_study(tiny_map), out, scheduler="serial", progress=False, log=None)
     assert stats.computed == BASES_TASKS
     return out, rows
 
 
 def _same_bases(a, b):
     for f in BASES_OUTPUTS:
-        assert (a / f.replace("sphere", "glossy_sphere")).read_bytes() == \
-            (b / f.replace("sphere", "glossy_sphere")).read_bytes(), f
+        assert (a / f).read_bytes() == (b / f).read_bytes(), f
 
 
 def test_bases_tiny_study_shape(bases_serial):
     out, rows = bases_serial
     assert [(r["scene"], r["map"], r["basis"], r["value"]) for r in rows] == [
-        ("glossy_sphere", "sunsky", b, v) for b, v in (("sh", "2"), ("haar32", "12"), ("srbf", "42"), ("sg", "1"))]
+        ("glossy_sphere", "tinysky", b, v) for b, v in (("sh", "2"), ("haar32", "12"), ("srbf", "42"), ("sg", "1"))]
     assert [r["terms"] for r in rows] == ["4", "12", "42", "1"]
     assert [r["transfer_floats"] for r in rows] == ["4", "6144", "42", "1"]
     for r in rows:
@@ -227,24 +237,25 @@ def test_bases_tiny_study_shape(bases_serial):
             assert 0 < float(r[f"{part}_object"]) < 10, (r["basis"], part)
         assert 0 < float(r["noise_original"]) < 1
     text = (out / "results.md").read_text()
-    assert "### glossy_sphere / sunsky" in text and text.count("\n| sh | order 2 |") == 1
+    assert "### glossy_sphere / tinysky" in text and text.count("\n| sh | order 2 |") == 1
     assert "relight_s" in (out / "timings.csv").read_text().splitlines()[0]
 
 
-def test_bases_two_workers_equal_serial(bases_serial, client, tmp_path):
+def test_bases_two_workers_equal_serial(bases_serial, tiny_map, client, tmp_path):
     from validation.bases import run_study
 
-    rows, stats = run_study(tiny_bases_study(), tmp_path, client=client, progress=False, log=None)
+    rows, stats = run_study(tiny_bases_study(tiny_map), tmp_path, client=client, progress=False, log=None)
     assert stats.computed == BASES_TASKS and rows == bases_serial[1]
     _same_bases(bases_serial[0], tmp_path)
 
 
-def test_bases_killed_worker_same_result(bases_serial, client, tmp_path):
+def test_bases_killed_worker_same_result(bases_serial, tiny_map, client, tmp_path):
     from validation.bases import run_study
     from validation.store import Store
 
-    rows, stats = run_killing_a_worker(lambda: run_study(tiny_bases_study(), tmp_path, client=client, progress=False,
-                                                         log=None), client, Store(tmp_path), ("visibility", "fits"))
+    rows, stats = run_killing_a_worker(lambda: run_study(tiny_bases_study(tiny_map), tmp_path, client=client,
+                                                         progress=False, log=None),
+                                       client, Store(tmp_path), ("visibility", "fits"))
     assert rows == bases_serial[1]
     _same_bases(bases_serial[0], tmp_path)
     assert stats.computed == BASES_TASKS and stats.repeated == []
