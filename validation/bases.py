@@ -76,6 +76,9 @@ LINEAR_TRANSFER_RESOLUTION = 32
 SRBF_ENGINE = {"t_count": 642, "transfer_resolution": 8, "projection": "least_squares"}
 #: vertices per block of transfer samples (a 6 x 64^2 block of 256 vertices is 25 MB per colour component)
 BLOCK = 256
+#: revision of a basis's fit, part of its store key: bumped when the fit changes (2: the free Gaussians fitted to
+#: the blurred map, the multi-scale fit scaled to the map's power)
+FIT_REVISION = {"sg": 2, "multiscale": 2}
 #: what ``ibrush study bases`` runs: one scene and map, a few settings of every basis (under 5 minutes on 2 cores)
 SMALL = {"scenes": ["statue"], "maps": ["sunsky"], "spp": 64, "resolution": [96, 96], "visibility_resolution": 32,
          "bases": {"sh": [2, 4, 8], "haar32": ["0.1%", "1%"], "srbf": [162], "sg": [1, 5], "sharp": [162],
@@ -256,8 +259,10 @@ def build_tasks(study: BasesStudy) -> list:
                             {"scene": sspec, "image": m.spec, "spp": study.spp, "seeds": list(study.seeds)}, (),
                             f"reference {study.labels.get(name, name)} / {m.label}"))
             for bname, value in study.bases:
-                fkey = add(Task(content_key({"what": "basis fit", "image": ikey, "basis": bname, "value": value,
-                                             "ibrush": version("ibrush")}),
+                fdesc = {"what": "basis fit", "image": ikey, "basis": bname, "value": value, "ibrush": version("ibrush")}
+                if bname in FIT_REVISION:
+                    fdesc["revision"] = FIT_REVISION[bname]
+                fkey = add(Task(content_key(fdesc),
                                 "fits", "npz", "validation.bases:fit_task",
                                 {"image": m.spec, "basis": bname, "value": value}, (), f"fit {m.label} {bname}={value}"))
                 row = {"scene": study.labels.get(name, name), "map": m.label, "basis": bname, "value": str(value)}

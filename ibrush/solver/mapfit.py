@@ -12,7 +12,9 @@ generation to the KKT point) and price per unit power per level:
 angles, ``P_j = int G_j`` and ``g0`` the largest gradient of the data term at ``x = 0`` over the lobes and
 channels (so ``mu`` is dimensionless: a fraction of the strongest lobe's pull), plus a ridge of :data:`RIDGE` of the
 largest diagonal of the normal equations (overlapping lobes in float32 are otherwise rank-deficient). Finer lobes enter only
-where the map's detail pays for them. The result is rendered as the engine renders a multi-scale solution
+where the map's detail pays for them. An L2 fit of a light narrower than the lobes matches its peak and so
+over-estimates its power (twice, for a point under one lobe: :func:`ibrush.lighting.model.fit_latlong`), so the
+fit is finally scaled per channel to the map's power (lobes and fine region together). The result is rendered as the engine renders a multi-scale solution
 (:meth:`ibrush.solver.multiscale.MultiscaleSolver.engine_lighting`): the levels the PRT view resolves as
 lobes, the finer ones rasterised into one grid-quadrature region light (:func:`~ibrush.solver.multiscale.fine_region`).
 """
@@ -65,6 +67,9 @@ def fit_multiscale(img, levels=MAP_LEVELS, mu: float = MAP_MU, height: int = FIT
     X = np.zeros((len(C), 3))
     for c in range(3):
         X[:, c], _ = lawson_hanson(A, Y[:, c] * sw, lin, quad, scale=P)
+    have = (P[:, None] * X).sum(0)
+    want = (sw * sw) @ Y
+    X *= np.where(have > 0, want / np.maximum(have, 1e-300), 0.0)[None, :]
     coarse = np.isin(LV, [i for i, n in enumerate(levels) if n in PRT_LEVELS])
     L = Lighting(C[coarse], B[coarse], X[coarse], name="multiscale map fit", n_base=int(coarse.sum()))
     fine = np.nonzero(~coarse & (X.max(1) > 0))[0]

@@ -4,13 +4,20 @@ A lobe is ibrush's SRBF ``G(w; xi, lam) = exp(lam (w . xi - 1))`` (:mod:`ibrush.
 centre and bandwidth; the map ``L~(w) = sum_j a_j G_j(w)``, ``a_j >= 0``.
 
 Fit (:class:`GaussianBasis`, deterministic): the map area-averaged to :data:`FIT_HEIGHT` rows (power-preserving,
-:func:`~ibrush.lighting.bases.maps.downsample`); lobes placed one at a time where the residual is brightest,
-each with the bandwidth (of :data:`INIT_BANDWIDTHS`) that removes the most residual energy, all amplitudes
-re-solved by NNLS after each; then every centre, bandwidth and amplitude refined together by
+:func:`~ibrush.lighting.bases.maps.downsample`); lobes placed one at a time at the centre and bandwidth that
+remove the most residual energy (a matched filter: ``<R, G>^2 / <G, G>`` over the centres of
+:data:`CANDIDATES` icosphere directions and the residual's brightest pixel, and every bandwidth of
+:data:`INIT_BANDWIDTHS`; placing a lobe at the brightest pixel alone put every lobe on the sun), all
+amplitudes re-solved by NNLS after each; then every centre, bandwidth and amplitude refined together by
 ``scipy.optimize.least_squares`` (trust-region reflective, analytic Jacobian) on the solid-angle-weighted L2
-error over the pixels (the map norm), and the amplitudes solved once more. Bandwidths are bounded by what the
-fitting grid resolves (a lobe about a pixel wide: :func:`max_bandwidth`), so a 0.5 degree sun becomes a lobe
-of the fit pixel's width, its power kept.
+error over the pixels (the map norm), and the amplitudes solved once more. The L2 error is taken between the
+map and the lobe sum both *blurred* by a normalised Gaussian of bandwidth ``lam_b = max_bandwidth / BLUR``
+(as :func:`ibrush.lighting.model.fit_latlong` band-limits its fit): unblurred, a 0.5 degree sun is one pixel
+that no lobe matches, its residual keeps the most energy and every lobe goes to it. A blurred lobe is again a
+Gaussian, ``G(lam) * K(lam_b) = (mu / lam) G(mu)``, ``mu = lam lam_b / (lam + lam_b)`` (small-angle rule), so
+the fit runs on ``mu <= MAX_BLURRED lam_b`` and converts back; a sun becomes one narrow lobe, its power kept.
+Measured on the generated sun and sky (64 rows): the blurred map's relative L2 error is 5.0 % with 5 lobes and
+6.0 % with 13 (:data:`MAX_EVALUATIONS` stops the 91-parameter refinement early).
 
 Transfer: ``t_xj = sum_d T_x(d) dOmega_d G_j(d) s_j`` with ``s_j = int G_j / sum_d G_j(d) dOmega_d``: each lobe's
 column is scaled so the quadrature integrates the lobe to its closed-form power (a lobe narrower than the
@@ -35,6 +42,13 @@ FIT_HEIGHT = 64
 #: bandwidths tried when a lobe is placed
 INIT_BANDWIDTHS = (1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0)
 MIN_BANDWIDTH = 0.25
+#: the fit compares the map and the lobes blurred by a normalised Gaussian of bandwidth max_bandwidth / BLUR
+BLUR = 4.0
+#: bound of a blurred lobe's bandwidth, as a fraction of the blur's (a fitted lobe is then at most 1 / (1 - this)
+#: times the blur's bandwidth: a blurred sun is matched by one lobe)
+MAX_BLURRED = 0.95
+#: icosphere directions tried as the centre of a new lobe (besides the residual's brightest pixel)
+CANDIDATES = 642
 #: function evaluations of the joint refinement
 MAX_EVALUATIONS = 40
 
@@ -103,15 +117,19 @@ def _initial(dirs, sw, L, n, lam_max):
     C, B = np.zeros((0, 3)), np.zeros(0)
     R = L.copy()
     a = np.zeros((0, 3))
+    ico = sphere.icosphere_directions(CANDIDATES)
     for _ in range(n):
-        p = int(np.argmax(luminance(np.maximum(R, 0.0))))
-        c = dirs[p]
-        G = srbf.evaluate(dirs, np.repeat(c[None, :], len(cands), 0), cands)  # (P, nb)
-        gr = (G * omega[:, None]).T @ np.maximum(R, 0.0)                   # (nb, 3) <R, G>
-        gg = srbf.single_integral(2.0 * cands)                             # <G, G>
-        gain = (gr ** 2).sum(1) / gg
-        C = np.vstack([C, c])
-        B = np.append(B, cands[int(np.argmax(gain))])
+        Rp = np.maximum(R, 0.0) * omega[:, None]
+        centres = np.vstack([ico, dirs[int(np.argmax(luminance(np.maximum(R, 0.0))))]])
+        best = (-1.0, None, None)
+        for lam in cands:
+            gr = srbf.evaluate(dirs, centres, lam).T @ Rp                  # (candidates, 3) <R, G>
+            gain = (gr ** 2).sum(1) / srbf.single_integral(2.0 * lam)
+            j = int(np.argmax(gain))
+            if gain[j] > best[0]:
+                best = (float(gain[j]), centres[j], lam)
+        C = np.vstack([C, best[1]])
+        B = np.append(B, best[2])
         Gall = srbf.evaluate(dirs, C, B)
         a = _amplitudes(Gall, sw, L)
         R = L - Gall @ a
@@ -126,8 +144,9 @@ def fit_gaussians(img, n: int, height: int = FIT_HEIGHT, max_nfev: int = MAX_EVA
     h, w = small.shape[:2]
     dirs = sphere.latlong_pixel_directions(h, w).reshape(-1, 3)
     sw = np.sqrt(sphere.latlong_pixel_solid_angles(h, w).reshape(-1))
-    L = small.reshape(-1, 3)
-    lam_max = max_bandwidth(h)
+    lam_b = max_bandwidth(h) / BLUR
+    L = _blurred(dirs, sw * sw, small.reshape(-1, 3), lam_b)
+    lam_max = MAX_BLURRED * lam_b          # blurred lobes: mu = lam lam_b / (lam + lam_b) < lam_b
     C, B, a = _initial(dirs, sw, L, int(n), lam_max)
     P = len(dirs)
 
@@ -169,9 +188,19 @@ def fit_gaussians(img, n: int, height: int = FIT_HEIGHT, max_nfev: int = MAX_EVA
     x0 = np.clip(x0, lo, hi)
     res = least_squares(residual, x0, jac=jacobian, bounds=(lo, hi), method="trf", x_scale="jac",
                         max_nfev=int(max_nfev), xtol=1e-8, ftol=1e-8)
-    c, _, lam, _, G, _ = model(res.x)
-    a = _amplitudes(G, sw, L)
-    return GaussianApproximation(c, lam, a)
+    c, _, mu, _, G, _ = model(res.x)
+    b = _amplitudes(G, sw, L)
+    lam = mu * lam_b / (lam_b - mu)        # the lobes before the blur (small-angle rule, module docstring)
+    return GaussianApproximation(c, lam, b * (lam / mu)[:, None])
+
+
+def _blurred(dirs, omega, L, lam_b) -> np.ndarray:
+    """``L (P, 3)`` on the pixels ``dirs`` convolved with the normalised Gaussian ``K(w) = G(w; ., lam_b) / int G``."""
+    out = np.empty_like(L)
+    wl = L * omega[:, None]
+    for s in range(0, len(dirs), 2048):
+        out[s:s + 2048] = np.exp(lam_b * (dirs[s:s + 2048] @ dirs.T - 1.0)) @ wl
+    return out / srbf.single_integral(lam_b)
 
 
 @dataclass(frozen=True)
