@@ -593,7 +593,7 @@ def main(argv=None) -> int:
         return 2
     t0 = time.perf_counter()
     rows, stats = run_study(study, Path(args.out), store=args.store, scheduler=args.scheduler, n_workers=args.workers)
-    print(summary_line(stats, len(rows)))
+    print(summary_line(stats, len(rows), "basescells"))
     print(f"wrote {args.out}/results.csv, results.md, timings.csv, error_*.png ({time.perf_counter() - t0:.0f} s)")
     return 0
 

@@ -279,8 +279,9 @@ def _run_dask(order, store, scheduler, n_workers, finished, stats, client, log):
             own_cluster.close()
 
 
-def summary_line(stats, n_rows: int) -> str:
-    n = stats.computed.get("cells", 0)
+def summary_line(stats, n_rows: int, kind: str = "cells") -> str:
+    """One line: how many of the ``n_rows`` cells (store objects of ``kind``) were computed, and the times."""
+    n = stats.computed.get(kind, 0)
     per = stats.total_compute_s / n if n else float("nan")
     return (f"{n} of {n_rows} cells computed ({stats.scheduler}, {stats.n_workers} worker(s)): "
             f"{per:.1f} s compute per cell, {stats.total_compute_s:.0f} s total compute "

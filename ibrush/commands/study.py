@@ -36,7 +36,7 @@ def cmd_study(args) -> int:
     rows, stats = bases.run_study(study, out, scheduler=args.scheduler, n_workers=args.workers,
                                   progress=not args.quiet, log=None if args.quiet else print)
     print((out / "results.md").read_text())
-    print(summary_line(stats, len(rows)))
+    print(summary_line(stats, len(rows), "basescells"))
     print(f"wrote {out}/results.md, results.csv, timings.csv, error_*.png ({time.perf_counter() - t0:.0f} s)")
     return 0
 
