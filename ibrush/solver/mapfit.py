@@ -11,12 +11,13 @@ generation to the KKT point) and price per unit power per level:
 (power-preserving, :func:`ibrush.lighting.bases.maps.downsample`), ``sw`` the square roots of their solid
 angles, ``P_j = int G_j`` and ``g0`` the largest gradient of the data term at ``x = 0`` over the lobes and
 channels (so ``mu`` is dimensionless: a fraction of the strongest lobe's pull), plus a ridge of :data:`RIDGE` of the
-largest diagonal of the normal equations (overlapping lobes in float32 are otherwise rank-deficient). Finer lobes enter only
-where the map's detail pays for them. An L2 fit of a light narrower than the lobes matches its peak and so
-over-estimates its power (twice, for a point under one lobe: :func:`ibrush.lighting.model.fit_latlong`), so the
-fit is finally scaled per channel to the map's power (lobes and fine region together). The result is rendered as the engine renders a multi-scale solution
-(:meth:`ibrush.solver.multiscale.MultiscaleSolver.engine_lighting`): the levels the PRT view resolves as
-lobes, the finer ones rasterised into one grid-quadrature region light (:func:`~ibrush.solver.multiscale.fine_region`).
+largest diagonal of the normal equations (overlapping lobes in float32 are otherwise rank-deficient). Finer
+lobes enter only where the map's detail pays for them. An L2 fit of a light narrower than the lobes matches its
+peak and so over-estimates its power (twice, for a point under one lobe: :func:`ibrush.lighting.model.fit_latlong`),
+so the fit is finally scaled per channel to the map's power (lobes and fine region together). The result is
+rendered as the engine renders a multi-scale solution
+(:meth:`ibrush.solver.multiscale.MultiscaleSolver.engine_lighting`): the levels the PRT view resolves as lobes,
+the finer ones rasterised into one grid-quadrature region light (:func:`~ibrush.solver.multiscale.fine_region`).
 """
 from __future__ import annotations
 
@@ -91,5 +92,6 @@ class MultiscaleBasis:
     def fit(self, img) -> LobeApproximation:
         L = fit_multiscale(img, tuple(self.levels), float(self.mu))
         n_fine = sum(len(s.pixels) for s in L.sharp)
-        return LobeApproximation(L, "multiscale", f"levels {'/'.join(map(str, self.levels))}, mu {self.mu:g}: "
-                                 f"{int(np.count_nonzero(L.coeffs.any(1)))} lobes + {n_fine} fine-region pixels", dense=False)
+        setting = (f"levels {'/'.join(map(str, self.levels))}, mu {self.mu:g}: "
+                   f"{int(np.count_nonzero(L.coeffs.any(1)))} lobes + {n_fine} fine-region pixels")
+        return LobeApproximation(L, "multiscale", setting, dense=False)

@@ -12,8 +12,9 @@ projection and product integrals of :class:`~ibrush.engine.transfer.TransferEngi
 ray-cast quadrature (:mod:`ibrush.engine.sharp_radiance`); Mitsuba gets the same Lighting (its regions copied
 pixel for pixel). ``project`` (the direct quadrature of the lobes) is offered for completeness.
 
-Terms: the lobes (all of a uniform grid; the non-zero ones of a sparse fit, ``dense=False``) plus the pixels of the sharp regions (what the lighting holds per channel); transfer stored
-per vertex: one number per lobe plus one per sharp light (its radiance is a fixed function of the vertex).
+Terms: the lobes (all of a uniform grid; the non-zero ones of a sparse fit, ``dense=False``) plus the pixels
+of the sharp regions (what the lighting holds per channel); transfer stored per vertex: one number per lobe
+plus one per sharp light (its radiance is a fixed function of the vertex).
 """
 from __future__ import annotations
 
