@@ -187,7 +187,7 @@ def test_cached_rerun_renders_nothing(serial, client, tmp_path):
 
 
 # --------------------------------------------------------------------------- the bases study (issue 24)
-BASES_OUTPUTS = ("results.csv", "results.md", "error_glossy_sphere_tinysky.png")
+BASES_OUTPUTS = ("results.csv", "results.md")  # the figure plots error against the measured relighting time
 BASES_TASKS = {"visibility": 1, "basesrefs": 1, "fits": 4, "basescells": 4}
 
 
@@ -222,8 +222,14 @@ def bases_serial(tmp_path_factory, tiny_map):
 
 
 def _same_bases(a, b):
+    """The results byte for byte; results.md's last column (a measured relighting time, ms) aside."""
+    def untimed(path):
+        text = path.read_text()
+        return text if path.suffix == ".csv" else "\n".join(
+            line.rsplit("|", 2)[0] if line.startswith("| ") else line for line in text.splitlines())
     for f in BASES_OUTPUTS:
-        assert (a / f).read_bytes() == (b / f).read_bytes(), f
+        assert untimed(a / f) == untimed(b / f), f
+    assert (b / "error_glossy_sphere_tinysky.png").stat().st_size > 0
 
 
 def test_bases_tiny_study_shape(bases_serial):

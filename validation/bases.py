@@ -55,6 +55,7 @@ from ibrush.engine.pipeline import render_prt
 from ibrush.engine.transfer import TransferEngine
 from ibrush.lighting.bases import catalog
 from ibrush.lighting.bases.lobes import LobeApproximation
+from ibrush.lighting.envmap import load_envmap
 from ibrush.solver.mapfit import MultiscaleBasis
 
 from . import metrics
@@ -214,18 +215,13 @@ def make_basis(name: str, value):
 
 @memoize(8)
 def map_image(spec: str) -> np.ndarray:
-    """The map ``(H, 2H, 3)`` float32 of a study map (``"sunsky"`` or an ``.exr`` / ``.hdr`` file). The web maps
-    of ``../shared/data`` are lossy and hold a few negative texels (0.001-6 % of their power, ringing next to
-    their lights), which ``ibrush.io.images.read_hdr_image`` refuses: here they are clamped to 0 (issue 21's
-    loading rule), and the clamped map is the study's original."""
+    """The map ``(H, 2H, 3)`` float32 of a study map (``"sunsky"`` or an ``.exr`` / ``.hdr`` file), read by
+    the library's loading rule (:func:`ibrush.lighting.envmap.load_envmap`: the web maps' lossy ringing
+    clamped to 0, a map with too much negative power refused); the clean map is the study's original.
+    (Not ``mi.Bitmap``: in a Dask worker process it hung before reading a byte.)"""
     if spec == "sunsky":
         return cases.original_image(spec)
-    mi = mitsuba()
-    bmp = mi.Bitmap(str(spec)).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32, srgb_gamma=False)
-    img = np.maximum(np.nan_to_num(np.array(bmp, np.float32), nan=0.0, posinf=0.0), 0.0)
-    if img.ndim != 3 or img.shape[1] != 2 * img.shape[0]:
-        raise IbrushError(f"expected a lat-long map (H, 2H), got {img.shape[:2]}", file=spec)
-    return img
+    return load_envmap(spec)
 
 
 # --------------------------------------------------------------------------- the graph
