@@ -56,14 +56,16 @@ def check_on_surface(scene, points, *, field: str = "points", tolerance: float =
 def check_in_view(camera: Camera, points, *, field: str = "points", image_margin: float | None = None,
                   what: str = "point") -> None:
     """An :class:`IbrushError` naming the first of ``points (n, 3)`` that ``camera`` does not see:
-    not in front of it (depth at most its ``near_clip``), or, with ``image_margin``, projected
+    not in front of it (its depth along the view axis at most 1e-3 of its distance: more than 89.94 degrees
+    off the axis, whatever the scene's scale; a 1e-4-wide scan is painted from 3e-4 away, inside the
+    default ``near_clip``), or, with ``image_margin``, projected
     outside the image grown on every side by that fraction of its longer side. A brush radius in
     pixels means nothing behind the camera (:func:`world_radii` would make it ~1e-12 world units)."""
     p = np.asarray(points, np.float64).reshape(-1, 3)
     if not len(p):
         return
     col, row, z = camera.project(p)
-    near = max(float(camera.near_clip), 1e-9)
+    near = 1e-3 * np.linalg.norm(p - np.asarray(camera.origin, np.float64), axis=1)
     bad = ~(z > near)
     if image_margin is not None:
         m = float(image_margin) * max(camera.width, camera.height)
@@ -72,7 +74,7 @@ def check_in_view(camera: Camera, points, *, field: str = "points", image_margin
     far = np.nonzero(bad)[0]
     if len(far):
         i = int(far[0])
-        where = ("behind the camera" if not z[i] > near else
+        where = ("behind the camera" if not z[i] > near[i] else
                  f"outside its {camera.width} x {camera.height} image (pixel {col[i]:.0f}, {row[i]:.0f})")
         raise IbrushError(f"the camera does not see {what} {i} ({', '.join(f'{x:.6g}' for x in p[i])}): it is "
                           f"{where}; paint with the camera the points were picked in",
