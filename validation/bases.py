@@ -47,7 +47,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ibrush.core.backend import mitsuba
 from ibrush.core.cache import atomic_write, memoize
 from ibrush.core.errors import IbrushError, read_user_toml
 from ibrush.engine.images import render_vertex_colors
