@@ -66,17 +66,21 @@ def shadow_check(pg, umbra: float = 20.0, margin_px: int = 8, with_mask: bool = 
     so large that nothing is shadowed (``B``); ``D = B - A`` is what the maps darken, in 8-bit levels.
     ``cast``: the fraction of the view's pixels darkened by more than ``umbra`` levels (a cast shadow
     is there); ``acne``: the fraction darkened by 3 levels or more farther than ``margin_px`` from any
-    such pixel (self-shadowing on lit surfaces: stripes, speckles); ``acne_max``: the largest
+    such pixel (self-shadowing on lit surfaces: stripes, speckles; ``A`` is drawn again after ``B`` and
+    the pair retaken, up to 5 times, until the lighting held still between them); ``acne_max``: the largest
     darkening there; ``penumbra_px``: pixels darkened by 3 to ``umbra`` levels per pixel darkened by
     more (the penumbra's share); with ``with_mask`` also ``"darkened"``: ``D >= 3`` ``(h, w)``."""
     from scipy.ndimage import binary_dilation
 
     v = "window.ibrushViewer"
     bias = pg.evaluate(f"{v}.uniforms.uShadowBias.value")
-    a = view_luminance(pg)
-    pg.evaluate(f"{v}.uniforms.uShadowBias.value = 1.0")
-    b = view_luminance(pg)
-    pg.evaluate(f"{v}.uniforms.uShadowBias.value = {bias}")
+    for _ in range(5):  # A and B must be drawn under the same lighting: a radiance frame that lands
+        a = view_luminance(pg)  # between them (a late solve under load) would read as acne
+        pg.evaluate(f"{v}.uniforms.uShadowBias.value = 1.0")
+        b = view_luminance(pg)
+        pg.evaluate(f"{v}.uniforms.uShadowBias.value = {bias}")
+        if (np.abs(view_luminance(pg) - a) >= 3).mean() < 1e-4:
+            break
     d = b - a
     dark = d > umbra
     far = ~binary_dilation(dark, iterations=margin_px)
