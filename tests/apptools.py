@@ -70,6 +70,16 @@ def open_session(client, scene: str = WEB_SCENE, timeout: float = 240, *, failed
     return sid, wait_ready(client, sid, timeout, failed_ok=failed_ok)
 
 
+#: what a request may change in a session: a refused or rolled-back one must leave all of it as it was
+SESSION_FIELDS = ("tonemap", "lighting", "strokes", "camera", "can_undo")
+
+
+def session_state(client, sid, extra: tuple = ()) -> dict:
+    """The session's :data:`SESSION_FIELDS` (and ``extra``) as ``GET /api/sessions/{sid}`` reports them."""
+    st = client.get(f"/api/sessions/{sid}").json()
+    return {k: st[k] for k in SESSION_FIELDS + tuple(extra)}
+
+
 def on_model(client, st, fracs):
     """The model's surface under canvas positions ``fracs`` (fractions of the canvas) of the page
     camera in state ``st``: the session's own loaded scene ray cast with ibrush's ray caster;

@@ -14,6 +14,7 @@ pytest.importorskip("fastapi")
 pytest.importorskip("httpx")
 
 from apptools import next_frame, on_model, open_session, paint, parse_frame, serve_app, wait_ready  # noqa: E402
+from apptools import session_state as _state  # noqa: E402
 from ibrush.web.catalog import SceneCatalog  # noqa: E402
 
 SCENE = "builtin:sphere"
@@ -142,11 +143,6 @@ def test_radiance_matches_the_engine(client, session, shared_engine):
 
 
 # ----------------------------------------------------------------------------- validation
-def _state(client, sid):
-    st = client.get(f"/api/sessions/{sid}").json()
-    return {k: st[k] for k in ("tonemap", "lighting", "strokes", "camera", "can_undo")}
-
-
 BAD_BODIES = [
     ("put", "/camera", {"camera": {"origin": [0, 0, 1], "target": [0, 0, 0], "up": [0, 1, 0], "fov": 500,
                                    "width": 100, "height": 100}}),

@@ -12,6 +12,7 @@ pytest.importorskip("fastapi")
 pytest.importorskip("httpx")
 
 from apptools import on_model, open_session, serve_app  # noqa: E402
+from apptools import session_state as _state  # noqa: E402
 
 SCENE = "builtin:sphere"
 
@@ -20,11 +21,6 @@ SCENE = "builtin:sphere"
 def client(session_root):
     with serve_app(session_root, SCENE, raise_server_exceptions=False) as c:
         yield c
-
-
-def _state(client, sid):
-    st = client.get(f"/api/sessions/{sid}").json()
-    return {k: st[k] for k in ("tonemap", "lighting", "strokes", "camera", "can_undo")}
 
 
 def _facing_away(cam: dict) -> dict:

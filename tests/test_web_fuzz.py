@@ -14,7 +14,7 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from apptools import make_app, open_session, serving  # noqa: E402
+from apptools import make_app, open_session, serving, session_state  # noqa: E402
 
 SCENE = "builtin:sphere"
 EXAMPLES = 4  # per operation: bounded, the whole file stays well under a minute on 2 cores
@@ -37,8 +37,7 @@ def fuzzed():
 
 
 def _state(client, sid):
-    st_ = client.get(f"/api/sessions/{sid}").json()
-    return {k: st_[k] for k in ("tonemap", "lighting", "strokes", "camera", "can_undo", "background")}
+    return session_state(client, sid, ("background",))
 
 
 def test_the_schema_links_a_painted_stroke_to_its_edits():

@@ -12,6 +12,7 @@ pytest.importorskip("fastapi")
 pytest.importorskip("httpx")
 
 from apptools import on_model, open_session, serve_app  # noqa: E402
+from apptools import session_state as _state  # noqa: E402
 from ibrush.web.catalog import SceneCatalog  # noqa: E402
 from ibrush.web.models import MAX_ENVMAP_BYTES  # noqa: E402
 
@@ -22,11 +23,6 @@ SCENE = "builtin:sphere"
 def client(session_root):
     with serve_app(session_root, SCENE, raise_server_exceptions=False) as c:
         yield c
-
-
-def _state(client, sid):
-    st = client.get(f"/api/sessions/{sid}").json()
-    return {k: st[k] for k in ("tonemap", "lighting", "strokes", "camera", "can_undo")}
 
 
 def test_chunked_upload_over_the_limit_is_413(client, session):
