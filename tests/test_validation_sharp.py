@@ -41,6 +41,22 @@ def test_envmap_inputs_split_the_sun_off():
     assert plain.lighting.sharp == [] and "split" not in plain.env_fit_error
 
 
+def test_envmap_inputs_choose_the_lobe_count_of_a_sky_black_below_the_horizon():
+    """Without a count the validation input takes the import's rule: 162 lobes leak the sky's light below
+    the horizon (the proxy over 1 %), so a finer grid is kept; a given count is used as it is."""
+    from ibrush.lighting.lobe_count import PROXY_BOUND
+    from validation.inputs import envmap_inputs, resolve
+
+    img = sunsky_latlong(128)
+    inp = envmap_inputs(img, name="sky")
+    ch = inp.env_fit_error["count_choice"]
+    assert ch["tried"][0]["count"] == 162 and ch["tried"][0]["proxy"] > PROXY_BOUND
+    assert ch["met"] and ch["chosen"] > 162 and inp.lighting.n == ch["chosen"] == inp.env_fit_error["count"]
+    assert len(inp.lighting.sharp) == 1
+    assert "count_choice" not in envmap_inputs(img, 162).env_fit_error
+    assert resolve(None, "studio", None).lighting.n == 162   # a preset keeps its default
+
+
 def test_blocked_light_sees_the_shadow_of_a_sun(sphere_plane):
     from validation import metrics
 

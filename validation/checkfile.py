@@ -170,11 +170,12 @@ def resolve_scene(spec: str, file=None, f="scene", cache: dict | None = None):
     return sc
 
 
-def resolve_lighting(sc, scene_spec: str, spec, count: int = 162, file=None, f="lighting"):
-    """The :class:`validation.inputs.Inputs` of a lighting spec (the validation scenes' own by default)."""
+def resolve_lighting(sc, scene_spec: str, spec, count: int | None = 162, file=None, f="lighting"):
+    """The :class:`validation.inputs.Inputs` of a lighting spec (the validation scenes' own by default;
+    ``count``: as :func:`validation.inputs.resolve`'s)."""
     if spec is None and scene_spec.startswith("validation:"):
         name = scene_spec.split(":", 1)[1]
-        L = scene_lighting(name, count)
+        L = scene_lighting(name, count or 162)
         return Inputs(L, f"validation:{name}", "preset")
     if spec is not None:
         if spec not in preset_names() and not Path(spec).exists() and parse_spec(spec) is None:

@@ -44,6 +44,7 @@ def cmd_validate(args):
     from ..engine.pipeline import engine_for
     from ..geometry.camera import Camera
     from ..geometry.scene import load_scene
+    from ..lighting.lobe_count import choice_line
     from ..lighting.split import describe
 
     if args.spp < 1 or (args.vertex_spp is not None and args.vertex_spp < 0) or args.path_spp < 0:
@@ -97,6 +98,8 @@ def cmd_validate(args):
               f"{st['bound']} (max {st['max_delta_e']:.2f})")
     if (inp.env_fit_error or {}).get("load", {}).get("message"):
         print(f"  {'warning' if inp.env_fit_error['load']['shown'] else 'note'}: {inp.env_fit_error['load']['message']}")
+    if "count_choice" in (inp.env_fit_error or {}):
+        print(f"  {choice_line(inp.env_fit_error['count_choice'])}")
     if "split" in (inp.env_fit_error or {}):
         sp = inp.env_fit_error["split"]
         print(f"  sharp lights: {describe(sp)}; L-SRBFs fitted to the rest")
@@ -136,7 +139,9 @@ def register(sub):
     p.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"), help="image size (default: the "
                                                                                "camera's, at most --max-side)")
     p.add_argument("--max-side", type=int, default=256, help="longest image side when --resolution is not given")
-    p.add_argument("--l-srbfs", type=int, default=162, choices=(162, 642, 2562), help="L-SRBFs of a preset or env map")
+    p.add_argument("--l-srbfs", type=int, default=None, choices=(162, 642, 2562),
+                   help="L-SRBFs of a preset (default 162) or env map (default: the first count whose fit meets the "
+                        "import's shading-error bound, ibrush.lighting.lobe_count)")
     p.add_argument("--no-split", action="store_true", help="env maps: fit the whole map with L-SRBFs (no sharp "
                    "lights split off)")
     p.add_argument("--env-spp", type=int, default=0, help="spp of the reference under the original env map "
