@@ -251,6 +251,8 @@ def test_validate_command_envmap_input(tmp_path, capsys):
     assert rc == 0, capsys.readouterr().err
     s = json.loads((out / "report.json").read_text())
     assert s["input"]["kind"] == "envmap" and "srbf_fit" in s["input"] and "original_envmap" in s
+    ch = s["input"]["srbf_fit"]["count_choice"]   # no --l-srbfs: the import's rule chose the count
+    assert ch["chosen"] == s["engine"]["l_srbfs"] and "L-SRBFs chosen" in capsys.readouterr().out
 
 
 # --------------------------------------------------------------------------- study
