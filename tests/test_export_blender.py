@@ -156,6 +156,22 @@ def test_material_jobs_carry_mitsubas_own_numbers():
                                        "metallic": 0.5})
     assert [lb["fresnel"] for lb in job["specular"]] == ["PRINCIPLED_DIELECTRIC", "F82"] and not notes
     np.testing.assert_allclose(job["diffuse"]["color"], [0.45, 0.3, 0.15])
+    # principled: Disney's retro-reflection depends on l.v, which no view LUT x light profile carries, so an
+    # Oren-Nayar closure (Cycles' one diffuse closure that depends on l.v) takes part of the diffuse term;
+    # the azimuth-resolved kernel is fitted better and the two parts keep Mitsuba's albedo at every view
+    pr = {"type": "principled", "base_color": {"type": "rgb", "value": [0.2, 0.4, 0.7]}, "roughness": 0.4}
+    d = blender.material_job(pr)[0]["diffuse"]
+    on = d["oren_nayar"]
+    assert on["roughness"] in bm.RETRO_SIGMAS and np.shape(on["lut"]) == (bm.LUT_SIZE, 3)
+    white = dict(pr, base_color={"type": "rgb", "value": [1.0, 1.0, 1.0]})
+    split = bm.retro_split(white)
+    assert split["error"] < 0.75 * split["error_separable"]
+    want = (directional_albedo(white, mus) - directional_albedo(dict(pr, base_color={"type": "rgb", "value": [0.0] * 3}),
+                                                                mus))[:, 0]
+    stops = np.linspace(0, 1, bm.LUT_SIZE)
+    got = [np.interp(m, stops, np.array(d["lut"])[:, 0]) + np.interp(m, stops, np.array(on["lut"])[:, 0])
+           * bm._oren_nayar_albedo(on["roughness"], [m])[0] for m in mus]
+    np.testing.assert_allclose(got, want, rtol=0.01)
     job, notes = blender.material_job({"type": "principled", "base_color": [0.9, 0.6, 0.3], "clearcoat": 0.5})
     assert job["kind"] == "principled" and job["Coat Weight"] == 0.5 and "clearcoat" in notes[0]
     job, notes = blender.material_job({"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": 0.8}})

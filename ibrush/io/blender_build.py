@@ -107,8 +107,9 @@ def _add(nt, a, b, x, y):
 
 
 def _diffuse(nt, d):
-    """colour x LUT(mu_view) x (c Lambert + sum_j s_j Diffuse Toon_j); without a LUT the colour alone,
-    without a light profile Lambert alone."""
+    """colour x LUT(mu_view) x (c Lambert + sum_j s_j Diffuse Toon_j) (+ colour x LUT_on(mu_view) x an
+    Oren-Nayar Diffuse BSDF with ``d["oren_nayar"]``); without a LUT the colour alone, without a light
+    profile Lambert alone."""
     view = None
     if d.get("lut"):
         mul = nt.nodes.new("ShaderNodeVectorMath")
@@ -133,6 +134,18 @@ def _diffuse(nt, d):
         toon.inputs["Smooth"].default_value = float(smooth)
         nt.links.new(_scaled(nt, view, d["color"], scale, -400, 600 + 150 * j), toon.inputs["Color"])
         shader = _add(nt, shader, toon.outputs["BSDF"], 0, 600 + 150 * j)
+    on = d.get("oren_nayar")
+    if on:   # colour x LUT_on(mu_view) x an Oren-Nayar Diffuse BSDF (principled's retro-reflection)
+        mul = nt.nodes.new("ShaderNodeVectorMath")
+        mul.operation = "MULTIPLY"
+        mul.location = (-400, 0)
+        mul.inputs[1].default_value = tuple(float(v) for v in d["color"])
+        nt.links.new(_view_lut(nt, on["lut"], -1000, 0), mul.inputs[0])
+        rough = nt.nodes.new("ShaderNodeBsdfDiffuse")
+        rough.location = (-200, 0)
+        rough.inputs["Roughness"].default_value = float(on["roughness"])
+        nt.links.new(mul.outputs["Vector"], rough.inputs["Color"])
+        shader = _add(nt, shader, rough.outputs["BSDF"], 0, 0)
     return shader
 
 

@@ -4,7 +4,8 @@ a node tree inside Blender (``build_material``), made so that Cycles renders Mit
 Why not one Principled BSDF (measured causes, docs/exports.md "Materials"): Mitsuba's ``roughplastic``
 diffuse loses light under its single-scatter coating (a white base keeps 0.66 at GGX alpha 0.3)
 while Principled conserves energy (+33 to +44 %); Mitsuba's ``principled`` adds its diffuse on top of
-the specular lobe while Cycles weights it by one minus the specular albedo (-5 to -7 %); gold's
+the specular lobe while Cycles weights it by one minus the specular albedo (-5 to -7 %), and its
+retro-reflection depends on ``l . v`` (+3.1 % under a grazing side sun with a separable recipe); gold's
 complex Fresnel in blue rises earlier than Principled's Schlick / F82 from F0 (-1.5 to -6 %). So a
 job is built from parts that each match one of Mitsuba's terms, with Mitsuba's own numbers
 (:mod:`ibrush.materials.albedo`) baked in:
@@ -17,7 +18,10 @@ job is built from parts that each match one of Mitsuba's terms, with Mitsuba's o
     * ``D = {"color": [r, g, b], "lut": [[a_r, a_g, a_b] x n] (optional), "light": {"lambert": c,
       "toon": [[size, smooth, scale], ...]} (optional)}``: colour x LUT(N . I) (a linear Color Ramp
       of Mitsuba's diffuse-part albedo per unit base at ``mu_view = k / (n - 1)``) x (``c`` Lambert +
-      Diffuse Toon lobes that rebuild Mitsuba's light-side factor, :func:`light_profile`).
+      Diffuse Toon lobes that rebuild Mitsuba's light-side factor, :func:`light_profile`); principled's also
+      ``"oren_nayar": {"roughness": sigma, "lut": [[b_r, b_g, b_b] x n]}``: colour x LUT_on(N . I) x an
+      Oren-Nayar Diffuse BSDF, which carries the azimuthal part of Disney's retro-reflection
+      (:func:`retro_split`).
     * lobes: ``{"fresnel": "PRINCIPLED_DIELECTRIC", "ior", "roughness", "weight"}`` (a black-base
       Principled BSDF: GGX with the exact dielectric Fresnel; a Metallic BSDF with extinction 0 is *not*
       a dielectric in Cycles 4.5, +33 %), ``"GLASS"`` (a Beckmann Glass BSDF: its refraction reaches
@@ -36,7 +40,7 @@ import math
 import numpy as np
 
 from ..core.backend import drjit, mitsuba
-from ..materials.albedo import conductor_eta_k, diffuse_albedo_lut, diffuse_kernel
+from ..materials.albedo import conductor_eta_k, diffuse_albedo_lut, diffuse_kernel, diffuse_kernel_azimuth
 
 #: stops of the view-side Color Ramp (Blender's maximum)
 LUT_SIZE = 32
@@ -46,6 +50,8 @@ LUT_SIZE = 32
 N_TOON = 8
 KNOT_POWER = 0.6
 #: principled parameters the layered recipe does not model (the BSDF then goes to one Principled BSDF)
+#: Oren-Nayar roughnesses tried for principled's retro-reflection (:func:`retro_split`)
+RETRO_SIGMAS = (0.1, 0.2, 0.3, 0.5, 0.7, 1.0)
 PRINCIPLED_EXTRAS = ("clearcoat", "sheen", "spec_trans", "anisotropic", "flatness", "spec_tint")
 
 
@@ -174,7 +180,15 @@ def light_profile(bsdf: dict, n_toon: int = N_TOON, knot_power: float = KNOT_POW
     w = np.sqrt(2 * mu / n)                              # the cosine-weighted measure on both sides
     _, S, Vt = np.linalg.svd(w[:, None] * K * w[None, :])
     v = np.abs(Vt[0]) / w
-    p = v / (2 * np.sum(v * mu) / n)                     # 2 int p mu dmu = 1
+    return {**toon_profile(mu, v, n_toon, knot_power), "rank1": float(S[0] ** 2 / (S ** 2).sum())}
+
+
+def toon_profile(mu, p, n_toon: int = N_TOON, knot_power: float = KNOT_POWER) -> dict:
+    """A light-side factor ``p(mu_l)`` given at ``mu`` (any positive scale; renormalised to ``2 int p mu
+    dmu = 1``) as Cycles closures ``{"lambert": c, "toon": [[size, smooth, scale], ...]}`` of unit albedo
+    (:func:`light_profile`)."""
+    mu = np.asarray(mu, float)
+    p = np.asarray(p, float) / (2 * np.sum(np.asarray(p, float) * mu) / len(mu))
 
     def p_of(m):
         return np.interp(m, mu, p, left=p[0], right=p[-1])
@@ -192,8 +206,78 @@ def light_profile(bsdf: dict, n_toon: int = N_TOON, knot_power: float = KNOT_POW
     th = (np.arange(4096) + 0.5) / 4096 * (np.pi / 2)    # the closures' exact albedo -> renormalised to 1
     fc = c * np.cos(th) / np.pi + sum(_toon_eval(*t, th) for t in toon)
     albedo = float(np.sum(fc * np.sin(th)) * 2 * np.pi * (np.pi / 2) / 4096)
-    return {"lambert": c / albedo, "toon": [[a, b, s / albedo] for a, b, s in toon],
-            "rank1": float(S[0] ** 2 / (S ** 2).sum())}
+    return {"lambert": c / albedo, "toon": [[a, b, s / albedo] for a, b, s in toon]}
+
+
+# --------------------------------------------------------------------------- principled's retro-reflection
+def oren_nayar(sigma: float, mu_v, mu_l, s):
+    """Cycles' Diffuse BSDF at roughness ``sigma`` (Fujii's improved Oren-Nayar, ``bsdf_oren_nayar.h``),
+    single scattering, per unit colour, cosine excluded: ``A + B t`` with ``A = 1 / (pi + sigma (pi/2 -
+    2/3))``, ``B = sigma A``, ``t = s / max(mu_v, mu_l)`` where ``s = l.v - mu_v mu_l > 0``, else ``s``
+    (arrays broadcast). Its multiple-scattering term (separable, of order ``colour^3 (1 - E)^2``) is left
+    out: under 0.1 % of it for the colours and roughnesses used here."""
+    A = 1.0 / (np.pi + sigma * (np.pi / 2 - 2.0 / 3.0))
+    t = np.where(s > 0, s / np.maximum(np.maximum(mu_v, mu_l), 1e-12), s)
+    return A + sigma * A * t
+
+
+def _oren_nayar_albedo(sigma: float, mu_v, n: int = 128, n_phi: int = 64) -> np.ndarray:
+    """``int oren_nayar(sigma) mu_l dw_l`` at each ``mu_v`` (midpoint quadrature), ``(len(mu_v),)``."""
+    mu_v = np.asarray(mu_v, float)[:, None, None]
+    ml = ((np.arange(n) + 0.5) / n)[None, :, None]
+    ph = ((np.arange(n_phi) + 0.5) / n_phi * np.pi)[None, None, :]
+    s = np.sqrt(1 - mu_v ** 2) * np.sqrt(1 - ml ** 2) * np.cos(ph)
+    return (oren_nayar(sigma, mu_v, ml, s) * ml).mean((1, 2)) * 2 * np.pi
+
+
+def retro_split(bsdf: dict, sigmas=RETRO_SIGMAS, iterations: int = 60) -> dict:
+    """Mitsuba's diffuse part of a ``principled`` BSDF (Disney's retro-reflection depends on ``l.v``, which
+    no view LUT x light profile can carry: +3.1 % under a grazing side sun) as ``a(mu_v) P(mu_l) + b(mu_v)
+    ON_sigma(l, v)``, :func:`oren_nayar` being the one Cycles closure that depends on ``l.v``: for each
+    ``sigma`` of ``sigmas`` a non-negative alternating least-squares fit to
+    :func:`~ibrush.materials.albedo.diffuse_kernel_azimuth` weighted by ``mu_v mu_l``; the ``sigma`` with
+    the least relative error is kept. Returns ``{"sigma", "mu" (n,), "a", "P", "b" (n,), "error",
+    "error_separable"}`` (the error of the plain separable fit, ``b = 0``, for comparison)."""
+    mu, ph, K = diffuse_kernel_azimuth(bsdf)
+    MV, ML, PH = np.meshgrid(mu, mu, ph, indexing="ij")
+    S = np.sqrt(1 - MV ** 2) * np.sqrt(1 - ML ** 2) * np.cos(PH)
+    W = MV * ML
+
+    def fit(sigma):
+        O = oren_nayar(sigma, MV, ML, S) if sigma > 0 else np.zeros_like(K)
+        a, P, b = K.mean((1, 2)), np.ones(len(mu)), np.full(len(mu), 0.5 if sigma > 0 else 0.0)
+        for _ in range(iterations):
+            R = K - b[:, None, None] * O
+            a = np.maximum((W * R * P[None, :, None]).sum((1, 2)) / (W * P[None, :, None] ** 2).sum((1, 2)), 0)
+            P = np.maximum((W * R * a[:, None, None]).sum((0, 2)) / (W * a[:, None, None] ** 2).sum((0, 2)), 0)
+            if sigma > 0:
+                R = K - a[:, None, None] * P[None, :, None]
+                b = np.maximum((W * R * O).sum((1, 2)) / (W * O * O).sum((1, 2)), 0)
+        M = a[:, None, None] * P[None, :, None] + b[:, None, None] * O
+        return float(np.sqrt((W * (M - K) ** 2).sum() / (W * K ** 2).sum())), a, P, b
+
+    sep = fit(0.0)[0]
+    best = min(((fit(sg), sg) for sg in sigmas), key=lambda r: r[0][0])
+    (err, a, P, b), sigma = best
+    return {"sigma": float(sigma), "mu": mu, "a": a, "P": P, "b": b, "error": err, "error_separable": sep}
+
+
+def _retro_term(bsdf: dict, colour) -> dict:
+    """principled's diffuse term: the separable part (view LUT x light profile) and an Oren-Nayar part
+    (:func:`retro_split`), both view LUTs scaled at each ``mu_v`` so that their albedo is Mitsuba's
+    (:func:`~ibrush.materials.albedo.diffuse_albedo_lut`, exact by quadrature)."""
+    r = retro_split(bsdf)
+    mu = r["mu"]
+    stops = np.linspace(0.0, 1.0, LUT_SIZE)
+    stops[0] = 0.5 / 256
+    exact = diffuse_albedo_lut(bsdf, LUT_SIZE)
+    z = 2 * np.sum(r["P"] * mu) / len(mu)                 # P = z p with 2 int p mu dmu = 1
+    sep = np.interp(stops, mu, r["a"]) * np.pi * z        # the separable part's albedo
+    on = np.interp(stops, mu, r["b"])
+    scale = exact / np.maximum(sep + on * _oren_nayar_albedo(r["sigma"], stops), 1e-12)[:, None]
+    return {"color": [float(c) for c in colour], "lut": (sep[:, None] * scale).tolist(),
+            "light": toon_profile(mu, r["P"]),
+            "oren_nayar": {"roughness": r["sigma"], "lut": (on[:, None] * scale).tolist()}}
 
 
 def _distribution(bsdf, t, notes) -> str:
@@ -279,11 +363,12 @@ def material_job(bsdf: dict, max_bounces: int | None = 0) -> tuple[dict, list[st
         if m > 0.0:   # Mitsuba's metallic Fresnel is Schlick on base_color: F82 with a white edge tint
             lobes.append({"fresnel": "F82", "color": base, "edge_tint": [1.0, 1.0, 1.0], "roughness": rough,
                           "distribution": "GGX", "weight": m})
-        diffuse = _diffuse_term(white, [c * (1.0 - m) for c in base]) if m < 1.0 else None
+        diffuse = _retro_term(white, [c * (1.0 - m) for c in base]) if m < 1.0 else None
         return {"kind": "layered", "diffuse": diffuse, "specular": lobes}, notes
 
     job, more = principled_inputs(bsdf)
     return {"kind": "principled", **job}, notes + more
 
 
-__all__ = ["LUT_SIZE", "N_TOON", "principled_inputs", "conductor_f0", "light_profile", "material_job"]
+__all__ = ["LUT_SIZE", "N_TOON", "principled_inputs", "conductor_f0", "light_profile", "toon_profile",
+           "oren_nayar", "retro_split", "material_job"]

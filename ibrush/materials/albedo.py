@@ -95,16 +95,12 @@ def _base_colour(bsdf: dict) -> np.ndarray:
     return np.broadcast_to(np.asarray(v, float), (3,)).copy()
 
 
-@memoize(32, key=lambda bsdf, n_grid=96, n_phi=64: (bsdf_key(bsdf), n_grid, n_phi))
-def diffuse_kernel(bsdf: dict, n_grid: int = 96, n_phi: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    """The azimuth-averaged diffuse part, cosine excluded, per unit base colour (channel mean):
-    ``(mu (n,), K (n, n))`` with ``K[i, j] = mean_phi f(mu_v = mu_i, mu_l = mu_j, phi)`` on the midpoint
-    grid ``mu = (k + 1/2) / n``. For roughplastic ``K`` is ``t(mu_v) t(mu_l)`` times a constant; for
-    principled nearly so (rank one to 1e-5), the azimuthal part (retro-reflection) averaged out."""
+def _kernel(bsdf: dict, n_grid: int, ph) -> tuple[np.ndarray, np.ndarray]:
+    """``(mu (n,), K (n, n, len(ph)))``: the diffuse part per unit base colour (channel mean), cosine
+    excluded, at ``mu_v = mu_i``, ``mu_l = mu_j`` and light azimuth ``ph[k]`` from the view's (radians)."""
     mi = mitsuba()
     t = bsdf["type"]
     mu = (np.arange(n_grid) + 0.5) / n_grid
-    ph = (np.arange(n_phi) + 0.5) / n_phi * 2 * np.pi
     MV, ML, PH = np.meshgrid(mu, mu, ph, indexing="ij")
     sl, sv = np.sqrt(1 - ML ** 2), np.sqrt(1 - MV ** 2)
     wo = np.stack([sl * np.cos(PH), sl * np.sin(PH), ML], -1).reshape(-1, 3)
@@ -114,10 +110,33 @@ def diffuse_kernel(bsdf: dict, n_grid: int = 96, n_phi: int = 64) -> tuple[np.nd
         f = eval_mitsuba(one, wi, wo, 1)
     else:
         f = eval_mitsuba(one, wi, wo) - eval_mitsuba(mi.load_dict(_with_base(bsdf, (0, 0, 0))), wi, wo)
-    K = f.mean(1).reshape(n_grid, n_grid, n_phi).mean(2) / mu[None, :]
+    return mu, f.mean(1).reshape(n_grid, n_grid, len(ph)) / mu[None, :, None]
+
+
+@memoize(32, key=lambda bsdf, n_grid=96, n_phi=64: (bsdf_key(bsdf), n_grid, n_phi))
+def diffuse_kernel(bsdf: dict, n_grid: int = 96, n_phi: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """The azimuth-averaged diffuse part, cosine excluded, per unit base colour (channel mean):
+    ``(mu (n,), K (n, n))`` with ``K[i, j] = mean_phi f(mu_v = mu_i, mu_l = mu_j, phi)`` on the midpoint
+    grid ``mu = (k + 1/2) / n``. For roughplastic ``K`` is ``t(mu_v) t(mu_l)`` times a constant; for
+    principled nearly so (rank one to 1e-5), the azimuthal part (retro-reflection) averaged out
+    (:func:`diffuse_kernel_azimuth` keeps it)."""
+    mu, K = _kernel(bsdf, n_grid, (np.arange(n_phi) + 0.5) / n_phi * 2 * np.pi)
+    K = K.mean(2)
     K.setflags(write=False)
     mu.setflags(write=False)
     return mu, K
+
+
+@memoize(8, key=lambda bsdf, n_grid=32, n_phi=48: (bsdf_key(bsdf), n_grid, n_phi))
+def diffuse_kernel_azimuth(bsdf: dict, n_grid: int = 32, n_phi: int = 48):
+    """:func:`diffuse_kernel` with the azimuth kept: ``(mu (n,), phi (n_phi,), K (n, n, n_phi))``,
+    ``K[i, j, k] = f(mu_v = mu_i, mu_l = mu_j, phi_k)`` on midpoint grids, ``phi`` in ``(0, pi)`` (the
+    light's azimuth from the view's; the models are symmetric in it). Read-only."""
+    ph = (np.arange(n_phi) + 0.5) / n_phi * np.pi
+    mu, K = _kernel(bsdf, n_grid, ph)
+    for a in (mu, ph, K):
+        a.setflags(write=False)
+    return mu, ph, K
 
 
 def conductor_eta_k(bsdf: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -137,4 +156,5 @@ def conductor_eta_k(bsdf: dict) -> tuple[np.ndarray, np.ndarray]:
     return get("eta"), get("k")
 
 
-__all__ = ["BASE_KEY", "directional_albedo", "diffuse_albedo_lut", "diffuse_kernel", "conductor_eta_k"]
+__all__ = ["BASE_KEY", "directional_albedo", "diffuse_albedo_lut", "diffuse_kernel", "diffuse_kernel_azimuth",
+           "conductor_eta_k"]
