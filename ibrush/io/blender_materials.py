@@ -49,9 +49,9 @@ LUT_SIZE = 32
 #: 75 deg, 1.3 % at 80 deg (6 uniform lobes left up to +9 % near the terminator under a grazing sun)
 N_TOON = 8
 KNOT_POWER = 0.6
-#: principled parameters the layered recipe does not model (the BSDF then goes to one Principled BSDF)
 #: Oren-Nayar roughnesses tried for principled's retro-reflection (:func:`retro_split`)
 RETRO_SIGMAS = (0.1, 0.2, 0.3, 0.5, 0.7, 1.0)
+#: principled parameters the layered recipe does not model (the BSDF then goes to one Principled BSDF)
 PRINCIPLED_EXTRAS = ("clearcoat", "sheen", "spec_trans", "anisotropic", "flatness", "spec_tint")
 
 
