@@ -47,7 +47,7 @@ def test_envmap_inputs_choose_the_lobe_count_of_a_sky_black_below_the_horizon():
     from ibrush.lighting.lobe_count import PROXY_BOUND
     from validation.inputs import envmap_inputs, resolve
 
-    img = sunsky_latlong(128)
+    img = sunsky_latlong(64)   # the same choice as at 512 rows (162: 4.4 %, 642: 0.6 %), a third of the time
     inp = envmap_inputs(img, name="sky")
     ch = inp.env_fit_error["count_choice"]
     assert ch["tried"][0]["count"] == 162 and ch["tried"][0]["proxy"] > PROXY_BOUND
