@@ -17,6 +17,11 @@ from ibrush.web.bench import served_page
 from validation.page_shadows import shadow_check
 
 ROOT = Path(__file__).resolve().parents[1]
+#: the strokes painted before the button: (ground point, sRGB); two dark ones where the statue's shadow
+#: falls, three bright ones in the open, the sixth mid-grey in the shadow (marked as shadow below)
+STROKES = (((0.35, 0.0, -0.35), (0.2, 0.2, 0.24)), ((-0.45, 0.0, -0.15), (0.2, 0.2, 0.24)),
+           ((1.4, 0.0, 1.0), (0.95, 0.85, 0.7)), ((-1.3, 0.0, 1.2), (0.95, 0.85, 0.7)),
+           ((0.6, 0.0, 1.5), (0.95, 0.85, 0.7)), ((-0.05, 0.0, -0.55), (0.8, 0.78, 0.75)))
 
 
 def _post(url, body):
@@ -37,9 +42,7 @@ def run(out) -> dict:
         sid = pg.evaluate("window.ibrushApp.sid")
         cam = pg.evaluate("JSON.parse(JSON.stringify(window.ibrushApp.st.camera))")
         api = f"{url}/api/sessions/{sid}"
-        for p, c in (((0.35, 0.0, -0.35), (0.2, 0.2, 0.24)), ((-0.45, 0.0, -0.15), (0.2, 0.2, 0.24)),
-                     ((1.4, 0.0, 1.0), (0.95, 0.85, 0.7)), ((-1.3, 0.0, 1.2), (0.95, 0.85, 0.7)),
-                     ((0.6, 0.0, 1.5), (0.95, 0.85, 0.7)), ((-0.05, 0.0, -0.55), (0.8, 0.78, 0.75))):
+        for p, c in STROKES:
             _post(api + "/strokes", {"brush": "diffuse", "color": {"srgb": list(c)}, "radius": 14,
                                      "points": [{"p": list(p)}], "camera": cam})
         pg.wait_for_function("window.ibrushApp.st.strokes.length === 6", timeout=60_000)

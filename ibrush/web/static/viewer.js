@@ -52,6 +52,7 @@ uniform float uShadowBias;
 uniform float uShadowTexelWorld;
 uniform float uShadowSpan;
 uniform float uShadowDepthRange;
+uniform int uLinear;
 varying vec3 vRadiance;
 varying vec3 vSunI;
 varying vec3 vSunU[4];
@@ -114,7 +115,8 @@ void main() {
     if (uSunCount > 3 && dot(vSunU[3], vec3(1.0)) > 0.0) S += vSunU[3] * sunVisibility(uShadow3, uShadowMatrix[3], uSunDir[3], uSunTan[3], ng);
     L = max(L - vSunI + S, 0.0);
   }
-  gl_FragColor = vec4(ibrushToneMap(L, uKey, uLogAvg, uSat), 1.0);
+  // the linear frame (readLinear: a float target, before the tone map) or the displayed one
+  gl_FragColor = uLinear == 1 ? vec4(L, 1.0) : vec4(ibrushToneMap(L, uKey, uLogAvg, uSat), 1.0);
 }`;
 
 /** At most this many shadow-mapped suns (web.state.SHADOW_MAP_MAX_LIGHTS). */
@@ -177,7 +179,7 @@ export class Viewer extends EventTarget {
     this.tm = { key: 2, log_average: 1, saturation: 0.6, delta: 1e-4 };
     this.uniforms = {
       uKey: { value: 2 }, uLogAvg: { value: 1 }, uSat: { value: 0.6 },
-      uSunCount: { value: 0 }, uShadowBias: { value: SHADOW_BIAS }, uShadowSpan: { value: 1 },
+      uSunCount: { value: 0 }, uLinear: { value: 0 }, uShadowBias: { value: SHADOW_BIAS }, uShadowSpan: { value: 1 },
       uShadowTexelWorld: { value: 1 }, uShadowDepthRange: { value: 1 },
       uShadowMatrix: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Matrix4()) },
       uSunDir: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Vector3(0, 1, 0)) },
@@ -375,6 +377,61 @@ export class Viewer extends EventTarget {
       sh.dir = [...sun.dir];
     });
     this.renderer.setRenderTarget(prev);
+  }
+
+  /** The mesh's linear HDR radiance as drawn (per-vertex radiance with the shadow-mapped suns, before
+   * the tone map; no strokes, no backdrop) seen by ``cam`` (the server's camera format: origin, target,
+   * up, vertical fov in degrees, width x height pixels), rendered into a float target ``ss`` times that
+   * size per side and averaged over each pixel's ``ss`` x ``ss`` samples (a box filter, as Mitsuba's
+   * film): ``{width, height, rgba}`` with ``rgba`` the base64 of a little-endian Float32Array (h x w x 4,
+   * row 0 at the top; RGB the mean over the samples on the mesh, alpha the fraction of them on it).
+   * For the comparison with Mitsuba (validation/page_mitsuba.py). */
+  readLinear(cam, ss = 4) {
+    const w = Math.round(cam.width), h = Math.round(cam.height), W = w * ss, H = h * ss;
+    const c = new THREE.PerspectiveCamera(cam.fov, w / h, this.camera.near, this.camera.far);
+    c.up.fromArray(cam.up);
+    c.position.fromArray(cam.origin);
+    c.lookAt(new THREE.Vector3().fromArray(cam.target));
+    c.updateProjectionMatrix();
+    c.updateMatrixWorld();
+    if (this._shadowDirty) this._renderShadowMaps();
+    const target = new THREE.WebGLRenderTarget(W, H, { type: THREE.FloatType, format: THREE.RGBAFormat,
+      minFilter: THREE.NearestFilter, magFilter: THREE.NearestFilter, depthBuffer: true });
+    const hidden = [this.strokeGroup, this.liveGroup, this.envMesh].filter((o) => o && o.visible);
+    for (const o of hidden) o.visible = false;
+    const prev = this.renderer.getRenderTarget();
+    this.uniforms.uLinear.value = 1;
+    const px = new Float32Array(W * H * 4);
+    try {
+      this.renderer.setRenderTarget(target);
+      this.renderer.setClearColor(0x000000, 0);
+      this.renderer.clear();
+      this.renderer.render(this.scene, c);
+      this.renderer.readRenderTargetPixels(target, 0, 0, W, H, px);
+    } finally {
+      this.uniforms.uLinear.value = 0;
+      this.renderer.setRenderTarget(prev);
+      for (const o of hidden) o.visible = true;
+      target.dispose();
+      this.requestRender();
+    }
+    const out = new Float32Array(w * h * 4); // GL rows start at the bottom: flipped here
+    for (let Y = 0; Y < H; Y++) {
+      const row = (h - 1 - Math.floor(Y / ss)) * w * 4;
+      for (let X = 0; X < W; X++) {
+        const i = (Y * W + X) * 4, o = row + Math.floor(X / ss) * 4;
+        out[o] += px[i]; out[o + 1] += px[i + 1]; out[o + 2] += px[i + 2]; out[o + 3] += px[i + 3];
+      }
+    }
+    for (let o = 0; o < out.length; o += 4) {
+      const a = out[o + 3];
+      if (a > 0) { out[o] /= a; out[o + 1] /= a; out[o + 2] /= a; }
+      out[o + 3] = a / (ss * ss);
+    }
+    const bytes = new Uint8Array(out.buffer);
+    let bin = "";
+    for (let i = 0; i < bytes.length; i += 0x8000) bin += String.fromCharCode(...bytes.subarray(i, i + 0x8000));
+    return { width: w, height: h, rgba: btoa(bin) };
   }
 
   setRadiance(values) {

@@ -1,0 +1,29 @@
+"""The page against Mitsuba (issue 22), in a real browser (headless Chromium via Playwright): the 3-D
+view's linear frame read back as floats before the tone map and Mitsuba's render of the scene the page
+exports, at the same camera and resolution (validation/page_mitsuba.py). The figures are relRMSE over
+the object pixels, noise-corrected; docs/web-app.md ("The page against Mitsuba") gives them at 256 px."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import require_browser
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+require_browser()
+
+#: the bound each case is held to: measured at 128 px, 4 x 4 samples per pixel in the page and 2 x 256
+#: spp in Mitsuba (see the docstring of each case for the figure and where the rest of the error is)
+BOUNDS = {"keylight": 0.05, "multiscale": 0.05, "glossy": 0.12}
+
+
+@pytest.mark.parametrize("case", ["keylight", "multiscale", "glossy"])
+def test_page_linear_frame_against_mitsuba(case):
+    from validation.page_mitsuba import measure
+
+    r = measure(case, long_side=128, spp=256)
+    assert r["errors"] == [], r
+    assert r["object_pixels"] > 2000, r  # the two images overlap: same camera, same frame orientation
+    # the readback is the linear frame, not the tone-mapped one: the mean over the object within 5 %
+    np.testing.assert_allclose(r["mean_ratio_rgb"], 1.0, atol=0.05, err_msg=str(r))
+    assert r["rel_rmse_corrected"] < BOUNDS[case], r
