@@ -133,3 +133,44 @@ def test_every_visible_sun_gets_a_shadow_map(tmp_path):
             (U0,) = se.unshadowed(ws.eye(), [light])
             np.testing.assert_allclose(U, U0, rtol=1e-6, atol=1e-6 * float(U0.max()))
             np.testing.assert_allclose(I, se.radiance(ws.eye(), [light]), rtol=1e-6, atol=1e-6 * float(U0.max()))
+
+
+def test_a_wide_region_is_shadow_mapped_in_compact_parts(tmp_path):
+    """A lamp region of two strips 90 degrees apart: two parts (one per strip, each a region of the same
+    map), each along its own strip with its own U and I; together they carry the region's radiance."""
+    from ibrush.engine.sharp_radiance import for_engine
+    from ibrush.lighting.model import SharpLight
+
+    with serve_app(tmp_path / "sessions", SCENE) as client:
+        sid, _ = open_session(client, SCENE)
+        ws = client.app.state.ibrush.sessions[sid]
+        img = np.zeros((64, 128, 3))
+        mask = np.zeros((64, 128), bool)
+        mask[14:17, 10:13] = True   # about 45 degrees up, two small lamps a quarter turn apart
+        mask[14:17, 42:45] = True
+        img[mask] = (40.0, 30.0, 20.0)
+        lamp = SharpLight.region_from_mask(img, mask, name="lamps")
+        assert lamp.radius > np.deg2rad(2)   # too wide for one shadow map before
+        ws.session.set_lighting(ws.session.lighting.with_sharp(lamp), "lamps")
+        n = ws.loaded.scene.n_vertices
+        got = _sun_sections(ws.frame("f32"), n, 1)
+        assert len(got) == 2
+        d = lamp.pixel_directions()
+        strips = [d[np.isin(lamp.pixels, np.flatnonzero(m.ravel()))] for m in
+                  (np.pad(mask[:, :32], ((0, 0), (0, 96))), np.pad(mask[:, 32:], ((0, 0), (32, 0))))]
+        centres = [s.mean(0) / np.linalg.norm(s.mean(0)) for s in strips]
+        se = for_engine(ws.loaded.engine)
+        Usum = np.zeros((n, 3))
+        Isum = np.zeros((n, 3))
+        hit = set()
+        for dd, U, I in got:
+            near = [float(dd[:3] @ c) for c in centres]
+            assert max(near) > np.cos(np.deg2rad(1.5)), dd   # each part points at one strip
+            hit.add(int(np.argmax(near)))
+            assert np.deg2rad(0.5) < dd[3] < np.deg2rad(6), dd   # filtered over a strip's extent
+            Usum += U
+            Isum += I
+        assert hit == {0, 1}   # the two strips, not one twice
+        (U0,) = se.unshadowed(ws.eye(), [lamp])
+        np.testing.assert_allclose(Usum, U0, rtol=1e-4, atol=1e-5 * float(U0.max()))
+        np.testing.assert_allclose(Isum, se.radiance(ws.eye(), [lamp]), rtol=1e-3, atol=1e-4 * float(U0.max()))

@@ -41,6 +41,7 @@ from ..geometry.camera import from_request as camera_from_request  # noqa: F401 
 from ..geometry.camera import to_request as camera_to_request
 from ..lighting import srbf
 from ..lighting.model import Lighting, preset
+from ..lighting.shadow_parts import split
 from ..session.model import FORMAT, READS, VERSION, WEB_FORMAT, Session
 from ..solver.groups import solve_groups
 from . import painting
@@ -52,8 +53,11 @@ SESSION_ID = re.compile(r"^[A-Za-z0-9_-]{8,64}$")
 FRAME_MAGIC = b"IBR1"
 PREVIEW_HEIGHT = 64
 DTYPES = {"f32": (1, np.dtype("<f4")), "f16": (2, np.dtype("<f2"))}
-#: sharp lights at most this wide (angular radius, radians) can be the page's shadow-mapped suns
+#: sharp lights at most this wide (angular radius, radians) are the page's shadow-mapped suns as they
+#: are; a wider one is split into compact parts first (Display.shadow_suns), each at most
+#: SHADOW_MAP_MAX_PART_RADIUS wide (equivalent radius, ibrush.lighting.shadow_parts)
 SHADOW_MAP_MAX_RADIUS = float(np.deg2rad(2.0))
+SHADOW_MAP_MAX_PART_RADIUS = float(np.deg2rad(5.0))
 #: the page shadow-maps at most this many of them (the brightest), each at least this share of the
 #: brightest one's luminous power (a dimmer one's shadow is not visible next to it)
 SHADOW_MAP_MAX_LIGHTS = 4
@@ -171,23 +175,36 @@ class Display:
         return I
 
     def shadow_suns(self, eye, L, stale_ok: bool = False) -> list:
-        """The sharp lights the page shadow-maps, brightest first: every one at most
-        :data:`SHADOW_MAP_MAX_RADIUS` wide (disc or region) with at least :data:`SHADOW_MAP_MIN_SHARE`
-        of the brightest one's luminous power, at most :data:`SHADOW_MAP_MAX_LIGHTS`; each as
-        ``(light, U (n, 3), I (n, 3))``: its unshadowed and its per-vertex shadowed radiance toward
-        ``eye`` (the page draws ``radiance - sum I + sum U v`` with each ``v`` from its own shadow map;
-        docs/web-app.md "Wire formats"). Empty without such a light."""
-        pick = sorted((x for x in L.sharp if x.radius <= SHADOW_MAP_MAX_RADIUS),
-                      key=lambda x: -float(luminance(x.power())))
-        if not pick:
+        """The sharp lights (or parts of them) the page shadow-maps, at most :data:`SHADOW_MAP_MAX_LIGHTS`:
+        first every light at most :data:`SHADOW_MAP_MAX_RADIUS` wide, brightest first, then each wider
+        one (lamp regions, wide discs) split into the fewest compact
+        parts the remaining slots allow (:func:`ibrush.lighting.shadow_parts.split`, each at most
+        :data:`SHADOW_MAP_MAX_PART_RADIUS` wide); every light or part with at least
+        :data:`SHADOW_MAP_MIN_SHARE` of the brightest light's luminous power. Each as ``(direction (3,),
+        radius (radians: the filter's angular radius), U (n, 3), I (n, 3))``: its unshadowed and its
+        per-vertex shadowed radiance toward ``eye`` (the page draws ``radiance - sum I + sum U v`` with
+        each ``v`` from its own shadow map; docs/web-app.md "Wire formats"). What is not picked stays
+        per vertex. Empty without such a light."""
+        if not L.sharp:
             return []
-        top = float(luminance(pick[0].power()))
-        pick = [x for x in pick if float(luminance(x.power())) >= SHADOW_MAP_MIN_SHARE * top]
-        pick = pick[:SHADOW_MAP_MAX_LIGHTS]
+        power = {id(x): float(luminance(x.power())) for x in L.sharp}
+        top = max(power.values())
+        keep = [x for x in L.sharp if power[id(x)] >= SHADOW_MAP_MIN_SHARE * top]
+        small = sorted((x for x in keep if x.radius <= SHADOW_MAP_MAX_RADIUS), key=lambda x: -power[id(x)])
+        picked = [(x, x.direction, x.radius) for x in small[:SHADOW_MAP_MAX_LIGHTS]]
+        for x in sorted((x for x in keep if x.radius > SHADOW_MAP_MAX_RADIUS), key=lambda x: -power[id(x)]):
+            left = SHADOW_MAP_MAX_LIGHTS - len(picked)
+            if left <= 0:
+                break
+            picked += [(p.light, p.direction, p.radius) for p in split(x, left, SHADOW_MAP_MAX_PART_RADIUS)
+                       if p.share * power[id(x)] >= SHADOW_MAP_MIN_SHARE * top]
+        if not picked:
+            return []
         q = "coarse" if stale_ok else "full"
         se = for_engine(self.loaded.engine)
-        U = se.unshadowed(eye, pick, q)
-        return [(x, u, se.radiance(eye, [x], q)) for x, u in zip(pick, U)]
+        lights = [x for x, _, _ in picked]
+        U = se.unshadowed(eye, lights, q)
+        return [(np.asarray(d, float), float(r), u, se.radiance(eye, [x], q)) for (x, d, r), u in zip(picked, U)]
 
 
 class WebSession:
@@ -357,8 +374,8 @@ class WebSession:
         pv = np.ascontiguousarray(np.minimum(prev, 6e4), "<f2").tobytes()
         pv += b"\0" * ((-len(pv)) % 4)
         out = head + arr(I) + lobes + pv
-        for light, U, Iv in suns:  # each shadow-mapped sun: direction, angular radius, U, per-vertex I
-            out += np.array([*light.direction, light.radius], "<f4").tobytes() + arr(U) + arr(Iv)
+        for d, r, U, Iv in suns:  # each shadow-mapped sun (or part): direction, angular radius, U, per-vertex I
+            out += np.array([*d, r], "<f4").tobytes() + arr(U) + arr(Iv)
         return out
 
     # ------------------------------------------------------------------ actions and history

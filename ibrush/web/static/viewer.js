@@ -46,7 +46,6 @@ uniform sampler2D uShadow1;
 uniform sampler2D uShadow2;
 uniform sampler2D uShadow3;
 uniform mat4 uShadowMatrix[4];
-uniform vec3 uSunDir[4];
 uniform float uSunTan[4];
 uniform float uShadowBias;
 uniform float uShadowTexelWorld;
@@ -64,55 +63,66 @@ const vec2 DISC[16] = vec2[16](
   vec2(-0.916, 0.458), vec2(-0.815, -0.879), vec2(-0.383, 0.277), vec2(0.345, 0.294),
   vec2(0.443, -0.975), vec2(0.537, -0.474), vec2(-0.265, -0.419), vec2(0.792, 0.191),
   vec2(-0.094, -0.929), vec2(-0.814, 0.914), vec2(0.200, 0.786), vec2(0.144, -0.141));
-// A sun's visibility at this fragment, like a renderer's: a slope-scaled depth bias from the
-// triangle's own normal (dFdx/dFdy of the world position) and the filter's footprint, so a lit slope
-// never shadows itself (no acne); and a filter sized to the light's angular radius: the mean depth
-// of the blockers found within the widest possible penumbra gives the occluder-receiver distance d,
-// and the depth test is averaged over a disc of radius d tan(radius) (a disc light's penumbra).
-float sunVisibility(sampler2D map, mat4 M, vec3 dir, float tanR, vec3 ng) {
+// A sun's visibility at this fragment, like a renderer's: each tap's depth is compared with the
+// receiver's own plane at that tap (receiver-plane depth bias: the triangle's depth gradient in the
+// map, from the world position's screen derivatives wdx, wdy, so a lit plane never shadows itself
+// however wide the footprint or grazing the light: no acne) plus one texel of that slope and a
+// constant; and a filter sized to the light's angular radius: the mean depth of the blockers found
+// within the widest possible penumbra gives the occluder-receiver distance d, and the depth test is
+// averaged over a disc of radius d tan(radius) (a disc light's penumbra).
+float sunVisibility(sampler2D map, mat4 M, float tanR, vec3 wdx, vec3 wdy) {
   vec4 p = M * vec4(vWorld, 1.0);
   vec3 c = p.xyz / p.w * 0.5 + 0.5;
   if (c.x < 0.0 || c.x > 1.0 || c.y < 0.0 || c.y > 1.0 || c.z > 1.0) return 1.0;
-  float cosT = abs(dot(ng, dir));
-  float tanT = min(sqrt(max(1.0 - cosT * cosT, 0.0)) / max(cosT, 1e-3), 20.0);
+  // the receiver plane's depth slope in the map (orthographic: linear in the world position)
+  vec3 cx = (M * vec4(wdx, 0.0)).xyz * 0.5, cy = (M * vec4(wdy, 0.0)).xyz * 0.5;
+  float det = cx.x * cy.y - cx.y * cy.x;
+  vec2 dz = abs(det) > 1e-14 ? vec2(cy.y * cx.z - cx.y * cy.z, cx.x * cy.z - cy.x * cx.z) / det : vec2(0.0);
+  float texel = uShadowTexelWorld / uShadowSpan;                 // one map texel (uv units)
+  float lim = 20.0 * uShadowSpan / uShadowDepthRange;            // a plane at most ~87 deg from the light
+  dz = clamp(dz, -lim, lim);
+  float bias = uShadowBias + 1.5 * texel * (abs(dz.x) + abs(dz.y));
   float zr = c.z * uShadowDepthRange;                       // receiver depth along the sun (world units)
   // blockers: within the penumbra of an occluder at the sun-side end of the map
-  float search = max(zr * tanR, 1.5 * uShadowTexelWorld);
-  float biasS = uShadowBias + (uShadowTexelWorld + search) * tanT / uShadowDepthRange;
+  float search = max(zr * tanR, 1.5 * uShadowTexelWorld) / uShadowSpan;
   // the centre and the first 4 taps (one per quadrant) first: all clear is fully lit, the common case,
   // at 5 taps (a blocker narrower than the gaps between them, off the centre, is missed there)
   float sum = 0.0, cnt = 0.0;
   float d0 = texture2D(map, c.xy).r;
-  if (d0 < c.z - biasS) { sum += d0; cnt += 1.0; }
+  if (d0 < min(c.z - bias, 1.0)) { sum += c.z - d0; cnt += 1.0; }
   for (int i = 0; i < 4; i++) {
-    float d = texture2D(map, c.xy + DISC[i] * (search / uShadowSpan)).r;
-    if (d < c.z - biasS) { sum += d; cnt += 1.0; }
+    vec2 o = DISC[i] * search;
+    float zt = c.z + dot(dz, o);
+    float d = texture2D(map, c.xy + o).r;
+    if (d < min(zt - bias, 1.0)) { sum += zt - d; cnt += 1.0; }   // nothing drawn there (1): no blocker
   }
   if (cnt == 0.0) return 1.0;
   for (int i = 4; i < 16; i++) {
-    float d = texture2D(map, c.xy + DISC[i] * (search / uShadowSpan)).r;
-    if (d < c.z - biasS) { sum += d; cnt += 1.0; }
+    vec2 o = DISC[i] * search;
+    float zt = c.z + dot(dz, o);
+    float d = texture2D(map, c.xy + o).r;
+    if (d < min(zt - bias, 1.0)) { sum += zt - d; cnt += 1.0; }   // nothing drawn there (1): no blocker
   }
-  float dist = max(zr - sum / cnt * uShadowDepthRange, 0.0);
-  float w = max(dist * tanR, uShadowTexelWorld);            // filter radius (world units)
-  float bias = uShadowBias + (uShadowTexelWorld + w) * tanT / uShadowDepthRange;
+  float dist = sum / cnt * uShadowDepthRange;               // mean occluder-receiver distance (world)
+  float w = max(dist * tanR, uShadowTexelWorld) / uShadowSpan;   // filter radius (uv units)
   float lit = 0.0;
   for (int i = 0; i < 16; i++) {
-    float d = texture2D(map, c.xy + DISC[i] * (w / uShadowSpan)).r;
-    lit += (c.z - bias <= d) ? 1.0 : 0.0;
+    vec2 o = DISC[i] * w;
+    float d = texture2D(map, c.xy + o).r;
+    lit += (d >= min(c.z + dot(dz, o) - bias, 1.0)) ? 1.0 : 0.0;
   }
   return lit / 16.0;
 }
 void main() {
   vec3 L = vRadiance;
   if (uSunCount > 0) {
-    vec3 ng = normalize(cross(dFdx(vWorld), dFdy(vWorld)));
+    vec3 wdx = dFdx(vWorld), wdy = dFdy(vWorld);   // here, in uniform control flow
     // a sun that does not light this fragment (U = 0: facing away) costs no tap
     vec3 S = vec3(0.0);
-    if (dot(vSunU[0], vec3(1.0)) > 0.0) S += vSunU[0] * sunVisibility(uShadow0, uShadowMatrix[0], uSunDir[0], uSunTan[0], ng);
-    if (uSunCount > 1 && dot(vSunU[1], vec3(1.0)) > 0.0) S += vSunU[1] * sunVisibility(uShadow1, uShadowMatrix[1], uSunDir[1], uSunTan[1], ng);
-    if (uSunCount > 2 && dot(vSunU[2], vec3(1.0)) > 0.0) S += vSunU[2] * sunVisibility(uShadow2, uShadowMatrix[2], uSunDir[2], uSunTan[2], ng);
-    if (uSunCount > 3 && dot(vSunU[3], vec3(1.0)) > 0.0) S += vSunU[3] * sunVisibility(uShadow3, uShadowMatrix[3], uSunDir[3], uSunTan[3], ng);
+    if (dot(vSunU[0], vec3(1.0)) > 0.0) S += vSunU[0] * sunVisibility(uShadow0, uShadowMatrix[0], uSunTan[0], wdx, wdy);
+    if (uSunCount > 1 && dot(vSunU[1], vec3(1.0)) > 0.0) S += vSunU[1] * sunVisibility(uShadow1, uShadowMatrix[1], uSunTan[1], wdx, wdy);
+    if (uSunCount > 2 && dot(vSunU[2], vec3(1.0)) > 0.0) S += vSunU[2] * sunVisibility(uShadow2, uShadowMatrix[2], uSunTan[2], wdx, wdy);
+    if (uSunCount > 3 && dot(vSunU[3], vec3(1.0)) > 0.0) S += vSunU[3] * sunVisibility(uShadow3, uShadowMatrix[3], uSunTan[3], wdx, wdy);
     L = max(L - vSunI + S, 0.0);
   }
   // the linear frame (readLinear: a float target, before the tone map) or the displayed one
@@ -182,7 +192,6 @@ export class Viewer extends EventTarget {
       uSunCount: { value: 0 }, uLinear: { value: 0 }, uShadowBias: { value: SHADOW_BIAS }, uShadowSpan: { value: 1 },
       uShadowTexelWorld: { value: 1 }, uShadowDepthRange: { value: 1 },
       uShadowMatrix: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Matrix4()) },
-      uSunDir: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Vector3(0, 1, 0)) },
       uSunTan: { value: new Array(MAX_SUNS).fill(0) },
     };
     for (let k = 0; k < MAX_SUNS; k++) this.uniforms[`uShadow${k}`] = { value: null };
@@ -369,7 +378,6 @@ export class Viewer extends EventTarget {
       cam.updateProjectionMatrix();
       cam.updateMatrixWorld();
       this.uniforms.uShadowMatrix.value[k].multiplyMatrices(cam.projectionMatrix, cam.matrixWorldInverse);
-      this.uniforms.uSunDir.value[k].copy(d);
       this.uniforms[`uShadow${k}`].value = sh.target.depthTexture;
       this.renderer.setRenderTarget(sh.target);
       this.renderer.clear();
