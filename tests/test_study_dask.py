@@ -115,6 +115,7 @@ def test_two_workers_equal_serial(serial, client, tmp_path):
 
     rows, stats = run_study(tiny_study(), tmp_path, client=client, progress=False, log=None)
     assert stats.computed == TASKS and stats.n_workers == 2
+    assert stats.scheduler == f"client {client.scheduler.address}"  # not run_study's default, "serial"
     assert rows == serial[1]
     _same(serial[0], tmp_path)
 
@@ -252,6 +253,7 @@ def test_bases_two_workers_equal_serial(bases_serial, tiny_map, client, tmp_path
 
     rows, stats = run_study(tiny_bases_study(tiny_map), tmp_path, client=client, progress=False, log=None)
     assert stats.computed == BASES_TASKS and rows == bases_serial[1]
+    assert stats.scheduler == f"client {client.scheduler.address}" and stats.n_workers == 2
     _same_bases(bases_serial[0], tmp_path)
 
 

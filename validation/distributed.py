@@ -73,7 +73,8 @@ class Task:
 @dataclass
 class RunStats:
     """What :func:`run_graph` did: tasks computed / found in the store per kind, the compute
-    seconds of each computed task (``seconds[key]``), the wall time, workers and scheduler."""
+    seconds of each computed task (``seconds[key]``), the wall time, workers and scheduler (``"serial"``,
+    ``"local"``, the ``tcp://`` address asked for, or ``"client <address>"`` when a client was passed in)."""
 
     computed: dict = field(default_factory=dict)
     cached: dict = field(default_factory=dict)
@@ -251,7 +252,8 @@ def _run_dask(order, store, scheduler, n_workers, finished, stats, client, log):
                 own_client = client = Client(own_cluster)
             else:
                 own_client = client = Client(scheduler, timeout="30s")
-        stats.scheduler = scheduler or "local"
+        # a client passed in runs the tasks wherever it is connected, whatever ``scheduler`` says
+        stats.scheduler = (scheduler or "local") if own_client is not None else f"client {client.scheduler.address}"
         stats.dashboard = dashboard_line(client)
         stats.n_workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
         if log:
