@@ -320,6 +320,18 @@ def test_bases_builtin_study_file():
 
 
 # --------------------------------------------------------------------------- study files, no rendering
+def test_task_graph_adds_each_key_once_precomputations_first():
+    from validation.distributed import Task, TaskGraph
+
+    g = TaskGraph()
+    ref, ref_again = Task("r", "refs", "npz", "m:f", {"n": 1}), Task("r", "refs", "npz", "m:f", {"n": 2})
+    c1, c2 = Task("c1", "cells", "json", "m:f", {}, ("r",), is_cell=True), Task("c2", "cells", "json", "m:f", {},
+                                                                               is_cell=True)
+    assert [g.add(t) for t in (c1, ref, c2, ref_again, c1)] == ["c1", "r", "c2", "r", "c1"]
+    tasks = g.tasks()
+    assert [t.key for t in tasks] == ["r", "c1", "c2"] and tasks[0].spec == {"n": 1}  # the first one given is kept
+
+
 def test_study_file_errors(tmp_path, capsys):
     from validation.study import main
 

@@ -59,7 +59,7 @@ from ibrush.solver.mapfit import MultiscaleBasis
 
 from . import metrics
 from . import studyscenes as cases
-from .distributed import Task, run_graph, summary_line
+from .distributed import Task, TaskGraph, add_run_arguments, run_graph, summary_line
 from .reference import ENV_HEIGHT, render_reference
 from .scenes import SCENES
 from .store import Store, content_key
@@ -231,14 +231,8 @@ def _image_key(spec: str) -> str:
 def build_tasks(study: BasesStudy) -> list:
     """References (one per scene and map), visibility casts (one per scene), fits (one per map and basis), then
     the cells in row order (scene, map, basis)."""
-    tasks, seen, cells = [], set(), []
-
-    def add(t):
-        if t.key not in seen:
-            seen.add(t.key)
-            tasks.append(t)
-        return t.key
-
+    graph = TaskGraph()
+    add = graph.add
     for name in study.scenes:
         sspec = cases.scene_spec(name, resolution=study.resolution)
         sc = cases.build_scene(sspec)
@@ -262,14 +256,11 @@ def build_tasks(study: BasesStudy) -> list:
                                 {"image": m.spec, "basis": bname, "value": value}, (), f"fit {m.label} {bname}={value}"))
                 row = {"scene": study.labels.get(name, name), "map": m.label, "basis": bname, "value": str(value)}
                 ckey = content_key({"what": "bases cell", "ref": rkey, "vis": vkey, "fit": fkey, "row": row})
-                if ckey in seen:
-                    continue
-                seen.add(ckey)
-                cells.append(Task(ckey, "basescells", "json", "validation.bases:cell_task",
-                                  {"scene": sspec, "image": m.spec, "row": row, "ref": rkey, "vis": vkey, "fit": fkey,
-                                   "spp": study.spp, "seeds": list(study.seeds)},
-                                  (rkey, vkey, fkey), f"{row['scene']} / {m.label} / {bname}={value}", True))
-    return tasks + cells
+                add(Task(ckey, "basescells", "json", "validation.bases:cell_task",
+                         {"scene": sspec, "image": m.spec, "row": row, "ref": rkey, "vis": vkey, "fit": fkey,
+                          "spp": study.spp, "seeds": list(study.seeds)},
+                         (rkey, vkey, fkey), f"{row['scene']} / {m.label} / {bname}={value}", True))
+    return graph.tasks()
 
 
 # --------------------------------------------------------------------------- tasks
@@ -575,11 +566,7 @@ def small_study(scene=None, lighting=None) -> BasesStudy:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m validation.bases", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--study", help="study file (TOML); default: validation/studies/bases.toml")
-    ap.add_argument("--out", default="results/bases")
-    ap.add_argument("--store", help="result store: a folder or any fsspec URL the workers reach (default: --out)")
-    ap.add_argument("--scheduler", default="local", help="'local' (default), 'serial' or tcp://HOST:8786")
-    ap.add_argument("--workers", type=int)
+    add_run_arguments(ap, study_help="study file (TOML); default: validation/studies/bases.toml", out="results/bases")
     args = ap.parse_args(argv)
     try:
         study = load_bases_study(args.study or BUILTIN)

@@ -70,6 +70,39 @@ class Task:
         return f"{self.kind}-{self.key}"
 
 
+class TaskGraph:
+    """A study's graph as it is built: each key added once (the first task given for it is kept), the
+    precomputations (references, casts, fits) in the order added, then the cells in the order added."""
+
+    def __init__(self):
+        self._seen: set = set()
+        self._tasks: list = []
+        self._cells: list = []
+
+    def add(self, task: Task) -> str:
+        """Add ``task`` unless its key is in the graph already; returns its key (for ``deps``)."""
+        if task.key not in self._seen:
+            self._seen.add(task.key)
+            (self._cells if task.is_cell else self._tasks).append(task)
+        return task.key
+
+    def tasks(self) -> list:
+        """What :func:`run_graph` takes: the precomputations, then the cells."""
+        return self._tasks + self._cells
+
+
+def add_run_arguments(ap, *, study_help: str, out: str) -> None:
+    """The arguments every study's command line shares: ``--study`` (``study_help``), ``--out`` (default
+    ``out``), ``--store``, ``--scheduler`` and ``--workers`` (what :func:`run_graph` takes)."""
+    ap.add_argument("--study", help=study_help)
+    ap.add_argument("--out", default=out)
+    ap.add_argument("--store", help="result store: a folder or any fsspec URL the workers reach (default: --out)")
+    ap.add_argument("--scheduler", default="local",
+                    help="'local' (a LocalCluster on this machine, default), 'serial' (this process) or the address "
+                         "of a running Dask scheduler, tcp://HOST:8786")
+    ap.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
+
+
 @dataclass
 class RunStats:
     """What :func:`run_graph` did: tasks computed / found in the store per kind, the compute

@@ -60,7 +60,7 @@ from ibrush.strokes import from_screen, strokes_from_dict, strokes_to_dict
 
 from . import metrics
 from . import studyscenes as cases
-from .distributed import Task, run_graph, summary_line
+from .distributed import Task, add_run_arguments, run_graph, summary_line
 from .refcache import active, use
 from .reference import downsample_envmap, read_envmap, render_reference
 from .report import ciede2000_display, stroke_colors, stroke_fidelity
@@ -460,11 +460,8 @@ def markdown(rows) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m validation.recovery", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--study", help="study file (TOML, kind = \"recovery\"); default: validation/studies/recovery.toml")
-    ap.add_argument("--out", default="results/recovery")
-    ap.add_argument("--store", help="result store: a folder or any fsspec URL the workers reach (default: --out)")
-    ap.add_argument("--scheduler", default="local", help="'local' (default), 'serial' or tcp://HOST:8786")
-    ap.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
+    add_run_arguments(ap, study_help="study file (TOML, kind = \"recovery\"); default: validation/studies/recovery.toml",
+                      out="results/recovery")
     ap.add_argument("--scenes", nargs="+")
     ap.add_argument("--n", type=int, nargs="+", help="override the study file's stroke counts")
     ap.add_argument("--spp", type=int, help="spp of each of the two target renders")

@@ -73,7 +73,7 @@ from ibrush.engine.transfer import TransferEngine
 
 from . import metrics
 from . import studyscenes as cases
-from .distributed import Task, run_graph, summary_line
+from .distributed import Task, TaskGraph, add_run_arguments, run_graph, summary_line
 from .metrics import PixelGeometry
 from .reference import downsample_envmap, render_reference, render_vertex_reference
 from .report import ReferenceNoise, compare_figure, evaluate
@@ -151,14 +151,8 @@ def _seeds_label(seeds) -> str:
 def build_tasks(study) -> list:
     """The task graph of an accuracy ``study`` (module docstring), references and visibility
     casts first, then the cells in row order."""
-    tasks, seen, cells = [], set(), []
-
-    def add(t):
-        if t.key not in seen:
-            seen.add(t.key)
-            tasks.append(t)
-        return t.key
-
+    graph = TaskGraph()
+    add = graph.add
     for name in study.scenes:
         rough = cases.is_rough(name)
         settings = study.settings(rough)
@@ -199,17 +193,13 @@ def build_tasks(study) -> list:
                     compare = param in ("default", "lighting")
                     cdesc = {"what": "accuracy cell", "ref": rkey, "vis": vkey, "original": okey, "settings": st,
                              "row": row_key, "compare": compare}
-                    ckey = content_key(cdesc)
-                    if ckey in seen:
-                        continue
-                    seen.add(ckey)
-                    cells.append(Task(ckey, "cells", "json", "validation.study:cell_task",
-                                      {"scene": sspec, "lighting": lspec.spec, "scene_name": name, "settings": st,
-                                       "row": row_key, "ref": rkey, "vis": vkey, "compare": compare,
-                                       "original": case.spec if case is not None else None,
-                                       "spp": study.spp, "vertex_spp": study.vertex_spp, "seeds": list(seeds)},
-                                      tuple(deps), f"{name} {param}={value}", True))
-    return tasks + cells
+                    add(Task(content_key(cdesc), "cells", "json", "validation.study:cell_task",
+                             {"scene": sspec, "lighting": lspec.spec, "scene_name": name, "settings": st,
+                              "row": row_key, "ref": rkey, "vis": vkey, "compare": compare,
+                              "original": case.spec if case is not None else None,
+                              "spp": study.spp, "vertex_spp": study.vertex_spp, "seeds": list(seeds)},
+                             tuple(deps), f"{name} {param}={value}", True))
+    return graph.tasks()
 
 
 def _mitsuba_version() -> str:
@@ -731,13 +721,8 @@ def write_outputs(out: Path, rows, *, timings=None, stats=None, store=None, task
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m validation.study", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--study", help="study file (TOML); default: the built-in sweep, validation/studies/accuracy.toml")
-    ap.add_argument("--out", default="results/study")
-    ap.add_argument("--store", help="result store: a folder or any fsspec URL the workers reach (default: --out)")
-    ap.add_argument("--scheduler", default="local",
-                    help="'local' (a LocalCluster on this machine, default), 'serial' (this process) or the address "
-                         "of a running Dask scheduler, tcp://HOST:8786")
-    ap.add_argument("--workers", type=int, help="LocalCluster worker processes (default: one per core)")
+    add_run_arguments(ap, study_help="study file (TOML); default: the built-in sweep, validation/studies/accuracy.toml",
+                      out="results/study")
     ap.add_argument("--scenes", nargs="+", help="only these scenes of the study file")
     ap.add_argument("--spp", type=int, help="override the study file's samples per pixel (each of two renders)")
     ap.add_argument("--vertex-spp", type=int)
