@@ -32,9 +32,11 @@ rendered once per scene and map and cached by content (the store's reference cac
 :class:`ibrush.core.store.ContentStore`); the fits once per map and basis (shared by the scenes).
 
 Outputs (identical for the same study file however it was scheduled): ``results.csv`` (one row per scene,
-map, basis and setting), ``results.md`` (a table per scene and map), ``error_<scene>_<map>.png`` (log-log
+map, basis and setting), ``results.md`` (the median and largest error of every setting over the cases, the
+total of every setting in every case, then a table per scene and map), ``error_<scene>_<map>.png`` (log-log
 error against terms kept, transfer floats per vertex and relighting time; every basis a curve, solid: total,
-dashed: the lighting alone). Times (``timings.csv``) are wall-clock on whatever ran them.
+dashed: the lighting alone, dotted: the original reference's noise). Times (``timings.csv``) are wall-clock on
+whatever ran them.
 """
 from __future__ import annotations
 
@@ -497,6 +499,20 @@ def summary_markdown(rows) -> str:
     return "\n".join(lines) + "\n"
 
 
+def cases_markdown(rows) -> str:
+    """The noise-corrected object-pixel total (in %) across every scene and map: a row per basis and setting, a
+    column per case, and a last row with each case's reference noise (the original map's render, object pixels)."""
+    cs = _cases(rows)
+    by = {(r["scene"], r["map"], r["basis"], r["value"]): r for r in rows}
+    lines = ["| basis | setting | " + " | ".join(f"{sc} / {mp}" for sc, mp in cs) + " |",
+             "|---|---|" + "---|" * len(cs)]
+    for b, v in dict.fromkeys((r["basis"], r["value"]) for r in rows):
+        totals = (_f(by.get((sc, mp, b, v), {}), "total_object_noise_corrected") for sc, mp in cs)
+        lines.append(f"| {b} | {v} | " + " | ".join(map(_pct, totals)) + " |")
+    noise = [next(_f(r, "noise_original") for r in rows if (r["scene"], r["map"]) == c) for c in cs]
+    lines.append("| *reference noise* | | " + " | ".join(_pct(x) for x in noise) + " |")
+    return "\n".join(lines) + "\n"
+
 
 def _slug(x: str) -> str:
     return "".join(ch if ch.isalnum() else "_" for ch in x)
@@ -524,8 +540,10 @@ def plots(out: Path, rows, timings) -> list:
                 x = np.array([p[0] for p in pts])
                 ax.plot(x, 100 * np.array([p[1] for p in pts]), "o-", color=f"C{bi}", label=b)
                 ax.plot(x, 100 * np.array([p[2] for p in pts]), "x--", color=f"C{bi}", alpha=0.6)
+        noise = np.nanmedian([_f(r, "noise_original") for r in rows if (r["scene"], r["map"]) == (sc, mp)])
         for ax, xl in zip(axes, ("lighting terms kept", "transfer floats per vertex and component",
                                  "relighting time (s, rough)")):
+            ax.axhline(100 * noise, color="0.5", ls=":", lw=1, label="reference noise")
             ax.set_xscale("log")
             ax.set_yscale("log")
             ax.set_xlabel(xl)
@@ -533,7 +551,7 @@ def plots(out: Path, rows, timings) -> list:
             ax.grid(alpha=0.3, which="both")
         axes[0].legend(fontsize=8)
         fig.suptitle(f"{sc} / {mp}: PRT vs Mitsuba direct under the original map (solid: total, dashed: the "
-                     "lighting alone)")
+                     "lighting alone, dotted: the reference's own noise)")
         fig.tight_layout()
         p = out / f"error_{_slug(sc)}_{_slug(mp)}.png"
         _savefig(fig, p)
@@ -550,7 +568,8 @@ def write_outputs(out: Path, rows, timings, study=None) -> None:
     _write_csv(out / "timings.csv", timings, TIMING_COLUMNS)
     title = study.name if study is not None else "bases study"
     atomic_write(out / "results.md", f"# ibrush: {title}\n\n" + summary_markdown(rows) + "\n"
-                 + markdown(rows, timings, study))
+                 + "### The total per case\n\nNoise-corrected object-pixel relRMSE in % (PRT vs Mitsuba under the "
+                   "original map).\n\n" + cases_markdown(rows) + "\n" + markdown(rows, timings, study))
     plots(out, rows, timings)
 
 
