@@ -245,6 +245,9 @@ def test_bases_tiny_study_shape(bases_serial):
         assert 0 < float(r["noise_original"]) < 1
     text = (out / "results.md").read_text()
     assert "### glossy_sphere / tinysky" in text and text.count("\n| sh | order 2 |") == 1
+    total = 100 * float(rows[0]["total_object_noise_corrected"])  # the table across cases: one column here
+    noise = 100 * float(rows[0]["noise_original"])
+    assert f"\n| sh | 2 | {total:.2f} |\n" in text and f"\n| *reference noise* | | {noise:.2f} |\n" in text
     assert "relight_s" in (out / "timings.csv").read_text().splitlines()[0]
 
 
@@ -313,8 +316,10 @@ def test_bases_builtin_study_file():
     names = [b for b, _ in st.bases]
     assert set(names) == {"sh", "haar32", "haar64", "srbf", "sg", "sharp", "multiscale"}
     assert "sunsky" in [m.label for m in st.maps] and st.visibility_resolution == 64
-    if len(st.maps) > 1:  # ../shared/data is there: the studio map, three web maps, the bunny scan
+    if len(st.maps) > 1:  # ../shared/data is there: the studio map and two web maps
         assert len(st.scenes) >= 3 and len(st.maps) >= 4 and "studio" in [m.label for m in st.maps]
+    studio = load_bases_study(BUILTIN.parent / "bases_studio.toml")  # every setting, sharing the store's fits
+    assert set(st.bases) <= set(studio.bases) and len(studio.bases) == 25 and studio.scenes == st.scenes
     small = small_study()
     assert [m.label for m in small.maps] == SMALL["maps"] and len(small.bases) == sum(map(len, SMALL["bases"].values()))
 
