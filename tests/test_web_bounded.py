@@ -140,7 +140,8 @@ class FullDisk:
     """ENOSPC injected into every file written under ``root`` while :attr:`full` (no root needed):
     the temporary file of an atomic write is made, writing its bytes fails, as on a full disk."""
 
-    def __init__(self, monkeypatch, root):
+    def __init__(self, monkeypatch, root, only=None):
+        """``only(path)``: which writes fail (default every one under ``root``)."""
         import errno
         import pathlib
 
@@ -150,7 +151,7 @@ class FullDisk:
         root = str(root)
 
         def write_bytes(path, data):
-            if self.full and str(path).startswith(root):
+            if self.full and str(path).startswith(root) and (only is None or only(path)):
                 self.refused += 1
                 raise OSError(errno.ENOSPC, "No space left on device", str(path))
             return write(path, data)
@@ -219,6 +220,30 @@ def test_a_full_disk_undoes_the_change_says_so_and_leaves_no_orphan(tmp_path, mo
         assert r.status_code == 200, r.text
         assert len(_state(c, sid)["strokes"]) == _on_disk(folder) == 2
         assert c.get(f"/api/sessions/{sid}").json()["saved"] is True
+
+
+def test_an_upload_whose_save_fails_leaves_no_file_behind(tmp_path, monkeypatch):
+    """The background photo and the imported map are written before the session file that names
+    them: when that save fails (ENOSPC) they are removed with the change."""
+    from apptools import mask_png, sky_exr
+
+    disk = FullDisk(monkeypatch, tmp_path, only=lambda p: p.name.startswith((".session", "session")))
+    exr, _ = sky_exr(tmp_path, name="sky.exr")
+    with serve_app(tmp_path / "sessions", SCENE, raise_server_exceptions=False) as c:
+        sid, _ = open_session(c, SCENE)
+        folder = tmp_path / "sessions" / sid
+        before, files = _state(c, sid), _files(folder)
+        disk.full = True
+        for path, name, data in [("background", "photo.png", mask_png()), ("lighting/envmap", "sky.exr", exr)]:
+            r = c.post(f"/api/sessions/{sid}/{path}", files={"file": (name, data)})
+            assert r.status_code == 507, (path, r.text)
+            assert _state(c, sid) == before and _files(folder) == files, path
+        assert disk.refused >= 2
+        disk.full = False  # the same uploads with space: their files are there and named
+        assert c.post(f"/api/sessions/{sid}/lighting/envmap", files={"file": ("sky.exr", exr)}).status_code == 200
+        assert c.post(f"/api/sessions/{sid}/background", files={"file": ("photo.png", mask_png())}).status_code == 200
+        added = set(_files(folder)) - set(files)
+        assert any(n.startswith("env-") for n in added) and any(n.startswith("background-") for n in added), added
 
 
 # ----------------------------------------------------------------------------- the WebSocket

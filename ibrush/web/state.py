@@ -21,9 +21,11 @@ new format from their first change.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import secrets
+import shutil
 import struct
 import threading
 import time
@@ -380,14 +382,26 @@ class WebSession:
 
     # ------------------------------------------------------------------ actions and history
     def mark(self) -> tuple:
-        """What :meth:`rollback` returns to (an action whose save failed is undone in memory too)."""
+        """What :meth:`rollback` returns to (an action whose save failed is undone in memory too, and
+        on disk: the names in the session folder now, so the files an action wrote before its save
+        failed, an upload's photo or imported map, are removed with it)."""
         return (None if self.session is None else self.session.mark(), self.stroke_counter, self._camera,
-                self.drag_gesture, self.rotating)
+                self.drag_gesture, self.rotating, self._folder_names())
 
     def rollback(self, mark: tuple) -> None:
-        ses, self.stroke_counter, self._camera, self.drag_gesture, self.rotating = mark
+        ses, self.stroke_counter, self._camera, self.drag_gesture, self.rotating, names = mark
         if ses is not None and self.session is not None:
             self.session.rollback(ses)
+        for name in self._folder_names() - names:  # nothing on disk names them: the save that would have failed
+            p = self.folder / name
+            with contextlib.suppress(OSError):
+                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+
+    def _folder_names(self) -> frozenset:
+        try:
+            return frozenset(p.name for p in self.folder.iterdir())
+        except OSError:
+            return frozenset()
 
     def apply(self, label: str, fn, gesture: str | None = None) -> None:
         """Run ``fn(draft) -> Document | None`` on a draft of the working state and commit the
