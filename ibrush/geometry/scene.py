@@ -30,6 +30,7 @@ from ..materials.bsdf import validate_bsdf
 from . import builtin
 from . import mesh as meshmod
 from .camera import Camera
+from .facecount import check_face_count, check_parsed
 from .raycast import first_hits
 
 MESH_SUFFIXES = {".obj", ".ply", ".glb", ".gltf", ".stl", ".off"}
@@ -107,6 +108,7 @@ def _load_mesh_file(path: Path, field_name: str, scene_file=None):
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise IbrushError(f"unsupported mesh format '{path.suffix}' (use one of {sorted(MESH_SUFFIXES)})",
                           file=where, field=field_name)
+    check_face_count(path, file=where, field=field_name)  # before any parsing
     if path.suffix.lower() in SELF_CONTAINED:  # parsed once per file content (an ASCII scan: ~1 s -> ~20 ms)
         key = content_key({"mesh-file": MESH_FILE_FORMAT, "suffix": path.suffix.lower(),
                            "trimesh": importlib.metadata.version("trimesh")}, file_key(path).encode())
@@ -261,6 +263,7 @@ def build_scene(*, name, raw_parts, up="y", scale=1.0, materials=None, camera=No
     verts, faces, vpart, parts, report = [], [], [], [], []
     nv = nf = 0
     total_in = sum(len(v) for _, v, _ in raw_parts)
+    check_parsed(sum(len(f) for _, _, f in raw_parts), name, file=file)  # every part together, before the work
     for idx, (pname, v, f) in enumerate(raw_parts):
         v = np.asarray(v, np.float64)
         if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
