@@ -1,7 +1,8 @@
 """API fuzzing (issue 16): schemathesis over every operation of ``/openapi.json`` (bounded
-examples), stateful through the schema's OpenAPI links (paint, then extend / recolour / move /
-delete that stroke), and a hypothesis fuzz of the session WebSocket's messages. Zero 5xx, zero
-server exceptions, and the session unchanged after every refused request."""
+examples), stateful through the schema's OpenAPI links until every operation has answered 2xx
+(issue 27: paint, then extend / recolour / move / delete that stroke, and so on,
+:mod:`ibrush.web.openapi_links`), and a hypothesis fuzz of the session WebSocket's messages. Zero
+5xx, zero server exceptions, and the session unchanged after every refused request."""
 from __future__ import annotations
 
 import json
@@ -14,7 +15,7 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from apptools import make_app, open_session, serving, session_state  # noqa: E402
+from apptools import make_app, open_session, serving, session_state, wait_ready  # noqa: E402
 
 SCENE = "builtin:sphere"
 EXAMPLES = 4  # per operation: bounded, the whole file stays well under a minute on 2 cores
@@ -25,7 +26,10 @@ EXPORT_WORK = 1e7
 # the app exists at collection (schemathesis makes one test per operation of its schema); nothing of
 # it runs until the module's fixture serves it, and its session folder goes when the run ends
 _ROOT = tempfile.TemporaryDirectory(prefix="ibrush-fuzz-")
-APP = make_app(_ROOT.name, SCENE, export_work=EXPORT_WORK)
+# an action's time bound well above what the slowest one (a key-light search, ~3 s) takes on a loaded
+# 2-core machine: a fuzz run checks the answers, not the machine's speed (the bound's own 503 is
+# tested in test_web_bounded)
+APP = make_app(_ROOT.name, SCENE, export_work=EXPORT_WORK, action_seconds=300)
 schema = schemathesis.openapi.from_asgi("/openapi.json", APP)
 
 
@@ -37,15 +41,21 @@ def fuzzed():
 
 
 def _state(client, sid):
+    # the stateful run opens sessions of its own: past MAX_SESSIONS_IN_MEMORY this one is evicted and
+    # loads again from its folder (wait_ready: one GET while it is in memory)
+    wait_ready(client, sid)
     return session_state(client, sid, ("background",))
 
 
 def test_the_schema_links_a_painted_stroke_to_its_edits():
     s = APP.openapi()
     links = s["paths"]["/api/sessions/{sid}/strokes"]["post"]["responses"]["200"]["links"]
-    assert set(links) == {"ExtendStroke", "RecolorStroke", "MoveStroke", "DeleteStroke"}
-    for link in links.values():
-        assert link["parameters"]["stroke_id"] == "$response.body#/stroke/id"
+    edits = {"ExtendStroke", "RecolorStroke", "MoveStroke", "DeleteStroke"}
+    assert set(links) == edits | {"PaintAnother", "SessionAfterPaint", "UndoStroke", "ViewFromItsCamera",
+                                  "ExposeForItsView"}
+    for name in edits:
+        assert links[name]["parameters"]["stroke_id"] == "$response.body#/stroke/id"
+    assert links["MoveStroke"]["requestBody"]["camera"] == "$request.body#/camera"  # the camera it was painted in
 
 
 def _check(client, sid, case, response, before):
@@ -68,11 +78,28 @@ def test_every_operation_answers_without_5xx(case, fuzzed):
     _check(client, sid, case, response, before)
 
 
-def test_stateful_workflow(fuzzed):
-    """Paint strokes on the one ready session, then act on them through the links."""
+@schemathesis.deserializer("image/png", "image/x-exr")
+def _downloaded_file(ctx, response):
+    """A downloaded image as its bytes: what the schema's links upload again (an exported map
+    imported, the groups overlay as a mask, a render as the background)."""
+    return response.content
+
+
+#: the stateful run: examples of a few steps each, repeated (at most :data:`STATEFUL_RUNS` times) until
+#: every operation has answered 2xx
+STATEFUL_EXAMPLES, STATEFUL_STEPS, STATEFUL_RUNS = 20, 15, 6
+
+
+def test_stateful_workflow_reaches_every_operation_with_a_2xx(fuzzed):
+    """On the one ready session, through the schema's links (a session's operations, a painted
+    stroke's edits, the key light from its strokes, a map exported then imported and masked by its
+    groups): no 5xx, the session unchanged after every 4xx, and every operation of the schema
+    answered 2xx at least once."""
     from hypothesis.stateful import run_state_machine_as_test
 
     client, sid = fuzzed
+    ops = {f"{m.upper()} {p}" for p, o in APP.openapi()["paths"].items() for m in o}
+    answered = set()
 
     class Workflow(schema.as_state_machine()):
         def before_call(self, case):
@@ -80,11 +107,27 @@ def test_stateful_workflow(fuzzed):
                 case.path_parameters["sid"] = sid
             self._before = _state(client, sid)
 
+        def get_call_kwargs(self, case):
+            return {"timeout": 60}  # the server's own bound on an action is 30 s (App.action_seconds)
+
         def validate_response(self, response, case, additional_checks=None, **kwargs):
             _check(client, sid, case, response, self._before)
+            if 200 <= response.status_code < 300:
+                answered.add(f"{case.method.upper()} {case.operation.path}")
 
-    run_state_machine_as_test(Workflow, settings=settings(max_examples=6, stateful_step_count=6, deadline=None,
-                                                          derandomize=True, suppress_health_check=list(HealthCheck)))
+    for _ in range(STATEFUL_RUNS):
+        try:
+            run_state_machine_as_test(Workflow, settings=settings(
+                max_examples=STATEFUL_EXAMPLES, stateful_step_count=STATEFUL_STEPS, deadline=None, database=None,
+                suppress_health_check=list(HealthCheck)))
+        except hypothesis.errors.FlakyStrategyDefinition:
+            # hypothesis replaying a choice sequence against a server whose state moved on (the links'
+            # preconditions follow it): its bookkeeping, not an answer of the server (a failed check is
+            # an AssertionError, a FlakyFailure when it does not replay)
+            pass
+        if answered >= ops:
+            break
+    assert len(ops) == 36 and not ops - answered, f"never answered 2xx: {sorted(ops - answered)}"
 
 
 # ----------------------------------------------------------------------------- the WebSocket

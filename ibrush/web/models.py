@@ -28,6 +28,13 @@ MAX_EXPORT_WORK = 1.5e9
 EXPORT_WAIT_SECONDS = 20.0
 
 # ----------------------------------------------------------------------------- request models
+#: a valid page camera and stroke on the default scene (builtin:sphere: the unit sphere at the origin),
+#: the schema's examples (and its links' bodies, :mod:`ibrush.web.openapi_links`)
+EXAMPLE_CAMERA = {"origin": [0.0, 0.6, 3.6], "target": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "fov": 40.0,
+                  "width": 64, "height": 48}
+EXAMPLE_STROKE = {"brush": "diffuse", "color": {"srgb": [1.0, 0.5, 0.2]}, "radius": 8.0,
+                  "points": [{"p": [0.0, 0.0, 1.0]}, {"p": [0.2, 0.1, 0.97]}], "camera": EXAMPLE_CAMERA}
+
 Finite = Annotated[float, Field(allow_inf_nan=False, ge=-1e6, le=1e6)]
 Vec3 = Annotated[list[Finite], Field(min_length=3, max_length=3)]
 Gesture = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,48}$")]
@@ -43,6 +50,8 @@ class Strict(BaseModel):
 
 class CameraIn(Strict):
     """The page's camera: three.js-style vertical field of view in degrees, canvas pixels."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [EXAMPLE_CAMERA]})
 
     origin: Vec3
     target: Vec3
@@ -114,6 +123,8 @@ StrokeId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,40}$")]
 
 
 class StrokeIn(Strict):
+    model_config = ConfigDict(json_schema_extra={"examples": [EXAMPLE_STROKE]})
+
     brush: Literal["diffuse", "specular"]
     color: ColorIn
     radius: Annotated[float, Field(allow_inf_nan=False, ge=0.5, le=1000.0, description="brush radius, canvas pixels")]

@@ -1,25 +1,96 @@
 """OpenAPI links (``/openapi.json``): which response values feed which operations, so a
-stateful tester (schemathesis) paints a stroke and then extends, moves, recolours and deletes
-*that* stroke instead of guessing ids. Added to the generated schema by :func:`add_links`, which
+stateful tester (schemathesis) reaches every operation with a valid request: it paints a stroke
+and then extends, moves, recolours and deletes *that* stroke instead of guessing ids, takes the
+session's strokes for the key light, imports a map it exported and masks it by its groups overlay. Added to the generated schema by :func:`add_links`, which
 also declares the binary downloads as what they are (:data:`BINARY`: their media type, a binary
 string, not FastAPI's default JSON)."""
 from __future__ import annotations
 
+from .models import EXAMPLE_CAMERA, EXAMPLE_STROKE
+
 SESSION = "/api/sessions/{sid}"
 STROKE = SESSION + "/strokes/{stroke_id}"
+SAME = {"sid": "$request.path.sid"}
+STROKE_ID = {"sid": "$request.path.sid", "stroke_id": "$response.body#/stroke/id"}
+#: a file in the producer's response body, as the upload's ``file`` part (a stateful tester needs a
+#: deserializer for the binary media types to follow it: tests/test_web_fuzz.py registers one)
+RECENT = {"sid": "$response.body#/sessions/0/id"}
+#: an env-map download of 64 rows (within any export budget)
+SMALL = {"sid": "$request.path.sid", "query.height": 64}
+ITS_FILE = {"file": "$response.body"}
 
-#: (path, method) of the producing operation -> {link name: (method, path, parameters)}
-LINKS = {
-    ("/api/sessions", "post"): {
-        "GetSession": ("get", SESSION, {"sid": "$response.body#/id"}),
-    },
-    (SESSION + "/strokes", "post"): {
-        "ExtendStroke": ("post", STROKE + "/points", {"sid": "$request.path.sid", "stroke_id": "$response.body#/stroke/id"}),
-        "RecolorStroke": ("patch", STROKE, {"sid": "$request.path.sid", "stroke_id": "$response.body#/stroke/id"}),
-        "MoveStroke": ("post", STROKE + "/move", {"sid": "$request.path.sid", "stroke_id": "$response.body#/stroke/id"}),
-        "DeleteStroke": ("delete", STROKE, {"sid": "$request.path.sid", "stroke_id": "$response.body#/stroke/id"}),
-    },
+#: what a session that exists (``GET /api/sessions/{sid}``) can do next: every operation on it, the
+#: bodies a valid example on the default scene (builtin:sphere, :data:`~ibrush.web.models.EXAMPLE_STROKE`);
+#: the key light takes the session's first stroke as lit and its second as shadow
+_SESSION_OPS = {
+    "GetMesh": ("get", SESSION + "/mesh", SAME, None),
+    "GetLighting": ("get", SESSION + "/lighting", SAME, None),
+    "PaintStroke": ("post", SESSION + "/strokes", SAME, EXAMPLE_STROKE),
+    "SetCamera": ("put", SESSION + "/camera", SAME, {"camera": EXAMPLE_CAMERA}),
+    "SetExposure": ("put", SESSION + "/tonemap", SAME, {"key": 0.18}),
+    "PickColor": ("post", SESSION + "/color", SAME, {"srgb": [1.0, 0.5, 0.2]}),
+    "Undo": ("post", SESSION + "/undo", SAME, None),
+    "SetSolver": ("post", SESSION + "/solver", SAME, {"solver": "paper"}),
+    "StartFromPreset": ("post", SESSION + "/lighting/preset", SAME, {"name": "sky"}),
+    "RotateLighting": ("post", SESSION + "/lighting/rotate", SAME,
+                       {"matrix": [[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]}),
+    "RotationTool": ("post", SESSION + "/rotate", SAME,
+                     {"grab": {"face": 0, "bary": [0.3, 0.3, 0.4]}, "to": {"face": 5, "bary": [0.3, 0.3, 0.4]},
+                      "gesture": "rotate1", "final": True}),
+    "KeyLight": ("post", SESSION + "/lighting/keylight", SAME,
+                 {"lit": ["$response.body#/strokes/0/id"], "shadow": ["$response.body#/strokes/1/id"]}),
+    "ClearBackground": ("delete", SESSION + "/background", SAME, None),
+    "ExportEnvExr": ("get", SESSION + "/export/env.exr", SMALL, None),
+    "ExportEnvPng": ("get", SESSION + "/export/env.png", SMALL, None),
+    "ExportRender": ("get", SESSION + "/export/render.png", {"sid": "$request.path.sid", "query.long_side": 64}, None),
+    "ImportedGroups": ("get", SESSION + "/lighting/groups.png", SAME, None),
+    "ExportMitsuba": ("get", SESSION + "/export/mitsuba.zip", SAME, None),
+    "ExportStrokes": ("get", SESSION + "/export/strokes.json", SAME, None),
+    "ExportSession": ("get", SESSION + "/export/session.json", SAME, None),
+    "ExportSessionZip": ("get", SESSION + "/export/session.zip", SAME, None),
 }
+
+#: (path, method) of the producing operation -> {link name: (method, path, parameters, request body or None)}
+LINKS = {
+    ("/api/info", "get"): {"NewSession": ("post", "/api/sessions", {}, {"scene": "$response.body#/default_scene"})},
+    ("/api/scenes", "get"): {"NewSession": ("post", "/api/sessions", {}, {"scene": "$response.body#/default"})},
+    ("/api/sessions", "get"): {  # the most recent session
+        "GetSession": ("get", SESSION, RECENT, None),
+        "ExportItsMap": ("get", SESSION + "/export/env.exr", {**RECENT, "query.height": 64}, None),
+        "ItsGroups": ("get", SESSION + "/lighting/groups.png", RECENT, None),
+    },
+    ("/api/sessions", "post"): {
+        "GetSession": ("get", SESSION, {"sid": "$response.body#/id"}, None),
+    },
+    (SESSION, "get"): _SESSION_OPS,
+    (SESSION + "/strokes", "post"): {
+        "ExtendStroke": ("post", STROKE + "/points", STROKE_ID, {"points": [{"p": [0.3, 0.15, 0.94]}]}),
+        "RecolorStroke": ("patch", STROKE, STROKE_ID, {"color": {"srgb": [0.2, 0.5, 1.0]}}),
+        "MoveStroke": ("post", STROKE + "/move", STROKE_ID, {"grab": "$request.body#/points/0/p",
+                                                            "to": [0.3, 0.15, 0.94], "camera": "$request.body#/camera"}),
+        "DeleteStroke": ("delete", STROKE, STROKE_ID, None),
+        "PaintAnother": ("post", SESSION + "/strokes", SAME, EXAMPLE_STROKE),
+        "SessionAfterPaint": ("get", SESSION, SAME, None),
+        "UndoStroke": ("post", SESSION + "/undo", SAME, None),
+        "ViewFromItsCamera": ("put", SESSION + "/camera", SAME, {"camera": "$request.body#/camera"}),
+        "ExposeForItsView": ("post", SESSION + "/tonemap/roi", SAME,
+                             {"camera": "$request.body#/camera", "rect": [0.0, 0.0, 1e5, 1e5]}),
+    },
+    (SESSION + "/undo", "post"): {"Redo": ("post", SESSION + "/redo", SAME, None)},
+    # a map exported is a map to import; the imported map's groups overlay is a mask of its groups;
+    # an image exported is a background photo
+    (SESSION + "/export/env.exr", "get"): {"ImportIt": ("post", SESSION + "/lighting/envmap", SAME, ITS_FILE)},
+    (SESSION + "/lighting/envmap", "post"): {"ItsGroups": ("get", SESSION + "/lighting/groups.png", SAME, None)},
+    (SESSION + "/lighting/groups.png", "get"): {"MaskByIt": ("post", SESSION + "/lighting/mask", SAME, ITS_FILE)},
+    (SESSION + "/export/render.png", "get"): {"BackgroundIt": ("post", SESSION + "/background", SAME, ITS_FILE)},
+    (SESSION + "/export/env.png", "get"): {"BackgroundIt": ("post", SESSION + "/background", SAME, ITS_FILE)},
+    (SESSION + "/background", "post"): {"GetBackground": ("get", SESSION + "/background", SAME, None),
+                                        "ClearBackground": ("delete", SESSION + "/background", SAME, None)},
+}
+
+#: upload operations -> the file name their ``file`` part is declared with (a generated file then goes
+#: to the decoder that name selects, as a user's would)
+UPLOAD_NAMES = {SESSION + "/lighting/envmap": "env.exr"}
 
 
 #: path of a GET whose 200 is a file -> its media type
@@ -44,15 +115,24 @@ def add_links(schema: dict) -> dict:
         if op is not None:
             ok = op.setdefault("responses", {}).setdefault("200", {"description": "OK"})
             ok["content"] = {media: {"schema": {"type": "string", "format": "binary"}}}
+    for path, filename in UPLOAD_NAMES.items():
+        op = paths.get(path, {}).get("post")
+        form = (op or {}).get("requestBody", {}).get("content", {}).get("multipart/form-data")
+        if form is not None:
+            form["encoding"] = {"file": {"headers": {"Content-Disposition": {
+                "schema": {"type": "string", "example": f'form-data; name="file"; filename="{filename}"'}}}}}
     for (path, method), links in LINKS.items():
         op = paths.get(path, {}).get(method)
         if op is None:
             continue
         out = {}
-        for name, (tm, tp, params) in links.items():
+        for name, (tm, tp, params, body) in links.items():
             target = paths.get(tp, {}).get(tm)
             if target is None or "operationId" not in target:
                 continue
             out[name] = {"operationId": target["operationId"], "parameters": dict(params)}
+            if body is not None:  # the whole body (a tester's generated fields and list items not merged into it)
+                out[name]["requestBody"] = body
+                out[name]["x-schemathesis"] = {"merge_body": False}
         op.setdefault("responses", {}).setdefault("200", {"description": "OK"})["links"] = out
     return schema
