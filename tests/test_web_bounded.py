@@ -396,3 +396,22 @@ def test_binary_responses_are_declared_as_such_and_a_405_says_what_is_allowed(cl
     r = client.delete(f"/api/sessions/{sid}/undo")
     assert r.status_code == 405 and r.headers["Allow"] == "POST", (r.status_code, dict(r.headers))
     assert "error" in r.json()
+    # a path of three routes (GET, POST, DELETE): the 405 names all of them, not the first route's
+    r = client.put(f"/api/sessions/{sid}/background")
+    allowed = {m.strip() for m in r.headers["Allow"].split(",")}
+    assert r.status_code == 405 and allowed - {"HEAD"} == {"GET", "POST", "DELETE"}, dict(r.headers)
+
+
+def test_every_api_operation_declares_its_error_answers(client):
+    """What the server answers is what the schema says: ``{"error": string}`` for each 4xx / 5xx it
+    sends (FastAPI declares only a 422 body of its own, which this server does not send)."""
+    s = client.get("/openapi.json").json()
+    assert s["components"]["schemas"]["Error"]["required"] == ["error"]
+    for path, item in s["paths"].items():
+        for method, op in item.items():
+            codes = set(op["responses"])
+            assert {"400", "404", "409", "422", "503", "507"} <= codes, (method, path, sorted(codes))
+            assert ("413" in codes) == ("requestBody" in op), (method, path)
+            assert op["responses"]["422"]["content"]["application/json"]["schema"] == {
+                "$ref": "#/components/schemas/Error"}, (method, path)
+            assert "Retry-After" in op["responses"]["503"]["headers"]

@@ -106,10 +106,44 @@ BINARY = {
 }
 
 
+#: the error answers every operation may give (the body ``{"error": "<one sentence>"}``,
+#: :func:`ibrush.web.server.create_app`'s handlers); 413 only where a body is sent
+ERRORS = {
+    "400": "refused: the reason, naming the field or the limit (nothing changed)",
+    "404": "no such session or stroke",
+    "409": "the scene is still loading",
+    "413": "request body too large (the limit named)",
+    "422": "invalid request: the field and what is wrong with it",
+    "503": "busy (an export slot) or over the action's time: nothing changed; retry after Retry-After seconds",
+    "507": "the disk is full: the change was undone; retry after Retry-After seconds",
+}
+_ERROR = {"type": "object", "required": ["error"], "properties": {"error": {"type": "string"}}}
+
+
+def _declare_errors(schema: dict) -> None:
+    """Every ``/api`` operation's error answers (:data:`ERRORS`) declared, as ``{"error": str}``
+    (FastAPI declares only its own 422 body, which this server does not send)."""
+    schema.setdefault("components", {}).setdefault("schemas", {})["Error"] = _ERROR
+    ref = {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}
+    retry = {"Retry-After": {"description": "seconds", "schema": {"type": "string"}}}
+    for path, item in schema.get("paths", {}).items():
+        if not path.startswith("/api/"):
+            continue
+        for op in item.values():
+            responses = op.setdefault("responses", {})
+            for code, text in ERRORS.items():
+                if code == "413" and "requestBody" not in op:
+                    continue
+                responses[code] = {"description": text, "content": ref}
+                if code in ("503", "507"):
+                    responses[code]["headers"] = retry
+
+
 def add_links(schema: dict) -> dict:
-    """``schema`` (a FastAPI OpenAPI dict) with :data:`LINKS` on the producers' 200 responses and
-    the :data:`BINARY` responses declared as such."""
+    """``schema`` (a FastAPI OpenAPI dict) with :data:`LINKS` on the producers' 200 responses, the
+    :data:`BINARY` responses declared as such and the error answers as they are (:data:`ERRORS`)."""
     paths = schema.get("paths", {})
+    _declare_errors(schema)
     for path, media in BINARY.items():
         op = paths.get(path, {}).get("get")
         if op is not None:

@@ -27,6 +27,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from ..core.cancel import Cancelled
 from ..core.errors import IbrushError, SaveError
@@ -110,6 +111,13 @@ async def _too_large(send, limit):
     await send({"type": "http.response.body", "body": body})
 
 
+def _allowed_methods(api, scope) -> list[str]:
+    """The methods some route serves at the request's path (Starlette's 405 names only the first
+    route's, and a path such as ``.../background`` is three routes: GET, POST and DELETE)."""
+    return [m for m in ("DELETE", "GET", "HEAD", "PATCH", "POST", "PUT")
+            if any(route.matches({**scope, "method": m})[0] == Match.FULL for route in api.router.routes)]
+
+
 def create_app(catalog: SceneCatalog | None = None, session_root=None, default_scene: str | None = None,
                export_work: float = MAX_EXPORT_WORK, export_wait: float = EXPORT_WAIT_SECONDS,
                action_seconds: float = ACTION_SECONDS) -> FastAPI:
@@ -168,9 +176,11 @@ def create_app(catalog: SceneCatalog | None = None, session_root=None, default_s
         return JSONResponse({"error": "invalid request: " + "; ".join(parts)}, status_code=422)
 
     @api.exception_handler(StarletteHTTPException)
-    async def _http(request, exc):  # its headers kept (a 405's Allow)
+    async def _http(request, exc):  # its headers kept; a 405's Allow names every method of the path
         r = _err(exc.status_code, str(exc.detail))
         r.headers.update(exc.headers or {})
+        if exc.status_code == 405:
+            r.headers["Allow"] = ", ".join(_allowed_methods(api, request.scope))
         return r
 
     @api.exception_handler(Exception)
