@@ -1,9 +1,10 @@
 """OpenAPI links (``/openapi.json``): which response values feed which operations, so a
 stateful tester (schemathesis) reaches every operation with a valid request: it paints a stroke
 and then extends, moves, recolours and deletes *that* stroke instead of guessing ids, takes the
-session's strokes for the key light, imports a map it exported and masks it by its groups overlay. Added to the generated schema by :func:`add_links`, which
-also declares the binary downloads as what they are (:data:`BINARY`: their media type, a binary
-string, not FastAPI's default JSON)."""
+session's strokes for the key light, imports a map it exported and masks it by its groups overlay.
+Added to the generated schema by :func:`add_links`, which also declares the binary downloads as
+what they are (:data:`BINARY`: their media type, a binary string, not FastAPI's default JSON) and
+the error answers every operation gives (:data:`ERRORS`)."""
 from __future__ import annotations
 
 from .models import EXAMPLE_CAMERA, EXAMPLE_STROKE
@@ -11,12 +12,13 @@ from .models import EXAMPLE_CAMERA, EXAMPLE_STROKE
 SESSION = "/api/sessions/{sid}"
 STROKE = SESSION + "/strokes/{stroke_id}"
 SAME = {"sid": "$request.path.sid"}
-STROKE_ID = {"sid": "$request.path.sid", "stroke_id": "$response.body#/stroke/id"}
-#: a file in the producer's response body, as the upload's ``file`` part (a stateful tester needs a
-#: deserializer for the binary media types to follow it: tests/test_web_fuzz.py registers one)
+STROKE_ID = {**SAME, "stroke_id": "$response.body#/stroke/id"}
+#: the most recent session of ``GET /api/sessions``
 RECENT = {"sid": "$response.body#/sessions/0/id"}
 #: an env-map download of 64 rows (within any export budget)
-SMALL = {"sid": "$request.path.sid", "query.height": 64}
+SMALL = {**SAME, "query.height": 64}
+#: a file in the producer's response body, as the upload's ``file`` part (a stateful tester needs a
+#: deserializer for the binary media types to follow it: tests/test_web_fuzz.py registers one)
 ITS_FILE = {"file": "$response.body"}
 
 #: what a session that exists (``GET /api/sessions/{sid}``) can do next: every operation on it, the
@@ -42,7 +44,7 @@ _SESSION_OPS = {
     "ClearBackground": ("delete", SESSION + "/background", SAME, None),
     "ExportEnvExr": ("get", SESSION + "/export/env.exr", SMALL, None),
     "ExportEnvPng": ("get", SESSION + "/export/env.png", SMALL, None),
-    "ExportRender": ("get", SESSION + "/export/render.png", {"sid": "$request.path.sid", "query.long_side": 64}, None),
+    "ExportRender": ("get", SESSION + "/export/render.png", {**SAME, "query.long_side": 64}, None),
     "ImportedGroups": ("get", SESSION + "/lighting/groups.png", SAME, None),
     "ExportMitsuba": ("get", SESSION + "/export/mitsuba.zip", SAME, None),
     "ExportStrokes": ("get", SESSION + "/export/strokes.json", SAME, None),
@@ -66,8 +68,8 @@ LINKS = {
     (SESSION + "/strokes", "post"): {
         "ExtendStroke": ("post", STROKE + "/points", STROKE_ID, {"points": [{"p": [0.3, 0.15, 0.94]}]}),
         "RecolorStroke": ("patch", STROKE, STROKE_ID, {"color": {"srgb": [0.2, 0.5, 1.0]}}),
-        "MoveStroke": ("post", STROKE + "/move", STROKE_ID, {"grab": "$request.body#/points/0/p",
-                                                            "to": [0.3, 0.15, 0.94], "camera": "$request.body#/camera"}),
+        "MoveStroke": ("post", STROKE + "/move", STROKE_ID,
+                       {"grab": "$request.body#/points/0/p", "to": [0.3, 0.15, 0.94], "camera": "$request.body#/camera"}),
         "DeleteStroke": ("delete", STROKE, STROKE_ID, None),
         "PaintAnother": ("post", SESSION + "/strokes", SAME, EXAMPLE_STROKE),
         "SessionAfterPaint": ("get", SESSION, SAME, None),
