@@ -1,11 +1,17 @@
-"""Bounded work (issue 27), timed: how fast a stroke behind its camera is refused, and how soon
-``ibrush serve`` stops on SIGTERM with an env-map export at the work budget in flight.
+"""Bounded work (issue 27), timed: how fast a stroke behind its camera is refused, how long the work
+with no checkpoint inside holds a session at the largest size the limits let in (an env map of
+4096 x 2048 pixels: the import's save encodes it as EXR under the session's lock, and its download
+encodes it again), and how soon ``ibrush serve`` stops on SIGTERM with an env-map export at the
+work budget in flight.
 
     python -m validation.bounded [--repeats 5]
 
 Targets: the refusal within 1 s (it was a 500 MemoryError at points 1.0 apart, a 200 after 31 s with
-the session locked at 1e-6 apart), the server stopped within 5 s of SIGTERM (it was not in 20 s).
-Prints one JSON object (medians and maxima); exits 1 when a target is missed."""
+the session locked at 1e-6 apart); the wait of an action sent during the import at the size limit
+(the session's lock held for the import's save) within the 30 s an action may hold its session
+(``web.app.ACTION_SECONDS``; the import's decode and fit run before, outside the lock); the server
+stopped within 5 s of SIGTERM (it was not in 20 s). Prints one JSON object (medians and maxima);
+exits 1 when a target is missed."""
 from __future__ import annotations
 
 import argparse
@@ -24,7 +30,10 @@ import numpy as np
 from ibrush.geometry.camera import from_request
 from ibrush.geometry.raycast import surface_points
 from ibrush.geometry.scene import load_scene
+from ibrush.io.images import exr_bytes
 from ibrush.strokes.surface import surface_index
+from ibrush.web.app import ACTION_SECONDS
+from ibrush.web.models import MAX_ENVMAP_PIXELS
 from validation.web_soak import Server
 
 SCENE = "builtin:sphere"
@@ -37,6 +46,49 @@ def _ready(http, sid) -> dict:
             return st
         time.sleep(0.1)
     raise RuntimeError("the scene did not load")
+
+
+def _limit_map() -> bytes:
+    """An EXR of :data:`~ibrush.web.models.MAX_ENVMAP_PIXELS` (4096 x 2048): a sky, a sun and per-texel
+    noise of 16 levels (39 MB: compressing badly, and still within the 64 MB upload limit, which a map
+    of full float noise, 91 MB, is not)."""
+    H = int(np.sqrt(MAX_ENVMAP_PIXELS / 2))
+    rng = np.random.default_rng(0)
+    img = np.empty((H, 2 * H, 3), np.float32)
+    img[: H // 2], img[H // 2:] = (0.5, 0.7, 1.2), (0.3, 0.25, 0.2)
+    img *= (1 + 0.05 * rng.integers(-8, 8, img.shape) / 16).astype(np.float32)
+    img[H // 5: H // 5 + 8, H // 2: H // 2 + 8] = 5e3
+    return exr_bytes(img)
+
+
+def _map_at_limit(http, sid, repeats: int) -> dict:
+    """The import of a map at the size limit (its EXR written by the session's save, under the lock),
+    the longest an action sent during it waited (the lock's hold), and the map's download."""
+    data = _limit_map()
+    imports, queued, downloads, codes = [], [], [], set()
+    for _ in range(max(1, repeats // 2)):
+        done = []
+
+        def upload():
+            t0 = time.monotonic()
+            r = http.post(f"/api/sessions/{sid}/lighting/envmap", files={"file": ("limit.exr", data)})
+            done.append((time.monotonic() - t0, r.status_code))
+        t = threading.Thread(target=upload)
+        t.start()
+        while t.is_alive():  # one action after the other while the import runs: the longest is the lock's hold
+            t0 = time.monotonic()
+            http.put(f"/api/sessions/{sid}/tonemap", json={"key": 0.18})
+            queued.append(time.monotonic() - t0)
+        t.join()
+        imports.append(done[0][0])
+        codes.add(done[0][1])
+        t0 = time.monotonic()
+        r = http.get(f"/api/sessions/{sid}/export/env.exr")
+        downloads.append(time.monotonic() - t0)
+        codes.add(r.status_code)
+    return {"pixels": MAX_ENVMAP_PIXELS, "upload_mb": round(len(data) / 2**20, 1), "status": sorted(codes),
+            "import_median_s": round(statistics.median(imports), 2), "import_max_s": round(max(imports), 2),
+            "queued_action_max_s": round(max(queued), 2), "download_max_s": round(max(downloads), 2)}
 
 
 def run(repeats: int) -> dict:
@@ -65,6 +117,7 @@ def run(repeats: int) -> dict:
                 codes.add(r.status_code)
             out[f"behind_camera_{apart:g}"] = {"status": sorted(codes), "median_s": round(statistics.median(times), 3),
                                                "max_s": round(max(times), 3)}
+        out["map_at_limit"] = _map_at_limit(http, sid, repeats)
         answers = []
         t = threading.Thread(target=lambda: answers.append(
             http.get(f"/api/sessions/{sid}/export/env.exr", params={"height": 2048})), daemon=True)
@@ -80,8 +133,10 @@ def run(repeats: int) -> dict:
             out["sigterm"]["answer"] = [answers[0].status_code, answers[0].text[:120]]
     finally:
         srv.kill9()
+    m = out["map_at_limit"]
     out["ok"] = bool(all(out[k]["status"] == [400] and out[k]["max_s"] < 1.0
                          for k in ("behind_camera_1", "behind_camera_1e-06"))
+                     and m["status"] == [200] and m["queued_action_max_s"] < ACTION_SECONDS
                      and out["sigterm"]["export_in_flight"] and out["sigterm"]["stopped_s"] < 5.0)
     return out
 
