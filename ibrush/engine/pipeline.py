@@ -68,7 +68,7 @@ def prt_radiance(scene, lighting: Lighting, eye, *, engine=None, quality: str = 
 
 
 def render_prt(scene, lighting: Lighting, camera=None, *, engine=None, spp=4, pixel_shadows: bool = True,
-               pixel_shading: bool = True) -> Rendered:
+               pixel_shading: bool = True, pixel_occlusion: bool = True) -> Rendered:
     """PRT vertex radiance and its image for ``scene`` under ``lighting`` from ``camera`` (sharp
     lights included, :func:`prt_radiance`).
 
@@ -78,7 +78,10 @@ def render_prt(scene, lighting: Lighting, camera=None, *, engine=None, spp=4, pi
     light's glossy highlight are as crisp as the pixels, not as the mesh; ``Rendered.radiance`` stays the
     per-vertex PRT radiance. ``pixel_shading=False`` keeps the per-pixel visibility but interpolates each
     light's unshadowed per-vertex radiance instead (the image before issue 22); ``pixel_shadows=False``
-    rasterises the per-vertex radiance."""
+    rasterises the per-vertex radiance. With ``pixel_shading`` and ``pixel_occlusion`` (the default) the
+    lobes' occlusion is also corrected at the pixel (:mod:`ibrush.engine.pixel_shadows`, "The smooth
+    part"): the contact and cast shadows of the smooth lighting on large triangles follow the pixel's own
+    shadow rays, not a linear ramp between the vertices."""
     cam = camera or scene.camera
     eng = engine or engine_for(scene)
     if lighting.sharp and pixel_shadows:
@@ -91,7 +94,7 @@ def render_prt(scene, lighting: Lighting, camera=None, *, engine=None, spp=4, pi
         U = iter(se.unshadowed(eye, vertex_lights) if vertex_lights else [])
         unshadowed = [next(U) if not pixel_shading or uses_grid(lt) else None for lt in lighting.sharp]
         rgb, alpha = render_split(scene, lobes, unshadowed, lighting.sharp, cam, engine=eng if pixel_shading else None,
-                                  spp=spp)
+                                  spp=spp, smooth_lighting=lighting if pixel_shading and pixel_occlusion else None)
     else:
         I, front = prt_radiance(scene, lighting, cam.origin, engine=eng)
         rgb, alpha = render_vertex_colors(scene, I, cam, spp=spp)

@@ -57,6 +57,12 @@ SHADOW_RAYS = {"disc": 4, "region": 16}
 MAX_SHADOW_RAYS = 64
 #: entries of a light's equal-power direction table
 TABLE_SIZE = 512
+#: directions per camera sample of the smooth part's occlusion correction (:func:`smooth_table`; each
+#: costs 4 shadow rays: from the pixel and from the hit triangle's 3 vertices)
+SMOOTH_RAYS = 8
+#: entries of the smooth part's equal-power direction table, and the cube-map resolution it is drawn from
+SMOOTH_TABLE_SIZE = 4096
+SMOOTH_TABLE_RES = 48
 
 
 @dataclass(frozen=True)
@@ -101,6 +107,38 @@ def pixel_light(light: SharpLight, table_size: int = TABLE_SIZE) -> PixelLight:
         dirs, power = quadrature(light, "full")
     return PixelLight(light.kind, np.ascontiguousarray(dirs, np.float32), np.ascontiguousarray(power, np.float32),
                       shadow_table(light, table_size), per_vertex, SHADOW_RAYS[light.kind])
+
+
+@dataclass(frozen=True)
+class SmoothTable:
+    """The lobe sum as the smooth part's per-pixel occlusion correction draws it (:func:`smooth_table`):
+    ``dirs (N, 3)`` float32 world unit directions and ``power (N, 3)`` float32 RGB radiance x sr, each
+    entry of equal luminous power ``Y(sum power) / N``, so that ``sum_j power_j g(dirs_j)`` approximates
+    ``int L_smooth(w) g(w) dw`` and a uniform index is a power-weighted pick."""
+
+    dirs: np.ndarray
+    power: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return len(self.dirs)
+
+
+def smooth_table(lighting, size: int = SMOOTH_TABLE_SIZE, res: int = SMOOTH_TABLE_RES) -> SmoothTable | None:
+    """The equal-power table of ``lighting``'s lobe sum (negative radiance clamped to 0), drawn by inverse
+    CDF at ``(i + 0.5) / size`` over the texels of a ``res`` cube map (luminance x solid angle); each
+    entry carries its texel's RGB radiance scaled to the common luminous power. ``None`` when the lobes
+    hold no power (nothing to correct)."""
+    d, w = sphere.cubemap_directions(res)
+    L = np.maximum(lighting.evaluate_smooth(d), 0.0)
+    y = np.maximum(np.asarray(luminance(L), np.float64), 0.0) * w
+    total = y.sum()
+    if not total > 0:
+        return None
+    cdf = np.cumsum(y) / total
+    idx = np.minimum(np.searchsorted(cdf, (np.arange(size) + 0.5) / size), len(d) - 1)
+    power = L[idx] * (total / size / np.asarray(luminance(L[idx]), np.float64))[:, None]
+    return SmoothTable(np.ascontiguousarray(d[idx], np.float32), np.ascontiguousarray(power, np.float32))
 
 
 def shadow_rays(lights) -> int:

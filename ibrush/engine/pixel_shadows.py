@@ -25,6 +25,24 @@ Dr.Jit symbolic loop per light (its directions and powers gathered per iteration
 not grow with the quadrature. The per-vertex radiance the engine reports (``Rendered.radiance``, the web
 stream, per-vertex metrics) keeps the per-vertex path; only the image changes.
 
+**The smooth part.** ``lerp(I_lobes)`` interpolates the lobes' occlusion across the triangle too, so on a
+coarse ground the contact shadow at a statue's foot and a lobe's cast shadow are ramps between vertices
+8 cm apart (the statue's shadow region under a real map: 8.7 % from Mitsuba). With ``smooth_lighting``
+the image adds, at each camera sample, the difference between the occlusion at ``p`` and its barycentric
+interpolation from the hit triangle's vertices ``x_i`` (weights ``b_i``), with the same directions for
+all four (a control variate: it is exactly 0 where ``p`` and its vertices see the same, so the open
+ground gets no noise):
+
+    ``L(p) += 1/M sum_m N P_jm f(d_m) [max(0, n.d_m) V(p, d_m) - sum_i b_i max(0, n_i.d_m) V(x_i, d_m)]``
+
+for ``M = SMOOTH_RAYS`` directions ``d_m`` drawn uniformly from the lobe sum's equal-power table
+(:func:`~ibrush.engine.pixel_lights.smooth_table`, ``N`` entries of power ``P_j``), restricted to
+``p``'s hemisphere (``n``: the interpolated shading normal, ``f`` the part's BRDF at ``p``). ``V(x_i, .)``
+is cast as the visibility bits are (:mod:`ibrush.engine.visibility`: from ``x_i + eps n_i``, ``eps`` = 1e-4
+of the scene's diagonal), so the vertex terms estimate what the per-vertex transfer holds; a vertex the
+transfer fills from its neighbours (``TransferEngine.buried``) takes ``p``'s own ray and cosine (no
+correction from it). Each direction costs 4 rays; the sum is clamped at 0.
+
 Units: linear RGB radiance; directions world frame (+Y up), unit.
 """
 from __future__ import annotations
@@ -37,7 +55,8 @@ from ..core.backend import drjit, mitsuba
 from ..core.tonemap import LUMINANCE_WEIGHTS
 from ..geometry.raycast import mitsuba_mesh
 from ..materials.brdftable import table_coords_dr
-from .pixel_lights import TABLE_SIZE, part_brdfs, pixel_light, region_table, shadow_rays  # noqa: F401
+from .pixel_lights import (SMOOTH_RAYS, TABLE_SIZE, part_brdfs, pixel_light, region_table,  # noqa: F401
+                           shadow_rays, smooth_table)
 
 #: Mitsuba sampler of the camera and shadow samples: low-discrepancy (``ldsampler``) when ``spp`` is a
 #: power of two, else ``multijitter``. At 16 spp they halve the noise of a crisp edge against
@@ -52,9 +71,19 @@ class _Setup:
     ``Q``) or ``None`` (per vertex), the tables of all lights end to end, per part its BRDF texture
     or constant, the number of shadow rays."""
 
-    def __init__(self, lights, brdfs):
+    def __init__(self, lights, brdfs, smooth=None):
         mi, dr = mitsuba(), drjit()
         self.n = len(lights)
+        #: the smooth part's occlusion correction: (dirs, power, size, vertex positions, normals, buried, faces, eps)
+        self.smooth = None
+        if smooth is not None:
+            table, scene, buried = smooth
+            eps = 1e-4 * scene.bbox_diagonal()   # the visibility bits' ray offset (engine.visibility)
+            as3 = lambda a, t: t(np.ascontiguousarray(np.asarray(a).T))  # noqa: E731
+            self.smooth = (as3(table.dirs, mi.Vector3f), as3(table.power, mi.Color3f), table.size,
+                           as3(np.asarray(scene.vertices, np.float32), mi.Point3f),
+                           as3(np.asarray(scene.normals, np.float32), mi.Vector3f), mi.Bool(np.asarray(buried, bool)),
+                           as3(np.asarray(scene.faces, np.uint32), mi.Vector3u), float(eps))
         self.quad = []
         for pl in lights:
             if pl.per_vertex or len(pl.dirs) == 0:
@@ -97,6 +126,39 @@ def _make_integrator_class():
     def lum(c):
         return wy[0] * c[0] + wy[1] * c[1] + wy[2] * c[2]
 
+    def smooth_correction(scene, sampler, si, valid, brdf, smooth):
+        """The smooth part's occlusion at the hit minus its barycentric interpolation from the hit
+        triangle's vertices, as RGB radiance (module docstring, "The smooth part")."""
+        dirs, power, size, pos, nrm, buried, faces, eps = smooth
+        tri = dr.gather(mi.Vector3u, faces, si.prim_index, valid)
+        P = [dr.gather(mi.Point3f, pos, tri[i], valid) for i in range(3)]
+        N = [dr.gather(mi.Vector3f, nrm, tri[i], valid) for i in range(3)]
+        B = [dr.gather(mi.Bool, buried, tri[i], valid) for i in range(3)]
+        e1, e2, q = P[1] - P[0], P[2] - P[0], si.p - P[0]
+        d11, d12, d22 = dr.dot(e1, e1), dr.dot(e1, e2), dr.dot(e2, e2)
+        q1, q2 = dr.dot(q, e1), dr.dot(q, e2)
+        inv = dr.rcp(dr.maximum(d11 * d22 - d12 * d12, 1e-30))
+        b1 = (d22 * q1 - d12 * q2) * inv
+        b2 = (d11 * q2 - d12 * q1) * inv
+        bary = [1.0 - b1 - b2, b1, b2]
+        acc = mi.Color3f(0.0)
+        for _ in range(SMOOTH_RAYS):
+            j = dr.minimum(mi.UInt32(sampler.next_1d(valid) * size), size - 1)
+            d = dr.gather(mi.Vector3f, dirs, j, valid)
+            wl = si.to_local(d)
+            ok = valid & (wl.z > 0)
+            c = dr.gather(mi.Color3f, power, j, ok) * brdf(wl, ok) * size
+            ok &= lum(c) > 0
+            hit_p = scene.ray_test(si.spawn_ray(d), ok)
+            x = dr.select(hit_p, 0.0, wl.z)
+            for i in range(3):   # a buried vertex has its neighbours' radiance: count it as the hit's own ray
+                cos_i = dr.select(B[i], wl.z, dr.dot(N[i], d))
+                up = ok & (cos_i > 0)
+                hit = dr.select(B[i], hit_p, scene.ray_test(mi.Ray3f(P[i] + eps * N[i], d), up & ~B[i]))
+                x -= dr.select(up & ~hit, bary[i] * cos_i, 0.0)
+            acc += dr.select(ok, c * x, 0.0)
+        return acc * (1.0 / SMOOTH_RAYS)
+
     class PixelShadingIntegrator(mi.SamplingIntegrator):
         """First hit: ``vertex_color`` (the interpolated lobes) plus every sharp light shaded and
         shadowed at the hit (module docstring). ``self.setup``: a :class:`_Setup`."""
@@ -110,7 +172,7 @@ def _make_integrator_class():
             si = scene.ray_intersect(ray, active)
             valid = si.is_valid() & (mi.Frame3f.cos_theta(si.wi) > 0)
             L = si.shape.eval_attribute_3("vertex_color", si, valid)
-            if S is None or S.n == 0:
+            if S is None or (S.n == 0 and S.smooth is None):
                 return dr.select(valid, L, 0.0), si.is_valid(), []
             wo = si.wi
             if len(S.parts) > 1:
@@ -134,6 +196,10 @@ def _make_integrator_class():
                         f = dr.select(m, mi.Color3f(v[0], v[1], v[2]), f)
                 return f
 
+            if S.smooth is not None:
+                L = dr.maximum(L + smooth_correction(scene, sampler, si, valid, brdf, S.smooth), 0.0)
+            if S.n == 0:
+                return dr.select(valid, L, 0.0), si.is_valid(), []
             U = []
             for s in range(S.n):
                 q = S.quad[s]
@@ -220,7 +286,8 @@ def _make_integrator_class():
     return PixelShadingIntegrator
 
 
-def render_split(scene, smooth, unshadowed, lights, camera=None, *, engine=None, spp: int = 16, seed: int = 0):
+def render_split(scene, smooth, unshadowed, lights, camera=None, *, engine=None, spp: int = 16, seed: int = 0,
+                 smooth_lighting=None):
     """Render the PRT image ``(rgb (H, W, 3), alpha (H, W))`` float32 from per-vertex ``smooth``
     radiance ``(n_vertices, 3)`` (the lobes) and the sharp ``lights`` (:class:`~ibrush.lighting.sharp.SharpLight`)
     shaded and shadowed per pixel (module docstring). With the transfer ``engine`` (its BRDF tables) the
@@ -228,7 +295,10 @@ def render_split(scene, smooth, unshadowed, lights, camera=None, *, engine=None,
     vertex; without it every light is. ``unshadowed[i] (n_vertices, 3)`` is light ``i``'s per-vertex
     unshadowed radiance (:meth:`~ibrush.engine.sharp_radiance.SharpEngine.unshadowed`), needed for the
     lights shaded per vertex (``None`` or a list with ``None`` entries where none is). ``rgb`` is not
-    premultiplied (0 where ``alpha`` is 0), as :func:`ibrush.engine.images.render_vertex_colors` returns it."""
+    premultiplied (0 where ``alpha`` is 0), as :func:`ibrush.engine.images.render_vertex_colors` returns it.
+    With ``smooth_lighting`` (the :class:`~ibrush.lighting.model.Lighting` whose lobes gave ``smooth``) and
+    the ``engine``, the smooth part's occlusion is corrected at the pixel (module docstring, "The smooth
+    part")."""
     global _integrator_class
 
     mi = mitsuba()
@@ -251,7 +321,9 @@ def render_split(scene, smooth, unshadowed, lights, camera=None, *, engine=None,
     if len(brdfs) > 1:
         m.add_attribute("vertex_part", 1, mi.Float(np.asarray(scene.vertex_part, np.float32)))
     integ = _integrator_class(mi.Properties())
-    integ.setup = _Setup(pls, brdfs if engine is not None else [])
+    table = smooth_table(smooth_lighting) if smooth_lighting is not None and engine is not None else None
+    buried = engine.buried & engine.fill_buried if table is not None else None
+    integ.setup = _Setup(pls, brdfs if engine is not None else [], None if table is None else (table, scene, buried))
     sensor = cam.mitsuba_dict(spp=spp, seed=seed)
     kind = SAMPLER if SAMPLER != "ldsampler" or (spp & (spp - 1)) == 0 else "multijitter"
     sensor["sampler"] = {"type": kind, "sample_count": int(spp), "seed": int(seed)}
