@@ -41,7 +41,8 @@ for ``M = SMOOTH_RAYS`` directions ``d_m`` drawn uniformly from the lobe sum's e
 is cast as the visibility bits are (:mod:`ibrush.engine.visibility`: from ``x_i + eps n_i``, ``eps`` = 1e-4
 of the scene's diagonal), so the vertex terms estimate what the per-vertex transfer holds; a vertex the
 transfer fills from its neighbours (``TransferEngine.buried``) takes ``p``'s own ray and cosine (no
-correction from it). Each direction costs 4 rays; the sum is clamped at 0.
+correction from it). Each direction costs 4 rays. A camera sample's estimate may be negative (it is a
+difference); only the pixel's mean is clamped at 0, so the noise does not turn into a bias.
 
 Units: linear RGB radiance; directions world frame (+Y up), unit.
 """
@@ -197,7 +198,7 @@ def _make_integrator_class():
                 return f
 
             if S.smooth is not None:
-                L = dr.maximum(L + smooth_correction(scene, sampler, si, valid, brdf, S.smooth), 0.0)
+                L = L + smooth_correction(scene, sampler, si, valid, brdf, S.smooth)   # may be < 0 (clamped per pixel)
             if S.n == 0:
                 return dr.select(valid, L, 0.0), si.is_valid(), []
             U = []
@@ -329,7 +330,7 @@ def render_split(scene, smooth, unshadowed, lights, camera=None, *, engine=None,
     sensor["sampler"] = {"type": kind, "sample_count": int(spp), "seed": int(seed)}
     ms = mi.load_dict({"type": "scene", "integrator": integ, "sensor": sensor, "obj": m})
     img = np.array(mi.render(ms, spp=spp, seed=seed), np.float32)
-    rgb, alpha = img[..., :3], np.clip(img[..., 3], 0.0, 1.0)
+    rgb, alpha = np.maximum(img[..., :3], 0.0), np.clip(img[..., 3], 0.0, 1.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         rgb = np.where(alpha[..., None] > 1e-6, rgb / np.maximum(alpha[..., None], 1e-6), 0.0)
     return rgb.astype(np.float32), alpha.astype(np.float32)
