@@ -41,7 +41,9 @@ for ``M = SMOOTH_RAYS`` directions ``d_m`` drawn uniformly from the lobe sum's e
 is cast as the visibility bits are (:mod:`ibrush.engine.visibility`: from ``x_i + eps n_i``, ``eps`` = 1e-4
 of the scene's diagonal), so the vertex terms estimate what the per-vertex transfer holds; a vertex the
 transfer fills from its neighbours (``TransferEngine.buried``) takes ``p``'s own ray and cosine (no
-correction from it). Each direction costs 4 rays. A camera sample's estimate may be negative (it is a
+correction from it). Only Lambertian parts are corrected: the vertex terms take ``p``'s BRDF, which is the
+vertices' own only there (on the gold teapot under sun and sky a glossy correction raised the shadow
+region 15.4 -> 19.7 %). Each direction costs 4 rays. A camera sample's estimate may be negative (it is a
 difference); only the pixel's mean is clamped at 0, so the noise does not turn into a bias.
 
 Units: linear RGB radiance; directions world frame (+Y up), unit.
@@ -110,6 +112,10 @@ class _Setup:
                             len(d))
             self.is_light = mi.UInt32(np.concatenate([np.full(len(lights[i].dirs), i, np.uint32) for i in sampled]))
         self.parts = []
+        #: the parts the lobes' occlusion is corrected on (Lambertian); no correction when there is none
+        self.lambertian = [i for i, b in enumerate(brdfs) if b is not None and b.lambertian]
+        if not self.lambertian:
+            self.smooth = None
         for b in brdfs:
             if b.lambertian:
                 self.parts.append(("const", mi.Color3f(*map(float, b.rgb))))
@@ -197,8 +203,11 @@ def _make_integrator_class():
                         f = dr.select(m, mi.Color3f(v[0], v[1], v[2]), f)
                 return f
 
-            if S.smooth is not None:
-                L = L + smooth_correction(scene, sampler, si, valid, brdf, S.smooth)   # may be < 0 (clamped per pixel)
+            if S.smooth is not None:   # Lambertian parts only: there the vertices' BRDF is the hit's
+                lam = valid if part is None else valid & (part == S.lambertian[0])
+                for pi in S.lambertian[1:]:
+                    lam |= valid & (part == pi)
+                L = L + smooth_correction(scene, sampler, si, lam, brdf, S.smooth)   # may be < 0 (clamped per pixel)
             if S.n == 0:
                 return dr.select(valid, L, 0.0), si.is_valid(), []
             U = []
