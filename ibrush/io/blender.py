@@ -172,6 +172,18 @@ def render_blend(path, *, samples: int | None = None, transparent: bool = True) 
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def inspect_blend(path) -> dict:
+    """What a ``.blend`` holds, read back by Blender: ``{"lights": [{"name", "type", "direction"
+    (toward the light, Blender frame), "energy", "angle", "color"}], "world_images": [{"name", "size"}]}``."""
+    path = Path(path).resolve()
+    tmp = Path(tempfile.mkdtemp(prefix=".blend-inspect.")).resolve()
+    try:
+        _run(["inspect-blend", path, tmp / "out.json"], f"reading {path}")
+        return json.loads((tmp / "out.json").read_text())
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def inspect_gltf(path) -> list[dict]:
     """Open a glTF with Blender's own importer: per mesh object ``name``, ``vertices``, ``attributes``,
     ``color_attributes``, ``unlit`` (per material), ``mean_color`` (of its first colour attribute)."""
@@ -184,5 +196,5 @@ def inspect_gltf(path) -> list[dict]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-__all__ = ["inspect_gltf", "BLENDER_FROM_IBRUSH", "blender_python", "has_blender", "principled_inputs", "conductor_f0", "material_job",
+__all__ = ["inspect_blend", "inspect_gltf", "BLENDER_FROM_IBRUSH", "blender_python", "has_blender", "principled_inputs", "conductor_f0", "material_job",
            "camera_job", "sun_jobs", "export_blend", "render_blend"]

@@ -7,7 +7,8 @@ own interpreter, so it imports only ``bpy``, ``mathutils``, ``numpy`` and the st
 Cycles on the CPU (SAMPLES 0: the file's own; TRANSPARENT 1: no background) and saves the linear
 RGBA image ``(H, W, 4)`` float32, top row first;
 ``python blender_build.py inspect-gltf FILE.glb OUT.json``  imports a glTF with Blender's importer and
-says what it made.
+says what it made; ``python blender_build.py inspect-blend FILE.blend OUT.json``  says what a ``.blend``
+holds (its lights and world image).
 
 Everything in the job is already in Blender's frame (+Z up) and units (:mod:`ibrush.io.blender`
 prepares it): meshes as ``.npz`` (``vertices (n, 3)``, ``faces (m, 3)``, ``normals (n, 3)``), the
@@ -342,6 +343,27 @@ def inspect_gltf(glb_path, out_path):
         json.dump(out, fh)
 
 
+def inspect_blend(blend_path, out_path):
+    """Open a ``.blend`` and write what it holds (JSON): its lights (name, type, the direction toward
+    the light in Blender's frame, energy, angle, colour) and its world's environment image (name, size)."""
+    import bpy
+    import mathutils
+
+    bpy.ops.wm.open_mainfile(filepath=blend_path)
+    lights = []
+    for ob in bpy.data.objects:
+        if ob.type == "LIGHT":
+            to_light = ob.matrix_world.to_3x3() @ mathutils.Vector((0.0, 0.0, 1.0))  # a light shines down -Z
+            lights.append({"name": ob.name, "type": ob.data.type, "direction": list(to_light.normalized()),
+                           "energy": ob.data.energy, "angle": getattr(ob.data, "angle", None),
+                           "color": list(ob.data.color)})
+    w = bpy.context.scene.world
+    images = [{"name": n.image.name, "size": list(n.image.size)} for n in (w.node_tree.nodes if w and w.use_nodes else [])
+              if n.type == "TEX_ENVIRONMENT" and n.image]
+    with open(out_path, "w") as fh:
+        json.dump({"lights": lights, "world_images": images}, fh)
+
+
 if __name__ == "__main__":
     if sys.argv[1] == "build":
         build(sys.argv[2])
@@ -349,5 +371,7 @@ if __name__ == "__main__":
         render(sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5] == "1")
     elif sys.argv[1] == "inspect-gltf":
         inspect_gltf(sys.argv[2], sys.argv[3])
+    elif sys.argv[1] == "inspect-blend":
+        inspect_blend(sys.argv[2], sys.argv[3])
     else:
         raise SystemExit(f"unknown mode {sys.argv[1]!r}")
