@@ -4,8 +4,9 @@ saved state to the next, the page shows it, and the saved session re-derives it 
 lighting is held or an imported map is edited, stroke results).
 
 ``test_random_operation_sequences_agree`` is hypothesis's rule-based state machine over the HTTP API on
-``builtin:sphere``, bounded for the suite (25 sequences of 8 steps); ``validation/one_truth.py`` runs the
-long form (docs/web-app.md has its result). Hypothesis keeps its example database
+``builtin:sphere`` (paint, grow, drag, recolour, toggle, change brush, delete, rotate, key light,
+solver switch, env-map import, mask-group edit, undo, redo), bounded for the suite (25 sequences of 8
+steps); ``validation/one_truth.py`` runs the long form (docs/web-app.md has its result). Hypothesis keeps its example database
 (``.hypothesis/``), so a failure it found is replayed first next time."""
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ import pytest
 pytest.importorskip("fastapi")
 pytest.importorskip("httpx")
 
-from apptools import open_session, paint, serve_app  # noqa: E402
+from apptools import on_model, open_session, paint, serve_app  # noqa: E402
 
 SCENE = "builtin:sphere"
 RTOL = 1e-6
@@ -50,6 +51,11 @@ def assert_agree(client, sid, folder):
     scale = max(1e-12, float(np.abs(coeffs).max(initial=0.0)))
     np.testing.assert_allclose(L.coeffs, coeffs, rtol=RTOL, atol=RTOL * scale)
     assert len(L.sharp) == len(sharp)
+    for a, b in zip(L.sharp, sharp):  # the sun (key light, imported map) as the page has it
+        a = a.to_dict()
+        assert a["kind"] == b["kind"]
+        for k in ("direction", "radius", "radiance"):
+            np.testing.assert_allclose(a[k], b[k], rtol=RTOL, atol=RTOL * float(np.abs(b[k]).max(initial=0.0)))
     for k, r in rendered.items():
         if r is not None:
             np.testing.assert_allclose(res[k], r, rtol=RTOL, atol=RTOL * max(1e-12, float(np.abs(r).max())))
@@ -103,46 +109,130 @@ def test_the_command_line_itself_agrees(client, session_root, tmp_path):
 
 
 # ----------------------------------------------------------------------------- the state machine
-def machine(client, root):
-    """The rule-based state machine over the page's API (module docstring) for ``client`` / ``root``."""
+#: what the page may refuse (400, the session left as it was): a mask without an imported map, a turn of
+#: the lighting (rotation, key light) while mask groups edit an imported map
+REFUSALS = ("import an environment map first", "cannot be rotated while an imported map is edited")
+#: the operations the machine drives (``validation.one_truth`` counts them)
+OPERATIONS = ("paint", "grow", "drag", "recolor", "toggle", "brush", "delete", "rotate", "key light", "solver",
+              "env map", "mask", "undo", "redo")
+
+
+def machine(client, root, counts=None):
+    """The rule-based state machine over the page's API (module docstring) for ``client`` / ``root``:
+    paint (a new gesture), grow (more points in the gesture of the stroke being painted), drag (two
+    moves in one gesture), recolour / toggle / change brush / delete, rotate (final), key light (the
+    brightest and the darkest diffuse strokes as lit and shadow; once a sequence, its search is seconds),
+    solver switch, env-map import (once a sequence), mask-group edit, undo, redo. ``counts`` (a dict):
+    each operation's successes and refusals are counted into it (``"mask"`` / ``"mask refused"``)."""
     from hypothesis import strategies as st
     from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
 
+    from apptools import mask_png, sky_exr
+
+    import tempfile
+
     colors = st.tuples(*[st.floats(0.05, 1.0, allow_nan=False)] * 3)
-    fracs = st.lists(st.tuples(st.floats(0.38, 0.62), st.floats(0.38, 0.62)), min_size=1, max_size=3)
+    frac = st.tuples(st.floats(0.38, 0.62), st.floats(0.38, 0.62))
+    fracs = st.lists(frac, min_size=1, max_size=3)
+    with tempfile.TemporaryDirectory() as d:
+        sky = sky_exr(Path(d), 16, fill=lambda img: img.__setitem__((slice(2, 4), slice(10, 13)), 40.0))[0]
+    mask = mask_png()
+    counts = {} if counts is None else counts
 
     class Session(RuleBasedStateMachine):
         def __init__(self):
             super().__init__()
             self.sid, self.st = open_session(client, SCENE)
-            self.stack = [self.coeffs()]  # the page's lighting of each history state
+            self.stack = [self.lighting()]  # the page's lighting of each history state
             self.pos = 0
             self.n = 0
+            self.open = None  # (stroke id, gesture) of the stroke being painted: the last operation painted it
+            self.keyed = self.imported = False
 
-        def coeffs(self):
-            return page_state(client, self.sid)[0]
+        def lighting(self):
+            L = client.get(f"/api/sessions/{self.sid}/lighting").json()
+            return np.array(L["coeffs"]), L.get("sharp", [])
 
         def strokes(self):
             return page_state(client, self.sid)[3]["strokes"]
 
-        def committed(self):
-            del self.stack[self.pos + 1:]
-            self.stack.append(self.coeffs())
-            self.pos = len(self.stack) - 1
+        def committed(self, op, gesture=None):
+            """One more history entry (or the top one replaced: the same ``gesture`` as the last commit);
+            ``op`` (None: a further step of a counted one) is counted."""
+            if op is not None:
+                counts[op] = counts.get(op, 0) + 1
+            if gesture is not None and self.open is not None and gesture == self.open[1]:
+                self.stack[self.pos] = self.lighting()
+            else:
+                del self.stack[self.pos + 1:]
+                self.stack.append(self.lighting())
+                self.pos = len(self.stack) - 1
+            self.open = None
+
+        def answered(self, op, r, gesture=None):
+            """A request's reply: 200 commits; a refusal the page may give (:data:`REFUSALS`) leaves the
+            session exactly as it was."""
+            if r.status_code == 400 and any(x in r.text for x in REFUSALS):
+                counts[op + " refused"] = counts.get(op + " refused", 0) + 1
+                self.open = None
+                self.same_as(self.stack[self.pos])
+                return False
+            assert r.status_code == 200, r.text
+            self.committed(op, gesture)
+            return True
+
+        def same_as(self, want):
+            got = self.lighting()
+            np.testing.assert_array_equal(got[0], want[0])
+            assert got[1] == want[1]
+
+        def pick(self, i):
+            s = self.strokes()
+            return s[i % len(s)] if s else None
 
         @rule(color=colors, brush=st.sampled_from(["diffuse", "diffuse", "specular"]), fr=fracs)
         def paint(self, color, brush, fr):
             self.n += 1  # each stroke its own gesture, so its own history entry (as the page's mouse gestures)
-            paint(client, self.sid, self.st, color=color, brush=brush, fracs=fr, gesture=f"paint{self.n}")
-            self.committed()
+            g = f"paint{self.n}"
+            k = paint(client, self.sid, self.st, color=color, brush=brush, fracs=fr, gesture=g)
+            self.committed("paint")
+            self.open = (k, g)
 
-        @precondition(lambda self: len(self.stack) > 0)
+        @precondition(lambda self: self.open is not None)
+        @rule(fr=fracs)
+        def grow(self, fr):
+            """More points on the stroke being painted, in its gesture (one history entry with it)."""
+            k, g = self.open
+            p, _, _ = on_model(client, self.st, fr)
+            r = client.post(f"/api/sessions/{self.sid}/strokes/{k}/points",
+                            json={"points": [{"p": q.tolist()} for q in p], "gesture": g})
+            assert r.status_code == 200, r.text
+            self.committed("grow", g)
+            self.open = (k, g)
+
+        @rule(i=st.integers(0, 5), via=frac, to=frac)
+        def drag(self, i, via, to):
+            """Two moves of one gesture (the page's drag): the stroke ends where the second put it."""
+            x = self.pick(i)
+            if x is None:
+                return
+            self.n += 1
+            g = f"drag{self.n}"
+            grab = x["points"][0]
+            for step, fr in enumerate((via, to)):
+                r = client.post(f"/api/sessions/{self.sid}/strokes/{x['id']}/move", json={
+                    "grab": grab, "to": on_model(client, self.st, [fr])[0][0].tolist(), "camera": self.st["camera"],
+                    "gesture": g})
+                assert r.status_code == 200, r.text
+                self.committed(None if step else "drag", g if step else None)
+                self.open = (x["id"], g)
+            self.open = None
+
         @rule(i=st.integers(0, 5), data=st.data())
         def edit(self, i, data):
-            s = self.strokes()
-            if not s:
+            x = self.pick(i)
+            if x is None:
                 return
-            x = s[i % len(s)]
             kind = data.draw(st.sampled_from(["toggle", "recolor", "brush", "delete"]))
             url = f"/api/sessions/{self.sid}/strokes/{x['id']}"
             if kind == "delete":
@@ -153,44 +243,84 @@ def machine(client, root):
                         "brush": {"brush": "specular" if x["brush"] == "diffuse" else "diffuse"}}[kind]
                 r = client.patch(url, json=body)
             assert r.status_code == 200, r.text
-            self.committed()
+            self.committed(kind)
 
         @rule(deg=st.floats(-60, 60), axis=st.sampled_from([(0, 1, 0), (1, 0, 0), (0.3, 1, 0.2)]))
         def rotate(self, deg, axis):
             r = client.post(f"/api/sessions/{self.sid}/lighting/rotate", json={"matrix": _rotation(deg, axis),
                                                                               "final": True})
+            self.answered("rotate", r)
+
+        @precondition(lambda self: not self.keyed)
+        @rule()
+        def key_light(self):
+            """The key light from the brightest (lit) and the darkest (shadow) enabled diffuse strokes."""
+            s = sorted((x for x in self.strokes() if x["enabled"] and x["brush"] == "diffuse" and x["n_vertices"]),
+                       key=lambda x: sum(x["hdr"]))
+            if len(s) < 2:
+                return
+            self.keyed = True
+            r = client.post(f"/api/sessions/{self.sid}/lighting/keylight",
+                            json={"lit": [s[-1]["id"]], "shadow": [s[0]["id"]]})
+            if self.answered("key light", r):
+                assert len(self.stack[self.pos][1]) >= 1  # the sun is in the state
+
+        @rule(solver=st.sampled_from(["paper", "multiscale"]))
+        def solver(self, solver):
+            r = client.post(f"/api/sessions/{self.sid}/solver", json={"solver": solver})
             assert r.status_code == 200, r.text
-            self.committed()
+            self.committed("solver")
+
+        @precondition(lambda self: not self.imported)
+        @rule()
+        def env_map(self):
+            """Import an HDR map (a 16-row sky with a small bright window): it replaces the lighting and
+            clears the strokes."""
+            self.imported = True
+            r = client.post(f"/api/sessions/{self.sid}/lighting/envmap", files={"file": ("sky.exr", sky, "image/x-exr")})
+            assert r.status_code == 200, r.text
+            self.committed("env map")
+
+        @rule()
+        def mask(self):
+            """Group the imported map's lobes by a two-colour mask (refused without an imported map)."""
+            r = client.post(f"/api/sessions/{self.sid}/lighting/mask", files={"file": ("m.png", mask, "image/png")})
+            self.answered("mask", r)
 
         @precondition(lambda self: self.pos > 0)
         @rule()
         def undo(self):
             assert client.post(f"/api/sessions/{self.sid}/undo").status_code == 200
+            counts["undo"] = counts.get("undo", 0) + 1
             self.pos -= 1
-            np.testing.assert_array_equal(self.coeffs(), self.stack[self.pos])  # exactly the previous state
+            self.open = None
+            self.same_as(self.stack[self.pos])  # exactly the previous state
 
         @precondition(lambda self: self.pos < len(self.stack) - 1)
         @rule()
         def redo(self):
             assert client.post(f"/api/sessions/{self.sid}/redo").status_code == 200
+            counts["redo"] = counts.get("redo", 0) + 1
             self.pos += 1
-            np.testing.assert_array_equal(self.coeffs(), self.stack[self.pos])
+            self.open = None
+            self.same_as(self.stack[self.pos])
 
         @invariant()
         def one_truth(self):
             from ibrush.session.model import Session as S
 
             assert_agree(client, self.sid, root / self.sid)
-            np.testing.assert_array_equal(S.load(root / self.sid).lighting.coeffs, self.coeffs())  # reopened
+            np.testing.assert_array_equal(S.load(root / self.sid).lighting.coeffs, self.lighting()[0])  # reopened
 
     return Session
 
 
-def run_machine(client, root, examples: int, steps: int, database=None):
+def run_machine(client, root, examples: int, steps: int, database=None, counts=None):
+    """``examples`` sequences of up to ``steps`` operations of :func:`machine` (``counts``: its tally)."""
     from hypothesis import HealthCheck, settings
     from hypothesis.stateful import run_state_machine_as_test
 
-    run_state_machine_as_test(machine(client, root), settings=settings(
+    run_state_machine_as_test(machine(client, root, counts), settings=settings(
         max_examples=examples, stateful_step_count=steps, deadline=None, database=database,
         suppress_health_check=list(HealthCheck)))
 
