@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ import pytest
 pytest.importorskip("fastapi")
 pytest.importorskip("httpx")
 
-from apptools import on_model, open_session, paint, serve_app  # noqa: E402
+from apptools import mask_png, on_model, open_session, paint, serve_app, sky_exr  # noqa: E402
 
 SCENE = "builtin:sphere"
 RTOL = 1e-6
@@ -126,10 +127,6 @@ def machine(client, root, counts=None):
     each operation's successes and refusals are counted into it (``"mask"`` / ``"mask refused"``)."""
     from hypothesis import strategies as st
     from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
-
-    from apptools import mask_png, sky_exr
-
-    import tempfile
 
     colors = st.tuples(*[st.floats(0.05, 1.0, allow_nan=False)] * 3)
     frac = st.tuples(st.floats(0.38, 0.62), st.floats(0.38, 0.62))

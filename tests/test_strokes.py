@@ -256,3 +256,27 @@ def test_malformed_and_missing_files(sphere, tmp_path):
     p.write_text("[1, 2]")
     with pytest.raises(IbrushError, match="JSON object"):
         S.load_strokes(p, sphere)
+
+
+@pytest.mark.parametrize("move", [(0.0, 0.3), (0.0, -0.3), (0.3, 0.0), (0.25, 0.25)])
+def test_drag_keeps_a_straight_stroke_straight_on_a_bumpy_surface(move):
+    """Issue 23: a straight stroke painted on a scan-like surface (gentle waves plus per-vertex noise),
+    dragged, matches the original moved by the drag offset: discrete Fréchet distance <= the brush's
+    world radius. (The geodesic walk with the original turning angles bent it into a J: 3.7-7 radii.)"""
+    from ibrush.strokes.painting import world_radii
+    from validation.metrics import frechet
+
+    V, F = make_builtin("plane", size=2.0, resolution=90)
+    V = np.array(V, np.float64)
+    V[:, 1] += 0.03 * np.sin(2.5 * V[:, 0] + 1) * np.cos(2 * V[:, 2]) \
+        + 0.004 * np.random.default_rng(3).standard_normal(len(V))
+    sc = build_scene(name="bumpy", raw_parts=[("bumpy", V, F)],
+                     camera=Camera(origin=(0.0, 1.8, 1.8), target=(0.0, 0.0, 0.0), resolution=(200, 200)))
+    st = S.from_screen(sc, sc.camera, [[40 + 4 * i, 100] for i in range(31)], (1, 1, 1), radius=6, id="a")
+    r = float(np.mean(world_radii(st.points, sc.camera, st.radius, st.radius_units)))
+    g = len(st.points) // 2
+    idx = S.surface_index(sc)
+    tp = idx.closest_points((st.points[g] + [move[0], 0.0, move[1]])[None])[0][0]
+    mv = S.move_stroke(sc, st, g, tp, camera=sc.camera)
+    np.testing.assert_allclose(mv.points[g], tp, atol=1e-9)
+    assert frechet(mv.points, st.points + (tp - st.points[g])) <= r

@@ -223,3 +223,18 @@ def image_metrics(prt_rgb, ref_rgb, obj, *, shadow=None, highlight=None, noise=0
         rest = obj & ~grazing
         out["rel_rmse_without_grazing"] = rel_rmse(prt_rgb, ref_rgb, rest) if rest.any() else float("nan")
     return out
+
+
+def frechet(a, b) -> float:
+    """The discrete Fréchet distance between polylines ``a (m, 3)`` and ``b (n, 3)`` (Eiter & Mannila's
+    coupling recurrence: O(m n) time and memory)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    d = np.linalg.norm(a[:, None] - b[None], axis=2)
+    row = np.maximum.accumulate(d[0])
+    for i in range(1, len(a)):
+        new = np.empty_like(row)
+        new[0] = max(row[0], d[i, 0])
+        for j in range(1, len(b)):
+            new[j] = max(min(row[j], row[j - 1], new[j - 1]), d[i, j])
+        row = new
+    return float(row[-1])

@@ -20,6 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import hypothesis.core
 from hypothesis.database import DirectoryBasedExampleDatabase
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,8 +39,6 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, help="fix hypothesis's random stream (the database is then not used)")
     a = ap.parse_args(argv)
     if a.seed is not None:
-        import hypothesis.core
-
         hypothesis.core.global_force_seed = a.seed
     counts: dict = {}
     t0 = time.perf_counter()

@@ -18,17 +18,48 @@ def _project_tangent(v, n):
     return v - np.dot(v, n) * n
 
 
-def _rotate_about(v, axis, angle):
-    """Rodrigues rotation of ``v`` about the unit ``axis``."""
-    c, s = math.cos(angle), math.sin(angle)
-    return v * c + np.cross(axis, v) * s + axis * np.dot(axis, v) * (1 - c)
-
-
 def _signed_angle(a, b, n):
     return math.atan2(float(np.dot(n, np.cross(a, b))), float(np.dot(a, b)))
 
 
-def move_stroke(scene, stroke: Stroke, grab: int, target, *, camera: Camera | None = None) -> Stroke:
+def _rotation_between(a, b) -> np.ndarray:
+    """The smallest rotation ``(3, 3)`` taking unit vector ``a`` to unit vector ``b`` (about ``a x b``)."""
+    axis = np.cross(a, b)
+    s = float(np.linalg.norm(axis))
+    c = float(np.clip(np.dot(a, b), -1.0, 1.0))
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])  # a half turn
+        return _axis_angle(perp / np.linalg.norm(perp), math.pi)
+    return _axis_angle(axis / s, math.atan2(s, c))
+
+
+def _axis_angle(axis, angle) -> np.ndarray:
+    """Rodrigues' rotation matrix about the unit ``axis``."""
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+
+
+def _screen_vectors(camera: Camera, points, origin) -> np.ndarray:
+    """World vectors in the image plane ``(n, 3)`` (units: pixels) that look on ``camera``'s screen as the
+    offsets of ``points (n, 3)`` from ``origin (3,)`` do."""
+    c, r, _ = camera.project(np.vstack([np.asarray(origin, np.float64)[None], points]))
+    left, up, _ = camera.frame()
+    return -np.outer(c[1:] - c[0], left) - np.outer(r[1:] - r[0], up)  # screen +col is -left, +row is -up
+
+
+def _lift(vectors, camera: Camera, normal) -> np.ndarray:
+    """Image-plane vectors ``(n, 3)`` moved along the view axis onto the plane of ``normal``, so that they
+    look the same on screen (the plane seen edge-on: projected along the normal instead)."""
+    _, _, fwd = camera.frame()
+    fn = float(np.dot(fwd, normal))
+    if abs(fn) < 0.05:
+        return vectors - np.outer(vectors @ normal, normal)
+    return vectors - np.outer(vectors @ normal / fn, fwd)
+
+
+def move_stroke(scene, stroke: Stroke, grab: int, target, *, camera: Camera | None = None, anchor=None) -> Stroke:
     """Drag a stroke along the surface (paper §4.3, Figure 10).
 
     Parameters
@@ -37,17 +68,25 @@ def move_stroke(scene, stroke: Stroke, grab: int, target, *, camera: Camera | No
         Index ``i`` of the grabbed edge ``(p_i, p_{i+1})`` of ``stroke.points`` (use
         :func:`nearest_edge` to find it from a clicked surface point).
     target : (3,) array
-        The surface point under the cursor (world units): the new location of ``p_i``.
+        The surface point under the cursor (world units): the new location of ``anchor``.
     camera : Camera, optional
         The view being dragged in (default: the stroke's own camera). The grabbed edge keeps its
-        orientation on this camera's screen and its length.
+        orientation on this camera's screen.
+    anchor : (3,) array, optional
+        The point of the stroke that goes to ``target`` (the clicked point on the grabbed edge;
+        default ``p_i``, which then lands on ``target`` exactly).
 
-    The rest of the polyline is walked outward from the grabbed edge, one vertex at a time:
-    the new ``p_{k}`` keeps the original edge length to ``p_{k-1}`` (measured as a geodesic,
-    traced with :class:`ibrush.geometry.geodesic.Tracer`, which also works on non-manifold scans) and the turning angle between consecutive
-    edges projected onto the tangent plane at ``p_{k-1}``. Edge lengths are those of the
-    stored polyline (chords of a densely sampled stroke, which equal the geodesic lengths to
-    second order in the edge length). The moved stroke is re-covered with the same radius.
+    The polyline moves as one rigid body that follows the surface's orientation, then each point is
+    put on the surface: the rotation turns the surface's mean normal around the anchor (vertex normals
+    within the stroke's extent of it, :meth:`~ibrush.strokes.surface.SurfaceIndex.mean_normal`) onto the
+    mean normal around the target, and twists about it so that the grabbed edge keeps its screen
+    orientation; each moved point goes to its closest surface point. On a sphere or a plane that is
+    exact (a rotation about the centre, a rigid motion in the plane: edge lengths and turning angles
+    kept); on a scan the shape is kept up to how far the surface departs from the moved stroke. (A walk
+    that re-traced each edge geodesically with the original turning angles, the previous rule, bent a
+    straight stroke on a scan into a J: the same turning angles where the surface curves otherwise, and
+    the scan's noise in the geodesics, add up along the stroke; issue 23.) The moved stroke is re-covered
+    with the same radius.
     """
     idx = surface_index(scene)
     cam = camera or stroke.camera
@@ -59,55 +98,36 @@ def move_stroke(scene, stroke: Stroke, grab: int, target, *, camera: Camera | No
     tp, tf, tb = idx.closest_points(np.asarray(target, np.float64)[None])
     if tf[0] < 0:
         raise IbrushError(f"stroke '{stroke.id}': the target point is not on the surface", field="target")
-    _, F0, B0 = idx.closest_points(P)
-    N0 = idx.normals_at(F0, B0)
-    new = np.zeros_like(P)
-    newf = np.zeros(m, np.int64)
-    newb = np.zeros((m, 3))
-    new[grab], newf[grab], newb[grab] = tp[0], tf[0], tb[0]
     if m == 1:
-        return recover(scene, stroke, points=new, faces=newf)
-
-    def place(k, start_k, direction):
-        n0 = idx.normals_at(newf[start_k:start_k + 1], newb[start_k:start_k + 1])[0]
-        d = _project_tangent(direction, n0)
-        L = float(np.linalg.norm(P[k] - P[start_k]))
-        nd = np.linalg.norm(d)
-        if nd < 1e-12 or L < 1e-12:
-            end = new[start_k].copy()
-        else:
-            end = idx.trace(newf[start_k], newb[start_k], d / nd * L)
+        return recover(scene, stroke, points=tp, faces=tf)
+    g = P[grab] if anchor is None else np.asarray(anchor, np.float64).reshape(3)
+    _, gf, gb = idx.closest_points(g[None])
+    scale = max(float(np.linalg.norm(P - g, axis=1).max()), 3.0 * idx.mean_edge)
+    n_src = idx.mean_normal(g, scale, idx.normals_at(gf, gb)[0])
+    n_dst = idx.mean_normal(tp[0], scale, idx.normals_at(tf, tb)[0])
+    R = _rotation_between(n_src, n_dst)
+    # the twist about the target's normal: the stroke keeps its orientation on the camera's screen (each
+    # point's screen offset from the anchor, lifted onto the target's tangent plane along the view)
+    V = P - g
+    want = _lift(_screen_vectors(cam, P, g), cam, n_dst)
+    have = V @ R.T
+    have = have - np.outer(have @ n_dst, n_dst)
+    turn = float(np.sum(np.cross(have, want) @ n_dst)), float(np.sum(np.einsum("ij,ij->i", have, want)))
+    if np.hypot(*turn) > 1e-12:
+        R = _axis_angle(n_dst, math.atan2(*turn)) @ R
+    guide, gf2, gb2 = idx.closest_points((P - g) @ R.T + tp[0])
+    if anchor is None:
+        guide[grab], gf2[grab], gb2[grab] = tp[0], tf[0], tb[0]
+    # each edge re-traced on the surface from its placed end toward the guide, at its own length
+    new, newf, newb = guide.copy(), gf2.copy(), gb2.copy()
+    for b, k in [(k - 1, k) for k in range(grab + 1, m)] + [(k + 1, k) for k in range(grab - 1, -1, -1)]:
+        n_b = idx.normals_at(newf[b:b + 1], newb[b:b + 1])[0]
+        d = _project_tangent(guide[k] - new[b], n_b)
+        L = float(np.linalg.norm(P[k] - P[b]))
+        nd = float(np.linalg.norm(d))
+        end = new[b].copy() if nd < 1e-12 or L < 1e-12 else idx.trace(newf[b], newb[b], d / nd * L)
         ep, ef, eb = idx.closest_points(end[None])
         new[k], newf[k], newb[k] = ep[0], ef[0], eb[0]
-
-    # the grabbed edge: same orientation on screen as before, same length
-    j = grab + 1
-    c0, r0, _ = cam.project(P[[grab, j]])
-    left, up, _ = cam.frame()
-    ds = np.array([c0[1] - c0[0], r0[1] - r0[0]])
-    world_dir = -ds[0] * left - ds[1] * up  # screen +col is -left, +row is -up
-    if np.linalg.norm(world_dir) < 1e-12:
-        world_dir = P[j] - P[grab]
-    place(j, grab, world_dir)
-
-    def walk(order):
-        # order: list of indices k, each placed from (k_prev2, k_prev) already placed
-        for a, b, k in order:
-            n_b0 = N0[b]
-            a_in = _project_tangent(P[b] - P[a], n_b0)
-            b_out = _project_tangent(P[k] - P[b], n_b0)
-            if np.linalg.norm(a_in) < 1e-12 or np.linalg.norm(b_out) < 1e-12:
-                theta = 0.0
-            else:
-                theta = _signed_angle(a_in, b_out, n_b0)
-            n_b = idx.normals_at(newf[b:b + 1], newb[b:b + 1])[0]
-            a_new = _project_tangent(new[b] - new[a], n_b)
-            if np.linalg.norm(a_new) < 1e-12:
-                a_new = _project_tangent(P[b] - P[a], n_b)
-            place(k, b, _rotate_about(a_new, n_b, theta))
-
-    walk([(k - 2, k - 1, k) for k in range(grab + 2, m)])
-    walk([(k + 2, k + 1, k) for k in range(grab - 1, -1, -1)])
     return recover(scene, stroke, points=new, faces=newf)
 
 

@@ -102,6 +102,17 @@ class SurfaceIndex:
         n = np.einsum("ij,ijk->ik", bary, self.N[self.F[faces]])
         return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
+    def mean_normal(self, point, radius: float, side) -> np.ndarray:
+        """The surface's orientation around ``point (3,)`` at the scale ``radius``: the unit mean of the
+        vertex normals within ``radius`` of it that face the same side as ``side (3,)`` (so a thin part's
+        far side does not cancel it); ``side`` itself where no vertex is that near."""
+        side = np.asarray(side, np.float64)
+        ids = self.tree.query_ball_point(np.asarray(point, np.float64), max(float(radius), 0.0))
+        n = self.N[np.asarray(ids, np.int64)] if len(ids) else np.zeros((0, 3))
+        n = n[n @ side > 0].sum(0)
+        norm = float(np.linalg.norm(n))
+        return n / norm if norm > 1e-12 else side / max(float(np.linalg.norm(side)), 1e-12)
+
     def tracer(self):
         """The mesh's :class:`ibrush.geometry.geodesic.Tracer` (potpourri3d on an oriented manifold, the
         straightest-geodesic walk on anything else), built on first use."""

@@ -120,8 +120,16 @@ def extend_stroke(scene, stroke, points, screen=None):
 
 
 def move(scene, stroke, grab_point, target, camera):
-    """The stroke dragged along the surface (§4.3): the edge nearest ``grab_point`` follows
-    ``target``, the rest walks the surface (``ibrush.strokes.dragging.move_stroke``)."""
+    """The stroke dragged along the surface (§4.3): the point of the edge nearest ``grab_point``
+    that is nearest it (where the cursor took the stroke) goes to ``target``, the rest follows as
+    one piece (``ibrush.strokes.dragging.move_stroke``)."""
     check_on_surface(scene, [target], field="to", what="target")
-    edge = nearest_edge(stroke, np.asarray(grab_point, np.float64))
-    return move_stroke(scene, stroke, edge, np.asarray(target, np.float64), camera=camera)
+    q = np.asarray(grab_point, np.float64)
+    edge = nearest_edge(stroke, q)
+    P = np.asarray(stroke.points, np.float64)
+    anchor = None
+    if len(P) > 1:
+        a, b = P[edge], P[edge + 1]
+        t = float(np.clip(np.dot(q - a, b - a) / max(float(np.dot(b - a, b - a)), 1e-300), 0.0, 1.0))
+        anchor = a + t * (b - a)
+    return move_stroke(scene, stroke, edge, np.asarray(target, np.float64), camera=camera, anchor=anchor)
