@@ -6,8 +6,8 @@ lighting is held or an imported map is edited, stroke results).
 ``test_random_operation_sequences_agree`` is hypothesis's rule-based state machine over the HTTP API on
 ``builtin:sphere`` (paint, grow, drag, recolour, toggle, change brush, delete, rotate, key light,
 solver switch, env-map import, mask-group edit, undo, redo), bounded for the suite (25 sequences of 8
-steps); ``validation/one_truth.py`` runs the long form (docs/web-app.md has its result). Hypothesis keeps its example database
-(``.hypothesis/``), so a failure it found is replayed first next time."""
+steps); ``validation/one_truth.py`` runs the long form (docs/web-app.md has its result). Hypothesis keeps
+its example database (``.hypothesis/``), so a failure it found is replayed first next time."""
 from __future__ import annotations
 
 import subprocess
@@ -110,9 +110,12 @@ def test_the_command_line_itself_agrees(client, session_root, tmp_path):
 
 
 # ----------------------------------------------------------------------------- the state machine
-#: what the page may refuse (400, the session left as it was): a mask without an imported map, a turn of
-#: the lighting (rotation, key light) while mask groups edit an imported map
-REFUSALS = ("import an environment map first", "cannot be rotated while an imported map is edited")
+#: what the page may refuse (400; 503 for the time limit), the session left as it was: a mask without an
+#: imported map, a turn of the lighting (rotation, key light) while mask groups edit an imported map, an
+#: action over the server's time limit (a key light on a machine loaded 9 x over: stopped before it changed
+#: anything)
+REFUSALS = ("import an environment map first", "cannot be rotated while an imported map is edited",
+            "was stopped before it changed anything")
 #: the operations the machine drives (``validation.one_truth`` counts them)
 OPERATIONS = ("paint", "grow", "drag", "recolor", "toggle", "brush", "delete", "rotate", "key light", "solver",
               "env map", "mask", "undo", "redo")
@@ -120,10 +123,11 @@ OPERATIONS = ("paint", "grow", "drag", "recolor", "toggle", "brush", "delete", "
 
 def machine(client, root, counts=None):
     """The rule-based state machine over the page's API (module docstring) for ``client`` / ``root``:
-    paint (a new gesture), grow (more points in the gesture of the stroke being painted), drag (two
-    moves in one gesture), recolour / toggle / change brush / delete, rotate (final), key light (the
-    brightest and the darkest diffuse strokes as lit and shadow; once a sequence, its search is seconds),
-    solver switch, env-map import (once a sequence), mask-group edit, undo, redo. ``counts`` (a dict):
+    paint (a new gesture) and grow (more points in its gesture, checked in between), drag (two moves in
+    one gesture), recolour / toggle / change brush / delete, rotate (final), key light (the brightest and
+    the darkest diffuse strokes as lit and shadow, painted where missing; once a sequence after three
+    strokes, its search takes seconds), solver switch, env-map import (once a sequence after two strokes),
+    mask-group edit, undo, redo. ``counts`` (a dict):
     each operation's successes and refusals are counted into it (``"mask"`` / ``"mask refused"``)."""
     from hypothesis import strategies as st
     from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
@@ -169,7 +173,7 @@ def machine(client, root, counts=None):
         def answered(self, op, r, gesture=None):
             """A request's reply: 200 commits; a refusal the page may give (:data:`REFUSALS`) leaves the
             session exactly as it was."""
-            if r.status_code == 400 and any(x in r.text for x in REFUSALS):
+            if r.status_code in (400, 503) and any(x in r.text for x in REFUSALS):
                 counts[op + " refused"] = counts.get(op + " refused", 0) + 1
                 self.open = None
                 self.same_as(self.stack[self.pos])
@@ -187,25 +191,23 @@ def machine(client, root, counts=None):
             s = self.strokes()
             return s[i % len(s)] if s else None
 
-        @rule(color=colors, brush=st.sampled_from(["diffuse", "diffuse", "specular"]), fr=fracs)
-        def paint(self, color, brush, fr):
-            self.n += 1  # each stroke its own gesture, so its own history entry (as the page's mouse gestures)
+        @rule(color=colors, brush=st.sampled_from(["diffuse", "diffuse", "specular"]), fr=fracs,
+              more=st.lists(fracs, max_size=2))
+        def paint(self, color, brush, fr, more):
+            """A new stroke (its own gesture, so its own history entry, as the page's mouse gestures), then
+            grown by ``more`` batches of points in that gesture (one entry with it), each checked first."""
+            self.n += 1
             g = f"paint{self.n}"
             k = paint(client, self.sid, self.st, color=color, brush=brush, fracs=fr, gesture=g)
             self.committed("paint")
-            self.open = (k, g)
-
-        @precondition(lambda self: self.open is not None)
-        @rule(fr=fracs)
-        def grow(self, fr):
-            """More points on the stroke being painted, in its gesture (one history entry with it)."""
-            k, g = self.open
-            p, _, _ = on_model(client, self.st, fr)
-            r = client.post(f"/api/sessions/{self.sid}/strokes/{k}/points",
-                            json={"points": [{"p": q.tolist()} for q in p], "gesture": g})
-            assert r.status_code == 200, r.text
-            self.committed("grow", g)
-            self.open = (k, g)
+            for batch in more:
+                self.one_truth()
+                p, _, _ = on_model(client, self.st, batch)
+                r = client.post(f"/api/sessions/{self.sid}/strokes/{k}/points",
+                                json={"points": [{"p": q.tolist()} for q in p], "gesture": g})
+                assert r.status_code == 200, r.text
+                self.open = (k, g)
+                self.committed("grow", g)
 
         @rule(i=st.integers(0, 5), via=frac, to=frac)
         def drag(self, i, via, to):
@@ -248,15 +250,23 @@ def machine(client, root, counts=None):
                                                                               "final": True})
             self.answered("rotate", r)
 
-        @precondition(lambda self: not self.keyed)
-        @rule()
-        def key_light(self):
-            """The key light from the brightest (lit) and the darkest (shadow) enabled diffuse strokes."""
-            s = sorted((x for x in self.strokes() if x["enabled"] and x["brush"] == "diffuse" and x["n_vertices"]),
-                       key=lambda x: sum(x["hdr"]))
-            if len(s) < 2:
-                return
+        @precondition(lambda self: not self.keyed and self.n >= 3)
+        @rule(where=st.sampled_from([((0.4, 0.42), (0.6, 0.58)), ((0.58, 0.4), (0.42, 0.6))]))
+        def key_light(self, where):
+            """The key light (once a sequence, after three strokes: its search takes seconds) from the
+            brightest (lit) and the darkest (shadow) enabled diffuse strokes; where there are not two, a lit
+            and a dark stroke are painted first (``where``: their canvas positions)."""
             self.keyed = True
+
+            def usable():
+                return sorted((x for x in self.strokes() if x["enabled"] and x["brush"] == "diffuse"
+                               and x["n_vertices"]), key=lambda x: sum(x["hdr"]))
+            s = usable()
+            if len(s) < 2:
+                for c, fr in zip(((0.95, 0.9, 0.85), (0.05, 0.05, 0.05)), where):
+                    self.paint(c, "diffuse", [fr], [])
+                    self.one_truth()
+                s = usable()
             r = client.post(f"/api/sessions/{self.sid}/lighting/keylight",
                             json={"lit": [s[-1]["id"]], "shadow": [s[0]["id"]]})
             if self.answered("key light", r):
@@ -268,13 +278,14 @@ def machine(client, root, counts=None):
             assert r.status_code == 200, r.text
             self.committed("solver")
 
-        @precondition(lambda self: not self.imported)
+        @precondition(lambda self: not self.imported and self.n >= 2)
         @rule()
         def env_map(self):
-            """Import an HDR map (a 16-row sky with a small bright window): it replaces the lighting and
-            clears the strokes."""
+            """Import an HDR map (a 16-row sky with a small bright window; once a sequence, after two
+            strokes): it replaces the lighting and clears the strokes."""
             self.imported = True
-            r = client.post(f"/api/sessions/{self.sid}/lighting/envmap", files={"file": ("sky.exr", sky, "image/x-exr")})
+            r = client.post(f"/api/sessions/{self.sid}/lighting/envmap",
+                            files={"file": ("sky.exr", sky, "image/x-exr")})
             assert r.status_code == 200, r.text
             self.committed("env map")
 

@@ -32,7 +32,8 @@ def _line(pg, box, frac_y: float, half: float, n: int):
     """``n`` client points of a horizontal line through the canvas centre column at ``frac_y`` of its
     height, ``half`` of the canvas width to each side, shortened until both ends are on the model."""
     cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] * frac_y
-    while half > 0.02 and not (_on_model(pg, cx - half * box["width"], cy) and _on_model(pg, cx + half * box["width"], cy)):
+    ends = lambda h: _on_model(pg, cx - h * box["width"], cy) and _on_model(pg, cx + h * box["width"], cy)  # noqa: E731
+    while half > 0.02 and not ends(half):
         half *= 0.85
     xs = np.linspace(cx - half * box["width"], cx + half * box["width"], n)
     pts = [(float(x), cy) for x in xs]
@@ -84,7 +85,8 @@ def _moved(pg, url, sid, before, moves, timeout: float = 300.0):
 def run(out=None, mesh=MESH, *, move=(0.0, 0.12), frac_y: float = 0.55, half: float = 0.08) -> dict:
     """Paint, select, drag (``move``: the drag in fractions of the canvas width / height), screenshot to
     ``out`` (before: ``out`` with ``_before``). Returns ``{"frechet", "radius" (the brush's world radius),
-    "ratio", "shape" (the distance with the centroids aligned), "offset" (3,), "before" / "after" (polylines as the page has them), "errors"}``."""
+    "ratio", "shape" (the distance with the centroids aligned), "offset" (3,), "before" / "after" (polylines
+    as the page has them), "grab" / "to" (the drag's surface points), "camera", "stroke", "errors"}``."""
     out = None if out is None else Path(out)
     with served_page(str(mesh), ready_timeout_ms=600_000) as (pg, url, errors):
         sid = pg.evaluate("window.ibrushApp.sid")

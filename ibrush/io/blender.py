@@ -196,5 +196,6 @@ def inspect_gltf(path) -> list[dict]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-__all__ = ["inspect_blend", "inspect_gltf", "BLENDER_FROM_IBRUSH", "blender_python", "has_blender", "principled_inputs", "conductor_f0", "material_job",
+__all__ = ["inspect_blend",
+           "inspect_gltf", "BLENDER_FROM_IBRUSH", "blender_python", "has_blender", "principled_inputs", "conductor_f0", "material_job",
            "camera_job", "sun_jobs", "export_blend", "render_blend"]

@@ -358,8 +358,8 @@ def inspect_blend(blend_path, out_path):
                            "energy": ob.data.energy, "angle": getattr(ob.data, "angle", None),
                            "color": list(ob.data.color)})
     w = bpy.context.scene.world
-    images = [{"name": n.image.name, "size": list(n.image.size)} for n in (w.node_tree.nodes if w and w.use_nodes else [])
-              if n.type == "TEX_ENVIRONMENT" and n.image]
+    nodes = w.node_tree.nodes if w and w.use_nodes else []
+    images = [{"name": n.image.name, "size": list(n.image.size)} for n in nodes if n.type == "TEX_ENVIRONMENT" and n.image]
     with open(out_path, "w") as fh:
         json.dump({"lights": lights, "world_images": images}, fh)
 
