@@ -172,28 +172,27 @@ def render_blend(path, *, samples: int | None = None, transparent: bool = True) 
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def inspect_blend(path) -> dict:
-    """What a ``.blend`` holds, read back by Blender: ``{"lights": [{"name", "type", "direction"
-    (toward the light, Blender frame), "energy", "angle", "color"}], "world_images": [{"name", "size"}]}``."""
+def _inspect(mode: str, path, what: str):
+    """What ``blender_build.py MODE PATH OUT.json`` writes about ``path``, read back."""
     path = Path(path).resolve()
-    tmp = Path(tempfile.mkdtemp(prefix=".blend-inspect.")).resolve()
+    tmp = Path(tempfile.mkdtemp(prefix=f".{mode}.")).resolve()
     try:
-        _run(["inspect-blend", path, tmp / "out.json"], f"reading {path}")
+        _run([mode, path, tmp / "out.json"], f"{what} {path}")
         return json.loads((tmp / "out.json").read_text())
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def inspect_blend(path) -> dict:
+    """What a ``.blend`` holds, read back by Blender: ``{"lights": [{"name", "type", "direction"
+    (toward the light, Blender frame), "energy", "angle", "color"}], "world_images": [{"name", "size"}]}``."""
+    return _inspect("inspect-blend", path, "reading")
 
 
 def inspect_gltf(path) -> list[dict]:
     """Open a glTF with Blender's own importer: per mesh object ``name``, ``vertices``, ``attributes``,
     ``color_attributes``, ``unlit`` (per material), ``mean_color`` (of its first colour attribute)."""
-    path = Path(path).resolve()
-    tmp = Path(tempfile.mkdtemp(prefix=".gltf-inspect.")).resolve()
-    try:
-        _run(["inspect-gltf", path, tmp / "out.json"], f"importing {path}")
-        return json.loads((tmp / "out.json").read_text())
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    return _inspect("inspect-gltf", path, "importing")
 
 
 __all__ = ["inspect_blend",
