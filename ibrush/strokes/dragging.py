@@ -18,10 +18,6 @@ def _project_tangent(v, n):
     return v - np.dot(v, n) * n
 
 
-def _signed_angle(a, b, n):
-    return math.atan2(float(np.dot(n, np.cross(a, b))), float(np.dot(a, b)))
-
-
 def _rotation_between(a, b) -> np.ndarray:
     """The smallest rotation ``(3, 3)`` taking unit vector ``a`` to unit vector ``b`` (about ``a x b``)."""
     axis = np.cross(a, b)
@@ -70,23 +66,26 @@ def move_stroke(scene, stroke: Stroke, grab: int, target, *, camera: Camera | No
     target : (3,) array
         The surface point under the cursor (world units): the new location of ``anchor``.
     camera : Camera, optional
-        The view being dragged in (default: the stroke's own camera). The grabbed edge keeps its
+        The view being dragged in (default: the stroke's own camera). The stroke keeps its
         orientation on this camera's screen.
     anchor : (3,) array, optional
         The point of the stroke that goes to ``target`` (the clicked point on the grabbed edge;
         default ``p_i``, which then lands on ``target`` exactly).
 
-    The polyline moves as one rigid body that follows the surface's orientation, then each point is
-    put on the surface: the rotation turns the surface's mean normal around the anchor (vertex normals
-    within the stroke's extent of it, :meth:`~ibrush.strokes.surface.SurfaceIndex.mean_normal`) onto the
-    mean normal around the target, and twists about it so that the grabbed edge keeps its screen
-    orientation; each moved point goes to its closest surface point. On a sphere or a plane that is
-    exact (a rotation about the centre, a rigid motion in the plane: edge lengths and turning angles
-    kept); on a scan the shape is kept up to how far the surface departs from the moved stroke. (A walk
-    that re-traced each edge geodesically with the original turning angles, the previous rule, bent a
-    straight stroke on a scan into a J: the same turning angles where the surface curves otherwise, and
-    the scan's noise in the geodesics, add up along the stroke; issue 23.) The moved stroke is re-covered
-    with the same radius.
+    A guide first: the polyline moved as one rigid body that follows the surface's orientation, each
+    point then put on its closest surface point. The rotation turns the surface's mean normal around the
+    anchor (vertex normals within the stroke's extent of it,
+    :meth:`~ibrush.strokes.surface.SurfaceIndex.mean_normal`) onto the mean normal around the target, and
+    twists about it so that the stroke keeps its screen orientation (the points' screen offsets from the
+    anchor, lifted along the view onto the target's tangent plane, matched in the least-squares sense).
+    Then the edges are laid on the surface outward from the grabbed edge, each traced geodesically from
+    its placed end toward its guide point at its own length (:class:`ibrush.geometry.geodesic.Tracer`, which
+    also works on non-manifold scans). On a sphere or a plane that is exact (a rotation about the centre,
+    a rigid motion in the plane: edge lengths and turning angles kept); on a scan the shape is kept up to
+    how far the surface departs from the moved stroke. (Re-tracing each edge with the original turning
+    angles, the previous rule, bent a straight stroke on a scan into a J: the same turning angles where
+    the surface curves otherwise, and the scan's noise in the geodesics, add up along the stroke; issue
+    23.) The moved stroke is re-covered with the same radius.
     """
     idx = surface_index(scene)
     cam = camera or stroke.camera
