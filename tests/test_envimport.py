@@ -158,3 +158,22 @@ def test_solve_on_a_session_without_environment_is_an_error(tmp_path, capsys, sh
     (tmp_path / "s.json").write_text("{}")
     assert main(["solve", str(tmp_path / "ses"), str(tmp_path / "s.json"), "--out", str(tmp_path / "o")]) == 2
     assert "import-env" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+def test_resample_filters_in_bands_to_the_bit_and_stops_at_a_checkpoint(monkeypatch):
+    """:func:`ibrush.lighting.envmap.resample` runs skimage's anti-aliasing prefilter in bands (a
+    checkpoint between them): the same map as ``resize(anti_aliasing=True)`` to the bit, for bands of
+    a few lines and heights that do not divide; past a deadline it raises before the first band."""
+    from skimage.transform import resize
+
+    from ibrush.core.cancel import Cancelled, deadline
+    from ibrush.lighting import envmap
+
+    monkeypatch.setattr(envmap, "RESAMPLE_BAND_PIXELS", 1000)
+    rng = np.random.default_rng(1)
+    for H, h in ((200, 64), (96, 17), (64, 32)):
+        img = (rng.random((H, 2 * H, 3)) * rng.random((H, 1, 1)) * 10).astype(np.float32)
+        want = resize(img, (h, 2 * h), order=1, anti_aliasing=True, preserve_range=True).astype(np.float32)
+        assert np.array_equal(envmap.resample(img, h), want), (H, h)
+    with deadline(0.0, "resampling"), pytest.raises(Cancelled, match="resampling took longer"):
+        envmap.resample(img, 16)

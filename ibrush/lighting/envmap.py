@@ -38,6 +38,7 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from ..core.cache import atomic_path
+from ..core.cancel import checkpoint
 from ..core.compat import moved_names
 from ..core.errors import IbrushError
 from ..core.threads import SOLVER_BLAS_THREADS, blas_threads
@@ -71,15 +72,39 @@ def load_envmap(path) -> np.ndarray:
     return load_envmap_report(path)[0]
 
 
+#: pixels one band of :func:`resample`'s anti-aliasing filter covers between two checkpoints (a
+#: 4096 x 2048 map: 16 bands a pass, ~0.15 s each at load 1)
+RESAMPLE_BAND_PIXELS = 1 << 19
+
+
 def resample(img, height: int) -> np.ndarray:
     """Area-average a lat-long map down to ``height x 2 height`` (Mitsuba's row-at-vertex grid
-    is respected only approximately: rows are resampled as cell averages)."""
+    is respected only approximately: rows are resampled as cell averages).
+
+    skimage's ``resize(order=1, anti_aliasing=True, preserve_range=True)``, its Gaussian prefilter
+    run here in bands (columns for the pass along the rows' axis, rows for the pass along the
+    columns': each line is filtered alone, so the result is the same to the bit) with a
+    :func:`~ibrush.core.cancel.checkpoint` between bands: the prefilter is the import's longest
+    step (4.4 s of 27 for a 4096 x 2048 map at load 1), and a stopped import stops within a band."""
     H, W = img.shape[:2]
     if height >= H:
         return np.asarray(img, np.float32)
-    from skimage.transform import resize  # deferred (tests/test_layering.DEFERRED)
+    from scipy.ndimage import gaussian_filter1d  # deferred (tests/test_layering.DEFERRED)
+    from skimage.transform import resize
 
-    return resize(img, (height, 2 * height), order=1, anti_aliasing=True, preserve_range=True).astype(np.float32)
+    out = np.array(img, np.float32)   # resize's own float32 copy (preserve_range)
+    for axis, n_out in ((0, height), (1, 2 * height)):
+        sigma = max(0.0, (img.shape[axis] / n_out - 1) / 2)   # resize's anti_aliasing_sigma
+        if sigma <= 1e-15:  # gaussian_filter skips such an axis
+            continue
+        other = out.shape[1 - axis]
+        step = max(1, RESAMPLE_BAND_PIXELS // out.shape[axis])
+        for s in range(0, other, step):
+            checkpoint()
+            band = (slice(None), slice(s, s + step)) if axis == 0 else (slice(s, s + step),)
+            out[band] = gaussian_filter1d(out[band], sigma, axis=axis, mode="mirror")
+    checkpoint()
+    return resize(out, (height, 2 * height), order=1, anti_aliasing=False, preserve_range=True).astype(np.float32)
 
 
 def fit_lighting(img, count: int = 2562, fit_height: int = 128) -> tuple[Lighting, dict]:

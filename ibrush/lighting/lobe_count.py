@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 from ..core.cache import memoize
+from ..core.cancel import checkpoint
 from ..geometry import sphere
 
 #: the lobe counts the import chooses from (the uniform L-SRBF grids)
@@ -79,6 +80,7 @@ def choose_count(fit, remainder, full, *, bound: float = PROXY_BOUND, counts=COU
     full_s = resample(full, h)
     tried = []
     for count in counts:
+        checkpoint()
         L, info = fit(remainder, count)
         e = shading_error(L.to_latlong(h, 2 * h), rem_s, full_s, h)
         tried.append({"count": int(count), **e, "seconds": float(info["seconds"])})

@@ -235,13 +235,17 @@ def _fit_latlong(img, count, blur) -> np.ndarray:
     b = np.zeros((count, 3))
     flat = img.reshape(-1, 3)
     for s in range(0, len(d), 8192):
+        checkpoint()
         b += srbf.evaluate(d[s:s + 8192], c, l2).T @ (flat[s:s + 8192] * wts[s:s + 8192, None])
     b *= l2 / lam
     M = (l1 / lam) ** 2 * srbf.product_integral(c, l1, c, l1)
     M += 1e-9 * np.trace(M) / count * np.eye(count)
     C = cholesky(M)
-    coeffs = np.stack([nnls(C, solve_triangular(C, b[:, k], trans="T"), maxiter=100 * count)[0]
-                       for k in range(3)], 1)
+    cols = []
+    for k in range(3):   # a checkpoint before each channel's NNLS (no stopping point inside scipy's)
+        checkpoint()
+        cols.append(nnls(C, solve_triangular(C, b[:, k], trans="T"), maxiter=100 * count)[0])
+    coeffs = np.stack(cols, 1)
     power = flat.T @ wts
     have = srbf.single_integral(lam) * coeffs.sum(0)
     coeffs *= np.where(have > 0, power / np.maximum(have, 1e-300), 0.0)

@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..core.cancel import checkpoint
 from ..core.tonemap import LUMINANCE_WEIGHTS, luminance
 from ..geometry import sphere
 from .sharp import SharpLight
@@ -140,7 +141,8 @@ def component_tree(Y, om, *, min_share: float = MIN_SHARE) -> list[Node]:
     node_of = np.full(H * W, -1, np.int64)   # node of each pixel at the previous level
     cand = None                              # flat pixels of the previous level's kept nodes
     k = 0
-    while True:
+    while True:   # a level: a labelling of the previous level's pixels (~0.1 s at 4096 x 2048)
+        checkpoint()
         level = mean * LEVEL_BASE * LEVEL_FACTOR ** k
         if level >= ymax:
             break
@@ -413,6 +415,7 @@ def split_sharp(img, *, min_contrast: float = MIN_CONTRAST, min_share: float = M
     cur = img.astype(np.float64)
     found = []   # (share, idx, radiance, node, is a disc)
     for i in sorted(sel, key=lambda i: -nodes[i].k):   # innermost first
+        checkpoint()
         nd = nodes[i]
         idx, ex = (_peel if i in peak else _take)(cur, nd.pixels, grow)
         if len(idx) == 0:
