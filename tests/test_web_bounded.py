@@ -93,6 +93,34 @@ def test_an_action_past_its_deadline_is_a_503_and_changes_nothing(tmp_path):
         assert _state(c, sid) == before
 
 
+def test_an_env_map_import_stopped_by_its_deadline_or_the_shutdown_is_a_503_and_changes_nothing(tmp_path):
+    """The import decodes, splits and fits before it takes the session's lock, within the app's
+    ``import_seconds`` (here none at all) and until the server shuts down: stopped at a checkpoint,
+    it answers 503 with Retry-After and neither the session nor its folder has changed."""
+    from apptools import sky_exr
+
+    from ibrush.core import cancel
+
+    exr, _ = sky_exr(tmp_path, H=64)
+    for seconds, said in [(0.0, "importing the environment map took longer than the 0 s"), (120.0, "shutting down")]:
+        with serve_app(tmp_path / f"sessions-{seconds:g}", SCENE, raise_server_exceptions=False,
+                       import_seconds=seconds) as c:
+            sid, _ = open_session(c, SCENE)
+            folder = tmp_path / f"sessions-{seconds:g}" / sid
+            before, files = _state(c, sid), _files(folder)
+            if seconds:
+                cancel.shutdown()
+            try:
+                r = c.post(f"/api/sessions/{sid}/lighting/envmap", files={"file": ("sky.exr", exr)})
+            finally:
+                cancel.reset_shutdown()
+            assert r.status_code == 503 and said in r.json()["error"] and r.headers["Retry-After"], r.text
+            assert _state(c, sid) == before and _files(folder) == files
+            if seconds:  # the same upload once the flag is down: imported (what stopped it was the flag)
+                assert c.post(f"/api/sessions/{sid}/lighting/envmap", files={"file": ("sky.exr", exr)}).status_code == 200
+                assert _state(c, sid) != before
+
+
 def test_sigterm_stops_the_server_within_5_s_mid_request(tmp_path):
     """An env-map export at the work budget (~25 s on 2 cores) is in flight when SIGTERM comes: the
     server stops long before it would have finished."""

@@ -5,7 +5,8 @@ tab, at most :data:`MAX_SESSIONS_IN_MEMORY` kept in memory), their locks and the
 the session's asyncio lock, then the radiance frame and the state go to the session's sockets.
 The action has :data:`ACTION_SECONDS` (the ``action_seconds`` of :class:`App`) to finish: past
 them its next checkpoint stops it (:mod:`ibrush.core.cancel`, the session as it was, a 503), so no
-request holds a session's lock much longer.
+request holds a session's lock much longer. An env-map import decodes, splits and fits the upload
+before it takes the lock, within :data:`IMPORT_SECONDS` (``import_seconds``), stopped the same way.
 """
 from __future__ import annotations
 
@@ -33,6 +34,10 @@ MAX_SESSIONS_IN_MEMORY = 64
 #: seconds one action may hold its session (:meth:`App.run`): the longest the app does (a key-light
 #: search, a solve on a 642-lobe grid) takes a few seconds on the 2-core machine
 ACTION_SECONDS = 30.0
+#: seconds an env-map import's decode, light split, lobe-count choice and fit may take (before the
+#: session's lock, which it then holds for :data:`ACTION_SECONDS` at most): the largest map the limits
+#: let in (4096 x 2048) took 27 s at load 1 and 121 s at load 13 on the 2-core machine
+IMPORT_SECONDS = 120.0
 
 
 def default_session_root() -> Path:
@@ -82,9 +87,10 @@ class App:
 
     def __init__(self, catalog: SceneCatalog, session_root: Path, default_scene: str | None = None,
                  export_work: float = MAX_EXPORT_WORK, export_wait: float = EXPORT_WAIT_SECONDS,
-                 action_seconds: float = ACTION_SECONDS):
+                 action_seconds: float = ACTION_SECONDS, import_seconds: float = IMPORT_SECONDS):
         self.catalog = catalog
         self.action_seconds = float(action_seconds)
+        self.import_seconds = float(import_seconds)
         self.export_work = float(export_work)  # lobe evaluations one image export may cost
         self.export_slot = ExportSlot(1, export_wait)
         self.root = Path(session_root).expanduser()

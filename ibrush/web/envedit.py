@@ -24,6 +24,7 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from ..core.cache import atomic_write, bounded_cache
+from ..core.cancel import Cancelled
 from ..core.errors import IbrushError
 from ..io.images import hdr_image_size
 from ..lighting.envmap import (
@@ -99,6 +100,8 @@ def import_map(data: bytes, suffix: str, name: str, max_pixels: int):
         p.write_bytes(data)
         try:
             env, info = run(p)
+        except Cancelled:  # stopped (deadline, shutdown): the web app's 503, not the file's fault
+            raise
         except IbrushError as exc:
             raise IbrushError(f"{name}: {_without_path(str(exc), p, name)}",
                               field="file") from None

@@ -31,7 +31,7 @@ from starlette.routing import Match
 
 from ..core.cancel import Cancelled
 from ..core.errors import IbrushError, SaveError
-from .app import ACTION_SECONDS, App, NotFound, NotReady, default_session_root
+from .app import ACTION_SECONDS, IMPORT_SECONDS, App, NotFound, NotReady, default_session_root
 from .catalog import SceneCatalog
 from .exportbudget import Busy
 from .models import EXPORT_WAIT_SECONDS, MAX_BACKGROUND_BYTES, MAX_ENVMAP_BYTES, MAX_EXPORT_WORK, MAX_JSON_BODY
@@ -120,14 +120,14 @@ def _allowed_methods(api, scope) -> list[str]:
 
 def create_app(catalog: SceneCatalog | None = None, session_root=None, default_scene: str | None = None,
                export_work: float = MAX_EXPORT_WORK, export_wait: float = EXPORT_WAIT_SECONDS,
-               action_seconds: float = ACTION_SECONDS) -> FastAPI:
+               action_seconds: float = ACTION_SECONDS, import_seconds: float = IMPORT_SECONDS) -> FastAPI:
     """The FastAPI application (see the module docstring and docs/web-app.md). ``export_work``
     (lobe evaluations) and ``export_wait`` (seconds) bound the image downloads
     (:mod:`ibrush.web.exportbudget`), ``action_seconds`` how long one action may hold its session
-    (:meth:`ibrush.web.app.App.run`)."""
+    (:meth:`ibrush.web.app.App.run`), ``import_seconds`` how long an env-map import may work before it."""
     catalog = catalog or SceneCatalog()
     session_root = session_root or default_session_root()
-    state = App(catalog, Path(session_root), default_scene, export_work, export_wait, action_seconds)
+    state = App(catalog, Path(session_root), default_scene, export_work, export_wait, action_seconds, import_seconds)
     api = FastAPI(title="ibrush", version="1", description="The Illumination Brush web app: paint on a model, "
                   "get the environment lighting. Binary radiance frames stream over the session WebSocket.",
                   docs_url=None, redoc_url=None)  # their pages load from a CDN; /openapi.json stays

@@ -10,6 +10,7 @@ import numpy as np
 from fastapi import APIRouter, File, UploadFile
 from fastapi.responses import Response
 
+from ...core.cancel import deadline
 from ...core.errors import IbrushError
 from ...lighting.model import preset
 from ...solver.keylight import KeyLightSearch
@@ -100,7 +101,10 @@ async def lighting_envmap(state: AppDep, sid: str, file: UploadFile = File(...))
     if suffix not in (".exr", ".hdr"):
         raise IbrushError(f"unsupported environment map type '{suffix}' (use .exr or .hdr)", field="file")
 
-    env, info = await anyio.to_thread.run_sync(lambda: import_map(data, suffix, name, MAX_ENVMAP_PIXELS))
+    def fitted():  # outside the lock, within the app's import_seconds (503, nothing changed, past them)
+        with deadline(state.import_seconds, "importing the environment map"):
+            return import_map(data, suffix, name, MAX_ENVMAP_PIXELS)
+    env, info = await anyio.to_thread.run_sync(fitted)
 
     def fn(s):
         key = s.envs.add(env, {"name": Path(name).stem, "masked": False, "colours": ["#ffffff"]})
