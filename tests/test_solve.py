@@ -531,3 +531,30 @@ def test_removing_the_only_stroke_that_sees_some_lights_gives_a_fresh_solve(sphe
     np.testing.assert_allclose(warm.lighting.coeffs, cold.lighting.coeffs, rtol=1e-6,
                                atol=1e-9 * max(1.0, cold.lighting.coeffs.max()))
     assert not warm.lighting.coeffs[~rows["A"].lights].any()  # no light A does not see is lit
+
+
+def test_a_stopped_solve_leaves_the_solver_as_if_it_had_not_run(sphere, monkeypatch):
+    """A solve stopped at a checkpoint (issue 27: past the action's deadline, or at shutdown) raises
+    :class:`~ibrush.core.cancel.Cancelled`; one stopped in the middle of the normal equations' sum
+    (the new strokes already counted as members, their products not yet added) leaves a system the
+    next solve rebuilds, so it gives what a fresh solver gives."""
+    from ibrush.core.cancel import Cancelled, deadline
+    from ibrush.solver import system
+
+    a = S.from_vertices(sphere, _patch(sphere, (0, 1, 0), 0.6), (1.0, 0.9, 0.8), id="a")
+    b = S.from_vertices(sphere, _patch(sphere, (1, 0, 0), 0.6), (0.2, 0.3, 0.9), id="b")
+    c = S.from_vertices(sphere, _patch(sphere, (0, 0, 1), 0.5), (0.05, 0.05, 0.05), id="c")
+    with deadline(0.0, "the solve"), pytest.raises(Cancelled, match="the solve took longer"):
+        Solver(sphere).solve([a])
+    sv = Solver(sphere)
+    sv.solve([a])
+
+    def stop():
+        raise Cancelled("stopped")
+    with monkeypatch.context() as m:
+        m.setattr(system, "checkpoint", stop)
+        with pytest.raises(Cancelled):
+            sv.solve([a, b, c])
+    got = sv.solve([a, b, c]).lighting.coeffs
+    want = Solver(sphere).solve([a, b, c]).lighting.coeffs
+    assert np.allclose(got, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())

@@ -92,6 +92,7 @@ warning, never dropped silently.
 """
 from __future__ import annotations
 
+import contextvars
 import logging
 import threading
 import time
@@ -100,6 +101,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from ..core import budget
+from ..core.cancel import checkpoint
 from ..lighting import srbf
 from ..lighting.model import Lighting, preset
 from ..materials.lobe_width import stroke_bandwidth
@@ -283,6 +285,7 @@ class Solver(StrokeFront):
         runs on ``threads`` threads when there is enough of it (numpy releases the GIL in it)."""
         jobs = []
         for s in strokes:
+            checkpoint()
             view = self.view(s.eye)
             key = (s.id, eye_key(s.eye))
             rec = self._rows.get(key)
@@ -297,6 +300,7 @@ class Solver(StrokeFront):
 
         def work(job):
             key, view, rec, ids, w = job
+            checkpoint()
             if rec is not None and rec.cols != cols:
                 rec = build_rows(self._vertex_terms(view, rec.ids, lobes, False), rec.ids, rec.w, cols, view.eye)
             if rec is None:
@@ -309,7 +313,9 @@ class Solver(StrokeFront):
                 or not np.array_equal(j[2].w, j[4])]
         size = sum(len(j[3]) for j in todo) * len(cols)
         if threads > 1 and len(todo) > 1 and size >= PARALLEL_ROWS_FROM:
-            done = dict(zip([id(j) for j in todo], _pool().map(work, todo)))
+            # each job in a copy of this thread's context: the pool's threads see its deadline
+            ctxs = [contextvars.copy_context() for _ in todo]
+            done = dict(zip([id(j) for j in todo], _pool().map(lambda cj: cj[0].run(work, cj[1]), zip(ctxs, todo))))
             recs = [done[id(j)] if id(j) in done else j[2] for j in jobs]
         else:
             recs = [work(j) for j in jobs]
@@ -402,6 +408,7 @@ class Solver(StrokeFront):
         t_views = time.perf_counter() - tv
         tr = time.perf_counter()
         for k, g in groups.items():
+            checkpoint()  # a view's product (ibrush.core.cancel)
             views[k].ensure(np.concatenate([s.vertex_ids for s in g]))
         return t_views, time.perf_counter() - tr
 

@@ -32,6 +32,7 @@ import contextlib
 import numpy as np
 
 from ..core import budget
+from ..core.cancel import Cancelled, checkpoint
 from .nnls import blas_controller
 
 #: subtractions after which the system is rebuilt from the strokes' rows
@@ -362,6 +363,7 @@ def _add_parts(H, parts, alpha: float, chunk: int = CHUNK_ROWS) -> None:
             size += piece[0].shape[1]
     groups.append((cur, size))
     for group, m in groups:
+        checkpoint()  # a chunk: at most CHUNK_ROWS rows' products (ibrush.core.cancel)
         lights = group[0][3]
         for p in group[1:]:
             lights = lights | p[3]
@@ -564,7 +566,11 @@ class NormalSystem:
         the current members when the columns change)."""
         cols = tuple(cols)
         before = (self.cols, {k: (id(r), a) for k, (r, a) in self.members.items()})
-        self._update(wanted, cols, remap)
+        try:
+            self._update(wanted, cols, remap)
+        except Cancelled:  # stopped in the middle of a sum: start again from nothing next time
+            self.clear()
+            raise
         if before != (self.cols, {k: (id(r), a) for k, (r, a) in self.members.items()}):
             self.version += 1
 
