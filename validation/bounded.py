@@ -100,6 +100,25 @@ def _map_at_limit(http, sid, repeats: int) -> dict:
             "queued_action_max_s": round(max(queued), 2), "download_max_s": round(max(downloads), 2)}
 
 
+def _sigterm_mid(srv, request, after: float) -> dict:
+    """SIGTERM to ``srv`` ``after`` seconds into ``request()`` (run in a thread): ``in_flight`` (the
+    request had not been answered by then), ``stopped_s`` (until the server exited) and the
+    request's ``answer`` (status, text) if it got one."""
+    answers = []
+    t = threading.Thread(target=lambda: answers.append(request()), daemon=True)
+    t.start()
+    time.sleep(after)
+    busy = t.is_alive()
+    t0 = time.monotonic()
+    srv.proc.send_signal(signal.SIGTERM)
+    srv.proc.wait(120)
+    out = {"in_flight": busy, "stopped_s": round(time.monotonic() - t0, 2)}
+    t.join(5)
+    if answers:
+        out["answer"] = [answers[0].status_code, answers[0].text[:120]]
+    return out
+
+
 def _sigterm_during_import(root: Path) -> dict:
     """SIGTERM 3 s into the import of a map at the size limit (in its decode / split / fit, before
     the session's lock): the seconds until the server has exited, and the import's answer."""
@@ -109,20 +128,8 @@ def _sigterm_during_import(root: Path) -> dict:
         http = httpx.Client(base_url=srv.url, timeout=300)
         sid = http.post("/api/sessions", json={"scene": SCENE}).json()["id"]
         _ready(http, sid)
-        answers = []
-        t = threading.Thread(target=lambda: answers.append(http.post(
-            f"/api/sessions/{sid}/lighting/envmap", files={"file": ("limit.exr", data)})), daemon=True)
-        t.start()
-        time.sleep(3.0)
-        busy = t.is_alive()
-        t0 = time.monotonic()
-        srv.proc.send_signal(signal.SIGTERM)
-        srv.proc.wait(120)
-        out = {"import_in_flight": busy, "stopped_s": round(time.monotonic() - t0, 2)}
-        t.join(5)
-        if answers:
-            out["answer"] = [answers[0].status_code, answers[0].text[:120]]
-        return out
+        return _sigterm_mid(srv, lambda: http.post(f"/api/sessions/{sid}/lighting/envmap",
+                                                   files={"file": ("limit.exr", data)}), 3.0)
     finally:
         srv.kill9()
 
@@ -195,19 +202,8 @@ def run(repeats: int, only=None) -> dict:
             out[f"behind_camera_{apart:g}"] = {"status": sorted(codes), "median_s": round(statistics.median(times), 3),
                                                "max_s": round(max(times), 3)}
         out["map_at_limit"] = _map_at_limit(http, sid, repeats)
-        answers = []
-        t = threading.Thread(target=lambda: answers.append(
-            http.get(f"/api/sessions/{sid}/export/env.exr", params={"height": 2048})), daemon=True)
-        t.start()
-        time.sleep(2.0)
-        busy = t.is_alive()
-        t0 = time.monotonic()
-        srv.proc.send_signal(signal.SIGTERM)
-        srv.proc.wait(60)
-        out["sigterm"] = {"export_in_flight": busy, "stopped_s": round(time.monotonic() - t0, 2)}
-        t.join(5)
-        if answers:
-            out["sigterm"]["answer"] = [answers[0].status_code, answers[0].text[:120]]
+        out["sigterm"] = _sigterm_mid(srv, lambda: http.get(f"/api/sessions/{sid}/export/env.exr",
+                                                            params={"height": 2048}), 2.0)
     finally:
         srv.kill9()
     out["import_sigterm"] = _sigterm_during_import(root)
@@ -224,9 +220,9 @@ def _ok(out: dict) -> bool:
         ok &= bool(all(out[k]["status"] == [400] and out[k]["max_s"] < 1.0
                        for k in ("behind_camera_1", "behind_camera_1e-06"))
                    and m["status"] == [200] and m["queued_action_max_s"] < ACTION_SECONDS
-                   and out["sigterm"]["export_in_flight"] and out["sigterm"]["stopped_s"] < 5.0)
+                   and out["sigterm"]["in_flight"] and out["sigterm"]["stopped_s"] < 5.0)
     if "import_sigterm" in out:
-        ok &= bool(out["import_sigterm"]["import_in_flight"] and out["import_sigterm"]["stopped_s"] < 5.0)
+        ok &= bool(out["import_sigterm"]["in_flight"] and out["import_sigterm"]["stopped_s"] < 5.0)
     if "worst_solve" in out:
         ok &= bool(out["worst_solve"]["seconds"] < ACTION_SECONDS + 1.0)
     return bool(ok)
