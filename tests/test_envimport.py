@@ -171,8 +171,9 @@ def test_resample_filters_in_bands_to_the_bit_and_stops_at_a_checkpoint(monkeypa
 
     monkeypatch.setattr(envmap, "RESAMPLE_BAND_PIXELS", 1000)
     rng = np.random.default_rng(1)
-    for H, h in ((200, 64), (96, 17), (64, 32)):
-        img = (rng.random((H, 2 * H, 3)) * rng.random((H, 1, 1)) * 10).astype(np.float32)
+    for H, h, dtype in ((200, 64, np.float32), (96, 17, np.float32), (64, 32, np.float32), (96, 17, np.float64),
+                        (64, 32, np.float16)):
+        img = (rng.random((H, 2 * H, 3)) * rng.random((H, 1, 1)) * 10).astype(dtype)
         want = resize(img, (h, 2 * h), order=1, anti_aliasing=True, preserve_range=True).astype(np.float32)
         assert np.array_equal(envmap.resample(img, h), want), (H, h)
     with deadline(0.0, "resampling"), pytest.raises(Cancelled, match="resampling took longer"):

@@ -92,7 +92,8 @@ def resample(img, height: int) -> np.ndarray:
     from scipy.ndimage import gaussian_filter1d  # deferred (tests/test_layering.DEFERRED)
     from skimage.transform import resize
 
-    out = np.array(img, np.float32)   # resize's own float32 copy (preserve_range)
+    img = np.asarray(img)
+    out = np.array(img, np.float64 if img.dtype == np.float64 else np.float32)   # resize's own copy
     for axis, n_out in ((0, height), (1, 2 * height)):
         sigma = max(0.0, (img.shape[axis] / n_out - 1) / 2)   # resize's anti_aliasing_sigma
         if sigma <= 1e-15:  # gaussian_filter skips such an axis
