@@ -443,3 +443,29 @@ def test_every_api_operation_declares_its_error_answers(client):
             assert op["responses"]["422"]["content"]["application/json"]["schema"] == {
                 "$ref": "#/components/schemas/Error"}, (method, path)
             assert "Retry-After" in op["responses"]["503"]["headers"]
+
+
+def test_an_edit_past_the_painted_vertex_limit_is_a_400_naming_it_and_changes_nothing(client, monkeypatch):
+    """A cold solve grows with the painted vertices (500 strokes: 633,626 rows, 203 s, past the action's
+    30 s deadline); an edit that would pass MAX_PAINTED_VERTICES is refused before the solve, and an edit
+    that lowers the count (delete, turn off) still works."""
+    import ibrush.web.state as web_state
+
+    sid, st = open_session(client, SCENE)
+    p, _, _ = on_model(client, st, [(0.45, 0.5), (0.55, 0.5)])
+    stroke = {"brush": "diffuse", "color": {"srgb": [0.8, 0.3, 0.2]}, "radius": 20,
+              "points": [{"p": p[0].tolist()}, {"p": p[1].tolist()}], "camera": st["camera"]}
+    r = client.post(f"/api/sessions/{sid}/strokes", json=stroke)
+    assert r.status_code == 200, r.text
+    first = r.json()["stroke"]
+    n = client.get(f"/api/sessions/{sid}").json()["strokes"][0]["n_vertices"]
+    assert n > 1
+    monkeypatch.setattr(web_state, "MAX_PAINTED_VERTICES", n + n // 2)  # room for the first, not for a second
+    before = _state(client, sid)
+    r = client.post(f"/api/sessions/{sid}/strokes", json=stroke)
+    assert r.status_code == 400, r.text
+    assert f"at most {n + n // 2:,} painted vertices" in r.json()["error"] and f"{2 * n:,}" in r.json()["error"]
+    assert _state(client, sid) == before
+    r = client.delete(f"/api/sessions/{sid}/strokes/{first['id']}")
+    assert r.status_code == 200, r.text
+    assert client.get(f"/api/sessions/{sid}").json()["strokes"] == []

@@ -3,10 +3,10 @@ with no checkpoint inside holds a session at the largest size the limits let in 
 4096 x 2048 pixels: the import's save encodes it as EXR under the session's lock, and its download
 encodes it again), how soon ``ibrush serve`` stops on SIGTERM with an env-map export at the
 work budget in flight, and with the import of a map at the size limit in flight (its decode, split,
-lobe-count choice and fit, before the lock), and the worst-case solve at the stroke limits (the
-most strokes a session holds, :data:`~ibrush.web.models.MAX_STROKES`, at the most lobes the page
-offers, 642, on the default scene, every stroke from its own camera, cold) under the action's
-deadline.
+lobe-count choice and fit, before the lock), and the worst-case solve at the limits (as many strokes
+as the session's painted-vertex limit, :data:`~ibrush.web.models.MAX_PAINTED_VERTICES`, lets in, at
+the most lobes the page offers, 642, on the default scene, every stroke from its own camera, cold)
+under the action's deadline.
 
     python -m validation.bounded [--repeats 5] [--only import_sigterm,solve]
 
@@ -15,7 +15,7 @@ the session locked at 1e-6 apart); the wait of an action sent during the import 
 (the session's lock held for the import's save) within the 30 s an action may hold its session
 (``web.app.ACTION_SECONDS``; the import's decode and fit run before, outside the lock); the server
 stopped within 5 s of SIGTERM, during an export and during the import (it was not in 20 s); the
-worst-case solve done within the 30 s or stopped within 1 s past them. Prints one JSON object (medians and maxima);
+worst-case solve done within the 30 s (past the painted-vertex limit an edit is refused before it). Prints one JSON object (medians and maxima);
 exits 1 when a target is missed."""
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ from ibrush.io.images import exr_bytes
 from ibrush.solver.paper import Solver
 from ibrush.strokes.surface import surface_index
 from ibrush.web.app import ACTION_SECONDS
-from ibrush.web.models import MAX_ENVMAP_PIXELS, MAX_STROKES
+from ibrush.web.models import MAX_ENVMAP_PIXELS, MAX_PAINTED_VERTICES, MAX_STROKES
 from validation.web_soak import Server
 
 SCENE = "builtin:sphere"
@@ -135,7 +135,8 @@ def _sigterm_during_import(root: Path) -> dict:
 
 
 def _worst_solve(scene_name: str = "builtin:statue", count: int = 642, n: int = MAX_STROKES) -> dict:
-    """``n`` strokes (half diffuse, half specular: the specular ones add lobes up to the cap), each
+    """``n`` strokes (half diffuse, half specular: the specular ones add lobes up to the cap), as many
+    of them as the session's painted-vertex limit allows (:data:`~ibrush.web.models.MAX_PAINTED_VERTICES`), each
     from its own camera on a circle round the model (every stroke a new view), a brush of 0.3 model
     radii through 3 random points the camera faces, solved cold by a ``count``-lobe solver under the
     action's deadline (:data:`~ibrush.web.app.ACTION_SECONDS`, as :meth:`ibrush.web.app.App.run`
@@ -154,7 +155,12 @@ def _worst_solve(scene_name: str = "builtin:statue", count: int = 642, n: int = 
         strokes.append(S.from_world_points(scene, facing[rng.choice(len(facing), 3)], rng.random(3),
                                            "specular" if k % 2 else "diffuse", camera=cam, radius=0.3 * R,
                                            id=f"s{k}"))
+    # a session solves from at most MAX_PAINTED_VERTICES (an edit past it is refused before the solve)
+    total = np.cumsum([s.n_vertices for s in strokes])
+    strokes = strokes[:max(1, int(np.searchsorted(total, MAX_PAINTED_VERTICES, side="right")))]
+    n = len(strokes)
     out = {"scene": scene_name, "lobes": count, "strokes": n, "vertices": len(V),
+           "painted_vertex_limit": MAX_PAINTED_VERTICES,
            "painted_vertex_rows": int(sum(s.n_vertices for s in strokes)), "deadline_s": ACTION_SECONDS}
     t0 = time.monotonic()
     try:
@@ -224,7 +230,7 @@ def _ok(out: dict) -> bool:
     if "import_sigterm" in out:
         ok &= bool(out["import_sigterm"]["in_flight"] and out["import_sigterm"]["stopped_s"] < 5.0)
     if "worst_solve" in out:
-        ok &= bool(out["worst_solve"]["seconds"] < ACTION_SECONDS + 1.0)
+        ok &= bool(not out["worst_solve"]["stopped"] and out["worst_solve"]["seconds"] < ACTION_SECONDS)
     return bool(ok)
 
 

@@ -33,7 +33,8 @@ from .state import WebSession, check_session_id, new_session_id, read_session_he
 MAX_SESSIONS_IN_MEMORY = 64
 #: seconds one action may hold its session (:meth:`App.run`): the longest the app does (a key-light
 #: search, a solve on a 642-lobe grid) takes a few seconds on the 2-core machine; a cold solve at the
-#: stroke limits takes longer and is stopped (docs/web-app.md, validation/bounded.py)
+#: painted-vertex limit (:data:`ibrush.web.models.MAX_PAINTED_VERTICES`) took 11.3 s (docs/web-app.md,
+#: validation/bounded.py)
 ACTION_SECONDS = 30.0
 #: seconds an env-map import's decode, light split, lobe-count choice and fit may take (before the
 #: session's lock, which it then holds for :data:`ACTION_SECONDS` at most): the largest map the limits

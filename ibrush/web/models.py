@@ -182,3 +182,11 @@ class RotateToolIn(Strict):
 
 MAX_STROKE_POINTS = 20000
 MAX_STROKES = 500
+#: the painted vertices (the solver's rows: each enabled stroke's covered vertices, summed over strokes) a
+#: session's lighting is solved from. A cold solve of them must fit in the action's deadline (30 s,
+#: :data:`ibrush.web.app.ACTION_SECONDS`): measured on the statue at 642 L-SRBFs (``python -m
+#: validation.bounded --only solve``), 59,501 rows solve cold in 6.6 s and 120,389 in 11.1 s on a quiet
+#: 2-core machine, the 500-stroke worst case (633,626 rows) in 203 s; at this limit (99,954 rows) a cold solve
+#: took 11.3 s at load 2.4, within the deadline at up to about 2.5 x that. An edit that would pass it is a 400
+#: naming it (:meth:`ibrush.web.state.WebSession.solve`); one that lowers the count is always allowed.
+MAX_PAINTED_VERTICES = 100_000

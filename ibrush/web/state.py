@@ -48,6 +48,7 @@ from ..session.model import FORMAT, READS, VERSION, WEB_FORMAT, Session
 from ..solver.groups import solve_groups
 from . import painting
 from .envedit import EnvRef, EnvStore, public
+from .models import MAX_PAINTED_VERTICES
 
 #: undo entries the app keeps (the session's history holds one state more: the start)
 MAX_HISTORY = 200
@@ -295,7 +296,14 @@ class WebSession:
     def solve(self, doc: "Document") -> "Document":
         """Re-solve ``doc``'s lighting from its strokes on its base grid (in place; returns it).
         With an imported map grouped by a mask, the strokes solve the group scales
-        (:func:`envimport.solve_groups`)."""
+        (:func:`envimport.solve_groups`). Refused (400, nothing changed) when the edit would take the
+        painted vertices past :data:`~ibrush.web.models.MAX_PAINTED_VERTICES`: the solve's work is bounded
+        before it starts."""
+        painted = sum(s.n_vertices for s in doc.strokes if s.enabled)
+        if painted > MAX_PAINTED_VERTICES and painted > sum(s.n_vertices for s in self.session.strokes if s.enabled):
+            raise IbrushError(f"a session's lighting is solved from at most {MAX_PAINTED_VERTICES:,} painted vertices "
+                              f"(the strokes' covered vertices, summed); this edit would make {painted:,}: paint "
+                              "smaller strokes, or turn off or delete some", field="strokes")
         if doc.env is not None:
             env, meta = self.envs.get(doc.env)
             if meta.get("masked"):
