@@ -50,7 +50,7 @@ demo: setup
 	$(PY) -m ibrush demo
 
 test: setup
-	$(PY) -m pytest -q -ra
+	$(PY) -m pytest -q -ra --durations=30
 
 test-fast: setup
 	$(PY) -m pytest -q -ra -m "not slow and not browser"
