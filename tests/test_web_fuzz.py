@@ -86,8 +86,10 @@ def _downloaded_file(ctx, response):
 
 
 #: the stateful run: examples of a few steps each, repeated (at most :data:`STATEFUL_RUNS` times) until
-#: every operation has answered 2xx
-STATEFUL_EXAMPLES, STATEFUL_STEPS, STATEFUL_RUNS = 20, 15, 6
+#: every operation has answered 2xx, and no longer; measured: 36 of 36 in the 6th round of one run, past
+#: the 6th of another (246 s with 10 allowed): the deepest chain (a map exported, imported, its groups
+#: overlay read and posted as a mask) comes last, so 6 rounds left no margin
+STATEFUL_EXAMPLES, STATEFUL_STEPS, STATEFUL_RUNS = 20, 15, 10
 
 
 def test_stateful_workflow_reaches_every_operation_with_a_2xx(fuzzed):
@@ -125,6 +127,7 @@ def test_stateful_workflow_reaches_every_operation_with_a_2xx(fuzzed):
             # preconditions follow it): its bookkeeping, not an answer of the server (a failed check is
             # an AssertionError, a FlakyFailure when it does not replay)
             pass
+        print(f"stateful round {_ + 1}: {len(answered & ops)} of {len(ops)} operations answered 2xx")
         if answered >= ops:
             break
     assert len(ops) == 36 and not ops - answered, f"never answered 2xx: {sorted(ops - answered)}"
