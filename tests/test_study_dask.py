@@ -272,6 +272,19 @@ def test_bases_killed_worker_same_result(bases_serial, tiny_map, client, tmp_pat
     assert stats.computed == BASES_TASKS and stats.repeated == []
 
 
+def _refused_in_one_line(main, cases, stem, capsys):
+    """Each ``(study file text, expected)`` of ``cases``, written to ``stem<i>.toml`` and run by a study's
+    ``main``: exit 2, one ``error: FILE ...`` line naming ``expected``, and no output folder made."""
+    for i, (text, expected) in enumerate(cases):
+        f = stem.with_name(f"{stem.name}{i}.toml")
+        f.write_text(text)
+        out = stem.with_name(f"out{stem.name}{i}")
+        assert main(["--study", str(f), "--out", str(out), "--scheduler", "serial"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"error: {f}") and expected in err and len(err.splitlines()) == 1, err
+        assert not out.exists()
+
+
 def test_bases_study_file_errors(tmp_path, capsys):
     from validation.bases import main
 
@@ -286,14 +299,7 @@ def test_bases_study_file_errors(tmp_path, capsys):
          "field 'study.maps[0]'"),
         (head, "field 'bases'"),
     ]
-    for i, (text, expected) in enumerate(cases):
-        f = tmp_path / f"b{i}.toml"
-        f.write_text(text)
-        out = tmp_path / f"out{i}"
-        assert main(["--study", str(f), "--out", str(out), "--scheduler", "serial"]) == 2
-        err = capsys.readouterr().err.strip()
-        assert err.startswith(f"error: {f}") and expected in err and len(err.splitlines()) == 1, err
-        assert not out.exists()
+    _refused_in_one_line(main, cases, tmp_path / "b", capsys)
 
 
 def test_ibrush_study_bases_input_errors(tmp_path, capsys):
@@ -351,14 +357,7 @@ def test_study_file_errors(tmp_path, capsys):
         ('[study]\nscenes = ["sphere"]\n[bounds]\nrel_rmse = "low"\n', "field 'bounds.rel_rmse'"),
         ('[study\n', "malformed TOML"),
     ]
-    for i, (text, expected) in enumerate(cases):
-        f = tmp_path / f"s{i}.toml"
-        f.write_text(text)
-        out = tmp_path / f"out{i}"
-        assert main(["--study", str(f), "--out", str(out), "--scheduler", "serial"]) == 2
-        err = capsys.readouterr().err.strip()
-        assert err.startswith(f"error: {f}") and expected in err and len(err.splitlines()) == 1, err
-        assert not out.exists()
+    _refused_in_one_line(main, cases, tmp_path / "s", capsys)
 
 
 def test_study_file_grid_and_builtin():
