@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import tempfile
+from types import SimpleNamespace
 
 import pytest
 
@@ -16,6 +17,7 @@ from hypothesis import HealthCheck, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from apptools import make_app, open_session, serving, session_state, wait_ready  # noqa: E402
+from ibrush.web.models import EXAMPLE_STROKE  # noqa: E402
 
 SCENE = "builtin:sphere"
 EXAMPLES = 4  # per operation: bounded, the whole file stays well under a minute on 2 cores
@@ -85,49 +87,128 @@ def _downloaded_file(ctx, response):
     return response.content
 
 
-#: the stateful run: examples of a few steps each, repeated (at most :data:`STATEFUL_RUNS` times) until
-#: every operation has answered 2xx, and no longer; measured: 36 of 36 in the 6th round of one run, past
-#: the 6th of another (246 s with 10 allowed): the deepest chain (a map exported, imported, its groups
-#: overlay read and posted as a mask) comes last, so 6 rounds left no margin
-STATEFUL_EXAMPLES, STATEFUL_STEPS, STATEFUL_RUNS = 20, 15, 10
+def _start_plain(client, sid):
+    """A session as opened (a new one for each scenario)."""
+
+
+def _start_working(client, sid):
+    """A session a minute in: its own map (64 rows) exported and imported again, as a user brings an
+    HDR map; two strokes painted (a key light's lit and shadow strokes); a background photograph (its
+    own 64-pixel render)."""
+    exr = client.get(f"/api/sessions/{sid}/export/env.exr", params={"height": 64})
+    assert exr.status_code == 200, exr.text
+    r = client.post(f"/api/sessions/{sid}/lighting/envmap", files={"file": ("env.exr", exr.content, "image/x-exr")})
+    assert r.status_code == 200, r.text
+    for p in ([-0.7, 0.0, 0.7], [0.7, 0.0, 0.7]):
+        r = client.post(f"/api/sessions/{sid}/strokes", json={**EXAMPLE_STROKE, "points": [{"p": p}]})
+        assert r.status_code == 200, r.text
+    png = client.get(f"/api/sessions/{sid}/export/render.png", params={"long_side": 64})
+    assert png.status_code == 200, png.text
+    r = client.post(f"/api/sessions/{sid}/background", files={"file": ("photo.png", png.content, "image/png")})
+    assert r.status_code == 200, r.text
+
+
+#: the states a round starts from, alternately (a user's first seconds, and first minute): a new session
+#: per scenario as opened, or one session per round brought to :func:`_start_working` (2.8 s to build)
+#: that its scenarios share
+STARTS = (_start_plain, _start_working)
+#: the stateful run: rounds of :data:`STATEFUL_EXAMPLES` scenarios of at most :data:`STATEFUL_STEPS` steps,
+#: round ``k`` drawn from seed ``STATEFUL_SEED + k``, until every operation has answered 2xx (at most
+#: :data:`STATEFUL_RUNS` rounds). No round depends on what earlier rounds left (a session that reached
+#: the painted-vertex limit refused every later stroke, and with it every stroke edit, in CI), so with
+#: fixed seeds the run makes the same requests on any machine. The first round follows every link and
+#: starts scenarios anywhere; each later one only the links that lead to an operation not yet answered
+#: 2xx (:func:`_toward`), from the operations on no session (``/api/info``, ``/api/sessions``, ...):
+#: rounds over all links met the deepest chains (export, import, groups overlay, mask; two strokes, then
+#: the key light) by luck, in the 6th round or past the 10th
+STATEFUL_EXAMPLES, STATEFUL_STEPS, STATEFUL_RUNS, STATEFUL_SEED = 8, 8, 10, 27
+
+
+def _link_sources() -> dict[str, set[str]]:
+    """Operation label (``"POST /api/sessions/{sid}/strokes"``) -> the labels whose 200 links to it
+    (the schema's OpenAPI links, :mod:`ibrush.web.openapi_links`)."""
+    doc = APP.openapi()
+    label = {o["operationId"]: f"{m.upper()} {p}" for p, ops in doc["paths"].items() for m, o in ops.items()}
+    sources: dict[str, set[str]] = {}
+    for p, ops in doc["paths"].items():
+        for m, o in ops.items():
+            for link in o.get("responses", {}).get("200", {}).get("links", {}).values():
+                sources.setdefault(label[link["operationId"]], set()).add(f"{m.upper()} {p}")
+    return sources
+
+
+def _toward(missing: set[str]) -> set[str]:
+    """``missing`` and every operation a chain of links leads from to one of them."""
+    sources, out, todo = _link_sources(), set(missing), list(missing)
+    while todo:
+        for s in sources.get(todo.pop(), ()):
+            if s not in out:
+                out.add(s)
+                todo.append(s)
+    return out
+
+
+class _Only:
+    """A schemathesis transition supervisor (``APIStateMachine.control.supervisor``) that lets a
+    scenario call only the operations in ``labels``: a link or a root to any other is not taken."""
+
+    def __init__(self, labels):
+        from schemathesis.engine.supervisor import SchedulingDirective
+
+        self.labels, self.run, self.skip = labels, SimpleNamespace(directive=SchedulingDirective.RUN), \
+            SimpleNamespace(directive=SchedulingDirective.SKIP)
+
+    def verdict(self, label):
+        return self.run if label in self.labels else self.skip
 
 
 def test_stateful_workflow_reaches_every_operation_with_a_2xx(fuzzed):
-    """On the one ready session, through the schema's links (a session's operations, a painted
-    stroke's edits, the key light from its strokes, a map exported then imported and masked by its
-    groups): no 5xx, the session unchanged after every 4xx, and every operation of the schema
-    answered 2xx at least once."""
+    """On sessions of the run's own (:data:`STARTS`), through the schema's links (a session's
+    operations, a painted stroke's edits, the key light from its strokes, a map exported then
+    imported and masked by its groups): no 5xx, the session unchanged after every 4xx, and every
+    operation of the schema answered 2xx at least once."""
     from hypothesis.stateful import run_state_machine_as_test
 
-    client, sid = fuzzed
+    client, _ = fuzzed
     ops = {f"{m.upper()} {p}" for p, o in APP.openapi()["paths"].items() for m in o}
     answered = set()
 
     class Workflow(schema.as_state_machine()):
+        only, shared = None, None
+
+        def setup(self):
+            if self.only is not None:
+                self.control.supervisor = _Only(self.only)
+            self.sid = self.shared or open_session(client, SCENE)[0]
+
         def before_call(self, case):
             if "sid" in (case.path_parameters or {}):
-                case.path_parameters["sid"] = sid
-            self._before = _state(client, sid)
+                case.path_parameters["sid"] = self.sid
+            self._before = _state(client, self.sid)
 
         def get_call_kwargs(self, case):
             return {"timeout": 60}  # the server's own bound on an action is 30 s (App.action_seconds)
 
         def validate_response(self, response, case, additional_checks=None, **kwargs):
-            _check(client, sid, case, response, self._before)
+            _check(client, self.sid, case, response, self._before)
             if 200 <= response.status_code < 300:
                 answered.add(f"{case.method.upper()} {case.operation.path}")
 
-    for _ in range(STATEFUL_RUNS):
-        try:
-            run_state_machine_as_test(Workflow, settings=settings(
-                max_examples=STATEFUL_EXAMPLES, stateful_step_count=STATEFUL_STEPS, deadline=None, database=None,
-                suppress_health_check=list(HealthCheck)))
-        except hypothesis.errors.FlakyStrategyDefinition:
-            # hypothesis replaying a choice sequence against a server whose state moved on (the links'
-            # preconditions follow it): its bookkeeping, not an answer of the server (a failed check is
-            # an AssertionError, a FlakyFailure when it does not replay)
-            pass
-        print(f"stateful round {_ + 1}: {len(answered & ops)} of {len(ops)} operations answered 2xx")
+    for k in range(STATEFUL_RUNS):
+        start, only = STARTS[k % len(STARTS)], (_toward(ops - answered) if k else None)
+        shared = None
+        if start is not _start_plain:  # one session brought to the start state for the whole round
+            shared = open_session(client, SCENE)[0]
+            start(client, shared)
+        attrs = {"only": only, "shared": shared}
+        if only is not None:  # aimed: scenarios start where a client does, not with a random body on a session
+            attrs.update({name: None for name in Workflow.root_rules if "_sid_" in name})
+        machine = type(f"Workflow{k}", (Workflow,), attrs)
+        run_state_machine_as_test(hypothesis.seed(STATEFUL_SEED + k)(machine), settings=settings(
+            max_examples=STATEFUL_EXAMPLES, stateful_step_count=STATEFUL_STEPS, deadline=None, database=None,
+            suppress_health_check=list(HealthCheck)))
+        print(f"stateful round {k + 1} ({start.__name__}, {len(only or ops)} operations): "
+              f"{len(answered & ops)} of {len(ops)} operations answered 2xx")
         if answered >= ops:
             break
     assert len(ops) == 36 and not ops - answered, f"never answered 2xx: {sorted(ops - answered)}"

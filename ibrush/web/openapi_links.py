@@ -41,6 +41,7 @@ _SESSION_OPS = {
                       "gesture": "rotate1", "final": True}),
     "KeyLight": ("post", SESSION + "/lighting/keylight", SAME,
                  {"lit": ["$response.body#/strokes/0/id"], "shadow": ["$response.body#/strokes/1/id"]}),
+    "GetBackground": ("get", SESSION + "/background", SAME, None),
     "ClearBackground": ("delete", SESSION + "/background", SAME, None),
     "ExportEnvExr": ("get", SESSION + "/export/env.exr", SMALL, None),
     "ExportEnvPng": ("get", SESSION + "/export/env.png", SMALL, None),
