@@ -80,7 +80,10 @@ def wait_frames(pg, n0, timeout=20_000):
 
 
 def settle(pg, ms=700):
-    """Wait until no radiance frame has arrived for ``ms`` (the server has caught up)."""
+    """Wait until every throttled request of the page (a drag's updates, its last one included) has
+    been answered, then until no radiance frame has arrived for ``ms`` (the server has caught up; on
+    a loaded machine the last answer can take longer than ``ms``)."""
+    pg.evaluate("window.ibrushApp && window.ibrushApp.idle ? window.ibrushApp.idle() : null")
     pg.wait_for_function(f"performance.now() - window.ibrushStats.lastFrame > {ms}", timeout=30_000)
     pg.wait_for_timeout(150)
 

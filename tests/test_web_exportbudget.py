@@ -42,17 +42,22 @@ def _png_size(data):
 
 
 @pytest.mark.parametrize("kind", ["exr", "png"])
-def test_env_map_over_the_budget_is_refused_and_the_named_height_is_served(client, session, kind):
+def test_env_map_over_the_budget_is_refused_and_the_named_height_is_served(client, session, kind, monkeypatch):
+    from ibrush.lighting.model import Lighting
+
     sid, _ = session
     n = client.app.state.ibrush.sessions[sid].doc.lighting.n
     url = f"/api/sessions/{sid}/export/env.{kind}"
-    t0 = time.perf_counter()
+    maps = []  # every lat-long map the server evaluates (the full one takes minutes)
+    to_latlong = Lighting.to_latlong
+    monkeypatch.setattr(Lighting, "to_latlong", lambda self, h, *a, **k: maps.append(h) or to_latlong(self, h, *a, **k))
     fits = _fits(client.get(url, params={"height": MAX_EXPORT_HEIGHT}), "height")
-    assert time.perf_counter() - t0 < 1.0  # refused before any work (the full map takes minutes)
+    assert maps == []  # refused before any work
     assert 2 * fits * fits * n <= BUDGET < 2 * (fits + 1) ** 2 * n
     assert client.get(url, params={"height": fits + 1}).status_code == 400
     r = client.get(url, params={"height": fits})
     assert r.status_code == 200, r.text
+    assert maps == [fits]
     if kind == "png":
         assert _png_size(r.content) == (2 * fits, fits)
     else:

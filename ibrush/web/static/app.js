@@ -67,6 +67,7 @@ const gid = () => Math.random().toString(36).slice(2, 12) + Date.now().toString(
 const throttles = [];
 /** Resolves when no throttled request is pending (undo / redo wait for the edits before them). */
 const allIdle = () => Promise.all(throttles.map((t) => t.idle()));
+app.idle = allIdle;  // for the tests: resolves when every drag's last request has been answered
 
 /** Run ``fn`` for the latest value only, at most ``depth`` calls in flight (the throttle of
  * every drag: the server is never flooded, and with depth 2 it works on the next update while
