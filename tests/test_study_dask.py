@@ -272,6 +272,45 @@ def test_bases_killed_worker_same_result(bases_serial, tiny_map, client, tmp_pat
     assert stats.computed == BASES_TASKS and stats.repeated == []
 
 
+def test_bases_lighting_alone_noise_correction():
+    """The lighting alone is two Mitsuba images rendered with the same two seeds, so their noise is correlated:
+    under a map scaled by 1.25 (the same samples, every pixel 1.25 times brighter) the corrected error is the
+    analytic 25 %, where taking both images' own noises out in quadrature (the independent-noise rule) reads far
+    less; two renders of the same map with other seeds correct to about 0."""
+    import numpy as np
+
+    from validation import metrics
+    from validation.bases import _noise, lighting_error
+    from validation.reference import render_reference
+    from validation.studyscenes import build_scene, scene_spec
+    from validation.sunsky import sunsky_latlong
+
+    sc = build_scene(scene_spec("sphere", resolution=(24, 24)))
+    img = sunsky_latlong(32)
+    mask = None
+
+    def renders(image, seeds):
+        nonlocal mask
+        r = render_reference(sc, image, spp=16, seeds=seeds)
+        mask = metrics.object_mask(r.alpha) if mask is None else mask
+        return np.stack([x[..., :3] for x in r.renders]).astype(np.float64)
+
+    orig = renders(img, (1, 2))
+    n_o = _noise(orig, mask)
+    assert mask.sum() > 100 and 0.08 < n_o < 0.3, n_o  # noisy enough for the rule to matter
+
+    scaled = renders(1.25 * img, (1, 2))
+    e, n = lighting_error(scaled, orig, mask)
+    assert e == pytest.approx(0.25, abs=2e-3)
+    assert metrics.noise_corrected(e, n) == pytest.approx(0.25, abs=0.01)
+    assert metrics.noise_corrected(e, np.hypot(n_o, _noise(scaled, mask))) < 0.2  # the rule this replaces
+
+    other = renders(img, (3, 4))
+    e, n = lighting_error(other, orig, mask)
+    assert e > 1.2 * n_o and metrics.noise_corrected(e, n) < 0.35 * e
+    assert lighting_error(orig, orig, mask) == (0.0, 0.0)
+
+
 def _refused_in_one_line(main, cases, stem, capsys):
     """Each ``(study file text, expected)`` of ``cases``, written to ``stem<i>.toml`` and run by a study's
     ``main``: exit 2, one ``error: FILE ...`` line naming ``expected``, and no output folder made."""

@@ -27,7 +27,11 @@ The error, decomposed (each an object-pixel relative RMSE, also over the cast-sh
 
 Every Mitsuba image is two renders of explicit seeds; ``noise`` is the averaged image's own relative RMSE
 (``||r1 - r2|| / (2 ||r||)``), stated per row, and each error is also given noise-corrected
-(``sqrt(e^2 - noise^2)``, the noise of both images for ``lighting``). The original map's references are
+(``sqrt(e^2 - noise^2)``). For ``lighting`` both images are rendered with the same two seeds, so their noise is
+correlated (the same camera and BSDF samples, emitter samples warped by similar maps) and the sum of the two
+images' noises does not apply: its noise is that of the per-seed difference, ``||d1 - d2|| / (2 ||r||)`` with
+``d_i = approximation_i - original_i`` (:func:`lighting_error`; the two seeds' differences are independent
+whatever the correlation within a seed). The original map's references are
 rendered once per scene and map and cached by content (the store's reference cache,
 :class:`ibrush.core.store.ContentStore`); the fits once per map and basis (shared by the scenes).
 
@@ -85,13 +89,16 @@ FIT_REVISION = {"sg": 2, "multiscale": 2}
 SMALL = {"scenes": ["statue"], "maps": ["sunsky"], "spp": 64, "resolution": [96, 96], "visibility_resolution": 32,
          "bases": {"sh": [2, 4, 8], "haar32": ["0.1%", "1%"], "srbf": [162], "sg": [1, 5], "sharp": [162],
                    "multiscale": [1]}}
+#: revision of a cell's computation, part of its store key (2: the lighting alone's noise from the per-seed
+#: difference, :func:`lighting_error`)
+CELL_REVISION = 2
 REGIONS = ("object", "shadow", "highlight")
 PARTS = ("total", "lighting", "transfer")
 KEY_COLUMNS = ["scene", "map", "basis", "value"]
 COLUMNS = (KEY_COLUMNS + ["setting", "terms", "transfer_floats"]
            + [f"{p}_{r}" for r in REGIONS for p in PARTS]
            + [f"{p}_{r}_noise_corrected" for r in REGIONS for p in PARTS]
-           + ["noise_original", "noise_approximation", "shadow_pixels", "highlight_pixels", "spp"])
+           + ["noise_original", "noise_approximation", "noise_lighting", "shadow_pixels", "highlight_pixels", "spp"])
 TIMING_COLUMNS = KEY_COLUMNS + ["fit_s", "project_s", "relight_s", "cell_s"]
 
 
@@ -257,7 +264,8 @@ def build_tasks(study: BasesStudy) -> list:
                                 "fits", "npz", "validation.bases:fit_task",
                                 {"image": m.spec, "basis": bname, "value": value}, (), f"fit {m.label} {bname}={value}"))
                 row = {"scene": study.labels.get(name, name), "map": m.label, "basis": bname, "value": str(value)}
-                ckey = content_key({"what": "bases cell", "ref": rkey, "vis": vkey, "fit": fkey, "row": row})
+                ckey = content_key({"what": "bases cell", "ref": rkey, "vis": vkey, "fit": fkey, "row": row,
+                                    "revision": CELL_REVISION})
                 add(Task(ckey, "basescells", "json", "validation.bases:cell_task",
                          {"scene": sspec, "image": m.spec, "row": row, "ref": rkey, "vis": vkey, "fit": fkey,
                           "spp": study.spp, "seeds": list(study.seeds)},
@@ -353,11 +361,23 @@ def _approximation_renders(sc, ap, spp, seeds):
     return out, alpha
 
 
-def _noise(r, mask) -> float:
-    """``||r1 - r2|| / (2 ||(r1 + r2) / 2||)`` over ``mask`` (the averaged image's relative noise)."""
+def _noise(r, mask, ref=None) -> float:
+    """``||r1 - r2|| / (2 ||(ref1 + ref2) / 2||)`` over ``mask``: the averaged image's relative noise, relative to
+    the averaged ``ref`` (default ``r`` itself). ``r``, ``ref``: ``(2, H, W, 3)``, one image per seed."""
     a, b = r[0][mask], r[1][mask]
-    den = np.linalg.norm(0.5 * (a + b))
+    ref = r if ref is None else ref
+    den = np.linalg.norm(0.5 * (ref[0][mask] + ref[1][mask]))
     return float(np.linalg.norm(a - b) / (2 * den)) if den > 0 else float("nan")
+
+
+def lighting_error(apx, orig, mask) -> tuple[float, float]:
+    """The lighting alone: ``(relative RMSE of the averaged approximation's render against the averaged
+    original's, its noise)`` over ``mask``. ``apx``, ``orig``: ``(2, H, W, 3)``, the two seeds' renders, seed
+    ``i`` of both made with the same seed. The noise is the per-seed difference's
+    (``||d1 - d2|| / (2 ||(orig1 + orig2) / 2||)``, ``d_i = apx_i - orig_i``): right whether the two images' noise
+    is correlated (same seeds) or not, where adding both images' own noises in quadrature assumes it is not."""
+    e = metrics.rel_rmse(apx.mean(0), orig.mean(0), mask)
+    return e, _noise(apx - orig, mask, orig)
 
 
 def cell_task(store, task) -> dict:
@@ -400,14 +420,14 @@ def cell_task(store, task) -> dict:
         if not m.any():
             continue
         n_o, n_a = _noise(orig, m), _noise(apx, m)
-        errs = {"total": (metrics.rel_rmse(prt_rgb, ref_rgb, m), n_o),
-                "lighting": (metrics.rel_rmse(apx_rgb, ref_rgb, m), float(np.hypot(n_o, n_a))),
+        errs = {"total": (metrics.rel_rmse(prt_rgb, ref_rgb, m), n_o), "lighting": lighting_error(apx, orig, m),
                 "transfer": (metrics.rel_rmse(prt_rgb, apx_rgb, m), n_a)}
         for p, (e, n) in errs.items():
             row[f"{p}_{reg}"] = e
             row[f"{p}_{reg}_noise_corrected"] = metrics.noise_corrected(e, n)
         if reg == "object":
             row["noise_original"], row["noise_approximation"] = n_o, n_a
+            row["noise_lighting"] = errs["lighting"][1]
     timings = dict(s["row"], fit_s=t_fit, project_s=t_proj, relight_s=t_relight)
     store.put_json("basescells", task.key, {"row": row, "timings": timings})
     return {}
@@ -452,8 +472,10 @@ def markdown(rows, timings=None, study=None) -> str:
     lines = [f"Errors are object-pixel relative RMSE in % against Mitsuba `direct` (2 x {spp} spp), noise-corrected "
              "in brackets; *total*: PRT vs Mitsuba under the original map, *lighting*: Mitsuba under the "
              "approximation vs under the original, *transfer*: PRT vs Mitsuba under the approximation; "
-             "*noise*: the original reference's / the approximation's own noise. Storage: transfer floats per "
-             "vertex and colour component; relight: one lighting change over all vertices (ms, rough).", ""]
+             "*noise*: the original reference's / the approximation's own noise / the noise of their per-seed "
+             "difference (what *lighting* is corrected by: both are rendered with the same seeds). Storage: "
+             "transfer floats per vertex and colour component; relight: one lighting change over all vertices "
+             "(ms, rough).", ""]
     for sc, mp in _cases(rows):
         lines += [f"### {sc} / {mp}", "",
                   "| basis | setting | terms | storage | total | lighting | transfer | shadow total | "
@@ -469,7 +491,8 @@ def markdown(rows, timings=None, study=None) -> str:
             lines.append(f"| {r['basis']} | {r['setting']} | {r['terms']} | {r['transfer_floats']} | {cell('total')} | "
                          f"{cell('lighting')} | {cell('transfer')} | {cell('total', 'shadow')} | "
                          f"{cell('total', 'highlight')} | {_pct(_f(r, 'noise_original'))} / "
-                         f"{_pct(_f(r, 'noise_approximation'))} | {1e3 * _f(t, 'relight_s'):.3g} |")
+                         f"{_pct(_f(r, 'noise_approximation'))} / {_pct(_f(r, 'noise_lighting'))} | "
+                         f"{1e3 * _f(t, 'relight_s'):.3g} |")
         lines.append("")
     return "\n".join(lines)
 
