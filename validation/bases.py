@@ -14,7 +14,8 @@ camera and rasterisation of the vertex radiance (:func:`ibrush.engine.images.ren
   (Haar: its own ``N``); vertices facing away from the camera get 0;
 * the SRBF family (uniform SRBFs, the sharp-light split, the multi-scale dictionary): the engine's own path,
   :func:`ibrush.engine.pipeline.render_prt` (T-SRBF projection at the engine's defaults, sharp lights by their
-  ray-cast quadrature with per-pixel shadows).
+  ray-cast quadrature with per-pixel shadows; the image at :data:`PRT_SPP` camera samples, as its shadow rays are
+  Monte Carlo).
 
 The error, decomposed (each an object-pixel relative RMSE, also over the cast-shadow and highlight pixels):
 
@@ -89,6 +90,15 @@ FIT_REVISION = {"sg": 2, "multiscale": 2}
 SMALL = {"scenes": ["statue"], "maps": ["sunsky"], "spp": 64, "resolution": [96, 96], "visibility_resolution": 32,
          "bases": {"sh": [2, 4, 8], "haar32": ["0.1%", "1%"], "srbf": [162], "sg": [1, 5], "sharp": [162],
                    "multiscale": [1]}}
+#: the bases the engine renders by its own path (:class:`~ibrush.lighting.bases.lobes.LobeApproximation`)
+LOBE_BASES = ("srbf", "sharp", "multiscale")
+#: camera samples per pixel of their PRT image (:func:`ibrush.engine.pipeline.render_prt`; the engine's interactive
+#: default is 4). Its sharp lights are shadowed at the pixel with Monte Carlo shadow rays (16 per camera sample for
+#: a region), so the image has noise of its own that the study's noise correction (Mitsuba's) does not take out;
+#: the multi-scale fit's fine region spans half the sphere with almost all of the map's power, and at 4 its image
+#: noise was 8.3 % of the object (44 % of the shadow region; statue / studio), at 64 1.2 % (6 %). The linear
+#: bases' image is a rasterisation of vertex colours (no noise), at the rasteriser's default.
+PRT_SPP = 64
 #: revision of a cell's computation, part of its store key (2: the lighting alone's noise from the per-seed
 #: difference, :func:`lighting_error`)
 CELL_REVISION = 2
@@ -264,11 +274,12 @@ def build_tasks(study: BasesStudy) -> list:
                                 "fits", "npz", "validation.bases:fit_task",
                                 {"image": m.spec, "basis": bname, "value": value}, (), f"fit {m.label} {bname}={value}"))
                 row = {"scene": study.labels.get(name, name), "map": m.label, "basis": bname, "value": str(value)}
+                image = {"image_spp": PRT_SPP} if bname in LOBE_BASES else {}
                 ckey = content_key({"what": "bases cell", "ref": rkey, "vis": vkey, "fit": fkey, "row": row,
-                                    "revision": CELL_REVISION})
+                                    "revision": CELL_REVISION, **image})
                 add(Task(ckey, "basescells", "json", "validation.bases:cell_task",
                          {"scene": sspec, "image": m.spec, "row": row, "ref": rkey, "vis": vkey, "fit": fkey,
-                          "spp": study.spp, "seeds": list(study.seeds)},
+                          "spp": study.spp, "seeds": list(study.seeds), **image},
                          (rkey, vkey, fkey), f"{row['scene']} / {m.label} / {bname}={value}", True))
     return graph.tasks()
 
@@ -404,7 +415,7 @@ def cell_task(store, task) -> dict:
             view.radiance(L.coeffs)
             times.append(time.perf_counter() - t0)
         t_relight = float(np.median(times))
-        r = render_prt(sc, L, engine=eng)
+        r = render_prt(sc, L, engine=eng, spp=s["image_spp"])
         prt_rgb, prt_alpha = r.rgb, r.alpha
     else:
         res = ap.transfer_resolution or LINEAR_TRANSFER_RESOLUTION
