@@ -14,8 +14,10 @@ camera and rasterisation of the vertex radiance (:func:`ibrush.engine.images.ren
   (Haar: its own ``N``); vertices facing away from the camera get 0;
 * the SRBF family (uniform SRBFs, the sharp-light split, the multi-scale dictionary): the engine's own path,
   :func:`ibrush.engine.pipeline.render_prt` (T-SRBF projection at the engine's defaults, sharp lights by their
-  ray-cast quadrature with per-pixel shadows; the image at :data:`PRT_SPP` camera samples, as its shadow rays are
-  Monte Carlo).
+  ray-cast quadrature with per-pixel shadows).
+
+Every basis's PRT image is rendered at :data:`PRT_SPP` camera samples per pixel (the SRBF family's shadow rays
+are Monte Carlo).
 
 The error, decomposed (each an object-pixel relative RMSE, also over the cast-shadow and highlight pixels):
 
@@ -90,14 +92,13 @@ FIT_REVISION = {"sg": 2, "multiscale": 2}
 SMALL = {"scenes": ["statue"], "maps": ["sunsky"], "spp": 64, "resolution": [96, 96], "visibility_resolution": 32,
          "bases": {"sh": [2, 4, 8], "haar32": ["0.1%", "1%"], "srbf": [162], "sg": [1, 5], "sharp": [162],
                    "multiscale": [1]}}
-#: the bases the engine renders by its own path (:class:`~ibrush.lighting.bases.lobes.LobeApproximation`)
-LOBE_BASES = ("srbf", "sharp", "multiscale")
-#: camera samples per pixel of their PRT image (:func:`ibrush.engine.pipeline.render_prt`; the engine's interactive
-#: default is 4). Its sharp lights are shadowed at the pixel with Monte Carlo shadow rays (16 per camera sample for
-#: a region), so the image has noise of its own that the study's noise correction (Mitsuba's) does not take out;
-#: the multi-scale fit's fine region spans half the sphere with almost all of the map's power, and at 4 its image
-#: noise was 8.3 % of the object (44 % of the shadow region; statue / studio), at 64 1.2 % (6 %). The linear
-#: bases' image is a rasterisation of vertex colours (no noise), at the rasteriser's default.
+#: camera samples per pixel of every basis's PRT image (:func:`ibrush.engine.pipeline.render_prt`,
+#: :func:`ibrush.engine.images.render_vertex_colors`; the engine's interactive default is 4). The SRBF family's
+#: sharp lights are shadowed at the pixel with Monte Carlo shadow rays (16 per camera sample for a region), so
+#: its image has noise of its own that the study's noise correction (Mitsuba's) does not take out: the
+#: multi-scale fit's fine region spans half the sphere with almost all of the map's power, and at 4 its image
+#: noise was 8.3 % of the object (44 % of the shadow region; statue / studio), at 64 1.2 % (6 %). Every basis
+#: gets the same camera samples, so that only the approximation differs.
 PRT_SPP = 64
 #: revision of a cell's computation, part of its store key (2: the lighting alone's noise from the per-seed
 #: difference, :func:`lighting_error`)
@@ -274,12 +275,11 @@ def build_tasks(study: BasesStudy) -> list:
                                 "fits", "npz", "validation.bases:fit_task",
                                 {"image": m.spec, "basis": bname, "value": value}, (), f"fit {m.label} {bname}={value}"))
                 row = {"scene": study.labels.get(name, name), "map": m.label, "basis": bname, "value": str(value)}
-                image = {"image_spp": PRT_SPP} if bname in LOBE_BASES else {}
                 ckey = content_key({"what": "bases cell", "ref": rkey, "vis": vkey, "fit": fkey, "row": row,
-                                    "revision": CELL_REVISION, **image})
+                                    "revision": CELL_REVISION, "image_spp": PRT_SPP})
                 add(Task(ckey, "basescells", "json", "validation.bases:cell_task",
                          {"scene": sspec, "image": m.spec, "row": row, "ref": rkey, "vis": vkey, "fit": fkey,
-                          "spp": study.spp, "seeds": list(study.seeds), **image},
+                          "spp": study.spp, "seeds": list(study.seeds), "image_spp": PRT_SPP},
                          (rkey, vkey, fkey), f"{row['scene']} / {m.label} / {bname}={value}", True))
     return graph.tasks()
 
@@ -421,7 +421,7 @@ def cell_task(store, task) -> dict:
         res = ap.transfer_resolution or LINEAR_TRANSFER_RESOLUTION
         eng = _engine(store, s["vis"], s["scene"], res, False)
         I, t_proj, t_relight = linear_radiance(eng, ap, eye)
-        prt_rgb, prt_alpha = render_vertex_colors(sc, I, sc.camera)
+        prt_rgb, prt_alpha = render_vertex_colors(sc, I, sc.camera, spp=s["image_spp"])
     obj = metrics.object_mask(ref_alpha, prt_alpha)
     masks = {"object": obj, "shadow": metrics.shadow_mask(z["blocked"], obj),
              "highlight": metrics.highlight_mask(ref_rgb, obj)}
