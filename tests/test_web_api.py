@@ -84,7 +84,41 @@ def test_mesh_payload(client, session):
     assert b[:4] == b"IBM1"
     n, m = struct.unpack("<II", b[4:12])
     assert n == st["scene"]["vertices"] and m == st["scene"]["faces"]
-    assert len(b) == 12 + n * 12 * 2 + m * 12 + n * 4
+    off = 12 + n * 12 * 2 + m * 12 + n * 4
+    # then the parts' BRDFs (the page shades the suns at the pixel): the sphere is one Lambertian part
+    n_parts, n_tables, *shape = struct.unpack("<5I", b[off:off + 20])
+    assert (n_parts, n_tables, shape) == (1, 0, [0, 0, 0])
+    rgb_slot = np.frombuffer(b, "<f4", 4, off + 20)
+    eng = client.app.state.ibrush.sessions[sid].loaded.engine
+    np.testing.assert_allclose(rgb_slot[:3], eng.tables[0].data[0, 0, 0, :3], rtol=1e-7)
+    assert rgb_slot[3] == -1 and 0.0 < rgb_slot[0] < 1 / np.pi
+    assert len(b) == off + 20 + 16 + 4
+
+
+def test_material_payload_stacks_the_tables_and_caps_them():
+    """Lambertian parts give their RGB (slot -1); tables get slots 0, 1, ... up to PAGE_MAX_TABLES, as
+    float16 in the table's own order; past the cap a part gets slot -2 (the page's per-vertex sun)."""
+    from ibrush.materials.brdftable import BRDFTable
+    from ibrush.web.runtime import PAGE_MAX_TABLES, material_payload
+
+    rng = np.random.default_rng(0)
+    lam = BRDFTable(np.full((2, 2, 4, 3), 0.25, np.float32), lambertian=True)
+    glossy = [BRDFTable(rng.uniform(0, 5, (2, 3, 4, 3)).astype(np.float32), cell_centred=bool(k % 2))
+              for k in range(PAGE_MAX_TABLES + 1)]
+    b = material_payload([lam, *glossy])
+    n_parts, n_tables, *shape = struct.unpack("<5I", b[:20])
+    assert (n_parts, n_tables, shape) == (PAGE_MAX_TABLES + 2, PAGE_MAX_TABLES, [2, 3, 4])
+    rows = np.frombuffer(b, "<f4", 4 * n_parts, 20).reshape(n_parts, 4)
+    centred = np.frombuffer(b, "<u4", n_parts, 20 + 16 * n_parts)
+    assert rows[0].tolist() == [0.25, 0.25, 0.25, -1]
+    assert rows[1:, 3].tolist() == [*range(PAGE_MAX_TABLES), -2]
+    assert centred.tolist() == [1] + [k % 2 for k in range(PAGE_MAX_TABLES + 1)]
+    off = 20 + 20 * n_parts
+    for t in glossy[:PAGE_MAX_TABLES]:
+        got = np.frombuffer(b, "<f2", t.data.size, off).reshape(t.data.shape)
+        np.testing.assert_allclose(got, t.data, rtol=1e-3)
+        off += t.data.size * 2 + (-(t.data.size * 2)) % 4
+    assert len(b) == off
 
 
 def test_websocket_streams_radiance_and_validates_messages(client, session):

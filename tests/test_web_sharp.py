@@ -47,7 +47,8 @@ def test_env_upload_splits_a_lamp_and_the_mask_cuts_it(tmp_path):
 
 
 def _sun_sections(buf: bytes, n: int, code: int) -> list:
-    """The shadow-mapped suns after the preview (docs/web-app.md "Wire formats"): ``[(d (4,), U, I)]``."""
+    """The shadow-mapped suns after the preview (docs/web-app.md "Wire formats"): ``[(d (8,), U, I)]``
+    (``d``: direction xyz, angular radius, power RGB, 0)."""
     import struct
 
     seq, n_, code_, nl, ph, pw, flags, tag, nbase, nsun, _ = struct.unpack("<11I", buf[4:48])
@@ -57,8 +58,8 @@ def _sun_sections(buf: bytes, n: int, code: int) -> list:
     off = 48 + pad(size) + nl * 28 + pad(ph * pw * 6)
     out = []
     for _ in range(nsun):
-        d = np.frombuffer(buf, np.float32, 4, off)
-        off += 16
+        d = np.frombuffer(buf, np.float32, 8, off)
+        off += 32
         U = np.frombuffer(buf, dt, n * 3, off).reshape(n, 3)
         off += pad(size)
         I = np.frombuffer(buf, dt, n * 3, off).reshape(n, 3)
@@ -97,6 +98,8 @@ def test_frame_carries_the_shadow_mapped_sun(tmp_path):
             dd, U, I = got
             np.testing.assert_allclose(dd[:3], d, atol=1e-6)
             assert dd[3] == pytest.approx(SUN_RADIUS, rel=1e-6)
+            np.testing.assert_allclose(dd[4:7], sun.power(), rtol=1e-6)  # the page shades it at the pixel from this
+            assert dd[7] == 0
             se = for_engine(ws.loaded.engine)
             (U0,) = se.unshadowed(ws.eye(), [sun])
             I0 = se.radiance(ws.eye(), [sun])
@@ -130,6 +133,7 @@ def test_every_visible_sun_gets_a_shadow_map(tmp_path):
         for (d, U, I), light in zip(got, (a, b)):
             np.testing.assert_allclose(d[:3], light.direction, atol=1e-6)
             assert d[3] == pytest.approx(light.radius, rel=1e-6)
+            np.testing.assert_allclose(d[4:7], light.power(), rtol=1e-6)
             (U0,) = se.unshadowed(ws.eye(), [light])
             np.testing.assert_allclose(U, U0, rtol=1e-6, atol=1e-6 * float(U0.max()))
             np.testing.assert_allclose(I, se.radiance(ws.eye(), [light]), rtol=1e-6, atol=1e-6 * float(U0.max()))
@@ -162,6 +166,7 @@ def test_a_wide_region_is_shadow_mapped_in_compact_parts(tmp_path):
         se = for_engine(ws.loaded.engine)
         Usum = np.zeros((n, 3))
         Isum = np.zeros((n, 3))
+        Psum = np.zeros(3)
         hit = set()
         for dd, U, I in got:
             near = [float(dd[:3] @ c) for c in centres]
@@ -170,7 +175,9 @@ def test_a_wide_region_is_shadow_mapped_in_compact_parts(tmp_path):
             assert np.deg2rad(0.5) < dd[3] < np.deg2rad(6), dd   # filtered over a strip's extent
             Usum += U
             Isum += I
+            Psum += dd[4:7]
         assert hit == {0, 1}   # the two strips, not one twice
+        np.testing.assert_allclose(Psum, lamp.power(), rtol=1e-4)   # the parts' powers: the page's per-pixel U
         (U0,) = se.unshadowed(ws.eye(), [lamp])
         np.testing.assert_allclose(Usum, U0, rtol=1e-4, atol=1e-5 * float(U0.max()))
         np.testing.assert_allclose(Isum, se.radiance(ws.eye(), [lamp]), rtol=1e-3, atol=1e-4 * float(U0.max()))

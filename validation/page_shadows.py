@@ -3,9 +3,11 @@ what each shadow-mapped sun darkens, and what a lighting change costs with and w
 
     python -m validation.page_shadows [--frames 3] [--rounds 5]
 
-The suns are handed to the viewer directly (``viewer.setSuns``) with a unit unshadowed radiance on
-every vertex facing them (``U = max(n . l, 0)``, ``I = 0``), so each one's shadow is the map's alone,
-independent of the server's per-vertex visibility. Prints one JSON object (see :func:`run`).
+The suns are handed to the viewer directly (``viewer.setSuns``) with an unshadowed radiance of 0.6
+``max(n . l, 0)`` on every vertex facing them and ``I = 0``, so each one's shadow is the map's alone,
+independent of the server's per-vertex visibility; the page shades ``U`` at the pixel from the power,
+0.6 over the parts' mean Lambertian BRDF (green), so that is ``U`` on a part of that BRDF. Prints one
+JSON object (see :func:`run`).
 """
 from __future__ import annotations
 
@@ -21,14 +23,17 @@ from ibrush.web.bench import served_page
 SUNS = (((0.45, 0.62, 0.55), 0.0047), ((-0.7, 0.55, 0.3), 0.026))
 
 _SET_SUNS = """(suns) => {
-  const v = window.ibrushViewer, n = v.normals, N = n.length / 3;
+  const v = window.ibrushViewer, n = v.normals, N = n.length / 3, rows = v.partRows;
+  let f = 0;
+  for (let i = 0; i < rows.length; i += 4) f += rows[i + 1] / (rows.length / 4);
+  const power = 0.6 / (f || 1);
   v.setSuns(suns.map(([d, r]) => {
     const l = Math.hypot(...d), U = new Float32Array(3 * N);
     for (let i = 0; i < N; i++) {
       const c = Math.max((n[3 * i] * d[0] + n[3 * i + 1] * d[1] + n[3 * i + 2] * d[2]) / l, 0) * 0.6;
       U[3 * i] = c; U[3 * i + 1] = c; U[3 * i + 2] = c;
     }
-    return { dir: d.map((x) => x / l), radius: r, U, I: new Float32Array(3 * N) };
+    return { dir: d.map((x) => x / l), radius: r, power: [power, power, power], U, I: new Float32Array(3 * N) };
   }));
   return v.nextFrame();
 }"""

@@ -20,6 +20,9 @@ from ..engine.visibility import compute_visibility
 from ..geometry.scene import load_scene
 
 MESH_MAGIC = b"IBM1"
+#: the page shades the shadow-mapped suns at each pixel with at most this many tabulated (non-Lambertian)
+#: BRDFs, one 3-D texture slab each; a part past them keeps the per-vertex sun (docs/web-app.md)
+PAGE_MAX_TABLES = 4
 
 
 @dataclass
@@ -43,7 +46,7 @@ class LoadedScene:
         self.entry = entry
         self.scene = scene
         self.engine = engine
-        self.mesh_payload = mesh_payload(scene)
+        self.mesh_payload = mesh_payload(scene) + material_payload(engine.tables)
         # diffuse RGB level (BRDF value, cosine excluded) per vertex: the simplified model for
         # vertices that face away from the current view (median of each part's BRDF table, i.e.
         # the table without its specular peak; exact for Lambertian parts)
@@ -71,6 +74,34 @@ def mesh_payload(scene) -> bytes:
     F = np.ascontiguousarray(scene.faces, "<u4")
     P = np.ascontiguousarray(scene.vertex_part, "<u4")
     return MESH_MAGIC + struct.pack("<II", len(V), len(F)) + V.tobytes() + N.tobytes() + F.tobytes() + P.tobytes()
+
+
+def material_payload(tables) -> bytes:
+    """What the page needs to shade a sun at each pixel (docs/web-app.md "Wire formats"), after the
+    mesh: uint32 n_parts, n_tables, then the tables' shape (n_theta_h, n_theta_d, n_phi_d: 0 without a
+    table); per part 4 float32: its Lambertian BRDF RGB (1/sr, cosine excluded; 0 for a table part) and
+    its slot (-1: Lambertian, k >= 0: table k, -2: neither, the page keeps its per-vertex sun), then 1
+    uint32 per part: the table's samples cell-centred (1) or grid-aligned (0, MERL); then each table as
+    ``(n_theta_h, n_theta_d, n_phi_d, 3)`` float16 (the engine's own :class:`~ibrush.materials.brdftable.BRDFTable`,
+    Rusinkiewicz coordinates, padded to 4 bytes). ``tables``: the engine's per-part tables."""
+    rows, slabs, centred = [], [], []
+    for t in tables:
+        data = np.asarray(t.data)
+        if t.lambertian:
+            rows.append([*data.reshape(-1, data.shape[-1])[0, :3], -1.0])
+        elif len(slabs) < PAGE_MAX_TABLES and (not slabs or data.shape == slabs[0].shape):
+            rows.append([0.0, 0.0, 0.0, float(len(slabs))])
+            slabs.append(data[..., :3])
+        else:
+            rows.append([0.0, 0.0, 0.0, -2.0])
+        centred.append(1 if t.cell_centred else 0)
+    shape = slabs[0].shape[:3] if slabs else (0, 0, 0)
+    out = struct.pack("<5I", len(tables), len(slabs), *shape)
+    out += np.asarray(rows, "<f4").tobytes() + np.asarray(centred, "<u4").tobytes()
+    for d in slabs:
+        b = np.ascontiguousarray(np.minimum(d, 6e4), "<f2").tobytes()
+        out += b + b"\0" * ((-len(b)) % 4)
+    return out
 
 
 class SceneLoader:

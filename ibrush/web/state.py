@@ -184,10 +184,11 @@ class Display:
         parts the remaining slots allow (:func:`ibrush.lighting.shadow_parts.split`, each at most
         :data:`SHADOW_MAP_MAX_PART_RADIUS` wide); every light or part with at least
         :data:`SHADOW_MAP_MIN_SHARE` of the brightest light's luminous power. Each as ``(direction (3,),
-        radius (radians: the filter's angular radius), U (n, 3), I (n, 3))``: its unshadowed and its
-        per-vertex shadowed radiance toward ``eye`` (the page draws ``radiance - sum I + sum U v`` with
-        each ``v`` from its own shadow map; docs/web-app.md "Wire formats"). What is not picked stays
-        per vertex. Empty without such a light."""
+        radius (radians: the filter's angular radius), power (3,) (radiance x sr), U (n, 3), I (n, 3))``:
+        its unshadowed and its per-vertex shadowed radiance toward ``eye`` (the page draws ``radiance -
+        sum I + sum U v`` with each ``v`` from its own shadow map and ``U`` shaded at the pixel from the
+        power where the part's BRDF is known there; docs/web-app.md "Wire formats"). What is not picked
+        stays per vertex. Empty without such a light."""
         if not L.sharp:
             return []
         power = {id(x): float(luminance(x.power())) for x in L.sharp}
@@ -207,7 +208,8 @@ class Display:
         se = for_engine(self.loaded.engine)
         lights = [x for x, _, _ in picked]
         U = se.unshadowed(eye, lights, q)
-        return [(np.asarray(d, float), float(r), u, se.radiance(eye, [x], q)) for (x, d, r), u in zip(picked, U)]
+        return [(np.asarray(d, float), float(r), np.asarray(x.power(), float), u, se.radiance(eye, [x], q))
+                for (x, d, r), u in zip(picked, U)]
 
 
 class WebSession:
@@ -384,8 +386,8 @@ class WebSession:
         pv = np.ascontiguousarray(np.minimum(prev, 6e4), "<f2").tobytes()
         pv += b"\0" * ((-len(pv)) % 4)
         out = head + arr(I) + lobes + pv
-        for d, r, U, Iv in suns:  # each shadow-mapped sun (or part): direction, angular radius, U, per-vertex I
-            out += np.array([*d, r], "<f4").tobytes() + arr(U) + arr(Iv)
+        for d, r, p, U, Iv in suns:  # each shadow-mapped sun (or part): direction, angular radius, power, U, I
+            out += np.array([*d, r, *p, 0.0], "<f4").tobytes() + arr(U) + arr(Iv)
         return out
 
     # ------------------------------------------------------------------ actions and history

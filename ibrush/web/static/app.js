@@ -247,17 +247,18 @@ function onFrame(buf) {
   const lobes = new Float32Array(buf.slice(off, off + nl * 28)); off += nl * 28;
   const half = new Uint16Array(buf.slice(off, off + ph * pw * 6)); off += ph * pw * 6; off += (4 - (off % 4)) % 4;
   const prevImg = halfToFloat(half);
-  // the shadow-mapped suns (header slot 9: how many): each its direction, radius, unshadowed and per-vertex radiance
+  // the shadow-mapped suns (header slot 9: how many): each its direction, radius, power, unshadowed and
+  // per-vertex radiance
   const suns = [];
-  for (let k = 0; k < u(9) && off + 16 <= buf.byteLength; k++) {
-    const d = new Float32Array(buf.slice(off, off + 16)); off += 16;
+  for (let k = 0; k < u(9) && off + 32 <= buf.byteLength; k++) {
+    const d = new Float32Array(buf.slice(off, off + 32)); off += 32;
     const vec = () => {
       let a;
       if (code === 2) { a = halfToFloat(new Uint16Array(buf.slice(off, off + n * 6))); off += n * 6; off += (4 - (off % 4)) % 4; } else { a = new Float32Array(buf.slice(off, off + n * 12)); off += n * 12; }
       return a;
     };
     const U = vec(), I = vec();
-    suns.push({ dir: [d[0], d[1], d[2]], radius: d[3], U, I });
+    suns.push({ dir: [d[0], d[1], d[2]], radius: d[3], power: [d[4], d[5], d[6]], U, I });
   }
   viewer.setSuns(suns);
   env.set(ph, pw, prevImg, lobes, nBase);

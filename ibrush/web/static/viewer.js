@@ -15,9 +15,12 @@ THREE.BufferGeometry.prototype.computeBoundsTree = computeBoundsTree;
 // streams each sun's unshadowed radiance U_k and its per-vertex shadowed radiance I_k (already inside
 // "radiance"), and the fragment draws radiance - sum I_k + sum U_k v_k with each v_k from a depth map
 // rendered along that sun (filtered over its penumbra, sunVisibility), so the cast shadows are as
-// crisp as the pixels, not as the mesh.
+// crisp as the pixels, not as the mesh. U_k itself is shaded at the pixel, like a renderer's light:
+// the sun's power times the part's BRDF at the pixel's interpolated normal and view times the cosine
+// (sunShade); only a part whose BRDF the page was not sent (mesh payload) takes the interpolated U_k.
 const VERTEX = /* glsl */ `
 attribute vec3 radiance;
+attribute float part;
 attribute vec3 sunI;
 attribute vec3 sunU0;
 attribute vec3 sunU1;
@@ -27,8 +30,12 @@ varying vec3 vRadiance;
 varying vec3 vSunI;
 varying vec3 vSunU[4];
 varying vec3 vWorld;
+varying vec3 vNormal;
+flat varying int vPart;
 void main() {
   vRadiance = radiance;
+  vPart = int(part + 0.5);
+  vNormal = mat3(modelMatrix) * normal;
   vSunI = sunI;
   vSunU[0] = sunU0; vSunU[1] = sunU1; vSunU[2] = sunU2; vSunU[3] = sunU3;
   vec4 w = modelMatrix * vec4(position, 1.0);
@@ -47,6 +54,11 @@ uniform sampler2D uShadow2;
 uniform sampler2D uShadow3;
 uniform mat4 uShadowMatrix[4];
 uniform float uSunTan[4];
+uniform vec3 uSunDir[4];
+uniform vec3 uSunPower[4];
+uniform sampler2D uParts;
+uniform highp sampler3D uBrdf;
+uniform vec4 uBrdfShape;
 uniform float uShadowBias;
 uniform float uShadowTexelWorld;
 uniform float uShadowSpan;
@@ -56,7 +68,43 @@ varying vec3 vRadiance;
 varying vec3 vSunI;
 varying vec3 vSunU[4];
 varying vec3 vWorld;
+varying vec3 vNormal;
+flat varying int vPart;
 ${GLSL_TONEMAP}
+// A tabulated BRDF (cosine excluded, 1/sr) at local unit directions around the normal n: the server's
+// own table (ibrush.materials.brdftable: Rusinkiewicz theta_h, theta_d, phi_d folded into [0, pi);
+// theta_h on the square-root axis), trilinear like its lookup, clamped at the edges. uBrdf stacks the
+// tables along theta_h (uBrdfShape: n_phi_d, n_theta_d, n_theta_h, tables); slot: this part's table;
+// centred: 1 for cell-centred samples, 0 grid-aligned (MERL).
+vec3 tableBrdf(float slot, float centred, vec3 n, vec3 wo, vec3 wi) {
+  const float PI = 3.14159265359;
+  vec3 h = normalize(wi + wo);
+  float ct = dot(h, n);
+  vec3 hp = h - ct * n;
+  float st = length(hp);
+  vec3 e1 = st > 1e-6 ? hp / st : normalize(cross(n, abs(n.x) < 0.9 ? vec3(1.0, 0.0, 0.0) : vec3(0.0, 1.0, 0.0)));
+  float phi = atan(dot(wi, cross(n, e1)), dot(wi, ct * e1 - st * n));
+  if (phi < 0.0) phi += PI;
+  if (phi >= PI) phi -= PI;
+  vec3 u = vec3(clamp(phi / PI, 0.0, 1.0), clamp(acos(clamp(dot(wi, h), -1.0, 1.0)) * 2.0 / PI, 0.0, 1.0),
+                sqrt(clamp(atan(st, ct) * 2.0 / PI, 0.0, 1.0)));
+  if (centred < 0.5) u += 0.5 / uBrdfShape.xyz;
+  float zh = clamp(u.z * uBrdfShape.z, 0.5, uBrdfShape.z - 0.5);   // within this table's slab
+  return texture(uBrdf, vec3(u.xy, (slot * uBrdfShape.z + zh) / (uBrdfShape.z * uBrdfShape.w))).rgb;
+}
+// Sun k's unshadowed radiance at this pixel: its power x the part's BRDF x max(0, n . l) at the
+// interpolated normal n (0 where n faces away from the sun or the eye, as Mitsuba's BSDFs, and where
+// the triangle itself, ng, faces away from the sun: a renderer's shadow ray from there enters the mesh,
+// the dark band along a smooth-shaded rim's terminator); vU, the interpolated per-vertex U, for a part
+// the page has no BRDF of (slot -2)
+vec3 sunShade(int k, vec4 p, float centred, vec3 n, vec3 ng, vec3 wo, vec3 vU) {
+  if (p.a < -1.5) return vU;
+  vec3 wi = uSunDir[k];
+  float ci = dot(n, wi);
+  if (ci <= 0.0 || dot(n, wo) <= 0.0 || dot(ng, wi) <= 0.0) return vec3(0.0);
+  vec3 f = p.a < -0.5 ? p.rgb : tableBrdf(p.a, centred, n, wo, wi);
+  return uSunPower[k] * f * ci;
+}
 // 16 points of a Poisson disc in the unit disc (blocker search and filter)
 const vec2 DISC[16] = vec2[16](
   vec2(-0.942, -0.399), vec2(0.946, -0.769), vec2(0.975, 0.756), vec2(-0.242, 0.997),
@@ -117,12 +165,27 @@ void main() {
   vec3 L = vRadiance;
   if (uSunCount > 0) {
     vec3 wdx = dFdx(vWorld), wdy = dFdy(vWorld);   // here, in uniform control flow
+    vec4 p = texelFetch(uParts, ivec2(vPart, 0), 0);
+    float centred = texelFetch(uParts, ivec2(vPart, 1), 0).r;
+    vec3 n = normalize(vNormal), wo = normalize(cameraPosition - vWorld);
+    vec3 ng = normalize(cross(wdx, wdy));   // the triangle's normal, toward the eye (front faces only drawn)
+    if (dot(ng, wo) < 0.0) ng = -ng;
     // a sun that does not light this fragment (U = 0: facing away) costs no tap
-    vec3 S = vec3(0.0);
-    if (dot(vSunU[0], vec3(1.0)) > 0.0) S += vSunU[0] * sunVisibility(uShadow0, uShadowMatrix[0], uSunTan[0], wdx, wdy);
-    if (uSunCount > 1 && dot(vSunU[1], vec3(1.0)) > 0.0) S += vSunU[1] * sunVisibility(uShadow1, uShadowMatrix[1], uSunTan[1], wdx, wdy);
-    if (uSunCount > 2 && dot(vSunU[2], vec3(1.0)) > 0.0) S += vSunU[2] * sunVisibility(uShadow2, uShadowMatrix[2], uSunTan[2], wdx, wdy);
-    if (uSunCount > 3 && dot(vSunU[3], vec3(1.0)) > 0.0) S += vSunU[3] * sunVisibility(uShadow3, uShadowMatrix[3], uSunTan[3], wdx, wdy);
+    vec3 S = vec3(0.0), U;
+    U = sunShade(0, p, centred, n, ng, wo, vSunU[0]);
+    if (dot(U, vec3(1.0)) > 0.0) S += U * sunVisibility(uShadow0, uShadowMatrix[0], uSunTan[0], wdx, wdy);
+    if (uSunCount > 1) {
+      U = sunShade(1, p, centred, n, ng, wo, vSunU[1]);
+      if (dot(U, vec3(1.0)) > 0.0) S += U * sunVisibility(uShadow1, uShadowMatrix[1], uSunTan[1], wdx, wdy);
+    }
+    if (uSunCount > 2) {
+      U = sunShade(2, p, centred, n, ng, wo, vSunU[2]);
+      if (dot(U, vec3(1.0)) > 0.0) S += U * sunVisibility(uShadow2, uShadowMatrix[2], uSunTan[2], wdx, wdy);
+    }
+    if (uSunCount > 3) {
+      U = sunShade(3, p, centred, n, ng, wo, vSunU[3]);
+      if (dot(U, vec3(1.0)) > 0.0) S += U * sunVisibility(uShadow3, uShadowMatrix[3], uSunTan[3], wdx, wdy);
+    }
     L = max(L - vSunI + S, 0.0);
   }
   // the linear frame (readLinear: a float target, before the tone map) or the displayed one
@@ -193,6 +256,9 @@ export class Viewer extends EventTarget {
       uShadowTexelWorld: { value: 1 }, uShadowDepthRange: { value: 1 },
       uShadowMatrix: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Matrix4()) },
       uSunTan: { value: new Array(MAX_SUNS).fill(0) },
+      uSunDir: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Vector3()) },
+      uSunPower: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Vector3()) },
+      uParts: { value: null }, uBrdf: { value: null }, uBrdfShape: { value: new THREE.Vector4(1, 1, 1, 1) },
     };
     for (let k = 0; k < MAX_SUNS; k++) this.uniforms[`uShadow${k}`] = { value: null };
     this.suns = []; // the shadow-mapped suns of the last frame (setSuns); this.sun: the first or null
@@ -273,6 +339,7 @@ export class Viewer extends EventTarget {
     const pos = new Float32Array(buffer, off, n * 3); off += n * 12;
     const nor = new Float32Array(buffer, off, n * 3); off += n * 12;
     const idx = new Uint32Array(buffer, off, m * 3); off += m * 12;
+    const partIds = new Uint32Array(buffer, off, n); off += n * 4;
     const geom = new THREE.BufferGeometry();
     geom.setAttribute("position", new THREE.BufferAttribute(pos, 3));
     geom.setAttribute("normal", new THREE.BufferAttribute(nor, 3));
@@ -285,6 +352,8 @@ export class Viewer extends EventTarget {
       a.setUsage(THREE.DynamicDrawUsage);
       geom.setAttribute(name, a);
     }
+    geom.setAttribute("part", new THREE.BufferAttribute(Float32Array.from(partIds), 1));
+    this._setMaterials(buffer, off);
     geom.setIndex(new THREE.BufferAttribute(idx, 1));
     geom.computeBoundingSphere();
     geom.computeBoundingBox();
@@ -313,9 +382,52 @@ export class Viewer extends EventTarget {
     this.requestRender();
   }
 
-  /** The shadow-mapped suns of a radiance frame, brightest first: ``[{dir (toward the sun), radius, U,
-   * I}]`` (n x 3 each: unshadowed and per-vertex shadowed radiance); empty: the per-vertex radiance is
-   * drawn. At most MAX_SUNS are used. */
+  /** The parts' BRDFs after the mesh (docs/web-app.md "Wire formats"), from byte ``off`` of the mesh
+   * payload: uParts (n_parts x 2 texels: Lambertian RGB and slot; cell-centred) and uBrdf (the tables
+   * stacked along theta_h, half float, trilinear). A payload without them: every part takes the
+   * per-vertex sun (slot -2). */
+  _setMaterials(buffer, off) {
+    for (const u of ["uParts", "uBrdf"]) { this.uniforms[u].value?.dispose(); this.uniforms[u].value = null; }
+    let nParts = 0, rows = null, centred = null, nt = 0, shape = [0, 0, 0];
+    if (off + 20 <= buffer.byteLength) {
+      const h = new Uint32Array(buffer.slice(off, off + 20)); off += 20;
+      nParts = h[0]; nt = h[1]; shape = [h[2], h[3], h[4]];
+      rows = new Float32Array(buffer.slice(off, off + nParts * 16)); off += nParts * 16;
+      centred = new Uint32Array(buffer.slice(off, off + nParts * 4)); off += nParts * 4;
+    }
+    this.partRows = rows || new Float32Array(0); // per part: Lambertian BRDF RGB (1/sr), slot
+    const w = Math.max(1, nParts), tex = new Float32Array(w * 2 * 4);
+    for (let i = 0; i < w; i++) {
+      tex[4 * i + 3] = -2; // no BRDF: the per-vertex sun
+      if (rows) { tex.set(rows.subarray(4 * i, 4 * i + 4), 4 * i); tex[4 * (w + i)] = centred[i]; }
+    }
+    const parts = new THREE.DataTexture(tex, w, 2, THREE.RGBAFormat, THREE.FloatType);
+    parts.needsUpdate = true;
+    this.uniforms.uParts.value = parts;
+    const [nh, nd, np] = shape;
+    const cells = nh * nd * np * 3;
+    let data = new Uint16Array(3); // a 1-texel placeholder: a sampler3D must be bound
+    let size = [1, 1, 1];
+    if (nt > 0) {
+      data = new Uint16Array(cells * nt);
+      for (let k = 0; k < nt; k++) {
+        data.set(new Uint16Array(buffer, off, cells), k * cells);
+        off += cells * 2; off += (4 - (off % 4)) % 4;
+      }
+      size = [np, nd, nh * nt];
+    }
+    const brdf = new THREE.Data3DTexture(data, ...size);
+    brdf.format = THREE.RGBFormat; brdf.type = THREE.HalfFloatType; brdf.internalFormat = "RGB16F";
+    brdf.minFilter = brdf.magFilter = THREE.LinearFilter;
+    brdf.unpackAlignment = 2;
+    brdf.needsUpdate = true;
+    this.uniforms.uBrdf.value = brdf;
+    this.uniforms.uBrdfShape.value.set(np || 1, nd || 1, nh || 1, nt || 1);
+  }
+
+  /** The shadow-mapped suns of a radiance frame, brightest first: ``[{dir (toward the sun), radius,
+   * power (RGB, radiance x sr), U, I}]`` (n x 3 each: unshadowed and per-vertex shadowed radiance);
+   * empty: the per-vertex radiance is drawn. At most MAX_SUNS are used. */
   setSuns(suns) {
     suns = (suns || []).slice(0, MAX_SUNS);
     this.suns = suns;
@@ -335,6 +447,8 @@ export class Viewer extends EventTarget {
       const sh = this.shadows[k];
       if (!sh || !sh.dir || s.dir.some((x, i) => x !== sh.dir[i])) this._shadowDirty = true;
       this.uniforms.uSunTan.value[k] = Math.tan(Math.min(s.radius || 0, 0.5));
+      this.uniforms.uSunDir.value[k].fromArray(s.dir).normalize();
+      this.uniforms.uSunPower.value[k].fromArray(s.power || [0, 0, 0]);
     });
     I.needsUpdate = true;
     if (!this.shadowMesh) this._shadowDirty = true;
