@@ -64,6 +64,8 @@ uniform float uShadowTexelWorld;
 uniform float uShadowSpan;
 uniform float uShadowDepthRange;
 uniform int uLinear;
+uniform int uVisMode;
+uniform sampler2D uVis;
 varying vec3 vRadiance;
 varying vec3 vSunI;
 varying vec3 vSunU[4];
@@ -170,23 +172,29 @@ void main() {
     vec3 n = normalize(vNormal), wo = normalize(cameraPosition - vWorld);
     vec3 ng = normalize(cross(wdx, wdy));   // the triangle's normal, toward the eye (front faces only drawn)
     if (dot(ng, wo) < 0.0) ng = -ng;
-    // a sun that does not light this fragment (U = 0: facing away) costs no tap
-    vec3 S = vec3(0.0), U;
-    U = sunShade(0, p, centred, n, ng, wo, vSunU[0]);
-    if (dot(U, vec3(1.0)) > 0.0) S += U * sunVisibility(uShadow0, uShadowMatrix[0], uSunTan[0], wdx, wdy);
-    if (uSunCount > 1) {
-      U = sunShade(1, p, centred, n, ng, wo, vSunU[1]);
-      if (dot(U, vec3(1.0)) > 0.0) S += U * sunVisibility(uShadow1, uShadowMatrix[1], uSunTan[1], wdx, wdy);
+    vec3 U[4];
+    for (int k = 0; k < 4; k++) U[k] = k < uSunCount ? sunShade(k, p, centred, n, ng, wo, vSunU[k]) : vec3(0.0);
+    // the suns' visibility: read back from the visibility pass (uVisMode 2: one tap for all suns, what a
+    // lighting change that keeps the suns where they are costs), or from the maps here: where the sun
+    // lights the fragment (uVisMode 0; U = 0, facing away, costs no tap) or, in the visibility pass
+    // (uVisMode 1, written out), wherever the geometry lets it in, whatever its power
+    vec4 V = vec4(0.0);
+    if (uVisMode == 2) {
+      V = texelFetch(uVis, ivec2(gl_FragCoord.xy), 0);
+    } else {
+      bvec4 on;
+      for (int k = 0; k < 4; k++) {
+        float ci = dot(n, uSunDir[k]);
+        on[k] = k < uSunCount && (uVisMode == 0 ? dot(U[k], vec3(1.0)) > 0.0
+                                  : p.a < -1.5 || (ci > 0.0 && dot(n, wo) > 0.0 && dot(ng, uSunDir[k]) > 0.0));
+      }
+      if (on[0]) V.x = sunVisibility(uShadow0, uShadowMatrix[0], uSunTan[0], wdx, wdy);
+      if (on[1]) V.y = sunVisibility(uShadow1, uShadowMatrix[1], uSunTan[1], wdx, wdy);
+      if (on[2]) V.z = sunVisibility(uShadow2, uShadowMatrix[2], uSunTan[2], wdx, wdy);
+      if (on[3]) V.w = sunVisibility(uShadow3, uShadowMatrix[3], uSunTan[3], wdx, wdy);
     }
-    if (uSunCount > 2) {
-      U = sunShade(2, p, centred, n, ng, wo, vSunU[2]);
-      if (dot(U, vec3(1.0)) > 0.0) S += U * sunVisibility(uShadow2, uShadowMatrix[2], uSunTan[2], wdx, wdy);
-    }
-    if (uSunCount > 3) {
-      U = sunShade(3, p, centred, n, ng, wo, vSunU[3]);
-      if (dot(U, vec3(1.0)) > 0.0) S += U * sunVisibility(uShadow3, uShadowMatrix[3], uSunTan[3], wdx, wdy);
-    }
-    L = max(L - vSunI + S, 0.0);
+    if (uVisMode == 1) { gl_FragColor = V; return; }
+    L = max(L - vSunI + U[0] * V.x + U[1] * V.y + U[2] * V.z + U[3] * V.w, 0.0);
   }
   // the linear frame (readLinear: a float target, before the tone map) or the displayed one
   gl_FragColor = uLinear == 1 ? vec4(L, 1.0) : vec4(ibrushToneMap(L, uKey, uLogAvg, uSat), 1.0);
@@ -252,7 +260,7 @@ export class Viewer extends EventTarget {
     this.tm = { key: 2, log_average: 1, saturation: 0.6, delta: 1e-4 };
     this.uniforms = {
       uKey: { value: 2 }, uLogAvg: { value: 1 }, uSat: { value: 0.6 },
-      uSunCount: { value: 0 }, uLinear: { value: 0 }, uShadowBias: { value: SHADOW_BIAS }, uShadowSpan: { value: 1 },
+      uSunCount: { value: 0 }, uLinear: { value: 0 }, uVisMode: { value: 0 }, uVis: { value: null }, uShadowBias: { value: SHADOW_BIAS }, uShadowSpan: { value: 1 },
       uShadowTexelWorld: { value: 1 }, uShadowDepthRange: { value: 1 },
       uShadowMatrix: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Matrix4()) },
       uSunTan: { value: new Array(MAX_SUNS).fill(0) },
@@ -292,6 +300,7 @@ export class Viewer extends EventTarget {
       if (this._needsRender) {
         this._needsRender = false;
         if (this._shadowDirty) this._renderShadowMaps();
+        this._renderVisibility();
         this.renderer.render(this.scene, this.camera);
         const cbs = this._frameListeners; this._frameListeners = [];
         for (const cb of cbs) cb(performance.now());
@@ -460,6 +469,7 @@ export class Viewer extends EventTarget {
    * bounding sphere). */
   _renderShadowMaps() {
     this._shadowDirty = false;
+    this._mapVersion = (this._mapVersion || 0) + 1;
     if (!this.mesh || !this.suns.length) return;
     if (!this.shadowScene) {
       this.shadowScene = new THREE.Scene();
@@ -501,6 +511,49 @@ export class Viewer extends EventTarget {
     this.renderer.setRenderTarget(prev);
   }
 
+  /** The suns' visibility at each pixel of the view (the mesh drawn with uVisMode 1 into an RGBA target
+   * of the drawing buffer's size: one channel per sun), drawn again only when what it depends on changed
+   * (the camera, the size, the maps, the filters' radii, the bias); the view's draw then reads it back
+   * (uVisMode 2), so a lighting change that keeps the suns where they are costs one tap per pixel, not
+   * the maps' filters once per sun. While those change from frame to frame (an orbit, a sun rotated) the
+   * draw reads the maps itself (uVisMode 0, no extra pass); the first frame that finds them as in the one
+   * before draws the pass. Off without a sun. ``cam`` and ``size`` (a Vector2, pixels): the draw's camera
+   * and target size (default: the view's); ``now``: draw the pass whatever the frame before. */
+  _renderVisibility(cam = this.camera, size = this.renderer.getDrawingBufferSize(new THREE.Vector2()), now = false) {
+    const u = this.uniforms;
+    u.uVisMode.value = 0;
+    if (!this.mesh || !u.uSunCount.value) return;
+    cam.updateMatrixWorld();
+    const key = [...cam.matrixWorldInverse.elements, ...cam.projectionMatrix.elements, size.x, size.y,
+      this._mapVersion, u.uSunCount.value, ...u.uSunTan.value, u.uShadowBias.value, this.mesh.id].join(",");
+    const changing = key !== this._lastVisKey;
+    this._lastVisKey = key;
+    if (key !== this._visKey && changing && !now) return;
+    if (key !== this._visKey) {
+      if (!this._visTarget || this._visTarget.width !== size.x || this._visTarget.height !== size.y) {
+        this._visTarget?.dispose();
+        this._visTarget = new THREE.WebGLRenderTarget(size.x, size.y, { minFilter: THREE.NearestFilter,
+          magFilter: THREE.NearestFilter, depthBuffer: true });
+      }
+      const hidden = [this.strokeGroup, this.liveGroup, this.envMesh].filter((o) => o && o.visible);
+      for (const o of hidden) o.visible = false;
+      const prev = this.renderer.getRenderTarget();
+      u.uVisMode.value = 1;
+      u.uVis.value = null; // not bound while drawn into (a feedback loop: WebGL drops the draw)
+      try {
+        this.renderer.setRenderTarget(this._visTarget);
+        this.renderer.clear();
+        this.renderer.render(this.scene, cam);
+      } finally {
+        this.renderer.setRenderTarget(prev);
+        for (const o of hidden) o.visible = true;
+      }
+      this._visKey = key;
+    }
+    u.uVis.value = this._visTarget.texture;
+    u.uVisMode.value = 2;
+  }
+
   /** The mesh's linear HDR radiance as drawn (per-vertex radiance with the shadow-mapped suns, before
    * the tone map; no strokes, no backdrop) seen by ``cam`` (the server's camera format: origin, target,
    * up, vertical fov in degrees, width x height pixels), rendered into a float target ``ss`` times that
@@ -522,6 +575,7 @@ export class Viewer extends EventTarget {
     const hidden = [this.strokeGroup, this.liveGroup, this.envMesh].filter((o) => o && o.visible);
     for (const o of hidden) o.visible = false;
     const prev = this.renderer.getRenderTarget();
+    this._renderVisibility(c, new THREE.Vector2(W, H), true); // its own camera and size
     this.uniforms.uLinear.value = 1;
     const px = new Float32Array(W * H * 4);
     try {
