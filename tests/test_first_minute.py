@@ -4,6 +4,7 @@ the faster visibility filter gives the same fractions. (The waits themselves are
 validation/bench_first_minute.py, not here.)"""
 import numpy as np
 import pytest
+from conftest import scene_of
 
 from ibrush.core import store as cs
 from ibrush.engine import transfer, visibility
@@ -122,3 +123,47 @@ def test_the_derived_store_is_the_cache_folder_under_the_cache_bound(cache, monk
     cs.cached_arrays("t", "b" * 8, lambda: big)
     cs.cached_arrays("t", "c" * 8, lambda: big)  # over the bound: the least recently used goes
     assert st.keys("t", "npz") <= {"b" * 8, "c" * 8} and "c" * 8 in st.keys("t", "npz")
+
+
+def test_coarse_visibility_is_one_ray_per_transfer_texel_spread_over_its_block():
+    from ibrush.geometry.raycast import scene_for
+
+    sc = scene_of("builtin:teapot")
+    full = visibility.compute_visibility(sc, 32, use_cache=False, progress=False)
+    coarse = visibility.coarse_visibility(sc, 32)
+    assert coarse.factor == 4 and coarse.bits.shape == full.bits.shape and coarse.key != full.key
+    # each 4 x 4 block holds the one answer of the ray toward the 8 x 8 map's texel centre
+    direct = visibility.cast(sc.vertices, sc.normals, scene_for(sc), cubemap_directions(8)[0], coarse.eps,
+                             progress=False)
+    want = np.unpackbits(direct, axis=1, count=384).astype(bool)
+    np.testing.assert_array_equal(coarse.fractions(8) == 0, want)
+    assert set(np.unique(coarse.fractions(8))) <= {0.0, 1.0}
+    # and it is a stand-in for the full result: most texels agree, the mean visible fraction is close
+    ff, fc = full.fractions(8), coarse.fractions(8)
+    assert np.abs(fc - ff).mean() < 0.05 and abs(fc.mean() - ff.mean()) < 0.01, (np.abs(fc - ff).mean(), fc.mean(), ff.mean())
+
+
+def test_unshadowed_preview_radiance_is_albedo_over_pi_times_the_irradiance():
+    from ibrush.engine.preview import base_albedo, unshadowed_radiance
+
+    assert np.allclose(base_albedo({"type": "twosided", "bsdf": {"type": "diffuse", "reflectance":
+                                                                   {"type": "rgb", "value": [0.2, 0.4, 0.6]}}}),
+                       [0.2, 0.4, 0.6])
+    assert np.allclose(base_albedo(GLOSSY), [0.5, 0.35, 0.25]) and np.allclose(base_albedo({"type": "conductor"}), 0.5)
+    sc = scene_of("builtin:sphere")
+    L = model.preset(sc.default_lighting, 162)
+    got = unshadowed_radiance(sc, L)
+    # a fine quadrature of the same integral (radiance from every direction, cosine-weighted) as the truth
+    d, w = sphere.cubemap_directions(32)
+    E = np.maximum(sc.normals.astype(np.float64) @ d.T, 0) @ (L.evaluate_smooth(d) * w[:, None])
+    for x in L.sharp:
+        E += np.maximum(sc.normals @ x.direction, 0)[:, None] * x.power()
+    want = base_albedo(sc.parts[0].bsdf) / np.pi * E
+    assert got.shape == (sc.n_vertices, 3) and got.dtype == np.float32
+    assert np.linalg.norm(got - want) < 0.01 * np.linalg.norm(want)
+    # and it is lighting-linear: twice the lighting, twice the radiance
+    L2 = L.copy()
+    L2.coeffs *= 2
+    for x in L2.sharp:
+        x.radiance = x.radiance * 2
+    np.testing.assert_allclose(unshadowed_radiance(sc, L2), 2 * got, rtol=1e-5)

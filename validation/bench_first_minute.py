@@ -15,10 +15,11 @@ they use only names both trees have, so the two measure the same steps.
 
 The waits (``--one open32k`` runs the first in this process and prints its stage times as JSON):
 
-* ``open32k`` -- what the web app does when the page opens the 32k-vertex rough-plastic scan: the scene
-  read and prepared (the page can draw the shaded model from here: ``mesh_s``), the visibility, the
-  transfer engine (BRDF tables, projection), the session attached and its first radiance frame (full
-  PRT: ``prt_s``). Times from the process' start.
+* ``open32k`` -- what the web app does when the page opens the 32k-vertex rough-plastic scan: its scene
+  loader in a worker thread (the scene read and prepared, then the preview frame: ``shaded_s``; the
+  visibility, coarse first when none is stored, and the transfer engine), the session attached and its
+  first radiance frame (``first_prt_s``), then, after a coarse start, the session moved onto the full
+  visibility and its frame (``prt_s``). Times from the process' start.
 * ``check`` -- ``python -m ibrush check scenes/checks.toml`` with the Mitsuba references cached (``--refs DIR``,
   the reference cache, defaults to the user's: run ``ibrush check`` once before); its derived artefacts warm.
 * ``demo`` -- ``python -m ibrush demo`` (:mod:`ibrush.commands.demo`: the statue's strokes solved, compared
@@ -44,12 +45,14 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from ibrush.engine.pipeline import engine_for  # noqa: E402
-from ibrush.engine.visibility import compute_visibility  # noqa: E402
-from ibrush.geometry.scene import load_scene  # noqa: E402
 from ibrush.web.catalog import SceneCatalog  # noqa: E402
-from ibrush.web.runtime import LoadedScene  # noqa: E402
+from ibrush.web.runtime import SceneLoader  # noqa: E402
 from ibrush.web.state import WebSession  # noqa: E402
+
+try:
+    from ibrush.web.state import preview_frame  # noqa: E402
+except ImportError:  # a baseline tree from before the preview
+    preview_frame = None
 from validation.bench_solver import scan_spec  # noqa: E402  (with -P: the tree on PYTHONPATH, the baseline's own)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,23 +61,37 @@ WAITS = ("open32k", "check", "demo")
 
 # --------------------------------------------------------------------------- one wait, in this process
 def open32k() -> dict:
-    """Open the 32k scan as the web app's loader and a new session do; stage times (s from process start)."""
+    """Open the 32k scan as the web app does (its :class:`~ibrush.web.runtime.SceneLoader` in a worker thread, a
+    new session attached when it is loaded, its first radiance frame); stage times (s from process start)."""
     out = {"import_s": time.perf_counter() - T0}
     tmp = Path(tempfile.mkdtemp(prefix="ibrush-first-"))
     try:
         spec, out["scene"] = scan_spec(tmp)
-        scene = load_scene(spec)
-        out["mesh_s"] = time.perf_counter() - T0
-        vis = compute_visibility(scene, int(scene.settings.get("visibility_resolution", 32)), progress=False)
-        out["visibility_s"] = time.perf_counter() - T0
-        out["visibility_from_cache"] = bool(vis.from_cache)
-        engine = engine_for(scene, progress=False)
-        out["engine_s"] = time.perf_counter() - T0
         entry = SceneCatalog(extra=[spec]).get("arg:0")
+        loader = SceneLoader()
+        p = loader.start(entry)
         web = WebSession("firstminute0001", tmp / "session", "arg:0")
-        web.attach(LoadedScene(entry, scene, engine))
+        preview = getattr(loader, "preview", lambda _: None)  # (a tree before the preview has none)
+        while not p.done and not p.error:
+            if "shaded_s" not in out and preview("arg:0") is not None:
+                preview_frame(preview("arg:0"))  # what the page is sent: it draws the shaded model
+                out["shaded_s"] = time.perf_counter() - T0
+            time.sleep(0.005)
+        if p.error:
+            raise RuntimeError(p.error)
+        out["mesh_s"] = p.stamps["preview"] - T0 if getattr(p, "stamps", None) else None
+        web.attach(loader.get("arg:0"))
         web.frame(fresh=True)
+        out["first_prt_s"] = time.perf_counter() - T0
+        out["coarse"] = bool(getattr(p, "refining", False))
+        while getattr(p, "refining", False) and not p.error:
+            time.sleep(0.005)
+        if out["coarse"]:
+            web.refine(loader.get("arg:0"))
+            web.frame(fresh=True)
         out["prt_s"] = time.perf_counter() - T0
+        out.setdefault("shaded_s", out["first_prt_s"])  # before the preview, the page drew nothing earlier
+        out["visibility_from_cache"] = bool(loader.get("arg:0").engine.visibility.from_cache)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return out
@@ -151,7 +168,7 @@ def summary(results: dict) -> list[dict]:
     """One row per wait and figure: medians of each tree and the paired median ratio after / before."""
     rows = []
     for label, by_tree in results.items():
-        keys = [k for k in ("mesh_s", "prt_s", "wall_s", "cpu_s") if k in by_tree["after"][0]]
+        keys = [k for k in ("shaded_s", "first_prt_s", "prt_s", "wall_s", "cpu_s") if k in by_tree["after"][0]]
         for k in keys:
             row = {"wait": label, "figure": k}
             for t, runs in by_tree.items():
@@ -172,9 +189,10 @@ def markdown(rows: list[dict], runs: int) -> list[str]:
         before = f"{r['before']:.2f}" if "before" in r else "–"
         ratio = f"{r['ratio']:.2f}" if "ratio" in r else "–"
         md.append(f"| {r['wait']} | {r['figure']} | {before} | {r['after']:.2f} | {ratio} |")
-    md += ["", "`mesh_s`: the scene read and prepared (the page can draw the shaded model); `prt_s`: the first "
-           "full PRT frame; `wall_s`: the whole process; `cpu_s` (the demo): the CPU seconds of "
-           "its work (the Blender child included, imports not); times from the process' start."]
+    md += ["", "`shaded_s`: the page is sent a shaded model (the unshadowed preview frame; before it, the first "
+           "PRT frame); `first_prt_s`: the first PRT frame (on coarse visibility when nothing is cached); "
+           "`prt_s`: the PRT frame on the full visibility; `wall_s`: the whole process; `cpu_s` (the demo): "
+           "the CPU seconds of its work (the Blender child included, imports not); times from the process' start."]
     return md
 
 

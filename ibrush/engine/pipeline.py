@@ -27,9 +27,11 @@ _engines = bounded_cache(ENGINES_CACHED)
 
 
 def engine_for(scene, *, t_count=None, transfer_resolution=None, projection=None, visibility_resolution=None,
-               progress=True):
+               progress=True, visibility=None):
     """The (process-cached) :class:`~ibrush.engine.transfer.TransferEngine` of a scene and settings (built
-    once when several threads ask for it at the same time)."""
+    once when several threads ask for it at the same time). ``visibility``: the scene's
+    :class:`~ibrush.engine.visibility.Visibility` when the caller has it (not read again); a coarse one
+    (:func:`~ibrush.engine.visibility.coarse_visibility`) gives an engine of its own, not cached."""
     s = scene.settings
     t_count = t_count or s.get("t_srbfs", 642)
     transfer_resolution = transfer_resolution or s.get("transfer_resolution", 8)
@@ -39,10 +41,13 @@ def engine_for(scene, *, t_count=None, transfer_resolution=None, projection=None
            projection, visibility_resolution)
 
     def build():
-        vis = compute_visibility(scene, visibility_resolution, progress=progress)
+        vis = visibility if visibility is not None else compute_visibility(scene, visibility_resolution,
+                                                                           progress=progress)
         return TransferEngine(scene, vis, t_count=t_count, transfer_resolution=transfer_resolution,
                               projection=projection)
 
+    if visibility is not None and visibility.factor > 1:
+        return build()
     return _engines.get_or_make(key, build)
 
 

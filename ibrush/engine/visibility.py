@@ -46,6 +46,8 @@ class Visibility:
     from_cache: bool = False
     #: set when a cache file existed but could not be used and was rebuilt: what was wrong
     note: str | None = None
+    #: texels per side that share one cast ray: 1 for the full cast, more for :func:`coarse_visibility`'s
+    factor: int = 1
 
     @property
     def n_directions(self) -> int:
@@ -153,9 +155,10 @@ def cast(vertices, normals, scene_mi, directions, eps, *, chunk_rays=1 << 24, pr
 
 
 def compute_visibility(scene, resolution: int = 32, eps: float | None = None, *, use_cache=True,
-                       progress=True, callback=None) -> Visibility:
+                       progress=True, callback=None, cached_only=False) -> Visibility | None:
     """Visibility of every vertex of ``scene`` (cached on disk; see module docstring).
-    ``callback(done, total)``: optional progress in vertices, passed to :func:`cast`."""
+    ``callback(done, total)``: optional progress in vertices, passed to :func:`cast`. With ``cached_only``
+    nothing is cast: the stored entry, or ``None`` when there is no usable one."""
     eps = 1e-4 * scene.bbox_diagonal() if eps is None else float(eps)
     key = cache_key(scene, resolution, eps)
     D = 6 * resolution**2
@@ -169,6 +172,8 @@ def compute_visibility(scene, resolution: int = 32, eps: float | None = None, *,
             return Visibility(hit[0]["bits"], resolution, eps, key, 0.0, True)
         if hit is None and store.last_damage is not before:
             problem = store.last_damage[1]
+        if cached_only:
+            return None
         if problem is not None:
             note = f"the visibility cache {store.path('visibility', key, 'npz')} was {problem}; rebuilt it"
             log.warning(note)
@@ -180,6 +185,31 @@ def compute_visibility(scene, resolution: int = 32, eps: float | None = None, *,
         store.put_arrays("visibility", key, {"bits": bits, "key": np.array(key), "resolution": np.array(resolution),
                                              "eps": np.array(eps)}, {"seconds": seconds})
     return Visibility(bits, resolution, eps, key, seconds, False, note)
+
+
+def coarse_visibility(scene, resolution: int = 32, factor: int = 4, eps: float | None = None, *,
+                      progress=False) -> Visibility:
+    """A quick stand-in for :func:`compute_visibility`, for the page's first display: one ray per
+    ``factor x factor`` block of the ``6 resolution^2`` texels (toward the centre of the block's texel in the
+    ``6 (resolution / factor)^2`` cube map), its answer copied to the whole block, so ``factor^2`` fewer rays
+    (16 at the default 32 / 4: the transfer's 6 x 8 x 8 directions, one ray each). Same shape, key (with ``-coarse<factor>``), ``eps`` and meaning of the
+    bits as the full result; a coarse texel's visible fraction is 0 or 1 instead of a multiple of
+    ``1 / factor^2``. Never stored in the content store (the full cast is, when it runs)."""
+    R, f = int(resolution), int(factor)
+    if R % f:
+        raise ValueError(f"factor {f} must divide the visibility resolution {R}")
+    eps = 1e-4 * scene.bbox_diagonal() if eps is None else float(eps)
+    key = cache_key(scene, R, eps) + f"-coarse{f}"
+    t0 = time.perf_counter()
+    r = R // f
+    few = cast(scene.vertices, scene.normals, scene_for(scene), cubemap_directions(r)[0], eps, progress=progress,
+               desc="coarse visibility")
+    n = scene.n_vertices
+    bits = np.empty((n, (6 * R * R + 7) // 8), np.uint8)
+    for s in range(0, n, 4096):  # each block's one answer to its f x f texels, then packed as the full cast is
+        b = np.unpackbits(few[s:s + 4096], axis=1, count=6 * r * r).reshape(-1, 6, r, 1, r, 1)
+        bits[s:s + 4096] = np.packbits(np.broadcast_to(b, (len(b), 6, r, f, r, f)).reshape(len(b), -1), axis=1)
+    return Visibility(bits, R, eps, key, time.perf_counter() - t0, False, factor=f)
 
 
 def cache_state(scene, resolution: int = 32, eps: float | None = None) -> str:

@@ -170,6 +170,14 @@ class Session:
             self._engine = engine_for(self.scene, progress=False)
         return self._engine
 
+    def use_engine(self, engine) -> None:
+        """Work on ``engine`` from now on (the same scene's, better: the full visibility after a coarse
+        one): the solvers and views built on the old one are dropped (a rotation drag in progress ends on
+        it); state and history stay."""
+        self._engine = engine
+        self._solvers.clear()
+        self._last_solver = None
+
     def _state(self, label: str = "") -> State:
         return State(self._strokes, self._lighting, label, self._base, self._tonemap, self._extra, self._solver_kind,
                      self._held)

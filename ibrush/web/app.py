@@ -28,7 +28,7 @@ from .catalog import SceneCatalog
 from .exportbudget import ExportSlot
 from .models import EXPORT_WAIT_SECONDS, MAX_EXPORT_WORK
 from .runtime import SceneLoader
-from .state import WebSession, check_session_id, new_session_id, read_session_header
+from .state import WebSession, check_session_id, new_session_id, preview_frame, read_session_header
 
 MAX_SESSIONS_IN_MEMORY = 64
 #: seconds one action may hold its session (:meth:`App.run`): the longest the app does (a key-light
@@ -204,7 +204,11 @@ class App:
             self.waiters[s.id] = loop.create_task(self._wait_loaded(s))
 
     async def _wait_loaded(self, s: WebSession) -> None:
+        """Forward the scene's loading progress to the session's sockets; send the preview frame as soon
+        as there is one, attach the session when the scene is loaded (coarse or full) and move it onto the
+        full engine when the coarse one is replaced (:mod:`ibrush.web.runtime`)."""
         last = None
+        previewed = False
         while True:
             p = self.loader.progress(s.scene_id)
             if p is None:
@@ -215,6 +219,9 @@ class App:
                 last = pub
             if p.error:
                 return
+            if not previewed and not s.attached and self.loader.preview(s.scene_id) is not None:
+                previewed = True
+                await self.push_preview(s)
             if p.done:
                 break
             await asyncio.sleep(0.1)
@@ -233,6 +240,22 @@ class App:
                     return
         await self.broadcast_state(s)
         await self.push(s, fresh=True)
+        while s.loaded is not None and s.loaded.refining:
+            p = self.loader.progress(s.scene_id)
+            if p is None or p.error:
+                return
+            pub = p.public()
+            if pub != last:
+                await self.broadcast_json(s.id, {"type": "progress", **pub})
+                last = pub
+            full = self.loader.get(s.scene_id)
+            if full is not None and not full.refining:
+                async with self.lock(s.id):
+                    await anyio.to_thread.run_sync(lambda: s.refine(full))
+                await self.broadcast_state(s)
+                await self.push(s, fresh=True)
+                return
+            await asyncio.sleep(0.1)
 
     # ---------------------------------------------------------------- sockets
     async def broadcast_json(self, sid: str, msg: dict) -> None:
@@ -274,6 +297,18 @@ class App:
                 frames[dt] = await anyio.to_thread.run_sync(lambda: s.frame(dt, tag, fresh))
             try:
                 await ws.send_bytes(frames[dt])
+            except Exception:
+                self.sockets.get(s.id, set()).discard(ws)
+
+    async def push_preview(self, s: WebSession) -> None:
+        """Send the scene's preview frame (its unshadowed radiance, :class:`ibrush.web.runtime.Preview`) to the
+        sockets of a session that is not attached yet."""
+        pv = self.loader.preview(s.scene_id)
+        for ws in list(self.sockets.get(s.id, ())):
+            if pv is None or s.attached:
+                return
+            try:
+                await ws.send_bytes(preview_frame(pv, getattr(ws, "ibrush_dtype", "f32")))
             except Exception:
                 self.sockets.get(s.id, set()).discard(ws)
 

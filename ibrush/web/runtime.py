@@ -4,6 +4,20 @@ browser once, and the "simplified model" used for vertices the current view does
 Loading runs in a worker thread and reports progress (phase, fraction) that the server
 forwards to the page's progress bar. A scene is loaded once per process and shared by all the
 sessions that use it (the engine is read-only after construction).
+
+What the page can show comes in three steps (issue 26, "show something at once, then refine"):
+
+1. *preview*: as soon as the scene is read, its mesh payload and the unshadowed diffuse radiance of
+   its default lighting (:func:`ibrush.engine.preview.unshadowed_radiance`) -- :meth:`SceneLoader.preview`;
+2. *coarse*: when the scene's visibility is not in the content store, an engine on
+   :func:`~ibrush.engine.visibility.coarse_visibility` (one ray per 4 x 4 texels: PRT with
+   shadows, about 1 % from the full result on the 32k scan) is published as the loaded scene
+   (``LoadedScene.refining``), so sessions attach and paint;
+3. *full*: the full cast runs on (the progress bar says so), then the engine on it replaces the coarse
+   one (:meth:`SceneLoader.get` returns the new one; the app moves each attached session over,
+   :meth:`ibrush.web.state.WebSession.refine`).
+
+A scene whose visibility is cached goes from 1 to 3 directly.
 """
 from __future__ import annotations
 
@@ -16,8 +30,11 @@ import numpy as np
 
 from ..core.errors import IbrushError
 from ..engine.pipeline import engine_for
-from ..engine.visibility import compute_visibility
+from ..engine.preview import unshadowed_radiance
+from ..engine.visibility import coarse_visibility, compute_visibility
+from ..geometry.camera import to_request as camera_to_request
 from ..geometry.scene import load_scene
+from ..lighting.model import preset
 
 MESH_MAGIC = b"IBM1"
 
@@ -30,20 +47,42 @@ class Progress:
     done: bool = False
     error: str | None = None
     started: float = field(default_factory=time.time)
+    #: the mesh hash once the preview (mesh + unshadowed radiance) can be fetched, and the scene's camera
+    #: (the page's form) for it
+    mesh_hash: str | None = None
+    camera: dict | None = None
+    #: the loaded scene runs on coarse visibility while the full cast runs (``done`` is already set)
+    refining: bool = False
+    #: ``time.perf_counter()`` when each step was reached: "preview", "coarse" (if any), "ready"
+    stamps: dict = field(default_factory=dict)
 
     def public(self) -> dict:
         return {"phase": self.phase, "fraction": round(float(self.fraction), 4), "message": self.message,
-                "done": self.done, "error": self.error, "elapsed": round(time.time() - self.started, 2)}
+                "done": self.done, "error": self.error, "elapsed": round(time.time() - self.started, 2),
+                "mesh_hash": self.mesh_hash, "camera": self.camera, "refining": self.refining}
+
+
+@dataclass
+class Preview:
+    """What the page draws before the engine exists: the mesh payload and the unshadowed radiance
+    ``(n, 3)`` float32 under ``lighting`` (the scene's default preset)."""
+
+    scene: object
+    payload: bytes
+    lighting: object
+    radiance: np.ndarray
 
 
 class LoadedScene:
     """A scene ready for interaction (see module docstring)."""
 
-    def __init__(self, entry, scene, engine):
+    def __init__(self, entry, scene, engine, payload: bytes | None = None):
         self.entry = entry
         self.scene = scene
         self.engine = engine
-        self.mesh_payload = mesh_payload(scene)
+        #: the engine stands on coarse visibility; the full one replaces this scene when cast
+        self.refining = engine.visibility.factor > 1
+        self.mesh_payload = mesh_payload(scene) if payload is None else payload
         # diffuse RGB level (BRDF value, cosine excluded) per vertex: the simplified model for
         # vertices that face away from the current view (median of each part's BRDF table, i.e.
         # the table without its specular peak; exact for Lambertian parts)
@@ -59,7 +98,7 @@ class LoadedScene:
                 "bbox": [s.vertices.min(0).tolist(), s.vertices.max(0).tolist()],
                 "default_lighting": s.default_lighting,
                 "precompute_seconds": round(float(self.engine.precompute_seconds), 2),
-                "visibility_from_cache": bool(self.engine.visibility.from_cache)}
+                "visibility_from_cache": bool(self.engine.visibility.from_cache), "refining": self.refining}
 
 
 def mesh_payload(scene) -> bytes:
@@ -81,9 +120,15 @@ class SceneLoader:
         self._loaded: dict[str, LoadedScene] = {}
         self._progress: dict[str, Progress] = {}
         self._threads: dict[str, threading.Thread] = {}
+        self._previews: dict[str, Preview] = {}
 
     def get(self, scene_id) -> LoadedScene | None:
+        """The scene as loaded so far (coarse while ``refining``), or ``None``."""
         return self._loaded.get(scene_id)
+
+    def preview(self, scene_id) -> Preview | None:
+        """The scene's :class:`Preview` once its mesh is read (module docstring, step 1)."""
+        return self._previews.get(scene_id)
 
     def progress(self, scene_id) -> Progress | None:
         return self._progress.get(scene_id)
@@ -117,24 +162,39 @@ class SceneLoader:
         try:
             p.phase, p.fraction, p.message = "mesh", 0.02, f"reading {entry.name}"
             scene = load_scene(entry.spec)
+            L = preset(scene.default_lighting, int(scene.settings.get("l_srbfs", 162)))
+            pv = Preview(scene, mesh_payload(scene), L, unshadowed_radiance(scene, L))
+            self._previews[entry.id] = pv
+            p.camera = camera_to_request(scene.camera)
+            p.mesh_hash, p.stamps["preview"] = scene.mesh_hash, time.perf_counter()
             res = int(scene.settings.get("visibility_resolution", 32))
-            # the content store verifies the cached bits as it reads them (no second read to ask first);
-            # the message changes when rays are cast
+            # the content store verifies the cached bits as it reads them (no second read to ask first)
             p.phase, p.fraction, p.message = "visibility", 0.05, f"visibility of {scene.n_vertices} vertices"
+            vis = compute_visibility(scene, res, progress=False, cached_only=True)
+            if vis is None:  # shown on coarse visibility first, then the full cast
+                p.message = f"visibility: one ray per 16 directions, {scene.n_vertices} vertices"
+                self._publish(entry, pv, coarse_visibility(scene, res), p, "transfer", 0.1)
+                p.refining, p.done, p.stamps["coarse"] = True, True, time.perf_counter()
 
-            def cb(done, total):
-                p.message = f"visibility: {scene.n_vertices} vertices x {6 * res * res} directions"
-                p.fraction = 0.05 + 0.65 * done / max(total, 1)
+                def cb(done, total):
+                    p.phase = "refining"
+                    p.message = (f"full visibility: {scene.n_vertices} vertices x {6 * res * res} directions "
+                                 "(the view shows one ray per 16)")
+                    p.fraction = 0.15 + 0.8 * done / max(total, 1)
 
-            compute_visibility(scene, res, progress=False, callback=cb)
-            p.phase, p.fraction, p.message = "transfer", 0.72, "BRDF tables and transfer kernels"
-            engine = engine_for(scene, progress=False)
-            p.phase, p.fraction, p.message = "ready", 0.95, "first view"
-            loaded = LoadedScene(entry, scene, engine)
-            with self._lock:
-                self._loaded[entry.id] = loaded
-            p.fraction, p.done, p.message = 1.0, True, "ready"
+                vis = compute_visibility(scene, res, progress=False, callback=cb)
+            self._publish(entry, pv, vis, p, "transfer", 0.95)
+            p.fraction, p.done, p.refining, p.message = 1.0, True, False, "ready"
+            p.stamps["ready"] = time.perf_counter()
         except IbrushError as exc:
             p.error = str(exc)
         except Exception as exc:  # a bug or a broken file: report, do not kill the server
             p.error = f"could not load the scene ({type(exc).__name__}: {exc})"
+
+    def _publish(self, entry, pv: Preview, vis, p: Progress, phase: str, fraction: float) -> None:
+        """Build the engine on ``vis`` and make it the loaded scene (the progress says so first)."""
+        if not p.done:
+            p.phase, p.fraction, p.message = phase, fraction, "BRDF tables and transfer kernels"
+        loaded = LoadedScene(entry, pv.scene, engine_for(pv.scene, progress=False, visibility=vis), pv.payload)
+        with self._lock:
+            self._loaded[entry.id] = loaded

@@ -365,28 +365,20 @@ class WebSession:
 
     def frame(self, dtype: str = "f32", tag: int = 0, fresh: bool = False) -> bytes:
         """The binary radiance frame (see docs/web-app.md "Wire formats")."""
-        code, dt = DTYPES[dtype]
         I = self.radiance()
         L = self.session.lighting
-        prev = preview_latlong(L)
         self.seq += 1
-        flags = 1 if fresh else 0
-        n = len(I)
-        suns = self.shadow_suns() if L.sharp else []
-        head = FRAME_MAGIC + struct.pack("<11I", self.seq, n, code, L.n, prev.shape[0], prev.shape[1], flags,
-                                         int(tag) & 0xFFFFFFFF, L.n_base, len(suns), 0)
+        return encode_frame(self.seq, I, L, dtype, (1 if fresh else 0), tag, self.shadow_suns() if L.sharp else [])
 
-        def arr(a):
-            b = np.ascontiguousarray(np.nan_to_num(a, nan=0.0, posinf=6e4 if code == 2 else 3e38), dt).tobytes()
-            return b + b"\0" * ((-len(b)) % 4)
-
-        lobes = np.concatenate([L.centres, L.bandwidths[:, None], L.coeffs], 1).astype("<f4").tobytes()
-        pv = np.ascontiguousarray(np.minimum(prev, 6e4), "<f2").tobytes()
-        pv += b"\0" * ((-len(pv)) % 4)
-        out = head + arr(I) + lobes + pv
-        for d, r, U, Iv in suns:  # each shadow-mapped sun (or part): direction, angular radius, U, per-vertex I
-            out += np.array([*d, r], "<f4").tobytes() + arr(U) + arr(Iv)
-        return out
+    def refine(self, loaded) -> None:
+        """Move the attached session onto ``loaded``, the same scene on a better engine (the full
+        visibility replacing the coarse one, :mod:`ibrush.web.runtime`): the working state and history
+        stay; every transfer, solver and cached radiance is rebuilt from the new engine when next asked."""
+        self.loaded = loaded
+        self.display = Display(loaded, self)
+        self.session.use_engine(loaded.engine)
+        for c in (self._radiance, self._sun, self._results):
+            c.clear()
 
     # ------------------------------------------------------------------ actions and history
     def mark(self) -> tuple:
@@ -519,7 +511,7 @@ class WebSession:
                 out["scene_name"] = catalog.get(self.scene_id).name
             except IbrushError:
                 out["scene_name"] = self.scene_id
-        if loader is not None and not self.ready:
+        if loader is not None and (not self.ready or self.loaded.refining):
             p = loader.progress(self.scene_id)
             out["progress"] = p.public() if p else None
         if self.loaded is not None:
@@ -659,6 +651,34 @@ def read_session_header(path: Path) -> dict:
 
 
 _preview_basis = bounded_cache(7)
+
+
+def encode_frame(seq: int, I, L: Lighting, dtype: str = "f32", flags: int = 0, tag: int = 0, suns=()) -> bytes:
+    """The binary radiance frame (docs/web-app.md "Wire formats") of vertex radiance ``I (n, 3)`` under
+    ``L``: header, radiance in ``dtype``, the lobes, the env-map preview, each shadow-mapped sun's
+    ``(direction, radius, U, I)``. ``flags``: bit 0 the answer to a camera stop, bit 1 a preview (the
+    unshadowed radiance shown while the scene loads, :class:`ibrush.web.runtime.Preview`)."""
+    code, dt = DTYPES[dtype]
+    prev = preview_latlong(L)
+    head = FRAME_MAGIC + struct.pack("<11I", seq, len(I), code, L.n, prev.shape[0], prev.shape[1], flags,
+                                     int(tag) & 0xFFFFFFFF, L.n_base, len(suns), 0)
+
+    def arr(a):
+        b = np.ascontiguousarray(np.nan_to_num(a, nan=0.0, posinf=6e4 if code == 2 else 3e38), dt).tobytes()
+        return b + b"\0" * ((-len(b)) % 4)
+
+    lobes = np.concatenate([L.centres, L.bandwidths[:, None], L.coeffs], 1).astype("<f4").tobytes()
+    pv = np.ascontiguousarray(np.minimum(prev, 6e4), "<f2").tobytes()
+    pv += b"\0" * ((-len(pv)) % 4)
+    out = head + arr(I) + lobes + pv
+    for d, r, U, Iv in suns:  # each shadow-mapped sun (or part): direction, angular radius, U, per-vertex I
+        out += np.array([*d, r], "<f4").tobytes() + arr(U) + arr(Iv)
+    return out
+
+
+def preview_frame(pv, dtype: str = "f32") -> bytes:
+    """The frame of a loading scene's :class:`ibrush.web.runtime.Preview` (flags bit 1, sequence 0)."""
+    return encode_frame(0, pv.radiance, pv.lighting, dtype, 2)
 
 
 def preview_latlong(L: Lighting, height: int = PREVIEW_HEIGHT) -> np.ndarray:

@@ -17,7 +17,7 @@ from ...geometry.camera import from_request as camera_from_request
 from ...io.roi import region_log_average
 from ..app import REQUEST_TAB, NotReady, to_json
 from ..models import MAX_WS_MESSAGE, ColorIn, NewSessionIn, RoiIn, ToneIn, ViewIn
-from ..state import Document, describe
+from ..state import Document, describe, preview_frame
 from .common import AppDep, hdr
 
 router = APIRouter()
@@ -40,13 +40,17 @@ async def session_get(state: AppDep, sid: str):
     return s.public(state.catalog, state.loader) | {"clients": len(state.sockets.get(sid, ()))}
 
 
-@router.get("/api/sessions/{sid}/mesh", summary="The mesh (binary, see docs/web-app.md)")
+@router.get("/api/sessions/{sid}/mesh", summary="The mesh (binary, see docs/web-app.md)",
+            description="Served as soon as the scene is read, before the session is ready (the page draws the "
+                        "preview: the progress message's mesh_hash says when).")
 async def mesh(state: AppDep, sid: str):
     s = state.get(sid)
-    if s.loaded is None:
+    src = s.loaded or state.loader.preview(s.scene_id)
+    if src is None:
         raise NotReady("the scene is still loading")
-    return Response(s.loaded.mesh_payload, media_type="application/octet-stream",
-                    headers={"Cache-Control": "no-cache", "X-Mesh-Hash": s.loaded.scene.mesh_hash})
+    payload = src.mesh_payload if s.loaded is not None else src.payload
+    return Response(payload, media_type="application/octet-stream",
+                    headers={"Cache-Control": "no-cache", "X-Mesh-Hash": src.scene.mesh_hash})
 
 
 # ----------------------------------------------------------------------------- view and tone map
@@ -157,6 +161,9 @@ async def ws_endpoint(ws: WebSocket, sid: str, dtype: str = "f32"):
             await ws.send_bytes(frame)
         else:
             state.start_loading(s)
+            pv = state.loader.preview(s.scene_id)
+            if pv is not None:  # the shaded model while the session gets ready (the loader sends it to later sockets)
+                await ws.send_bytes(preview_frame(pv, ws.ibrush_dtype))
         while True:
             msg = await ws.receive()
             if msg["type"] == "websocket.disconnect":

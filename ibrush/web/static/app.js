@@ -164,7 +164,7 @@ function connect() {
     if (typeof ev.data === "string") {
       const m = JSON.parse(ev.data);
       if (m.type === "state") applyState(m.state);
-      else if (m.type === "progress") showProgress(m);
+      else if (m.type === "progress") { showProgress(m); if (m.mesh_hash && !app.st?.ready) loadPreview(m); }
       else if (m.type === "error") toast(m.error, "error");
       else if (m.type === "history" && m.by !== TAB) toast(`Another tab ${m.undone ? "undid" : "redid"}: ${m.action}${m.tab === TAB ? " (yours)" : ""}`);
     } else onFrame(ev.data);
@@ -185,8 +185,11 @@ async function applyState(st) {
   if (!st.ready) {
     const warn = (st.warnings || []).join("; ");
     showProgress(st.progress || (warn ? { error: warn } : { phase: "queued", fraction: 0, message: "waiting" }));
+    if (st.progress?.mesh_hash) loadPreview(st.progress);
     return;
   }
+  if (st.scene?.refining && st.progress) showProgress(st.progress, true); // the full visibility is still cast
+  else if (st.scene && app.meshHash === st.scene.mesh_hash) $("loading").hidden = true;
   if (st.scene && app.meshHash !== st.scene.mesh_hash) {
     app.meshHash = st.scene.mesh_hash;
     app.awaitingFirstFrame = true;
@@ -227,13 +230,33 @@ async function applyState(st) {
 }
 
 function showProgress(p, force = false) {
-  if (app.st?.ready && !force) return;
+  if (app.st?.ready && !force && !p.refining) return;
+  if (app.st?.ready && !p.refining && !p.error) { $("loading").hidden = true; return; }
   $("loading").hidden = false;
+  $("loading").classList.toggle("corner", !!app.meshHash); // the model is drawn: a small bar in the corner
   $("loading-scene").textContent = app.st?.scene?.name || app.st?.scene_name || "";
   $("loading-bar").style.width = `${Math.round((p.fraction || 0) * 100)}%`;
   $("loading-text").textContent = p.error ? `error: ${p.error}` : `${p.message || p.phase} · ${Math.round((p.fraction || 0) * 100)}%`;
   if (p.error) toast(p.error, "error", 10000);
 }
+
+// The model drawn at once, before the session is ready: the mesh as soon as the scene is read and the
+// preview frame (flags bit 1: unshadowed radiance under the default lighting) the server sends with it.
+// p: a progress message with the scene's mesh_hash and default camera (the session's own, if it has one, wins)
+async function loadPreview(p) {
+  const hash = p.mesh_hash;
+  if (app.meshHash === hash || app.previewHash === hash) return;
+  app.previewHash = hash;
+  const res = await sapi("GET", "/mesh", undefined, { raw: true });
+  if (app.st?.ready || app.meshHash) return; // the session got there first
+  viewer.setMesh(await res.arrayBuffer());
+  app.meshHash = hash;
+  const cam = app.st?.camera || p.camera;
+  if (app.firstCamera && cam) { app.firstCamera = !app.st?.camera; viewer.setCamera(cam); }
+  $("loading").classList.add("corner");
+  if (app.pendingRadiance && viewer.setRadiance(app.pendingRadiance)) { app.pendingRadiance = null; previewDrawn(); }
+}
+function previewDrawn() { viewer.nextFrame().then(() => { if (!app.st?.ready) document.body.dataset.preview = "1"; }); }
 
 // ------------------------------------------------------------------ radiance frames
 function onFrame(buf) {
@@ -241,6 +264,7 @@ function onFrame(buf) {
   if (String.fromCharCode(...new Uint8Array(buf, 0, 4)) !== "IBR1") return;
   const u = (i) => dv.getUint32(4 + 4 * i, true);
   const seq = u(0), n = u(1), code = u(2), nl = u(3), ph = u(4), pw = u(5), flags = u(6), tag = u(7), nBase = u(8);
+  if ((flags & 2) && app.st?.ready) return; // a preview that the session's own frames have overtaken
   let off = 48;
   let rad;
   if (code === 2) { rad = halfToFloat(new Uint16Array(buf, off, n * 3)); off += n * 6; off += (4 - (off % 4)) % 4; } else { rad = new Float32Array(buf, off, n * 3); off += n * 12; }
@@ -264,9 +288,10 @@ function onFrame(buf) {
   env.half = half;
   if (app.backdrop === "envmap" || !app.painting) viewer.setEnvPreview(ph, pw, half);
   if (!viewer.setRadiance(rad)) app.pendingRadiance = new Float32Array(rad);
+  else if (flags & 2) previewDrawn();
   else {
     if (app.awaitingFirstFrame) { app.awaitingFirstFrame = false; $("loading").hidden = true; }
-    if (!stats.ready) viewer.nextFrame().then(() => { stats.ready = true; document.body.dataset.ready = "1"; });
+    if (!stats.ready && app.st?.ready) viewer.nextFrame().then(() => { stats.ready = true; document.body.dataset.ready = "1"; });
   }
   stats.frames++; stats.lastFrame = performance.now(); stats.seq = seq;
   if (app.hover) updateReadout(); // the radiance under the cursor changed
