@@ -314,17 +314,16 @@ def compare_figure(ev: Evaluation, path=None, vmax: float = 0.2) -> bytes:
     With a reference under the original env map (``ev.arrays["original"]``) a second row shows
     it, the shadow region (outlined on the PRT image) and the per-pixel error of PRT against it."""
     import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.ticker
+    from matplotlib.figure import Figure  # no pyplot: its import and figure manager cost a start-up ~1 s
 
     s = ev.summary
     im = s["image"]
     prt, ref = display_images(ev)
     orig = ev.arrays.get("original")
     rows = 2 if orig is not None else 1
-    fig, axs = plt.subplots(rows, 3, figsize=(13.2, 4.6 * rows), gridspec_kw={"width_ratios": [1, 1, 1.2]},
-                            squeeze=False)
+    fig = Figure(figsize=(13.2, 4.6 * rows))
+    axs = fig.subplots(rows, 3, gridspec_kw={"width_ratios": [1, 1, 1.2]}, squeeze=False)
     ax = axs[0]
     ax[0].imshow(prt)
     ax[0].set_title(f"PRT (ibrush)  {s['engine']['t_srbfs']} T / {s['engine']['l_srbfs']} L-SRBFs\n"
@@ -375,8 +374,7 @@ def compare_figure(ev: Evaluation, path=None, vmax: float = 0.2) -> bytes:
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
+    fig.savefig(buf, format="png", dpi=100)  # (Agg: a Figure without pyplot prints through it)
     data = buf.getvalue()
     if path is not None:
         atomic_write(path, data)
