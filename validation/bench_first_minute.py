@@ -17,9 +17,13 @@ The waits (``--one open32k`` runs the first in this process and prints its stage
 
 * ``open32k`` -- what the web app does when the page opens the 32k-vertex rough-plastic scan: its scene
   loader in a worker thread (the scene read and prepared, then the preview frame: ``shaded_s``; the
-  visibility, coarse first when none is stored, and the transfer engine), the session attached and its
+  visibility, coarse first when none is stored, and the transfer engine; BLAS on the server's threads), the
+  session attached and its
   first radiance frame (``first_prt_s``), then, after a coarse start, the session moved onto the full
   visibility and its frame (``prt_s``). Times from the process' start.
+* ``restart`` -- the server restarted on a sessions folder whose last session (one stroke) opened the scan
+  before (:func:`restart`): until that session has its first frame again (``restart_s``) and has taken one
+  more stroke (``paint_s``). Warm only (the caches and the session of the first run).
 * ``check`` -- ``python -m ibrush check scenes/checks.toml`` with the Mitsuba references cached (``--refs DIR``,
   the reference cache, defaults to the user's: run ``ibrush check`` once before); its derived artefacts warm.
 * ``demo`` -- ``python -m ibrush demo`` (:mod:`ibrush.commands.demo`: the statue's strokes solved, compared
@@ -45,7 +49,11 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from ibrush.core.threads import SERVER_BLAS_THREADS, limit_blas_threads  # noqa: E402
+from ibrush.geometry.camera import from_request  # noqa: E402
+from ibrush.web import painting  # noqa: E402
 from ibrush.web.catalog import SceneCatalog  # noqa: E402
+from ibrush.web.server import create_app  # noqa: E402  (the restarted server's imports)
 from ibrush.web.runtime import SceneLoader  # noqa: E402
 from ibrush.web.state import WebSession  # noqa: E402
 
@@ -56,7 +64,7 @@ except ImportError:  # a baseline tree from before the preview
 from validation.bench_solver import scan_spec  # noqa: E402  (with -P: the tree on PYTHONPATH, the baseline's own)
 
 ROOT = Path(__file__).resolve().parents[1]
-WAITS = ("open32k", "check", "demo")
+WAITS = ("open32k", "restart", "check", "demo")
 
 
 # --------------------------------------------------------------------------- one wait, in this process
@@ -64,6 +72,7 @@ def open32k() -> dict:
     """Open the 32k scan as the web app does (its :class:`~ibrush.web.runtime.SceneLoader` in a worker thread, a
     new session attached when it is loaded, its first radiance frame); stage times (s from process start)."""
     out = {"import_s": time.perf_counter() - T0}
+    limit_blas_threads(SERVER_BLAS_THREADS)  # as ``ibrush serve`` does before it loads anything
     tmp = Path(tempfile.mkdtemp(prefix="ibrush-first-"))
     try:
         spec, out["scene"] = scan_spec(tmp)
@@ -97,10 +106,58 @@ def open32k() -> dict:
     return out
 
 
+def _paint(web) -> None:
+    """One diffuse stroke on the session (the page's paint request, without HTTP): at the vertex that faces
+    the session's camera most, a warm colour, re-solved."""
+    sc = web.loaded.scene
+    cam = from_request(web.camera)
+    to_eye = np.asarray(cam.origin, float)[None] - sc.vertices
+    i = int(np.argmax(np.einsum("ij,ij->i", sc.normals, to_eye / np.linalg.norm(to_eye, axis=1, keepdims=True))))
+    web.stroke_counter += 1
+    st = painting.new_stroke(sc, str(web.stroke_counter), "diffuse", np.array([0.9, 0.5, 0.3]), 20,
+                             sc.vertices[i:i + 1].astype(float), cam)
+
+    def edit(doc):
+        doc.strokes.append(st)
+        web.solve(doc)
+    web.apply(f"paint diffuse stroke {st.id}", edit)
+
+
+def restart() -> dict:
+    """A server restarted on the sessions folder ``$IBRUSH_FIRST_SESSIONS`` (``ibrush serve``'s app: its
+    imports, the preload of the last session's scene) until that session paints again: it is opened, gets
+    its first radiance frame (``restart_s``) and takes one more stroke, solved (``paint_s``). The folder's
+    first run makes the session (one stroke) and reports nothing."""
+    out = {"import_s": time.perf_counter() - T0}
+    limit_blas_threads(SERVER_BLAS_THREADS)
+    root = Path(os.environ["IBRUSH_FIRST_SESSIONS"])
+    root.mkdir(parents=True, exist_ok=True)
+    spec, out["scene"] = scan_spec(root)  # the same scene file every run (the session names it)
+    state = create_app(SceneCatalog(extra=[spec]), root / "sessions", "arg:0").state.ibrush
+    state.preload()
+    recent = state.recent(1)
+    web = state.create("arg:0") if not recent else state.get(recent[0]["id"])
+    p = state.loader.progress("arg:0")
+    while (not p.done or getattr(p, "refining", False)) and not p.error:  # (the first run casts: the full one)
+        time.sleep(0.005)
+    if p.error:
+        raise RuntimeError(p.error)
+    web.attach(state.loader.get("arg:0"))
+    web.frame(fresh=True)
+    out["restart_s"] = time.perf_counter() - T0
+    _paint(web)
+    web.frame()
+    out["paint_s"] = time.perf_counter() - T0
+    out["strokes"] = len(web.doc.strokes)
+    if recent:
+        web.undo()  # the next run finds the same session (one stroke)
+    return out if recent else {}
+
+
 # --------------------------------------------------------------------------- many runs, fresh processes
 def _run(name: str, tree: Path, cache: Path, refs: str | None) -> dict:
     """One wait as a fresh process of ``tree``: its stage times and ``wall_s``, the whole process."""
-    env = dict(os.environ, PYTHONPATH=str(tree), IBRUSH_CACHE=str(cache))
+    env = dict(os.environ, PYTHONPATH=str(tree), IBRUSH_CACHE=str(cache), IBRUSH_FIRST_SESSIONS=str(cache / "restart"))
     if refs:
         env["IBRUSH_REFERENCE_CACHE"] = refs
     out_dir = Path(tempfile.mkdtemp(prefix="ibrush-first-out-"))
@@ -116,7 +173,7 @@ def _run(name: str, tree: Path, cache: Path, refs: str | None) -> dict:
         wall = time.perf_counter() - t
         if p.returncode != 0:
             raise RuntimeError(f"{name} in {tree} failed (exit {p.returncode}):\n{p.stderr[-2000:]}")
-        if name == "open32k":
+        if name in ("open32k", "restart"):
             stages = json.loads(p.stdout.strip().splitlines()[-1])
         elif name == "demo" and (out_dir / "demo.json").exists():  # (an older tree's demo writes none)
             d = json.loads((out_dir / "demo.json").read_text())
@@ -139,10 +196,11 @@ def measure(runs: int = 3, baseline: Path | None = None, refs: str | None = None
     results: dict = {}
     try:
         for t, tree in trees.items():  # fill each tree's warm cache (and its own kernel caches) once
-            for wait in ("open32k", "demo"):
+            for wait in ("open32k", "restart", "check", "demo"):  # (restart's first run makes its session)
                 if wait in waits:
                     _run(wait, tree, warm[t], None if wait == "demo" else refs)
-        for wait, cold in (("open32k", True), ("open32k", False), ("check", False), ("demo", True), ("demo", False)):
+        for wait, cold in (("open32k", True), ("open32k", False), ("restart", False), ("check", False), ("demo", True),
+                           ("demo", False)):
             if wait not in waits:
                 continue
             label = f"{wait} {'cold' if cold else 'warm'}"
@@ -168,7 +226,8 @@ def summary(results: dict) -> list[dict]:
     """One row per wait and figure: medians of each tree and the paired median ratio after / before."""
     rows = []
     for label, by_tree in results.items():
-        keys = [k for k in ("shaded_s", "first_prt_s", "prt_s", "wall_s", "cpu_s") if k in by_tree["after"][0]]
+        keys = [k for k in ("shaded_s", "first_prt_s", "prt_s", "restart_s", "paint_s", "wall_s", "cpu_s")
+                if k in by_tree["after"][0]]
         for k in keys:
             row = {"wait": label, "figure": k}
             for t, runs in by_tree.items():
@@ -189,7 +248,8 @@ def markdown(rows: list[dict], runs: int) -> list[str]:
         before = f"{r['before']:.2f}" if "before" in r else "–"
         ratio = f"{r['ratio']:.2f}" if "ratio" in r else "–"
         md.append(f"| {r['wait']} | {r['figure']} | {before} | {r['after']:.2f} | {ratio} |")
-    md += ["", "`shaded_s`: the page is sent a shaded model (the unshadowed preview frame; before it, the first "
+    md += ["", "`restart_s` / `paint_s`: the restarted server's last session has its first frame / has taken a "
+           "stroke; `shaded_s`: the page is sent a shaded model (the unshadowed preview frame; before it, the first "
            "PRT frame); `first_prt_s`: the first PRT frame (on coarse visibility when nothing is cached); "
            "`prt_s`: the PRT frame on the full visibility; `wall_s`: the whole process; `cpu_s` (the demo): "
            "the CPU seconds of its work (the Blender child included, imports not); times from the process' start."]
@@ -198,7 +258,7 @@ def markdown(rows: list[dict], runs: int) -> list[str]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m validation.bench_first_minute", description=__doc__.split("\n")[0])
-    ap.add_argument("--one", choices=["open32k"], help="run one wait in this process and print its stage times")
+    ap.add_argument("--one", choices=["open32k", "restart"], help="run one wait in this process and print its stage times")
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--baseline", type=Path, help="a checkout of an earlier commit, timed in turn with this one")
     ap.add_argument("--refs", help="the Mitsuba reference cache for the check (default: the user's)")
@@ -206,7 +266,7 @@ def main(argv=None) -> int:
     ap.add_argument("--waits", default=",".join(WAITS), help=f"comma-separated subset of {','.join(WAITS)}")
     args = ap.parse_args(argv)
     if args.one:
-        print(json.dumps(open32k()))
+        print(json.dumps(open32k() if args.one == "open32k" else restart()))
         return 0
     waits = tuple(w for w in args.waits.split(",") if w)
     if set(waits) - set(WAITS):
