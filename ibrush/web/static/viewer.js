@@ -391,6 +391,15 @@ export class Viewer extends EventTarget {
     this.requestRender();
   }
 
+  /** The parts' BRDFs of a session's full mesh payload, the mesh itself kept (a preview's payload,
+   * drawn while the scene loads, is the same mesh without them). */
+  setMaterialsFromPayload(buffer) {
+    const head = new DataView(buffer, 0, 12);
+    const n = head.getUint32(4, true), m = head.getUint32(8, true);
+    this._setMaterials(buffer, 12 + 28 * n + 12 * m);
+    this.requestRender();
+  }
+
   /** The parts' BRDFs after the mesh (docs/web-app.md "Wire formats"), from byte ``off`` of the mesh
    * payload: uParts (n_parts x 2 texels: Lambertian RGB and slot; cell-centred) and uBrdf (the tables
    * stacked along theta_h, half float, trilinear). A payload without them: every part takes the
