@@ -73,5 +73,10 @@ def test_the_model_is_drawn_before_the_session_is_ready(context, gated):
     pg.wait_for_function("window.ibrushStats.ready", timeout=60_000)
     pg.wait_for_function("document.getElementById('loading').hidden", timeout=60_000)
     shot(pg, "preview_then_ready")
+    # the preview's mesh had no BRDFs; the ready session's payload brings them (the sphere: one Lambertian part,
+    # so its suns are shaded at the pixel, slot -1, not left per vertex)
+    pg.wait_for_function("window.ibrushViewer.partRows.length > 0", timeout=30_000)
+    rows = pg.evaluate("Array.from(window.ibrushViewer.partRows)")
+    assert len(rows) == 4 and rows[3] == -1 and min(rows[:3]) > 0, rows
     assert errors == []
     pg.close()

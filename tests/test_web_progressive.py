@@ -68,7 +68,8 @@ def test_preview_then_coarse_then_full(tmp_path, gates):
             assert s.loaded.engine.visibility.factor == 4
             stroke = paint(c, sid, st)  # the coarse session paints
             coarse_rad = s.radiance().copy()
-            assert c.get(f"/api/sessions/{sid}/mesh").content == r.content
+            full_mesh = c.get(f"/api/sessions/{sid}/mesh").content  # the same mesh, the parts' BRDFs after it
+            assert full_mesh.startswith(r.content) and len(full_mesh) > len(r.content)
             gates["full"].set()
             st = _until(lambda: (lambda s: s if not s["scene"]["refining"] else None)(
                 c.get(f"/api/sessions/{sid}").json()))
