@@ -205,7 +205,9 @@ async function applyState(st) {
   }
   if (st.scene && app.meshHash === st.scene.mesh_hash && app.meshFromPreview === app.meshHash) {
     app.meshFromPreview = null; // the preview's mesh has no BRDFs: the session's payload brings them
-    sapi("GET", "/mesh", undefined, { raw: true }).then((r) => r.arrayBuffer()).then((b) => viewer.setMaterialsFromPayload(b));
+    // the page counts as ready (ibrushStats.ready) once they are in
+    app.materials = sapi("GET", "/mesh", undefined, { raw: true }).then((r) => r.arrayBuffer())
+      .then((b) => viewer.setMaterialsFromPayload(b)).catch((e) => toast(`the materials could not be loaded: ${e.message || e}`, "error"));
   }
   if (app.firstCamera && st.camera) { app.firstCamera = false; viewer.setCamera(st.camera); }
   viewer.setToneMap(st.tonemap);
@@ -298,7 +300,7 @@ function onFrame(buf) {
   else if (flags & 2) previewDrawn();
   else {
     if (app.awaitingFirstFrame) { app.awaitingFirstFrame = false; $("loading").hidden = true; }
-    if (!stats.ready && app.st?.ready) viewer.nextFrame().then(() => { stats.ready = true; document.body.dataset.ready = "1"; });
+    if (!stats.ready && app.st?.ready) Promise.resolve(app.materials).then(() => viewer.nextFrame()).then(() => { stats.ready = true; document.body.dataset.ready = "1"; });
   }
   stats.frames++; stats.lastFrame = performance.now(); stats.seq = seq;
   if (app.hover) updateReadout(); // the radiance under the cursor changed
