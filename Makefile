@@ -49,8 +49,11 @@ setup: system-packages $(STAMP) $(WEB)/node_modules/.package-lock.json $(BLENDER
 demo: setup
 	$(PY) -m ibrush demo
 
+# the suite on TEST_WORKERS pytest-xdist workers, one test file per worker at a time (a file's module
+# fixtures, servers and browsers stay in one process): 2 cores ran it in 7.7 min, one worker in ~14
+TEST_WORKERS ?= 2
 test: setup
-	$(PY) -m pytest -q -ra --durations=30
+	$(PY) -m pytest -q -ra --durations=30 -n $(TEST_WORKERS) --dist loadfile
 
 test-fast: setup
 	$(PY) -m pytest -q -ra -m "not slow and not browser"

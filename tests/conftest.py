@@ -21,6 +21,25 @@ def shared_file(*parts) -> Path:
     return p
 
 
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(items):
+    """Every test has a node id of its own. schemathesis's items (one per API operation) carry the
+    operation in their name but share one node id; the suite runs on two pytest-xdist workers, and the
+    controller, which tracks tests by node id, counted 36 of them as one (35 silently not reported).
+    Their ids get the name back; any other duplicate stops the collection."""
+    from _pytest.nodeid import NodeId  # pytest 9's structured ids (pinned in pyproject.toml)
+
+    for item in items:
+        if type(item).__name__ == "SchemathesisFunction" and not item.nodeid.endswith(item.name):
+            item._id = NodeId.parse(f"{item.parent.nodeid}::{item.name}")
+    seen: dict[str, int] = {}
+    for item in items:
+        seen[item.nodeid] = seen.get(item.nodeid, 0) + 1
+    dup = sorted(k for k, n in seen.items() if n > 1)
+    if dup:
+        raise pytest.UsageError(f"{len(dup)} test node ids are not unique (xdist would run one of each): {dup[:5]}")
+
+
 CHROMIUM = "/usr/bin/chromium"
 
 

@@ -255,8 +255,11 @@ async function loadPreview(p) {
   if (app.meshHash === hash || app.previewHash === hash) return;
   app.previewHash = hash;
   const res = await sapi("GET", "/mesh", undefined, { raw: true });
-  if (app.st?.ready || app.meshHash) return; // the session got there first
-  viewer.setMesh(await res.arrayBuffer());
+  const buf = await res.arrayBuffer();
+  // the session got there first (checked after the last await: had the body been read after the check,
+  // the ready session's mesh could be set first and replaced by this one, drawn blank until the next frame)
+  if (app.st?.ready || app.meshHash) return;
+  viewer.setMesh(buf);
   app.meshHash = hash;
   app.meshFromPreview = hash; // without the parts' BRDFs: fetched again once the session is ready
   const cam = app.st?.camera || p.camera;
