@@ -46,13 +46,16 @@ def serve_app(root, scene: str = WEB_SCENE, *, catalog=None, raise_server_except
         yield client
 
 
-def wait_ready(client, sid, timeout: float = 240, *, failed_ok: bool = False) -> dict:
+def wait_ready(client, sid, timeout: float = 240, *, failed_ok: bool = False, refined: bool = True) -> dict:
     """The state of session ``sid`` once its scene has loaded (polled every 0.1 s). A load that
-    fails is an ``AssertionError`` naming the error, or with ``failed_ok`` the state saying so."""
+    fails is an ``AssertionError`` naming the error, or with ``failed_ok`` the state saying so.
+    With ``refined`` (default) also once the session is on the full visibility: a scene with none
+    stored opens first on a coarse cast (``scene.refining``, 1-2 % from the full radiance), and a test
+    on a fresh clone's empty cache would otherwise compare that with the full engine."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         st = client.get(f"/api/sessions/{sid}").json()
-        if st.get("ready"):
+        if st.get("ready") and not (refined and (st.get("scene") or {}).get("refining")):
             return st
         error = (st.get("progress") or {}).get("error")
         if error and failed_ok:

@@ -47,7 +47,10 @@ class Server:
 
 
 def wait_page_ready(pg, timeout=180_000):
-    pg.wait_for_function("window.ibrushStats && window.ibrushStats.ready", timeout=timeout)
+    """Until the page has drawn its session's first frame and the session is on the full visibility
+    (not the coarse cast a scene with none stored opens on first: what a test measures then stays)."""
+    pg.wait_for_function("window.ibrushStats && window.ibrushStats.ready && window.ibrushApp.st"
+                         " && !(window.ibrushApp.st.scene && window.ibrushApp.st.scene.refining)", timeout=timeout)
     pg.wait_for_timeout(300)
 
 

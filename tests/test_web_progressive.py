@@ -62,7 +62,7 @@ def test_preview_then_coarse_then_full(tmp_path, gates):
             assert (pre["radiance"] > 0).any() and np.isfinite(pre["radiance"]).all()
             assert c.post(f"/api/sessions/{sid}/undo").status_code == 409  # still not ready: refused
             gates["coarse"].set()
-            st = wait_ready(c, sid, 60)
+            st = wait_ready(c, sid, 60, refined=False)
             assert st["scene"]["refining"] and st["progress"]["refining"]
             s = c.app.state.ibrush.sessions[sid]
             assert s.loaded.engine.visibility.factor == 4

@@ -102,7 +102,9 @@ def served_page(spec: str, viewport=(1280, 800), ready_timeout_ms: int = 600_000
                 chromium: str = "/usr/bin/chromium"):
     """``ibrush serve SPEC`` in a subprocess on a free local port (sessions in a temporary folder,
     its output in ``serve.log`` beside them, :func:`start_server`) and headless Chromium (Playwright)
-    on the page, waited until the page says it is ready (``window.ibrushStats.ready``).
+    on the page, waited until the page says it is ready (``window.ibrushStats.ready``) and its session is
+    on the full visibility (a scene with none stored opens first on a coarse cast, ``scene.refining``:
+    what a caller measures or screenshots would otherwise change under it).
 
     Yields ``(page, url, errors)``: the Playwright page (``viewport`` = (width, height) CSS pixels),
     ``http://127.0.0.1:PORT`` and the list collecting the page's uncaught errors. On exit the
@@ -122,7 +124,9 @@ def served_page(spec: str, viewport=(1280, 800), ready_timeout_ms: int = 600_000
                     errors: list[str] = []
                     pg.on("pageerror", lambda e: errors.append(str(e)))
                     pg.goto(url + "/")
-                    pg.wait_for_function("window.ibrushStats && window.ibrushStats.ready", timeout=ready_timeout_ms)
+                    pg.wait_for_function("window.ibrushStats && window.ibrushStats.ready && window.ibrushApp.st && "
+                                         "!(window.ibrushApp.st.scene && window.ibrushApp.st.scene.refining)",
+                                         timeout=ready_timeout_ms)
                     yield pg, url, errors
                 finally:
                     b.close()
