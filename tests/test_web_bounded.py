@@ -357,6 +357,18 @@ def test_booleans_and_strings_are_not_numbers(client, path, body):
     assert _state(client, sid) == before
 
 
+def test_an_integer_written_as_a_whole_float_is_an_integer(client):
+    """JSON Schema's "integer" takes 64.0 (schemathesis's positive-data check sent such cameras and the
+    strict server refused them with a 422); 64.5 and true are still refused."""
+    sid, st = open_session(client, SCENE)
+    cam = {**st["camera"], "width": 64.0, "height": 48.0}
+    assert client.put(f"/api/sessions/{sid}/camera", json={"camera": cam, "tag": 3.0}).status_code == 200
+    assert client.get(f"/api/sessions/{sid}").json()["camera"]["width"] == 64
+    for bad in (64.5, True):
+        r = client.put(f"/api/sessions/{sid}/camera", json={"camera": {**cam, "width": bad}})
+        assert r.status_code == 422 and "camera.width" in r.json()["error"], r.text
+
+
 # ----------------------------------------------------------------------------- messages a user can act on
 def _png_header(w, h) -> bytes:
     """The start of a PNG of ``w x h`` pixels (signature and IHDR: what an image library reads first)."""

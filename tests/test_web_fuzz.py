@@ -16,6 +16,8 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
+from schemathesis.specs.openapi.checks import positive_data_acceptance, response_schema_conformance  # noqa: E402
+
 from apptools import make_app, open_session, serving, session_state, wait_ready  # noqa: E402
 from ibrush.web.models import EXAMPLE_STROKE  # noqa: E402
 
@@ -77,6 +79,15 @@ def test_every_operation_answers_without_5xx(case, fuzzed):
         case.path_parameters["sid"] = sid
     before = _state(client, sid)
     response = case.call()
+    # every check of a schemathesis run (no 5xx; status code, content type, headers and body as the
+    # schema declares them) but the positive-data one, which also fails where the server refuses what no
+    # JSON Schema can state (an unknown stroke id, a camera whose origin is its target, an unreadable
+    # upload: python -m validation.schema_checks lists each such answer). An image's body is not JSON
+    # (this module's deserializer hands it on as bytes for the links): its content type is checked
+    excluded = [positive_data_acceptance]
+    if not any(t.startswith("application/json") for t in response.headers.get("content-type", [])):
+        excluded.append(response_schema_conformance)
+    case.validate_response(response, excluded_checks=excluded)
     _check(client, sid, case, response, before)
 
 

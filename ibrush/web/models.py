@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 from ..io.images import MAX_IMAGE_PIXELS  # noqa: F401  (the upload pixel budget)
 
@@ -41,6 +41,20 @@ Gesture = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,48}$")]
 Unit = Annotated[float, Field(allow_inf_nan=False, ge=0.0, le=1.0)]
 
 
+def _integral(v):
+    """A JSON number without a fractional part as the integer it is: JSON Schema's ``"integer"``
+    takes ``64.0`` (schemathesis sends it), so the server does too; a boolean or a string stays
+    what it is and is refused."""
+    return int(v) if isinstance(v, float) and v.is_integer() else v
+
+
+def json_int(**bounds):
+    """An integer field within ``bounds`` (``ge`` / ``lt`` / ...): what the schema's ``"type":
+    "integer"`` with those bounds allows, no more (``64`` and ``64.0``). The validator comes after the
+    bounds, so that they stay the schema's ``minimum`` / ``maximum``."""
+    return Annotated[int, Field(**bounds), BeforeValidator(_integral)]
+
+
 class Strict(BaseModel):
     """No unknown fields, and no type coercion: a boolean is not a number, a string not a number
     (what the schema says, ``"type": "number"``, is what the server takes)."""
@@ -57,8 +71,8 @@ class CameraIn(Strict):
     target: Vec3
     up: Vec3
     fov: Annotated[float, Field(allow_inf_nan=False, ge=1.0, le=170.0)]
-    width: Annotated[int, Field(ge=8, le=8192)]
-    height: Annotated[int, Field(ge=8, le=8192)]
+    width: json_int(ge=8, le=8192)
+    height: json_int(ge=8, le=8192)
 
 
 class NewSessionIn(Strict):
@@ -67,7 +81,7 @@ class NewSessionIn(Strict):
 
 class ViewIn(Strict):
     camera: CameraIn
-    tag: Annotated[int, Field(ge=0, lt=2**32)] = 0
+    tag: json_int(ge=0, lt=2**32) = 0
 
 
 class ToneIn(Strict):
@@ -155,7 +169,7 @@ class StrokeMoveIn(Strict):
 class SurfacePointIn(Strict):
     """A point inside a triangle: face index and barycentric weights of its three vertices."""
 
-    face: Annotated[int, Field(ge=0, lt=2**31)]
+    face: json_int(ge=0, lt=2**31)
     bary: Annotated[list[Annotated[float, Field(allow_inf_nan=False, ge=-0.01, le=1.01)]],
                     Field(min_length=3, max_length=3)]
 
