@@ -22,16 +22,26 @@ import re
 import sys
 import tempfile
 import time
+import warnings
 
-#: the checks whose failures say the schema is looser than the server only where a JSON Schema could
-#: say more (see the module docstring)
+import schemathesis
+from hypothesis import HealthCheck, given, settings
+
+from ibrush.web.catalog import SceneCatalog
+from ibrush.web.server import create_app
+
+with warnings.catch_warnings():  # starlette's notice about httpx vs httpx2
+    warnings.simplefilter("ignore")
+    from fastapi.testclient import TestClient
+
+#: the positive-data check: it also fails where the server refuses what no JSON Schema can state (the
+#: module docstring), so its failures are listed with the server's answers and do not fail the run
 SEMANTIC = "ST202"
 
 
 def _check_operation(op, sid: str, examples: int, calls, failures) -> None:
     """``examples`` generated requests of ``op`` on session ``sid``, every check of schemathesis's run
     on each; the first failing request's answer per check code kept in ``failures``."""
-    from hypothesis import HealthCheck, given, settings
 
     @settings(max_examples=examples, deadline=None, derandomize=True, database=None,
               suppress_health_check=list(HealthCheck))
@@ -52,16 +62,6 @@ def _check_operation(op, sid: str, examples: int, calls, failures) -> None:
 
 
 def run(examples: int = 10, scene: str = "builtin:sphere") -> dict:
-    import warnings
-
-    import schemathesis
-    with warnings.catch_warnings():  # starlette's notice about httpx vs httpx2
-        warnings.simplefilter("ignore")
-        from fastapi.testclient import TestClient
-
-    from ibrush.web.catalog import SceneCatalog
-    from ibrush.web.server import create_app
-
     failures: dict[str, dict[str, str]] = collections.defaultdict(dict)
     calls = collections.Counter()
     t0 = time.perf_counter()
