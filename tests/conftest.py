@@ -25,8 +25,8 @@ def shared_file(*parts) -> Path:
 def pytest_collection_modifyitems(items):
     """Every test has a node id of its own. schemathesis's items (one per API operation) carry the
     operation in their name but share one node id; the suite runs on two pytest-xdist workers, and the
-    controller, which tracks tests by node id, counted 36 of them as one (35 silently not reported).
-    Their ids get the name back; any other duplicate stops the collection."""
+    controller, which tracks tests by node id, ran one of the 36 (35 operations were never fuzzed, and
+    nothing said so). Their ids get the name back; any other duplicate stops the collection."""
     from _pytest.nodeid import NodeId  # pytest 9's structured ids (pinned in pyproject.toml)
 
     for item in items:
