@@ -208,15 +208,20 @@ class App:
         as there is one, attach the session when the scene is loaded (coarse or full) and move it onto the
         full engine when the coarse one is replaced (:mod:`ibrush.web.runtime`)."""
         last = None
+
+        async def forward(p) -> None:  # each new state of the progress, once
+            nonlocal last
+            pub = p.public()
+            if pub != last:
+                await self.broadcast_json(s.id, {"type": "progress", **pub})
+                last = pub
+
         previewed = False
         while True:
             p = self.loader.progress(s.scene_id)
             if p is None:
                 return
-            pub = p.public()
-            if pub != last:
-                await self.broadcast_json(s.id, {"type": "progress", **pub})
-                last = pub
+            await forward(p)
             if p.error:
                 return
             if not previewed and not s.attached and self.loader.preview(s.scene_id) is not None:
@@ -244,10 +249,7 @@ class App:
             p = self.loader.progress(s.scene_id)
             if p is None or p.error:
                 return
-            pub = p.public()
-            if pub != last:
-                await self.broadcast_json(s.id, {"type": "progress", **pub})
-                last = pub
+            await forward(p)
             full = self.loader.get(s.scene_id)
             if full is not None and not full.refining:
                 async with self.lock(s.id):

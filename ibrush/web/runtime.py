@@ -67,11 +67,11 @@ class Progress:
 
 @dataclass
 class Preview:
-    """What the page draws before the engine exists: the mesh payload and the unshadowed radiance
+    """What the page draws before the engine exists: the mesh payload (no BRDFs yet) and the unshadowed radiance
     ``(n, 3)`` float32 under ``lighting`` (the scene's default preset)."""
 
     scene: object
-    payload: bytes
+    mesh_payload: bytes
     lighting: object
     radiance: np.ndarray
 
@@ -227,6 +227,6 @@ class SceneLoader:
         """Build the engine on ``vis`` and make it the loaded scene (the progress says so first)."""
         if not p.done:
             p.phase, p.fraction, p.message = phase, fraction, "BRDF tables and transfer kernels"
-        loaded = LoadedScene(entry, pv.scene, engine_for(pv.scene, progress=False, visibility=vis), pv.payload)
+        loaded = LoadedScene(entry, pv.scene, engine_for(pv.scene, progress=False, visibility=vis), pv.mesh_payload)
         with self._lock:
             self._loaded[entry.id] = loaded

@@ -45,11 +45,10 @@ async def session_get(state: AppDep, sid: str):
                         "preview: the progress message's mesh_hash says when).")
 async def mesh(state: AppDep, sid: str):
     s = state.get(sid)
-    src = s.loaded or state.loader.preview(s.scene_id)
+    src = s.loaded or state.loader.preview(s.scene_id)  # the preview's has no BRDFs (docs/web-app.md)
     if src is None:
         raise NotReady("the scene is still loading")
-    payload = src.mesh_payload if s.loaded is not None else src.payload
-    return Response(payload, media_type="application/octet-stream",
+    return Response(src.mesh_payload, media_type="application/octet-stream",
                     headers={"Cache-Control": "no-cache", "X-Mesh-Hash": src.scene.mesh_hash})
 
 
