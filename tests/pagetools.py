@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ibrush.web.bench import start_server
+from ibrush.web.bench import PAGE_READY, start_server
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results" / "web"
@@ -49,8 +49,7 @@ class Server:
 def wait_page_ready(pg, timeout=180_000):
     """Until the page has drawn its session's first frame and the session is on the full visibility
     (not the coarse cast a scene with none stored opens on first: what a test measures then stays)."""
-    pg.wait_for_function("window.ibrushStats && window.ibrushStats.ready && window.ibrushApp.st"
-                         " && !(window.ibrushApp.st.scene && window.ibrushApp.st.scene.refining)", timeout=timeout)
+    pg.wait_for_function(PAGE_READY, timeout=timeout)
     pg.wait_for_timeout(300)
 
 

@@ -97,6 +97,12 @@ def stop_server(proc: subprocess.Popen) -> None:
             proc.wait(10)
 
 
+#: true in the page once it has drawn its session's first frame and received a frame of the session on the
+#: full visibility (a scene with none stored opens first on a coarse cast, ``scene.refining``, and the
+#: refined session's first frame replaces what was set on the viewer before it)
+PAGE_READY = "window.ibrushStats && window.ibrushStats.ready && window.ibrushStats.full"
+
+
 @contextlib.contextmanager
 def served_page(spec: str, viewport=(1280, 800), ready_timeout_ms: int = 600_000,
                 chromium: str = "/usr/bin/chromium"):
@@ -124,9 +130,7 @@ def served_page(spec: str, viewport=(1280, 800), ready_timeout_ms: int = 600_000
                     errors: list[str] = []
                     pg.on("pageerror", lambda e: errors.append(str(e)))
                     pg.goto(url + "/")
-                    pg.wait_for_function("window.ibrushStats && window.ibrushStats.ready && window.ibrushApp.st && "
-                                         "!(window.ibrushApp.st.scene && window.ibrushApp.st.scene.refining)",
-                                         timeout=ready_timeout_ms)
+                    pg.wait_for_function(PAGE_READY, timeout=ready_timeout_ms)
                     yield pg, url, errors
                 finally:
                     b.close()

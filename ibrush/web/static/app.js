@@ -276,6 +276,9 @@ function onFrame(buf) {
   const u = (i) => dv.getUint32(4 + 4 * i, true);
   const seq = u(0), n = u(1), code = u(2), nl = u(3), ph = u(4), pw = u(5), flags = u(6), tag = u(7), nBase = u(8);
   if ((flags & 2) && app.st?.ready) return; // a preview that the session's own frames have overtaken
+  // a frame of the session on its full visibility (after a coarse first open, the one sent with the refined state):
+  // what a test or measurement sets on the viewer from then on is not replaced by the refinement's frame
+  if (!(flags & 2) && app.st?.ready && !app.st.scene?.refining) stats.full = true;
   let off = 48;
   let rad;
   if (code === 2) { rad = halfToFloat(new Uint16Array(buf, off, n * 3)); off += n * 6; off += (4 - (off % 4)) % 4; } else { rad = new Float32Array(buf, off, n * 3); off += n * 12; }
