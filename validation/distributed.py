@@ -145,11 +145,17 @@ def execute(store_url: str, task: Task, run_id: str = "", *deps) -> dict:
 
     A computed task also writes ``log/<run_id>/<key>-<random>.json`` (kind, seconds, process), so
     the client counts what was computed, and how often, from the store: a task whose worker died
-    before the client heard of it still counts once, and a finished task computed twice would show."""
+    before the client heard of it still counts once, and a finished task computed twice would show.
+    Before it starts it writes ``log/<run_id>/begun/<key>-<random>.json``: a worker killed after the
+    task's result reached the store but before its log entry did leaves a begun entry and the result,
+    and the task counts as computed once by this run (not as found in the store)."""
     store = Store(store_url)
     if store.exists(task.kind, task.key, task.ext):
         return {"key": task.key, "cached": True}
     setup_process()
+    if run_id:
+        store.put_json(f"log/{run_id}/begun", f"{task.key}-{uuid.uuid4().hex[:8]}",
+                       {"key": task.key, "kind": task.kind, "process": f"{socket.gethostname()}:{os.getpid()}"})
     mod, name = task.fn.split(":")
     fn = getattr(importlib.import_module(mod), name)
 
@@ -164,9 +170,10 @@ def execute(store_url: str, task: Task, run_id: str = "", *deps) -> dict:
     return {"key": task.key, "cached": False, "seconds": seconds, **info}
 
 
-def read_log(store: Store, run_id: str) -> list[dict]:
-    """The computations of run ``run_id`` (see :func:`execute`)."""
-    return [store.get_json(f"log/{run_id}", k) for k in sorted(store.keys(f"log/{run_id}", "json"))]
+def read_log(store: Store, run_id: str, folder: str = "") -> list[dict]:
+    """The computations of run ``run_id`` (see :func:`execute`); ``folder="begun"``: the tasks it began."""
+    kind = f"log/{run_id}/{folder}" if folder else f"log/{run_id}"
+    return [store.get_json(kind, k) for k in sorted(store.keys(kind, "json"))]
 
 
 def _needed(tasks: list[Task], store: Store) -> tuple[list[Task], set]:
@@ -261,9 +268,14 @@ def run_graph(tasks: list[Task], store: Store, *, scheduler: str | None = None, 
     times: dict = {}
     for entry in read_log(store, stats.run_id) if order else []:
         times.setdefault(entry["key"], []).append(float(entry["seconds"]))
+    begun = {e["key"] for e in read_log(store, stats.run_id, "begun")} if order else set()
+    for t in order:  # its worker died between the result's write and the log's: computed once, time unknown
+        if t.key not in times and t.key in begun and store.exists(t.kind, t.key, t.ext):
+            times[t.key] = [float("nan")]
     for key, secs in times.items():
         stats.computed[kinds.get(key, "?")] = stats.computed.get(kinds.get(key, "?"), 0) + 1
-        stats.seconds[key] = secs[-1]
+        if secs[-1] == secs[-1]:  # not NaN (a task whose log entry died with its worker has no time)
+            stats.seconds[key] = secs[-1]
         if len(secs) > 1:
             stats.repeated.append(key)
     for t in order:
