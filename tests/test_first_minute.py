@@ -126,6 +126,7 @@ def test_the_derived_store_is_the_cache_folder_under_the_cache_bound(cache, monk
 
 
 def test_coarse_visibility_is_one_ray_per_transfer_texel_spread_over_its_block():
+    from ibrush.geometry.ray_origins import ray_points
     from ibrush.geometry.raycast import scene_for
 
     sc = scene_of("builtin:teapot")
@@ -133,8 +134,8 @@ def test_coarse_visibility_is_one_ray_per_transfer_texel_spread_over_its_block()
     coarse = visibility.coarse_visibility(sc, 32)
     assert coarse.factor == 4 and coarse.bits.shape == full.bits.shape and coarse.key != full.key
     # each 4 x 4 block holds the one answer of the ray toward the 8 x 8 map's texel centre
-    direct = visibility.cast(sc.vertices, sc.normals, scene_for(sc), cubemap_directions(8)[0], coarse.eps,
-                             progress=False)
+    direct = visibility.cast(ray_points(sc, coarse.eps), sc.normals, scene_for(sc), cubemap_directions(8)[0],
+                             coarse.eps, progress=False)  # from each vertex's ray point, as every vertex ray
     want = np.unpackbits(direct, axis=1, count=384).astype(bool)
     np.testing.assert_array_equal(coarse.fractions(8) == 0, want)
     assert set(np.unique(coarse.fractions(8))) <= {0.0, 1.0}

@@ -38,8 +38,8 @@ ground gets no noise):
 for ``M = SMOOTH_RAYS`` directions ``d_m`` drawn uniformly from the lobe sum's equal-power table
 (:func:`~ibrush.engine.pixel_lights.smooth_table`, ``N`` entries of power ``P_j``), restricted to
 ``p``'s hemisphere (``n``: the interpolated shading normal, ``f`` the part's BRDF at ``p``). ``V(x_i, .)``
-is cast as the visibility bits are (:mod:`ibrush.engine.visibility`: from ``x_i + eps n_i``, ``eps`` = 1e-4
-of the scene's diagonal), so the vertex terms estimate what the per-vertex transfer holds; a vertex the
+is cast as the visibility bits are (:mod:`ibrush.engine.visibility`: from ``q_i + eps n_i``, ``eps`` = 1e-4
+of the scene's diagonal, ``q_i`` the vertex's ray point, :func:`ibrush.geometry.ray_origins.ray_points`), so the vertex terms estimate what the per-vertex transfer holds; a vertex the
 transfer fills from its neighbours (``TransferEngine.buried``) takes ``p``'s own ray and cosine (no
 correction from it). Only Lambertian parts are corrected: the vertex terms take ``p``'s BRDF, which is the
 vertices' own only there (on the gold teapot under sun and sky a glossy correction raised the shadow
@@ -56,6 +56,7 @@ import numpy as np
 
 from ..core.backend import drjit, mitsuba
 from ..core.tonemap import LUMINANCE_WEIGHTS
+from ..geometry.ray_origins import ray_points
 from ..geometry.raycast import mitsuba_mesh
 from ..materials.brdftable import table_coords_dr
 from .pixel_lights import (SMOOTH_RAYS, TABLE_SIZE, part_brdfs, pixel_light, region_table,  # noqa: F401
@@ -77,7 +78,8 @@ class _Setup:
     def __init__(self, lights, brdfs, smooth=None):
         mi, dr = mitsuba(), drjit()
         self.n = len(lights)
-        #: the smooth part's occlusion correction: (dirs, power, size, vertex positions, normals, buried, faces, eps)
+        #: the smooth part's occlusion correction: (dirs, power, size, vertex positions, ray points, normals, buried,
+        #: faces, eps)
         self.smooth = None
         if smooth is not None:
             table, scene, buried = smooth
@@ -85,6 +87,7 @@ class _Setup:
             as3 = lambda a, t: t(np.ascontiguousarray(np.asarray(a).T))  # noqa: E731
             self.smooth = (as3(table.dirs, mi.Vector3f), as3(table.power, mi.Color3f), table.size,
                            as3(np.asarray(scene.vertices, np.float32), mi.Point3f),
+                           as3(ray_points(scene, eps), mi.Point3f),   # where the vertex's own rays start
                            as3(np.asarray(scene.normals, np.float32), mi.Vector3f), mi.Bool(np.asarray(buried, bool)),
                            as3(np.asarray(scene.faces, np.uint32), mi.Vector3u), float(eps))
         self.quad = []
@@ -136,11 +139,12 @@ def _make_integrator_class():
     def smooth_correction(scene, sampler, si, valid, brdf, smooth):
         """The smooth part's occlusion at the hit minus its barycentric interpolation from the hit
         triangle's vertices, as RGB radiance (module docstring, "The smooth part")."""
-        dirs, power, size, pos, nrm, buried, faces, eps = smooth
+        dirs, power, size, pos, org, nrm, buried, faces, eps = smooth
         tri = dr.gather(mi.Vector3u, faces, si.prim_index, valid)
         P = [dr.gather(mi.Point3f, pos, tri[i], valid) for i in range(3)]
         N = [dr.gather(mi.Vector3f, nrm, tri[i], valid) for i in range(3)]
         B = [dr.gather(mi.Bool, buried, tri[i], valid) for i in range(3)]
+        O = [dr.gather(mi.Point3f, org, tri[i], valid) for i in range(3)]
         e1, e2, q = P[1] - P[0], P[2] - P[0], si.p - P[0]
         d11, d12, d22 = dr.dot(e1, e1), dr.dot(e1, e2), dr.dot(e2, e2)
         q1, q2 = dr.dot(q, e1), dr.dot(q, e2)
@@ -161,7 +165,7 @@ def _make_integrator_class():
             for i in range(3):   # a buried vertex has its neighbours' radiance: count it as the hit's own ray
                 cos_i = dr.select(B[i], wl.z, dr.dot(N[i], d))
                 up = ok & (cos_i > 0)
-                hit = dr.select(B[i], hit_p, scene.ray_test(mi.Ray3f(P[i] + eps * N[i], d), up & ~B[i]))
+                hit = dr.select(B[i], hit_p, scene.ray_test(mi.Ray3f(O[i] + eps * N[i], d), up & ~B[i]))
                 x -= dr.select(up & ~hit, bary[i] * cos_i, 0.0)
             acc += dr.select(ok, c * x, 0.0)
         return acc * (1.0 / SMOOTH_RAYS)

@@ -48,6 +48,7 @@ import numpy as np
 from ..core.backend import drjit, mitsuba
 from ..core.cache import bounded_cache, memoize
 from ..geometry import sphere
+from ..geometry.ray_origins import ray_points
 from ..geometry.raycast import hemisphere_ray_test, scene_for
 from ..lighting.sharp import SharpLight, cap_directions
 from .transfer import _JitLookup, brdf_components
@@ -468,7 +469,7 @@ class SharpEngine:
 def cast_weights(scene, dirs, eps: float, rows=None, mi_scene=None, compact: bool = False) -> np.ndarray:
     """``V(x, d) max(0, n . d)`` for every vertex (or only ``rows``; the others are 0) and direction:
     ``(n_vertices, len(dirs))`` float32, or ``(len(rows), len(dirs))`` with ``compact``. Rays from
-    ``x + eps n`` are cast with Mitsuba ``ray_test`` (only those above the tangent plane) by
+    ``q + eps n`` (``q`` the vertex's ray point, :func:`ibrush.geometry.ray_origins.ray_points`) are cast with Mitsuba ``ray_test`` (only those above the tangent plane) by
     :func:`ibrush.geometry.raycast.hemisphere_ray_test`, reduced inside Dr.Jit (MITSUBA.md section 1)."""
     mi, dr = mitsuba(), drjit()
     ms = mi_scene if mi_scene is not None else scene_for(scene)
@@ -478,7 +479,7 @@ def cast_weights(scene, dirs, eps: float, rows=None, mi_scene=None, compact: boo
     out = np.zeros((len(rows) if compact else n, nd), np.float32)
     if len(rows) == 0 or nd == 0:
         return out
-    for s, e, idx, cos, hit in hemisphere_ray_test(ms, scene.vertices[rows], scene.normals[rows], dirs, eps):
+    for s, e, idx, cos, hit in hemisphere_ray_test(ms, ray_points(scene, eps)[rows], scene.normals[rows], dirs, eps):
         if idx is None:   # no direction above any of these vertices' tangent planes: all 0
             continue
         w = dr.zeros(mi.Float, (e - s) * nd)

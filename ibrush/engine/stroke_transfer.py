@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.cache import bounded_cache
+from ..geometry.ray_origins import ray_points
 from ..geometry.raycast import scene_for
 from ..geometry.sphere import cubemap_directions, tangent_frame
 from ..materials.brdftable import eval_mitsuba as _eval_mitsuba
@@ -70,7 +71,7 @@ class StrokeTransfer:
         D = len(dirs)
         P = sc.vertices[ids].astype(np.float64)
         N = sc.normals[ids].astype(np.float64)
-        bits = cast(P, N, scene_for(sc), dirs, self.eps, progress=False)
+        bits = cast(ray_points(sc, self.eps)[ids], N, scene_for(sc), dirs, self.eps, progress=False)
         vis = 1.0 - np.unpackbits(bits, axis=1, count=D).astype(np.float32)
         wo = np.asarray(eye, np.float64)[None] - P
         wo /= np.linalg.norm(wo, axis=1, keepdims=True)

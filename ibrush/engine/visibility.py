@@ -5,7 +5,8 @@
 blocked. Rays are cast with Mitsuba's ``ray_test`` (LLVM variant) by
 :func:`ibrush.geometry.raycast.hemisphere_ray_test`, built inside Dr.Jit with gathers so no ``n x D``
 arrays exist in numpy. Each ray starts at
-``p + eps n`` (``eps`` = 1e-4 of the bounding-box diagonal by default). Directions below the
+``q + eps n`` (``eps`` = 1e-4 of the bounding-box diagonal by default; ``q`` the vertex's ray point,
+:func:`ibrush.geometry.ray_origins.ray_points`: the vertex itself except where it touches a surface from behind). Directions below the
 vertex's tangent plane (``d . n <= 0``) are not cast: the transfer's ``max(0, n . d)`` zeroes them,
 so they are stored as blocked, which halves the work.
 
@@ -29,10 +30,11 @@ from tqdm import tqdm
 from ..core.backend import drjit, mitsuba
 from ..core.cache import memoize
 from ..core.store import derived_store
+from ..geometry.ray_origins import ray_points, rule_key
 from ..geometry.raycast import hemisphere_ray_test, scene_for
 from ..geometry.sphere import cubemap_directions
 
-FORMAT_VERSION = 3  # 3: an entry of the content store (2: a file of its own)
+FORMAT_VERSION = 4  # 4: rays from geometry.ray_origins' ray points; 3: an entry of the content store (2: a file)
 log = logging.getLogger(__name__)
 
 
@@ -114,7 +116,7 @@ def cache_key(scene, resolution: int, eps: float) -> str:
     h.update(np.ascontiguousarray(scene.vertices, np.float32).tobytes())
     h.update(np.ascontiguousarray(scene.faces, np.int32).tobytes())
     h.update(np.ascontiguousarray(scene.normals, np.float32).tobytes())
-    h.update(f"v{FORMAT_VERSION}-res{resolution}-eps{eps:.9g}".encode())
+    h.update(f"v{FORMAT_VERSION}-rp{rule_key()}-res{resolution}-eps{eps:.9g}".encode())
     return h.hexdigest()[:32]
 
 
@@ -179,7 +181,7 @@ def compute_visibility(scene, resolution: int = 32, eps: float | None = None, *,
             log.warning(note)
     t0 = time.perf_counter()
     dirs, _ = cubemap_directions(resolution)
-    bits = cast(scene.vertices, scene.normals, scene_for(scene), dirs, eps, progress=progress, callback=callback)
+    bits = cast(ray_points(scene, eps), scene.normals, scene_for(scene), dirs, eps, progress=progress, callback=callback)
     seconds = time.perf_counter() - t0
     if store is not None:
         store.put_arrays("visibility", key, {"bits": bits, "key": np.array(key), "resolution": np.array(resolution),
@@ -202,7 +204,7 @@ def coarse_visibility(scene, resolution: int = 32, factor: int = 4, eps: float |
     key = cache_key(scene, R, eps) + f"-coarse{f}"
     t0 = time.perf_counter()
     r = R // f
-    few = cast(scene.vertices, scene.normals, scene_for(scene), cubemap_directions(r)[0], eps, progress=progress,
+    few = cast(ray_points(scene, eps), scene.normals, scene_for(scene), cubemap_directions(r)[0], eps, progress=progress,
                desc="coarse visibility")
     n = scene.n_vertices
     bits = np.empty((n, (6 * R * R + 7) // 8), np.uint8)

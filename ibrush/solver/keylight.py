@@ -50,6 +50,7 @@ from ..core.threads import SOLVER_BLAS_THREADS, blas_threads
 from ..engine.stroke_transfer import StrokeTransfer, _diffuse_albedo
 from ..engine.visibility import cast
 from ..geometry import sphere
+from ..geometry.ray_origins import ray_points
 from ..geometry.raycast import scene_for
 from ..lighting import srbf
 from ..lighting.model import Lighting
@@ -118,7 +119,7 @@ class KeyLightSearch:
         D = np.asarray(directions, np.float64).reshape(-1, 3)
         N = sc.normals[ids].astype(np.float64)
         eps = 1e-4 * sc.bbox_diagonal()
-        bits = cast(sc.vertices[ids], N, scene_for(sc), D, eps, progress=False)
+        bits = cast(ray_points(sc, eps)[ids], N, scene_for(sc), D, eps, progress=False)
         vis = 1.0 - np.unpackbits(bits, axis=1, count=len(D)).astype(np.float64)
         return vis * np.maximum(N @ D.T, 0.0)
 
