@@ -333,6 +333,32 @@ def run_machine(client, root, examples: int, steps: int, database=None, counts=N
         suppress_health_check=list(HealthCheck)))
 
 
+def test_an_undone_and_redone_multiscale_stroke_then_another_agree(client, session_root):
+    """The sequence hypothesis found (and shrank) on 2026-12-22: the multi-scale solver warm-started each
+    solve from the last one's working set, so after paint, undo, redo the next stroke's solve started
+    elsewhere than the saved session's fresh solve and two neighbouring lobes differed by 0.1 % of the
+    largest coefficient (the problem is flat: 13,608 columns, two strokes). Replayed step by step here so
+    that it runs on every checkout, not only where hypothesis's example database kept it."""
+    s = machine(client, session_root)()
+    s.one_truth()
+    s.mask()
+    s.rotate(axis=(0, 1, 0), deg=-13.754062016885257)
+    s.one_truth()
+    s.solver(solver="multiscale")
+    s.one_truth()
+    s.paint(brush="diffuse", color=(0.7346236226181875, 0.8743106266746014, 0.5583742478504546),
+            fr=[(0.5410514147746849, 0.48662953848489354), (0.6139742926036502, 0.5962540662732438)], more=[])
+    s.one_truth()
+    s.undo()
+    s.one_truth()
+    s.redo()
+    s.one_truth()
+    s.paint(brush="specular", color=(0.6126937283692161, 0.5, 0.5),
+            fr=[(0.47219877238557717, 0.6160881535626617), (0.4728381474217065, 0.39144282881660664),
+                (0.5512015320146932, 0.4974477738986346)], more=[])
+    s.one_truth()
+
+
 def test_random_operation_sequences_agree(client, session_root):
     from hypothesis.database import DirectoryBasedExampleDatabase
 

@@ -95,7 +95,8 @@ class MultiscaleFront(StrokeFront):
         :func:`ibrush.engine.sharp_radiance.sharp_radiance` at its vertices) is taken off its colour before the fit, and
         they are part of the returned lighting (first) and of its results. ``timings``: ``rows`` (exact transfer of
         strokes not seen before), ``nnls`` (the sparse solve), ``views`` (PRT views of camera
-        positions seen for the first time), ``residuals``, ``total``; ``seconds`` excludes ``views``."""
+        positions seen for the first time), ``residuals``, ``total``; ``seconds`` excludes ``views``. ``warm`` is
+        accepted (the protocol's) and not used: the solve always starts from the coarse grid (see below)."""
         t0 = time.perf_counter()
         strokes = list(strokes)
         self._check(strokes)
@@ -107,7 +108,13 @@ class MultiscaleFront(StrokeFront):
             return sol
         offset = self._fixed_offset(active, fixed) if fixed else None
         with blas_threads(SOLVER_BLAS_THREADS):
-            msol = self.ms.solve(active, warm=warm, offset=offset)
+            # always from the coarse grid, whatever ``warm`` says: with a few strokes and 13,608 columns the
+            # problem is flat, and where the column generation starts moves the answer far beyond the
+            # 1e-6 the page, the files and ``ibrush solve`` must agree to (two neighbouring lobes traded 15 %
+            # of their power at objectives 7e-8 apart after an undo / redo). A warm start made the page's
+            # lighting depend on its edit history; cold, it is a function of the strokes (1.4-1.6x the
+            # re-solve time on the 200-stroke painted task: 0.26-0.35 s -> 0.38-0.49 s)
+            msol = self.ms.solve(active, warm=False, offset=offset)
         L = self.ms.engine_lighting(msol)
         L.sharp = [x.copy() for x in fixed] + L.sharp
         tv = time.perf_counter()
