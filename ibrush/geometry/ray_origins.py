@@ -35,13 +35,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.backend import mitsuba
+from ..core.backend import drjit, mitsuba
 from ..core.cache import bounded_cache
 from ..core.store import cached_arrays, content_key
 from .raycast import scene_for
 
 #: version of the rule below (with its constants, :func:`rule_key`: in every cache key of what is cast from ray points)
-VERSION = 1
+VERSION = 2  # 2: probes cast and counted in Dr.Jit (float32 origins)
 #: probe directions over the sphere (a spherical Fibonacci set; about half lie in a vertex's hemisphere)
 PROBES = 64
 #: probe directions for a contact vertex's candidate points (few vertices: a finer set, any distance)
@@ -69,23 +69,28 @@ def probe_directions(count: int) -> np.ndarray:
 
 def back_hit_share(mi_scene, origins, normals, reach: float, count: int = PROBES) -> np.ndarray:
     """``(n,)`` float64: the share of the ``count`` probe rays from each ``origins[i]`` over the hemisphere of
-    ``normals[i]`` that meet the back of a triangle within ``reach`` (world units)."""
-    mi = mitsuba()
-    D = probe_directions(count)
+    ``normals[i]`` that meet the back of a triangle within ``reach`` (world units). Built and reduced inside
+    Dr.Jit with gathers, as :func:`ibrush.geometry.raycast.hemisphere_ray_test` (no ``n x count`` arrays in
+    numpy)."""
+    mi, dr = mitsuba(), drjit()
     n = len(origins)
-    vi = np.repeat(np.arange(n), len(D))
-    di = np.tile(np.arange(len(D)), n)
-    up = np.einsum("ij,ij->i", np.asarray(normals, np.float64)[vi], D[di]) > 0
-    vi, di = vi[up], di[up]
-    out = np.zeros(n)
-    if len(vi) == 0:
-        return out
-    d = D[di]
-    si = mi_scene.ray_intersect(mi.Ray3f(mi.Point3f(np.ascontiguousarray(np.asarray(origins)[vi], np.float32).T),
-                                         mi.Vector3f(np.ascontiguousarray(d, np.float32).T)))
-    t = np.array(si.t, np.float64)
-    back = np.array(si.is_valid(), bool) & (t < reach) & (np.einsum("ij,ij->i", np.array(si.n, np.float64).T, d) > 0)
-    return np.bincount(vi, back, n) / np.maximum(np.bincount(vi, None, n), 1)
+    if n == 0:
+        return np.zeros(0)
+    O = mi.Point3f(np.ascontiguousarray(origins, np.float32).T)
+    N = mi.Vector3f(np.ascontiguousarray(normals, np.float32).T)
+    D = mi.Vector3f(np.ascontiguousarray(probe_directions(count), np.float32).T)
+    i = dr.arange(mi.UInt32, n * count)
+    vi, di = i // count, i % count
+    d = dr.gather(mi.Vector3f, D, di)
+    up = dr.dot(dr.gather(mi.Vector3f, N, vi), d) > 0
+    si = mi_scene.ray_intersect(mi.Ray3f(dr.gather(mi.Point3f, O, vi), d), up)
+    back = up & si.is_valid() & (si.t < min(float(reach), 3e38)) & (dr.dot(si.n, d) > 0)
+    hits = dr.zeros(mi.Float, n)
+    tot = dr.zeros(mi.Float, n)
+    dr.scatter_add(hits, dr.select(back, 1.0, 0.0), vi)
+    dr.scatter_add(tot, dr.select(up, 1.0, 0.0), vi)
+    h, t = np.array(hits, np.float64), np.array(tot, np.float64)
+    return h / np.maximum(t, 1.0)
 
 
 def _compute(scene, eps: float) -> dict:
