@@ -110,6 +110,26 @@ def mitsuba():
         return mi
 
 
+def start_in_background() -> threading.Thread | None:
+    """Start Mitsuba (:func:`mitsuba`) in a daemon thread, so that work which needs no Mitsuba (a scene's stored
+    arrays read, its visibility filtered: numpy, which releases the GIL) overlaps its start-up (the LLVM
+    library's load, Mitsuba's Python integrators: about 0.4-0.6 s on the 2-core machine); returns the thread,
+    or ``None`` when Mitsuba has started already. A failure there is left for the next :func:`mitsuba` call to
+    raise, where it is asked for."""
+    if _mi is not None:
+        return None
+
+    def start():
+        try:
+            mitsuba()
+        except Exception:  # noqa: BLE001 - raised again by the caller's own mitsuba()
+            pass
+
+    t = threading.Thread(target=start, daemon=True, name="mitsuba start")
+    t.start()
+    return t
+
+
 def variant() -> str:
     """The Mitsuba variant in use (starts Mitsuba if needed)."""
     return mitsuba().variant()

@@ -81,6 +81,31 @@ def projection_matrix(t_count: int, projection: str) -> np.ndarray:
     return P
 
 
+#: the version of a transfer-weights entry in the content store (part of its key)
+WEIGHTS_FORMAT = 1
+
+
+def transfer_weights(visibility: Visibility, normals, r: int) -> np.ndarray:
+    """The engine's visibility weights ``V_frac * max(0, n . d) * dOmega`` on the ``6 r^2`` transfer directions,
+    ``(n_vertices, 6 r^2)`` float32 (``V_frac``: :meth:`Visibility.fractions`).
+
+    For a full visibility read from the content store the weights are kept there too (``transfer-weights/<key>``,
+    keyed by the visibility's key, which hashes the mesh, its normals and the cast's settings, and ``r``): a warm
+    start reads them (about 0.15 s for the 32k scan's 49 MB, verified) instead of filtering the bits again
+    (0.5-0.7 s; issue 26). Any other visibility (a fresh cast, a coarse one) computes them."""
+    def make():
+        frac = visibility.fractions(r)
+        dirs, solid_angles = sphere.cubemap_directions(r)
+        cos = np.maximum(np.asarray(normals).astype(np.float32) @ dirs.T.astype(np.float32), 0.0)
+        return {"weights": frac * cos * solid_angles.astype(np.float32)[None, :]}
+
+    if not (visibility.from_cache and visibility.factor == 1):
+        return make()["weights"]
+    key = content_key({"transfer-weights": WEIGHTS_FORMAT, "visibility": visibility.key, "transfer_resolution": int(r)})
+    arrays, _, _ = cached_arrays("transfer-weights", key, make)
+    return arrays["weights"]
+
+
 @dataclass
 class ViewTransfer:
     """T' of one view: ``components[k]`` is ``(n_vertices, n_l)`` float32, ``colors[k]`` its
@@ -158,12 +183,8 @@ class TransferEngine:
             self.visibility = compute_visibility(self.scene, res)
         r = self.transfer_resolution
         self.dirs, self.solid_angles = sphere.cubemap_directions(r)
-        frac = self.visibility.fractions(r)
-        n = self.scene.normals.astype(np.float32)
-        cos = np.maximum(n @ self.dirs.T.astype(np.float32), 0.0)
         #: V_frac * max(0, n.d) * dOmega, (n_vertices, D) float32
-        self.weights = frac * cos * self.solid_angles.astype(np.float32)[None, :]
-        del frac, cos
+        self.weights = transfer_weights(self.visibility, self.scene.normals, r)
         #: (n_vertices,) bool: no light reaches the vertex from any transfer direction
         self.buried = ~(self.weights > 0).any(axis=1)
         self._fill = buried_fill_operator(self.scene.faces, self.buried) if self.buried.any() else None

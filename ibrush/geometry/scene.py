@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import copy
 import importlib.metadata
+import logging
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,13 +26,15 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import IbrushError, read_user_toml
-from ..core.store import cached_arrays, content_key, file_key
+from ..core.store import cached_arrays, content_key, derived_store, file_key
 from ..materials.bsdf import validate_bsdf
 from . import builtin
 from . import mesh as meshmod
 from .camera import Camera
 from .facecount import check_face_count, check_parsed
 from .raycast import first_hits
+
+log = logging.getLogger(__name__)
 
 MESH_SUFFIXES = {".obj", ".ply", ".glb", ".gltf", ".stl", ".off"}
 #: formats whose geometry is all in the one file (a .gltf may name .bin buffers beside it): their parts are kept
@@ -210,11 +213,39 @@ def _parse_camera(d: dict, file, vertices) -> Camera:
     return cam
 
 
-def check_camera(scene: Scene, file=None) -> None:
-    """Raise :class:`IbrushError` if the camera looks away from the mesh or sits inside it."""
-    cam = scene.camera
-    # inside test: rays from the origin in 26 directions; inside if (nearly) all hit back faces
+#: the version of a camera-check entry in the content store (part of its key)
+CAMERA_CHECK_FORMAT = 1
 
+
+def check_camera(scene: Scene, file=None) -> None:
+    """Raise :class:`IbrushError` if the camera looks away from the mesh or sits inside it.
+
+    The inside test casts rays through Mitsuba; a camera that passed it on the same mesh before is recorded in
+    the content store (``camera-check/<key>.json``, keyed by the mesh and the camera), so a warm start neither
+    casts them again nor starts Mitsuba for them (issue 26)."""
+    cam = scene.camera
+    key = content_key({"camera-check": CAMERA_CHECK_FORMAT, "mesh": scene.mesh_hash, "camera": cam.to_dict()})
+    try:
+        passed = derived_store().exists("camera-check", key, "json")
+    except Exception:  # noqa: BLE001 - an unreadable cache folder: check as without one
+        passed = False
+    if not passed:
+        _check_camera_inside(scene, file)
+        try:
+            derived_store().put_json("camera-check", key, {"inside": False})
+        except Exception as exc:  # noqa: BLE001 - a read-only or full cache folder: the check still holds
+            log.warning("could not keep the camera check in the cache folder (%s)", exc)
+    col, row, z = cam.project(scene.vertices)
+    visible = (z > 0) & (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
+    if not visible.any():
+        raise IbrushError("the camera looks away from the mesh: no vertex is in its field of view",
+                          file=file, field="camera")
+
+
+def _check_camera_inside(scene: Scene, file=None) -> None:
+    """The inside test of :func:`check_camera`: rays from the origin in 26 directions; inside if (nearly) all
+    hit back faces."""
+    cam = scene.camera
     dirs = np.array([(x, y, z_) for x in (-1, 0, 1) for y in (-1, 0, 1) for z_ in (-1, 0, 1) if (x, y, z_) != (0, 0, 0)],
                     np.float64)
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
@@ -229,11 +260,6 @@ def check_camera(scene: Scene, file=None) -> None:
         if back.mean() > 0.9:
             raise IbrushError("the camera is inside the mesh (rays from it hit back faces)", file=file,
                               field="camera.origin")
-    col, row, z = cam.project(scene.vertices)
-    visible = (z > 0) & (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
-    if not visible.any():
-        raise IbrushError("the camera looks away from the mesh: no vertex is in its field of view",
-                          file=file, field="camera")
 
 
 def _validate_settings(d: dict, file) -> dict:

@@ -23,7 +23,7 @@ import numpy as np
 from ..core.backend import mitsuba
 from ..core.cache import memoize
 from ..core.errors import IbrushError
-from ..core.store import cached_arrays, content_key
+from ..core.store import cached_arrays, content_key, derived_store
 from .brdftable import (
     TABLE_SHAPE,
     BRDFTable,
@@ -52,10 +52,14 @@ def validate_bsdf(bsdf, *, file=None, field="material") -> None:
         inner = {k: v for k, v in bsdf.items() if k != "type"}
         if len(inner) != 1:
             raise IbrushError("a twosided material wraps exactly one BSDF", file=file, field=field)
+        if table_stored(bsdf):
+            return
         validate_bsdf(next(iter(inner.values())), file=file, field=f"{field}.{next(iter(inner))}")
         return
     if t == "merl":
         validate_merl_spec(bsdf, file=file, field=field)
+    elif table_stored(bsdf):
+        return
     try:
         load_bsdf(bsdf)
     except IbrushError:
@@ -63,6 +67,23 @@ def validate_bsdf(bsdf, *, file=None, field="material") -> None:
     except Exception as exc:
         msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
         raise IbrushError(f"Mitsuba refused the material: {msg}", file=file, field=field) from None
+
+
+def table_stored(bsdf: dict) -> bool:
+    """Whether the BRDF table of ``bsdf`` (an analytic BSDF: no MERL inside) is in the content store, i.e. this
+    Mitsuba has loaded exactly this dict before (:func:`tabulate` loads it to make the table, and the table's
+    key holds the dict and Mitsuba's version). :func:`validate_bsdf` skips starting Mitsuba for such a dict:
+    a warm start validates its materials without Mitsuba's start-up (issue 26); the table is verified when read."""
+    if _contains_type(bsdf, "merl"):
+        return False
+    try:
+        return derived_store().exists("brdf-table", _table_key(bsdf), "npz")
+    except Exception:  # noqa: BLE001 - an unreadable cache folder: validate through Mitsuba as without one
+        return False
+
+
+def _table_key(bsdf: dict) -> str:
+    return content_key({"brdf-table": TABLE_FORMAT, "bsdf": bsdf, "shape": TABLE_SHAPE, "mitsuba": _mitsuba_version()})
 
 
 def load_bsdf(bsdf: dict):
@@ -98,9 +119,7 @@ def tabulate(bsdf: dict) -> BRDFTable:
     recently used; callers share the table)."""
     if bsdf.get("type") == "merl":
         return load_merl_table(bsdf["filename"], bool(bsdf.get("clamp_negative", False)))
-    key = content_key({"brdf-table": TABLE_FORMAT, "bsdf": bsdf, "shape": TABLE_SHAPE,
-                       "mitsuba": _mitsuba_version()})
-    arrays, _, _ = cached_arrays("brdf-table", key, lambda: _tabulate_arrays(bsdf))
+    arrays, _, _ = cached_arrays("brdf-table", _table_key(bsdf), lambda: _tabulate_arrays(bsdf))
     return BRDFTable(arrays["data"], cell_centred=bool(arrays["cell_centred"]), lambertian=bool(arrays["lambertian"]),
                      components=(arrays["component_tables"], arrays["component_colors"]))
 

@@ -28,11 +28,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..core.backend import start_in_background as start_mitsuba
 from ..core.errors import IbrushError
 from ..engine.pipeline import engine_for
 from ..engine.preview import unshadowed_radiance
 from ..engine.visibility import coarse_visibility, compute_visibility
 from ..geometry.camera import to_request as camera_to_request
+from ..geometry.raycast import scene_for
 from ..geometry.scene import load_scene
 from ..lighting.model import preset
 
@@ -144,6 +146,41 @@ def material_payload(tables) -> bytes:
     return out
 
 
+class _Job:
+    """``fn()`` run in a daemon thread; :meth:`result` waits for it and returns its value or raises its error."""
+
+    def __init__(self, fn):
+        self._value, self._error = None, None
+
+        def run():
+            try:
+                self._value = fn()
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the waiting thread
+                self._error = exc
+
+        self._thread = threading.Thread(target=run, daemon=True, name=f"job {getattr(fn, '__name__', '')}")
+        self._thread.start()
+
+    def result(self):
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+
+def _in_background(fn, *args) -> threading.Thread:
+    """``fn(*args)`` in a daemon thread, its failure ignored (a cache warmed ahead of its use: the use raises)."""
+    def run():
+        try:
+            fn(*args)
+        except Exception:  # noqa: BLE001 - whoever needs the result makes it again and reports
+            pass
+
+    t = threading.Thread(target=run, daemon=True, name=f"warm {getattr(fn, '__name__', 'cache')}")
+    t.start()
+    return t
+
+
 class SceneLoader:
     """Loads catalog entries in worker threads, one load per entry, with progress."""
 
@@ -193,19 +230,26 @@ class SceneLoader:
     def _load(self, entry, p: Progress) -> None:
         try:
             p.phase, p.fraction, p.message = "mesh", 0.02, f"reading {entry.name}"
+            start_mitsuba()  # while the stored arrays are read (a warm start needs Mitsuba first for the frame)
             scene = load_scene(entry.spec)
             L = preset(scene.default_lighting, int(scene.settings.get("l_srbfs", 162)))
-            pv = Preview(scene, mesh_payload(scene), L, unshadowed_radiance(scene, L))
-            self._previews[entry.id] = pv
-            p.camera = camera_to_request(scene.camera)
-            p.mesh_hash, p.stamps["preview"] = scene.mesh_hash, time.perf_counter()
+            payload = mesh_payload(scene)
+
+            def preview():  # numpy (the GIL released): alongside the visibility's read and the engine's set-up
+                pv = Preview(scene, payload, L, unshadowed_radiance(scene, L))
+                self._previews[entry.id] = pv
+                p.camera = camera_to_request(scene.camera)
+                p.mesh_hash, p.stamps["preview"] = scene.mesh_hash, time.perf_counter()
+                return pv
+
+            pv = _Job(preview)
             res = int(scene.settings.get("visibility_resolution", 32))
             # the content store verifies the cached bits as it reads them (no second read to ask first)
             p.phase, p.fraction, p.message = "visibility", 0.05, f"visibility of {scene.n_vertices} vertices"
             vis = compute_visibility(scene, res, progress=False, cached_only=True)
             if vis is None:  # shown on coarse visibility first, then the full cast
                 p.message = f"visibility: one ray per 16 directions, {scene.n_vertices} vertices"
-                self._publish(entry, pv, coarse_visibility(scene, res), p, "transfer", 0.1)
+                self._publish(entry, scene, pv, coarse_visibility(scene, res), p, "transfer", 0.1)
                 p.refining, p.done, p.stamps["coarse"] = True, True, time.perf_counter()
 
                 def cb(done, total):
@@ -215,18 +259,21 @@ class SceneLoader:
                     p.fraction = 0.15 + 0.8 * done / max(total, 1)
 
                 vis = compute_visibility(scene, res, progress=False, callback=cb)
-            self._publish(entry, pv, vis, p, "transfer", 0.95)
+            self._publish(entry, scene, pv, vis, p, "transfer", 0.95)
             p.fraction, p.done, p.refining, p.message = 1.0, True, False, "ready"
             p.stamps["ready"] = time.perf_counter()
+            _in_background(scene_for, scene)  # the ray-casting scene painting picks with, ready before a stroke
         except IbrushError as exc:
             p.error = str(exc)
         except Exception as exc:  # a bug or a broken file: report, do not kill the server
             p.error = f"could not load the scene ({type(exc).__name__}: {exc})"
 
-    def _publish(self, entry, pv: Preview, vis, p: Progress, phase: str, fraction: float) -> None:
-        """Build the engine on ``vis`` and make it the loaded scene (the progress says so first)."""
+    def _publish(self, entry, scene, pv: "_Job", vis, p: Progress, phase: str, fraction: float) -> None:
+        """Build the engine on ``vis`` and make it the loaded scene (the progress says so first); ``pv``: the job
+        making the :class:`Preview`, which is published before the loaded scene."""
         if not p.done:
             p.phase, p.fraction, p.message = phase, fraction, "BRDF tables and transfer kernels"
-        loaded = LoadedScene(entry, pv.scene, engine_for(pv.scene, progress=False, visibility=vis), pv.mesh_payload)
+        engine = engine_for(scene, progress=False, visibility=vis)
+        loaded = LoadedScene(entry, scene, engine, pv.result().mesh_payload)
         with self._lock:
             self._loaded[entry.id] = loaded
