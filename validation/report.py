@@ -500,12 +500,15 @@ def _jsonable(x):
     return x
 
 
-def write_report(ev: Evaluation, out_dir) -> dict:
-    """Write ``compare.png``, ``report.json`` and ``report.md`` into ``out_dir``; returns the paths."""
+def write_report(ev: Evaluation, out_dir, *, figure: bool = True) -> dict:
+    """Write ``compare.png``, ``report.json`` and ``report.md`` into ``out_dir``; returns the paths. With
+    ``figure=False`` the caller draws ``compare.png`` itself (``compare_figure(ev, paths["compare"])``: ``ibrush
+    check`` draws each case's while the next case runs)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"compare": out / "compare.png", "json": out / "report.json", "markdown": out / "report.md"}
-    compare_figure(ev, paths["compare"])
+    if figure:
+        compare_figure(ev, paths["compare"])
     atomic_write(paths["json"], json.dumps(_jsonable(ev.summary), indent=2))
     atomic_write(paths["markdown"], markdown(ev.summary))
     return paths

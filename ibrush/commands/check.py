@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 
@@ -41,12 +42,14 @@ def _line(case, verdicts, seconds, made) -> str:
     return f"{status:<5} {case.name}: " + "; ".join(parts) + f"  [{seconds:.1f} s, {refs}]"
 
 
-def run_case(case, cache, out_dir: Path):
-    """Evaluate one case with the reference cache; returns ``(evaluation, verdicts, seconds, made)``."""
+def run_case(case, cache, out_dir: Path, figures=None):
+    """Evaluate one case with the reference cache; returns ``(evaluation, verdicts, seconds, made, figure)``.
+    ``figures``: an executor that draws the case's ``compare.png`` (:func:`validation.report.compare_figure`) while
+    the caller goes on (``figure`` is its future); without one it is drawn here (``figure`` is ``None``)."""
     from validation import refcache
     from validation.bounds import check_bounds
     from validation.reference import RENDER_COUNTS
-    from validation.report import evaluate, write_report
+    from validation.report import compare_figure, evaluate, write_report
 
     from ..engine.pipeline import engine_for
 
@@ -74,8 +77,26 @@ def run_case(case, cache, out_dir: Path):
                            "lighting": case.lighting_spec, "settings": case.settings,
                            "passed": all(v.holds for v in verdicts), "bounds": [v.to_dict() for v in verdicts],
                            "references": made, "seconds": round(seconds, 3)}
-    write_report(ev, out_dir / case.name)
-    return ev, verdicts, seconds, made
+    paths = write_report(ev, out_dir / case.name, figure=figures is None)
+    figure = None if figures is None else figures.submit(compare_figure, ev, paths["compare"])
+    return ev, verdicts, seconds, made, figure
+
+
+def _warm_figures() -> None:
+    """Import what :func:`validation.report.compare_figure` draws with (matplotlib: ~0.5 s), in the figure thread
+    while the first case runs."""
+    import matplotlib.figure  # noqa: F401
+    import matplotlib.ticker  # noqa: F401
+
+
+def _error(case, exc, seconds, out: Path, light):
+    """The :class:`~validation.cireport.CaseResult` of a case that could not run (printed as an ERROR line)."""
+    from validation.bounds import error_verdict
+    from validation.cireport import CaseResult
+
+    v = error_verdict(exc)
+    print(f"ERROR {case.name}: {v.message}  [{seconds:.1f} s]", flush=True)
+    return CaseResult(case.name, [v], seconds, out / case.name, case.description, case.scene_spec, light)
 
 
 def cmd_check(args):
@@ -83,10 +104,12 @@ def cmd_check(args):
     from validation.checkfile import load_checks
     from validation.cireport import CaseResult, junit_xml, summary_markdown
 
+    from ..core.backend import start_in_background
     from ..core.cache import atomic_write
     from ..core.errors import IbrushError
 
     t0 = time.perf_counter()
+    start_in_background()  # Mitsuba (every case renders through it) while the check file's scenes are read
     cases = load_checks(args.checks)
     if args.only:
         names = {c.name for c in cases}
@@ -103,24 +126,29 @@ def cmd_check(args):
             cache = refcache.ReferenceCache(args.cache)
         except Exception as exc:  # an unusable folder or URL
             raise IbrushError(f"cannot use the reference cache ({exc})", file=args.cache, field="--cache") from None
-    results = []
-    for case in cases:
-        light = case.inputs.lighting.name or case.inputs.source
-        t_case = time.perf_counter()
-        try:
-            ev, verdicts, seconds, made = run_case(case, cache, out)
-        except Exception as exc:  # a case that cannot run is reported (JUnit <error>), the others still run
-            from validation.bounds import error_verdict
-
-            seconds = time.perf_counter() - t_case
-            v = error_verdict(exc)
-            print(f"ERROR {case.name}: {v.message}  [{seconds:.1f} s]", flush=True)
-            results.append(CaseResult(case.name, [v], seconds, out / case.name, case.description, case.scene_spec,
-                                      light))
-            continue
-        print(_line(case, verdicts, seconds, made), flush=True)
-        results.append(CaseResult(case.name, verdicts, seconds, out / case.name, case.description, case.scene_spec,
-                                  light, made, ev.summary["reference"]["noise"]))
+    results, drawing = [], []
+    # each case's comparison figure is drawn in one thread while the next case runs (matplotlib holds the GIL,
+    # the cases' Mitsuba renders and numpy mostly do not); a figure that fails makes its case an error
+    with ThreadPoolExecutor(1, thread_name_prefix="check figures") as figures:
+        figures.submit(_warm_figures)
+        for case in cases:
+            light = case.inputs.lighting.name or case.inputs.source
+            t_case = time.perf_counter()
+            try:
+                ev, verdicts, seconds, made, figure = run_case(case, cache, out, figures)
+            except Exception as exc:  # a case that cannot run is reported (JUnit <error>), the others still run
+                seconds = time.perf_counter() - t_case
+                results.append(_error(case, exc, seconds, out, light))
+                continue
+            print(_line(case, verdicts, seconds, made), flush=True)
+            results.append(CaseResult(case.name, verdicts, seconds, out / case.name, case.description,
+                                      case.scene_spec, light, made, ev.summary["reference"]["noise"]))
+            drawing.append((len(results) - 1, case, figure, light))
+        for i, case, job, light in drawing:
+            try:
+                job.result()
+            except Exception as exc:  # noqa: BLE001 - as a case that cannot run
+                results[i] = _error(case, exc, results[i].seconds, out, light)
     junit = Path(args.junit) if args.junit else out / "junit.xml"
     summary = Path(args.summary) if args.summary else out / "summary.md"
     title = Path(args.checks).name

@@ -111,7 +111,7 @@ def mitsuba():
 
 
 def start_in_background() -> threading.Thread | None:
-    """Start Mitsuba (:func:`mitsuba`) in a daemon thread, so that work which needs no Mitsuba (a scene's stored
+    """Start Mitsuba (:func:`mitsuba`) in a thread of its own, so that work which needs no Mitsuba (a scene's stored
     arrays read, its visibility filtered: numpy, which releases the GIL) overlaps its start-up (the LLVM
     library's load, Mitsuba's Python integrators: about 0.4-0.6 s on the 2-core machine); returns the thread,
     or ``None`` when Mitsuba has started already. A failure there is left for the next :func:`mitsuba` call to
@@ -125,7 +125,8 @@ def start_in_background() -> threading.Thread | None:
         except Exception:  # noqa: BLE001 - raised again by the caller's own mitsuba()
             pass
 
-    t = threading.Thread(target=start, daemon=True, name="mitsuba start")
+    # not a daemon: the interpreter waits for it at exit (a process leaving while Mitsuba starts crashes)
+    t = threading.Thread(target=start, daemon=False, name="mitsuba start")
     t.start()
     return t
 

@@ -169,14 +169,15 @@ class _Job:
 
 
 def _in_background(fn, *args) -> threading.Thread:
-    """``fn(*args)`` in a daemon thread, its failure ignored (a cache warmed ahead of its use: the use raises)."""
+    """``fn(*args)`` in a thread, its failure ignored (a cache warmed ahead of its use: the use raises). Not a
+    daemon: the interpreter waits for it at exit (a process that leaves inside a Mitsuba call can crash)."""
     def run():
         try:
             fn(*args)
         except Exception:  # noqa: BLE001 - whoever needs the result makes it again and reports
             pass
 
-    t = threading.Thread(target=run, daemon=True, name=f"warm {getattr(fn, '__name__', 'cache')}")
+    t = threading.Thread(target=run, daemon=False, name=f"warm {getattr(fn, '__name__', 'cache')}")
     t.start()
     return t
 
