@@ -41,21 +41,9 @@ import numpy as np
 from ibrush.core.errors import IbrushError
 
 from . import checks
+from .boundkinds import KINDS  # noqa: F401  (re-exported: name -> (what is measured, unit))
 from .report import GROUND_PARTS, ciede2000_display, stroke_colors
 
-#: name -> (what is measured, unit); unit is "fraction", "px" or "delta_e"
-KINDS = {
-    "rel_rmse": ("object-pixel relRMSE", "fraction"),
-    "rel_rmse_noise_corrected": ("object-pixel relRMSE, reference noise taken out", "fraction"),
-    "shadow_rel_rmse": ("relRMSE in the shadow region", "fraction"),
-    "highlight_rel_rmse": ("relRMSE in the highlight region", "fraction"),
-    "vertex_rel_rmse": ("vertex relRMSE", "fraction"),
-    "vertex_rel_rmse_noise_corrected": ("vertex relRMSE, reference noise taken out", "fraction"),
-    "shadow_ratio": ("shadow/surround luminance ratio, |PRT/Mitsuba - 1|", "fraction"),
-    "highlight_offset_px": ("highlight position offset", "px"),
-    "highlight_peak": ("highlight peak, |PRT/Mitsuba - 1|", "fraction"),
-    "stroke_delta_e": ("max CIEDE2000 of the consistent strokes vs Mitsuba", "delta_e"),
-}
 #: ``shadow_ratio = true`` / ``highlight = true`` in a CHECKS.toml mean these limits
 DEFAULT_SHADOW_RATIO = 0.10
 DEFAULT_HIGHLIGHT = {"highlight_offset_px": 2.0, "highlight_peak": 0.10}

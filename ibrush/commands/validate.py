@@ -19,7 +19,7 @@ def _resolution(cam, args):
     return max(8, int(round(w * s))), max(8, int(round(h * s)))
 
 
-#: command-line flag -> bound name (validation.bounds.KINDS)
+#: command-line flag -> bound name (validation.boundkinds.KINDS)
 BOUND_FLAGS = {"--max-error": "rel_rmse", "--max-error-noise-corrected": "rel_rmse_noise_corrected",
                "--max-shadow-error": "shadow_rel_rmse", "--max-highlight-error": "highlight_rel_rmse",
                "--max-vertex-error": "vertex_rel_rmse", "--max-delta-e": "stroke_delta_e"}
@@ -151,7 +151,7 @@ def register(sub):
     p.add_argument("--transfer-resolution", type=int, default=None, choices=(4, 8, 16, 32))
     p.add_argument("--visibility-resolution", type=int, default=None, choices=(8, 16, 32))
     for flag, name in BOUND_FLAGS.items():
-        from validation.bounds import KINDS
+        from validation.boundkinds import KINDS
 
         label, unit = KINDS[name]
         p.add_argument(flag, default=None, metavar="3%" if unit == "fraction" else "X",
