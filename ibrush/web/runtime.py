@@ -94,6 +94,16 @@ class LoadedScene:
         # the table without its specular peak; exact for Lambertian parts)
         levels = np.stack([np.median(t.data.reshape(-1, 3), 0) for t in engine.tables]).astype(np.float32)
         self.diffuse_rgb = levels[scene.vertex_part]
+        self._picking_warmed = False
+
+    def warm_picking(self) -> None:
+        """Build the ray-casting scene that painting picks with (:func:`~ibrush.geometry.raycast.scene_for`, ~0.1 s
+        for the 32k scan) in the background, once: the session's first frame calls it when it has been sent, so
+        the build neither delays that frame nor the first stroke (a warm start's camera check, which built it
+        before, reads its verdict from the content store)."""
+        if not self._picking_warmed:
+            self._picking_warmed = True
+            _in_background(scene_for, self.scene)
 
     def info(self) -> dict:
         s = self.scene
@@ -263,7 +273,6 @@ class SceneLoader:
             self._publish(entry, scene, pv, vis, p, "transfer", 0.95)
             p.fraction, p.done, p.refining, p.message = 1.0, True, False, "ready"
             p.stamps["ready"] = time.perf_counter()
-            _in_background(scene_for, scene)  # the ray-casting scene painting picks with, ready before a stroke
         except IbrushError as exc:
             p.error = str(exc)
         except Exception as exc:  # a bug or a broken file: report, do not kill the server

@@ -370,7 +370,9 @@ class WebSession:
         I = self.radiance()
         L = self.session.lighting
         self.seq += 1
-        return encode_frame(self.seq, I, L, dtype, (1 if fresh else 0), tag, self.shadow_suns() if L.sharp else [])
+        out = encode_frame(self.seq, I, L, dtype, (1 if fresh else 0), tag, self.shadow_suns() if L.sharp else [])
+        self.loaded.warm_picking()  # once per loaded scene, after its first frame
+        return out
 
     def refine(self, loaded) -> None:
         """Move the attached session onto ``loaded``, the same scene on a better engine (the full
