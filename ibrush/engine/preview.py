@@ -31,8 +31,12 @@ def base_albedo(bsdf: dict) -> np.ndarray:
         return np.full(3, 0.5)
 
 
-def unshadowed_radiance(scene, lighting, resolution: int = 8, chunk: int = 16384) -> np.ndarray:
-    """``(n_vertices, 3)`` float32: the unshadowed diffuse radiance of every vertex (module docstring)."""
+def unshadowed_radiance(scene, lighting, resolution: int = 8, chunk: int = 2048) -> np.ndarray:
+    """``(n_vertices, 3)`` float32: the unshadowed diffuse radiance of every vertex (module docstring).
+
+    ``chunk`` rows at a time: 2048 keeps each ``(chunk, 6 res^2)`` temporary at 6 MB, which the allocator reuses;
+    at 16384 (50 MB, above glibc's largest mmap threshold) every chunk was a fresh mapping whose page faults cost
+    more than the arithmetic (32k scan: 0.43-0.50 s, now 0.07-0.10 s; the result is the same to the bit)."""
     dirs, dw = cubemap_directions(resolution)
     L = lighting.evaluate_smooth(dirs) * dw[:, None]  # (D, 3) radiance x steradian
     N = np.asarray(scene.normals, np.float64)
