@@ -99,7 +99,9 @@ def content_key(*parts) -> str:
             h.update(p)
         elif isinstance(p, np.ndarray):
             h.update(str((p.dtype.str, p.shape)).encode())
-            h.update(p.tobytes())  # C order, whatever the memory layout
+            # C order, whatever the memory layout; a C-contiguous array is hashed in place (no copy: for the 49 MB of a
+            # scan's transfer weights the copy and its page faults cost as much as the hash)
+            h.update(p.data if p.flags.c_contiguous and not p.dtype.hasobject else p.tobytes())
         else:
             h.update(json.dumps(p, sort_keys=True, default=_jsonable).encode())
     return h.hexdigest()
