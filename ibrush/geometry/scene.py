@@ -449,11 +449,17 @@ def part_transform(*, up="y", scale=1.0, rotate=(0.0, 0.0, 0.0), translate=(0.0,
     In this order: the file's ``up`` axis is turned to +Y (as for ``[mesh]``), then the part is
     scaled (a number, or one per world axis), rotated by ``rotate = [rx, ry, rz]`` degrees about the
     fixed world X, then Y, then Z axes (scipy's extrinsic ``"xyz"`` Euler angles; positive = counter-
-    clockwise looking down the axis), and finally moved by ``translate`` (scene units)."""
-    from scipy.spatial.transform import Rotation
-
+    clockwise looking down the axis), and finally moved by ``translate`` (scene units). No rotation is the identity
+    itself, without scipy (its ``Rotation`` gives exactly ``np.eye(3)`` there; the import is ~0.15 s of a warm
+    start's scene read)."""
     S = np.diag(np.broadcast_to(np.asarray(scale, np.float64), (3,)))
-    R = Rotation.from_euler("xyz", np.asarray(rotate, np.float64), degrees=True).as_matrix()
+    rot = np.asarray(rotate, np.float64)
+    if not rot.any():
+        R = np.eye(3)
+    else:
+        from scipy.spatial.transform import Rotation
+
+        R = Rotation.from_euler("xyz", rot, degrees=True).as_matrix()
     return R @ S @ _UP[up], np.asarray(translate, np.float64)
 
 

@@ -98,12 +98,14 @@ class LoadedScene:
 
     def warm_picking(self) -> None:
         """Build the ray-casting scene that painting picks with (:func:`~ibrush.geometry.raycast.scene_for`, ~0.1 s
-        for the 32k scan) in the background, once: the session's first frame calls it when it has been sent, so
-        the build neither delays that frame nor the first stroke (a warm start's camera check, which built it
-        before, reads its verdict from the content store)."""
+        for the 32k scan) and import scipy.spatial (the stroke's KD-tree) in the background, once: the session's
+        first frame calls it when it has been sent, so neither delays that frame nor the first stroke (a warm
+        start's scene read used to do both: its camera check built the ray-casting scene, and its part transform
+        imported scipy.spatial; the check's verdict now comes from the content store, and no rotation needs no
+        scipy)."""
         if not self._picking_warmed:
             self._picking_warmed = True
-            _in_background(scene_for, self.scene)
+            _in_background(_warm_picking, self.scene)
 
     def info(self) -> dict:
         s = self.scene
@@ -176,6 +178,11 @@ class _Job:
         if self._error is not None:
             raise self._error
         return self._value
+
+
+def _warm_picking(scene) -> None:
+    scene_for(scene)
+    import scipy.spatial  # noqa: F401  (deferred: ~0.15 s; strokes.surface's KD-tree, ready before the first stroke)
 
 
 def _in_background(fn, *args) -> threading.Thread:
