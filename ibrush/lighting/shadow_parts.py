@@ -5,7 +5,7 @@ A shadow map is drawn along one direction and filtered over a disc of the light'
 (PCSS); that is a good shadow for a light that is compact around that direction, not for a lamp region
 spread over the sky. So a region is split by a spherical k-means on its pixels' directions (weighted by
 luminous power, deterministic: the first centre is the power-weighted mean, each next one the pixel
-farthest from the centres so far, then Lloyd steps) into the fewest parts, at most ``max_parts``, whose
+of the most power times distance from the centres so far, then Lloyd steps) into the fewest parts, at most ``max_parts``, whose
 equivalent radius is at most ``max_radius``; a disc is one part. Each part is a
 :class:`~ibrush.lighting.sharp.SharpLight` of its own (a region of the same map, its pixels, rotation
 and quadrature), so the parts' radiance sums to the light's.
@@ -27,6 +27,9 @@ from .sharp import SharpLight
 
 #: Lloyd steps of the spherical k-means
 LLOYD_STEPS = 8
+#: when no split into at most ``max_parts`` has every part compact, :func:`split` takes the fewest parts
+#: whose compact ones carry at least 1 - this of the most power any of those splits' compact parts carry
+COVER_TOLERANCE = 0.02
 
 
 @dataclass
@@ -56,8 +59,8 @@ def _kmeans(d, w, k):
     """Labels ``(m,)`` of a deterministic weighted spherical k-means of ``d (m, 3)`` into ``k``."""
     c0, _ = _moments(d, w, np.zeros(len(d)))
     centres = [c0]
-    while len(centres) < k:
-        far = np.argmin(np.max(d @ np.array(centres).T, axis=1))
+    while len(centres) < k:  # the pixel of most power x distance from the centres so far (not a dim outlier)
+        far = np.argmax(w * (1.0 - np.max(d @ np.array(centres).T, axis=1)))
         centres.append(d[far])
     C = np.array(centres)
     lab = np.argmax(d @ C.T, axis=1)
@@ -78,8 +81,9 @@ def _kmeans(d, w, k):
 def split(light: SharpLight, max_parts: int, max_radius: float) -> list[ShadowPart]:
     """``light`` as at most ``max_parts`` :class:`ShadowPart`, brightest first: the fewest parts
     whose equivalent radii are all at most ``max_radius`` (module docstring); when ``max_parts``
-    are not enough, the ``max_parts`` of the k-means, parts wider than ``max_radius`` left out
-    (the caller keeps those per vertex). A disc is one part of its own radius (left out when wider)."""
+    are not enough (a dim wide tail around a bright core), the split into the fewest parts whose
+    compact ones carry nearly the most power (:data:`COVER_TOLERANCE`), parts wider than
+    ``max_radius`` left out (the caller keeps those per vertex). A disc is one part of its own radius (left out when wider)."""
     if max_parts < 1:
         return []
     if light.kind == "disc":
@@ -88,8 +92,9 @@ def split(light: SharpLight, max_parts: int, max_radius: float) -> list[ShadowPa
     dw = light.pixel_solid_angles()
     w = np.maximum(luminance(light.radiance), 0.0) * dw
     total = max(float(w.sum()), 1e-300)
-    for k in range(1, max_parts + 1):
-        lab = _kmeans(d, w, min(k, len(d)))
+    tried = []
+    for k in range(1, min(max_parts, len(d)) + 1):
+        lab = _kmeans(d, w, k)
         parts = []
         for j in range(lab.max() + 1):
             sel = np.flatnonzero(lab == j)
@@ -97,8 +102,12 @@ def split(light: SharpLight, max_parts: int, max_radius: float) -> list[ShadowPa
                 continue
             c, r = _moments(d[sel], w[sel], dw[sel])
             parts.append((sel, c, r))
-        if all(r <= max_radius for _, _, r in parts) or k == min(max_parts, len(d)):
+        if all(r <= max_radius for _, _, r in parts):
             break
+        tried.append((sum(float(w[sel].sum()) for sel, _, r in parts if r <= max_radius), parts))
+    else:  # no split has every part compact: the fewest parts whose compact ones carry (nearly) the most power
+        best = max(t for t, _ in tried) if tried else 0.0
+        parts = next(p for t, p in tried if t >= (1.0 - COVER_TOLERANCE) * best) if tried else []
     out = []
     for sel, c, r in parts:
         if r > max_radius:

@@ -61,9 +61,12 @@ DTYPES = {"f32": (1, np.dtype("<f4")), "f16": (2, np.dtype("<f2"))}
 #: SHADOW_MAP_MAX_PART_RADIUS wide (equivalent radius, ibrush.lighting.shadow_parts)
 SHADOW_MAP_MAX_RADIUS = float(np.deg2rad(2.0))
 SHADOW_MAP_MAX_PART_RADIUS = float(np.deg2rad(5.0))
-#: the page shadow-maps at most this many of them (the brightest), each at least this share of the
-#: brightest one's luminous power (a dimmer one's shadow is not visible next to it)
-SHADOW_MAP_MAX_LIGHTS = 4
+#: the page shadow-maps at most this many lights and parts (the tiles of its depth atlas, viewer.js
+#: MAX_SUNS), of them at most SHADOW_MAP_MAX_SUNS lights at most SHADOW_MAP_MAX_RADIUS wide (the
+#: brightest), each at least this share of the brightest one's luminous power (a dimmer one's shadow is
+#: not visible next to it)
+SHADOW_MAP_MAX_LIGHTS = 16
+SHADOW_MAP_MAX_SUNS = 4
 SHADOW_MAP_MIN_SHARE = 0.02
 
 
@@ -179,7 +182,8 @@ class Display:
 
     def shadow_suns(self, eye, L, stale_ok: bool = False) -> list:
         """The sharp lights (or parts of them) the page shadow-maps, at most :data:`SHADOW_MAP_MAX_LIGHTS`:
-        first every light at most :data:`SHADOW_MAP_MAX_RADIUS` wide, brightest first, then each wider
+        first the lights at most :data:`SHADOW_MAP_MAX_RADIUS` wide, brightest first, at most
+        :data:`SHADOW_MAP_MAX_SUNS`, then each wider
         one (lamp regions, wide discs) split into the fewest compact
         parts the remaining slots allow (:func:`ibrush.lighting.shadow_parts.split`, each at most
         :data:`SHADOW_MAP_MAX_PART_RADIUS` wide); every light or part with at least
@@ -195,7 +199,7 @@ class Display:
         top = max(power.values())
         keep = [x for x in L.sharp if power[id(x)] >= SHADOW_MAP_MIN_SHARE * top]
         small = sorted((x for x in keep if x.radius <= SHADOW_MAP_MAX_RADIUS), key=lambda x: -power[id(x)])
-        picked = [(x, x.direction, x.radius) for x in small[:SHADOW_MAP_MAX_LIGHTS]]
+        picked = [(x, x.direction, x.radius) for x in small[:SHADOW_MAP_MAX_SUNS]]
         for x in sorted((x for x in keep if x.radius > SHADOW_MAP_MAX_RADIUS), key=lambda x: -power[id(x)]):
             left = SHADOW_MAP_MAX_LIGHTS - len(picked)
             if left <= 0:

@@ -17,17 +17,22 @@ THREE.BufferGeometry.prototype.computeBoundsTree = computeBoundsTree;
 // rendered along that sun (filtered over its penumbra, sunVisibility), so the cast shadows are as
 // crisp as the pixels, not as the mesh. U_k itself is shaded at the pixel, like a renderer's light:
 // the sun's power times the part's BRDF at the pixel's interpolated normal and view times the cosine
-// (sunShade); only a part whose BRDF the page was not sent (mesh payload) takes the interpolated U_k.
+// (sunShade). The maps are tiles of one depth atlas (SHADOW_ATLAS: 2 x 2 tiles for up to 4 suns, 4 x 4
+// for more). Only the first MAX_VERTEX_SUNS have a per-vertex U attribute: on a part whose BRDF the page
+// was not sent (mesh payload) those take the interpolated U_k and the others stay per vertex (sunIx:
+// the sum of their I_k, kept in the radiance there).
 const VERTEX = /* glsl */ `
 attribute vec3 radiance;
 attribute float part;
 attribute vec3 sunI;
+attribute vec3 sunIx;
 attribute vec3 sunU0;
 attribute vec3 sunU1;
 attribute vec3 sunU2;
 attribute vec3 sunU3;
 varying vec3 vRadiance;
 varying vec3 vSunI;
+varying vec3 vSunIx;
 varying vec3 vSunU[4];
 varying vec3 vWorld;
 varying vec3 vNormal;
@@ -37,6 +42,7 @@ void main() {
   vPart = int(part + 0.5);
   vNormal = mat3(modelMatrix) * normal;
   vSunI = sunI;
+  vSunIx = sunIx;
   vSunU[0] = sunU0; vSunU[1] = sunU1; vSunU[2] = sunU2; vSunU[3] = sunU3;
   vec4 w = modelMatrix * vec4(position, 1.0);
   vWorld = w.xyz;
@@ -48,14 +54,12 @@ uniform float uKey;
 uniform float uLogAvg;
 uniform float uSat;
 uniform int uSunCount;
-uniform sampler2D uShadow0;
-uniform sampler2D uShadow1;
-uniform sampler2D uShadow2;
-uniform sampler2D uShadow3;
-uniform mat4 uShadowMatrix[4];
-uniform float uSunTan[4];
-uniform vec3 uSunDir[4];
-uniform vec3 uSunPower[4];
+uniform sampler2D uShadowAtlas;
+uniform mat4 uShadowMatrix[16];
+uniform vec3 uShadowTile[16];
+uniform float uSunTan[16];
+uniform vec3 uSunDir[16];
+uniform vec3 uSunPower[16];
 uniform sampler2D uParts;
 uniform highp sampler3D uBrdf;
 uniform vec4 uBrdfShape;
@@ -65,9 +69,14 @@ uniform float uShadowSpan;
 uniform float uShadowDepthRange;
 uniform int uLinear;
 uniform int uVisMode;
-uniform sampler2D uVis;
+uniform int uVisGroup;
+uniform sampler2D uVis0;
+uniform sampler2D uVis1;
+uniform sampler2D uVis2;
+uniform sampler2D uVis3;
 varying vec3 vRadiance;
 varying vec3 vSunI;
+varying vec3 vSunIx;
 varying vec3 vSunU[4];
 varying vec3 vWorld;
 varying vec3 vNormal;
@@ -113,14 +122,28 @@ const vec2 DISC[16] = vec2[16](
   vec2(-0.916, 0.458), vec2(-0.815, -0.879), vec2(-0.383, 0.277), vec2(0.345, 0.294),
   vec2(0.443, -0.975), vec2(0.537, -0.474), vec2(-0.265, -0.419), vec2(0.792, 0.191),
   vec2(-0.094, -0.929), vec2(-0.814, 0.914), vec2(0.200, 0.786), vec2(0.144, -0.141));
+// the filter's scale: those points' mean squared radius is 0.854, a uniform unit disc's 0.5, so scaled by
+// sqrt(0.5 / 0.854) they filter with a disc light's second moment
+const float DISC_SCALE = 0.765;
 // A sun's visibility at this fragment, like a renderer's: each tap's depth is compared with the
 // receiver's own plane at that tap (receiver-plane depth bias: the triangle's depth gradient in the
 // map, from the world position's screen derivatives wdx, wdy, so a lit plane never shadows itself
 // however wide the footprint or grazing the light: no acne) plus one texel of that slope and a
-// constant; and a filter sized to the light's angular radius: the mean depth of the blockers found
+// constant; and a filter sized to the light's angular radius: the nearest of the blockers found
 // within the widest possible penumbra gives the occluder-receiver distance d, and the depth test is
-// averaged over a disc of radius d tan(radius) (a disc light's penumbra).
-float sunVisibility(sampler2D map, mat4 M, float tanR, vec3 wdx, vec3 wdy) {
+// averaged over a disc of radius d tan(radius) (a disc light's penumbra). The nearest, not the mean
+// (PCSS's): where a near blocker (a pedestal) and far ones (the figure above it) are both found, the mean
+// blurs the near one's umbra; on the multi-scale statue's cast shadow (parts of 3-5 degrees) the mean
+// was 7.1 % from Mitsuba, the nearest 3.0 % (validation.page_mitsuba, 256 spp).
+// One depth tap of sun k's map at uv (within its tile: clamped half a texel inside, so a wide filter
+// near the tile's edge never reads a neighbour's map).
+float shadowTap(vec3 tile, float texel, vec2 uv) {
+  return texture2D(uShadowAtlas, tile.xy + clamp(uv, 0.5 * texel, 1.0 - 0.5 * texel) * tile.z).r;
+}
+float sunVisibility(int k, vec3 wdx, vec3 wdy) {
+  mat4 M = uShadowMatrix[k];
+  float tanR = uSunTan[k];
+  vec3 tile = uShadowTile[k];
   vec4 p = M * vec4(vWorld, 1.0);
   vec3 c = p.xyz / p.w * 0.5 + 0.5;
   if (c.x < 0.0 || c.x > 1.0 || c.y < 0.0 || c.y > 1.0 || c.z > 1.0) return 1.0;
@@ -137,28 +160,28 @@ float sunVisibility(sampler2D map, mat4 M, float tanR, vec3 wdx, vec3 wdy) {
   float search = max(zr * tanR, 1.5 * uShadowTexelWorld) / uShadowSpan;
   // the centre and the first 4 taps (one per quadrant) first: all clear is fully lit, the common case,
   // at 5 taps (a blocker narrower than the gaps between them, off the centre, is missed there)
-  float sum = 0.0, cnt = 0.0;
-  float d0 = texture2D(map, c.xy).r;
-  if (d0 < min(c.z - bias, 1.0)) { sum += c.z - d0; cnt += 1.0; }
+  float cnt = 0.0, mn = 1e9;
+  float d0 = shadowTap(tile, texel, c.xy);
+  if (d0 < min(c.z - bias, 1.0)) { cnt += 1.0; mn = min(mn, c.z - d0); }
   for (int i = 0; i < 4; i++) {
     vec2 o = DISC[i] * search;
     float zt = c.z + dot(dz, o);
-    float d = texture2D(map, c.xy + o).r;
-    if (d < min(zt - bias, 1.0)) { sum += zt - d; cnt += 1.0; }   // nothing drawn there (1): no blocker
+    float d = shadowTap(tile, texel, c.xy + o);
+    if (d < min(zt - bias, 1.0)) { cnt += 1.0; mn = min(mn, zt - d); }   // nothing drawn there (1): no blocker
   }
   if (cnt == 0.0) return 1.0;
   for (int i = 4; i < 16; i++) {
     vec2 o = DISC[i] * search;
     float zt = c.z + dot(dz, o);
-    float d = texture2D(map, c.xy + o).r;
-    if (d < min(zt - bias, 1.0)) { sum += zt - d; cnt += 1.0; }   // nothing drawn there (1): no blocker
+    float d = shadowTap(tile, texel, c.xy + o);
+    if (d < min(zt - bias, 1.0)) { cnt += 1.0; mn = min(mn, zt - d); }   // nothing drawn there (1): no blocker
   }
-  float dist = sum / cnt * uShadowDepthRange;               // mean occluder-receiver distance (world)
+  float dist = mn * uShadowDepthRange;                       // the nearest occluder-receiver distance (world)
   float w = max(dist * tanR, uShadowTexelWorld) / uShadowSpan;   // filter radius (uv units)
   float lit = 0.0;
   for (int i = 0; i < 16; i++) {
-    vec2 o = DISC[i] * w;
-    float d = texture2D(map, c.xy + o).r;
+    vec2 o = DISC[i] * (w * DISC_SCALE);
+    float d = shadowTap(tile, texel, c.xy + o);
     lit += (d >= min(c.z + dot(dz, o) - bias, 1.0)) ? 1.0 : 0.0;
   }
   return lit / 16.0;
@@ -172,39 +195,58 @@ void main() {
     vec3 n = normalize(vNormal), wo = normalize(cameraPosition - vWorld);
     vec3 ng = normalize(cross(wdx, wdy));   // the triangle's normal, toward the eye (front faces only drawn)
     if (dot(ng, wo) < 0.0) ng = -ng;
-    vec3 U[4];
-    for (int k = 0; k < 4; k++) U[k] = k < uSunCount ? sunShade(k, p, centred, n, ng, wo, vSunU[k]) : vec3(0.0);
-    // the suns' visibility: read back from the visibility pass (uVisMode 2: one tap for all suns, what a
+    // the suns this fragment shades: all of them where its part's BRDF is known, else the first 4 (their
+    // interpolated U; the others stay per vertex: vSunIx is kept)
+    bool table = p.a > -1.5;
+    int ns = table ? uSunCount : min(uSunCount, 4);
+    // the suns' visibility: read back from the visibility pass (uVisMode 2: one tap per 4 suns, what a
     // lighting change that keeps the suns where they are costs), or from the maps here: where the sun
     // lights the fragment (uVisMode 0; U = 0, facing away, costs no tap) or, in the visibility pass
-    // (uVisMode 1, written out), wherever the geometry lets it in, whatever its power
-    vec4 V = vec4(0.0);
-    if (uVisMode == 2) {
-      V = texelFetch(uVis, ivec2(gl_FragCoord.xy), 0);
-    } else {
-      bvec4 on;
-      for (int k = 0; k < 4; k++) {
+    // (uVisMode 1, written out: suns 4 uVisGroup to 4 uVisGroup + 3), wherever the geometry lets it in,
+    // whatever its power
+    if (uVisMode == 1) {
+      vec4 W = vec4(0.0);
+      for (int j = 0; j < 4; j++) {
+        int k = 4 * uVisGroup + j;
         float ci = dot(n, uSunDir[k]);
-        on[k] = k < uSunCount && (uVisMode == 0 ? dot(U[k], vec3(1.0)) > 0.0
-                                  : p.a < -1.5 || (ci > 0.0 && dot(n, wo) > 0.0 && dot(ng, uSunDir[k]) > 0.0));
+        if (k < ns && (p.a < -1.5 || (ci > 0.0 && dot(n, wo) > 0.0 && dot(ng, uSunDir[k]) > 0.0)))
+          W[j] = sunVisibility(k, wdx, wdy);
       }
-      if (on[0]) V.x = sunVisibility(uShadow0, uShadowMatrix[0], uSunTan[0], wdx, wdy);
-      if (on[1]) V.y = sunVisibility(uShadow1, uShadowMatrix[1], uSunTan[1], wdx, wdy);
-      if (on[2]) V.z = sunVisibility(uShadow2, uShadowMatrix[2], uSunTan[2], wdx, wdy);
-      if (on[3]) V.w = sunVisibility(uShadow3, uShadowMatrix[3], uSunTan[3], wdx, wdy);
+      gl_FragColor = W;
+      return;
     }
-    if (uVisMode == 1) { gl_FragColor = V; return; }
-    L = max(L - vSunI + U[0] * V.x + U[1] * V.y + U[2] * V.z + U[3] * V.w, 0.0);
+    vec3 U[16];
+    for (int k = 0; k < 16; k++) {
+      vec3 vu = k == 0 ? vSunU[0] : k == 1 ? vSunU[1] : k == 2 ? vSunU[2] : k == 3 ? vSunU[3] : vec3(0.0);
+      U[k] = k < ns ? sunShade(k, p, centred, n, ng, wo, vu) : vec3(0.0);
+    }
+    mat4 V = mat4(0.0);
+    if (uVisMode == 2) {
+      ivec2 fc = ivec2(gl_FragCoord.xy);
+      V[0] = texelFetch(uVis0, fc, 0);
+      if (ns > 4) V[1] = texelFetch(uVis1, fc, 0);
+      if (ns > 8) V[2] = texelFetch(uVis2, fc, 0);
+      if (ns > 12) V[3] = texelFetch(uVis3, fc, 0);
+    } else {
+      for (int k = 0; k < 16; k++)
+        if (k < ns && dot(U[k], vec3(1.0)) > 0.0) V[k / 4][k % 4] = sunVisibility(k, wdx, wdy);
+    }
+    vec3 S = -vSunI - (table ? vSunIx : vec3(0.0));
+    for (int k = 0; k < 16; k++) if (k < ns) S += U[k] * V[k / 4][k % 4];
+    L = max(L + S, 0.0);
   }
   // the linear frame (readLinear: a float target, before the tone map) or the displayed one
   gl_FragColor = uLinear == 1 ? vec4(L, 1.0) : vec4(ibrushToneMap(L, uKey, uLogAvg, uSat), 1.0);
 }`;
 
-/** At most this many shadow-mapped suns (web.state.SHADOW_MAP_MAX_LIGHTS). */
-const MAX_SUNS = 4;
-/** Shadow-map size (texels per side) and the constant part of the depth bias (in units of the map's
- * depth range; the slope-scaled part comes from each fragment's normal, see sunVisibility). */
-const SHADOW_SIZE = 2048;
+/** At most this many shadow-mapped suns (web.state.SHADOW_MAP_MAX_LIGHTS); the first MAX_VERTEX_SUNS
+ * have a per-vertex U attribute (the fallback where a part's BRDF is unknown). */
+const MAX_SUNS = 16;
+const MAX_VERTEX_SUNS = 4;
+/** The shadow-map atlas's size (texels per side: 2 x 2 tiles of 2048^2 for up to 4 suns, 4 x 4 of 1024^2
+ * for more) and the constant part of the depth bias (in units of the map's depth range; the
+ * slope-scaled part comes from each fragment's normal, see sunVisibility). */
+const SHADOW_ATLAS = 4096;
 const SHADOW_BIAS = 0.0002;
 
 // environment backdrop: Mitsuba lat-long convention (row 0 = +Y, u = 0 looks down -Z)
@@ -260,18 +302,20 @@ export class Viewer extends EventTarget {
     this.tm = { key: 2, log_average: 1, saturation: 0.6, delta: 1e-4 };
     this.uniforms = {
       uKey: { value: 2 }, uLogAvg: { value: 1 }, uSat: { value: 0.6 },
-      uSunCount: { value: 0 }, uLinear: { value: 0 }, uVisMode: { value: 0 }, uVis: { value: null }, uShadowBias: { value: SHADOW_BIAS }, uShadowSpan: { value: 1 },
+      uSunCount: { value: 0 }, uLinear: { value: 0 }, uVisMode: { value: 0 }, uVisGroup: { value: 0 },
+      uVis0: { value: null }, uVis1: { value: null }, uVis2: { value: null }, uVis3: { value: null },
+      uShadowBias: { value: SHADOW_BIAS }, uShadowSpan: { value: 1 }, uShadowAtlas: { value: null },
       uShadowTexelWorld: { value: 1 }, uShadowDepthRange: { value: 1 },
       uShadowMatrix: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Matrix4()) },
+      uShadowTile: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Vector3(0, 0, 1)) },
       uSunTan: { value: new Array(MAX_SUNS).fill(0) },
       uSunDir: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Vector3()) },
       uSunPower: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Vector3()) },
       uParts: { value: null }, uBrdf: { value: null }, uBrdfShape: { value: new THREE.Vector4(1, 1, 1, 1) },
     };
-    for (let k = 0; k < MAX_SUNS; k++) this.uniforms[`uShadow${k}`] = { value: null };
     this.suns = []; // the shadow-mapped suns of the last frame (setSuns); this.sun: the first or null
     this.sun = null;
-    this.shadows = []; // per sun: {target, dir} (its depth map and the direction it was drawn for)
+    this.shadows = []; // per sun: {dir} (the direction its tile of the atlas was drawn for)
     this._shadowDirty = false;
     this.material = new THREE.ShaderMaterial({ vertexShader: VERTEX, fragmentShader: FRAGMENT, uniforms: this.uniforms });
     this.mesh = null;
@@ -356,7 +400,7 @@ export class Viewer extends EventTarget {
     const rad = new THREE.BufferAttribute(this.radiance, 3);
     rad.setUsage(THREE.DynamicDrawUsage);
     geom.setAttribute("radiance", rad);
-    for (const name of ["sunI", "sunU0", "sunU1", "sunU2", "sunU3"]) {
+    for (const name of ["sunI", "sunIx", "sunU0", "sunU1", "sunU2", "sunU3"]) {
       const a = new THREE.BufferAttribute(new Float32Array(n * 3), 3);
       a.setUsage(THREE.DynamicDrawUsage);
       geom.setAttribute(name, a);
@@ -456,18 +500,24 @@ export class Viewer extends EventTarget {
       return;
     }
     const g = this.mesh.geometry;
-    const I = g.getAttribute("sunI");
+    const I = g.getAttribute("sunI"), Ix = g.getAttribute("sunIx");
     I.array.fill(0);
+    Ix.array.fill(0);
+    if (suns.length > 4 !== this._atlasGrid > 2) this._shadowDirty = true; // the atlas's layout changes
     suns.forEach((s, k) => {
-      const a = g.getAttribute(`sunU${k}`);
-      a.array.set(s.U); a.needsUpdate = true;
-      for (let i = 0; i < s.I.length; i++) I.array[i] += s.I[i];
+      if (k < MAX_VERTEX_SUNS) {
+        const a = g.getAttribute(`sunU${k}`);
+        a.array.set(s.U); a.needsUpdate = true;
+      }
+      const sum = k < MAX_VERTEX_SUNS ? I.array : Ix.array;
+      for (let i = 0; i < s.I.length; i++) sum[i] += s.I[i];
       const sh = this.shadows[k];
       if (!sh || !sh.dir || s.dir.some((x, i) => x !== sh.dir[i])) this._shadowDirty = true;
       this.uniforms.uSunTan.value[k] = Math.tan(Math.min(s.radius || 0, 0.5));
       this.uniforms.uSunDir.value[k].fromArray(s.dir).normalize();
       this.uniforms.uSunPower.value[k].fromArray(s.power || [0, 0, 0]);
     });
+    Ix.needsUpdate = true;
     I.needsUpdate = true;
     if (!this.shadowMesh) this._shadowDirty = true;
     this.uniforms.uSunCount.value = suns.length;
@@ -475,7 +525,7 @@ export class Viewer extends EventTarget {
   }
 
   /** Depth of the mesh seen from each sun whose direction changed (orthographic, fitted to the
-   * bounding sphere). */
+   * bounding sphere), each into its tile of the atlas (sun k: column k % grid, row k / grid). */
   _renderShadowMaps() {
     this._shadowDirty = false;
     this._mapVersion = (this._mapVersion || 0) + 1;
@@ -489,39 +539,50 @@ export class Viewer extends EventTarget {
       this.shadowMesh.frustumCulled = false;
       this.shadowScene.add(this.shadowMesh);
     }
+    if (!this.shadowAtlas) {
+      this.shadowAtlas = new THREE.WebGLRenderTarget(SHADOW_ATLAS, SHADOW_ATLAS);
+      this.shadowAtlas.depthTexture = new THREE.DepthTexture(SHADOW_ATLAS, SHADOW_ATLAS);
+      this.uniforms.uShadowAtlas.value = this.shadowAtlas.depthTexture;
+    }
+    const grid = this.suns.length > 4 ? 4 : 2, size = SHADOW_ATLAS / grid;
+    if (grid !== this._atlasGrid) { this._atlasGrid = grid; this.shadows = []; } // every tile is redrawn
     const r = this.radius, c = this.center;
     const cam = this.shadowCamera;
     cam.left = -r; cam.right = r; cam.top = r; cam.bottom = -r; cam.near = 0.01 * r; cam.far = 4 * r;
-    this.uniforms.uShadowSpan.value = 2 * r; // the map's width in world units
-    this.uniforms.uShadowTexelWorld.value = (2 * r) / SHADOW_SIZE;
+    this.uniforms.uShadowSpan.value = 2 * r; // a tile's width in world units
+    this.uniforms.uShadowTexelWorld.value = (2 * r) / size;
     this.uniforms.uShadowDepthRange.value = cam.far - cam.near;
     const prev = this.renderer.getRenderTarget();
-    this.suns.forEach((sun, k) => {
-      if (!this.shadows[k]) {
-        const target = new THREE.WebGLRenderTarget(SHADOW_SIZE, SHADOW_SIZE);
-        target.depthTexture = new THREE.DepthTexture(SHADOW_SIZE, SHADOW_SIZE);
-        this.shadows[k] = { target, dir: null };
-      }
-      const sh = this.shadows[k];
-      if (sh.dir && !sun.dir.some((x, i) => x !== sh.dir[i])) return; // still right
-      const d = new THREE.Vector3(...sun.dir).normalize();
-      cam.position.copy(c).addScaledVector(d, 2 * r);
-      cam.up.set(Math.abs(d.y) > 0.99 ? 1 : 0, Math.abs(d.y) > 0.99 ? 0 : 1, 0);
-      cam.lookAt(c);
-      cam.updateProjectionMatrix();
-      cam.updateMatrixWorld();
-      this.uniforms.uShadowMatrix.value[k].multiplyMatrices(cam.projectionMatrix, cam.matrixWorldInverse);
-      this.uniforms[`uShadow${k}`].value = sh.target.depthTexture;
-      this.renderer.setRenderTarget(sh.target);
-      this.renderer.clear();
-      this.renderer.render(this.shadowScene, cam);
-      sh.dir = [...sun.dir];
-    });
-    this.renderer.setRenderTarget(prev);
+    const atlas = this.shadowAtlas;
+    try {
+      this.suns.forEach((sun, k) => {
+        if (!this.shadows[k]) this.shadows[k] = { dir: null };
+        const sh = this.shadows[k];
+        if (sh.dir && !sun.dir.some((x, i) => x !== sh.dir[i])) return; // still right
+        const d = new THREE.Vector3(...sun.dir).normalize();
+        cam.position.copy(c).addScaledVector(d, 2 * r);
+        cam.up.set(Math.abs(d.y) > 0.99 ? 1 : 0, Math.abs(d.y) > 0.99 ? 0 : 1, 0);
+        cam.lookAt(c);
+        cam.updateProjectionMatrix();
+        cam.updateMatrixWorld();
+        this.uniforms.uShadowMatrix.value[k].multiplyMatrices(cam.projectionMatrix, cam.matrixWorldInverse);
+        const x = (k % grid) * size, y = Math.floor(k / grid) * size;
+        this.uniforms.uShadowTile.value[k].set(x / SHADOW_ATLAS, y / SHADOW_ATLAS, size / SHADOW_ATLAS);
+        atlas.viewport.set(x, y, size, size);
+        atlas.scissor.set(x, y, size, size);
+        atlas.scissorTest = true;
+        this.renderer.setRenderTarget(atlas);
+        this.renderer.clear();
+        this.renderer.render(this.shadowScene, cam);
+        sh.dir = [...sun.dir];
+      });
+    } finally {
+      this.renderer.setRenderTarget(prev);
+    }
   }
 
   /** The suns' visibility at each pixel of the view (the mesh drawn with uVisMode 1 into an RGBA target
-   * of the drawing buffer's size: one channel per sun), drawn again only when what it depends on changed
+   * of the drawing buffer's size per 4 suns: one channel per sun), drawn again only when what it depends on changed
    * (the camera, the size, the maps, the filters' radii, the bias); the view's draw then reads it back
    * (uVisMode 2), so a lighting change that keeps the suns where they are costs one tap per pixel, not
    * the maps' filters once per sun. While those change from frame to frame (an orbit, a sun rotated) the
@@ -538,28 +599,39 @@ export class Viewer extends EventTarget {
     const changing = key !== this._lastVisKey;
     this._lastVisKey = key;
     if (key !== this._visKey && changing && !now) return;
+    const groups = Math.ceil(u.uSunCount.value / 4);
+    this._visTargets = this._visTargets || [];
     if (key !== this._visKey) {
-      if (!this._visTarget || this._visTarget.width !== size.x || this._visTarget.height !== size.y) {
-        this._visTarget?.dispose();
-        this._visTarget = new THREE.WebGLRenderTarget(size.x, size.y, { minFilter: THREE.NearestFilter,
-          magFilter: THREE.NearestFilter, depthBuffer: true });
+      for (let g = 0; g < groups; g++) {
+        const t = this._visTargets[g];
+        if (!t || t.width !== size.x || t.height !== size.y) {
+          t?.dispose();
+          this._visTargets[g] = new THREE.WebGLRenderTarget(size.x, size.y, { minFilter: THREE.NearestFilter,
+            magFilter: THREE.NearestFilter, depthBuffer: true });
+        }
       }
       const hidden = [this.strokeGroup, this.liveGroup, this.envMesh].filter((o) => o && o.visible);
       for (const o of hidden) o.visible = false;
       const prev = this.renderer.getRenderTarget();
       u.uVisMode.value = 1;
-      u.uVis.value = null; // not bound while drawn into (a feedback loop: WebGL drops the draw)
+      // not bound while drawn into (a feedback loop: WebGL drops the draw)
+      for (let g = 0; g < 4; g++) u[`uVis${g}`].value = null;
       try {
-        this.renderer.setRenderTarget(this._visTarget);
-        this.renderer.clear();
-        this.renderer.render(this.scene, cam);
+        for (let g = 0; g < groups; g++) { // one pass per 4 suns (an RGBA target: one channel each)
+          u.uVisGroup.value = g;
+          this.renderer.setRenderTarget(this._visTargets[g]);
+          this.renderer.clear();
+          this.renderer.render(this.scene, cam);
+        }
       } finally {
+        u.uVisGroup.value = 0;
         this.renderer.setRenderTarget(prev);
         for (const o of hidden) o.visible = true;
       }
       this._visKey = key;
     }
-    u.uVis.value = this._visTarget.texture;
+    // the groups not drawn: a bound placeholder (never read: the shader reads a group only when it has suns)
+    for (let g = 0; g < 4; g++) u[`uVis${g}`].value = this._visTargets[Math.min(g, groups - 1)].texture;
     u.uVisMode.value = 2;
   }
 
