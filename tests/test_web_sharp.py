@@ -47,8 +47,8 @@ def test_env_upload_splits_a_lamp_and_the_mask_cuts_it(tmp_path):
 
 
 def _sun_sections(buf: bytes, n: int, code: int) -> list:
-    """The shadow-mapped suns after the preview (docs/web-app.md "Wire formats"): ``[(d (8,), U, I)]``
-    (``d``: direction xyz, angular radius, power RGB, 0)."""
+    """The shadow-mapped suns after the preview (docs/web-app.md "Wire formats"): ``[(d (20,), U, I)]``
+    (``d``: direction xyz, angular radius, power RGB, 0, then per channel its cosine vector xyz, 0)."""
     import struct
 
     seq, n_, code_, nl, ph, pw, flags, tag, nbase, nsun, _ = struct.unpack("<11I", buf[4:48])
@@ -58,8 +58,8 @@ def _sun_sections(buf: bytes, n: int, code: int) -> list:
     off = 48 + pad(size) + nl * 28 + pad(ph * pw * 6)
     out = []
     for _ in range(nsun):
-        d = np.frombuffer(buf, np.float32, 8, off)
-        off += 32
+        d = np.frombuffer(buf, np.float32, 20, off)
+        off += 80
         U = np.frombuffer(buf, dt, n * 3, off).reshape(n, 3)
         off += pad(size)
         I = np.frombuffer(buf, dt, n * 3, off).reshape(n, 3)
@@ -134,6 +134,10 @@ def test_every_visible_sun_gets_a_shadow_map(tmp_path):
             np.testing.assert_allclose(d[:3], light.direction, atol=1e-6)
             assert d[3] == pytest.approx(light.radius, rel=1e-6)
             np.testing.assert_allclose(d[4:7], light.power(), rtol=1e-6)
+            # a disc's cosine vectors: its power along its direction (the mean of w over the cap)
+            cv = d[8:20].reshape(3, 4)
+            np.testing.assert_allclose(cv[:, :3], np.outer(light.power(), light.direction), rtol=1e-3, atol=1e-6)
+            assert not cv[:, 3].any()
             (U0,) = se.unshadowed(ws.eye(), [light])
             np.testing.assert_allclose(U, U0, rtol=1e-6, atol=1e-6 * float(U0.max()))
             np.testing.assert_allclose(I, se.radiance(ws.eye(), [light]), rtol=1e-6, atol=1e-6 * float(U0.max()))
@@ -167,6 +171,7 @@ def test_a_wide_region_is_shadow_mapped_in_compact_parts(tmp_path):
         Usum = np.zeros((n, 3))
         Isum = np.zeros((n, 3))
         Psum = np.zeros(3)
+        Csum = np.zeros((3, 3))
         hit = set()
         for dd, U, I in got:
             near = [float(dd[:3] @ c) for c in centres]
@@ -176,8 +181,12 @@ def test_a_wide_region_is_shadow_mapped_in_compact_parts(tmp_path):
             Usum += U
             Isum += I
             Psum += dd[4:7]
+            Csum += dd[8:20].reshape(3, 4)[:, :3]
         assert hit == {0, 1}   # the two strips, not one twice
         np.testing.assert_allclose(Psum, lamp.power(), rtol=1e-4)   # the parts' powers: the page's per-pixel U
+        # and their cosine vectors (the page's Lambertian U per channel): the lamp's, int L w dw
+        C = (lamp.radiance * lamp.pixel_solid_angles()[:, None]).T @ lamp.pixel_directions()
+        np.testing.assert_allclose(Csum, C, rtol=1e-4, atol=1e-6 * np.abs(C).max())
         (U0,) = se.unshadowed(ws.eye(), [lamp])
         np.testing.assert_allclose(Usum, U0, rtol=1e-4, atol=1e-5 * float(U0.max()))
         np.testing.assert_allclose(Isum, se.radiance(ws.eye(), [lamp]), rtol=1e-3, atol=1e-4 * float(U0.max()))

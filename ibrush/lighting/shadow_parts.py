@@ -118,3 +118,14 @@ def split(light: SharpLight, max_parts: int, max_radius: float) -> list[ShadowPa
         out.append(ShadowPart(sub, c, r, float(w[sel].sum() / total)))
     out.sort(key=lambda p: -p.share)
     return out
+
+
+def cosine_vectors(light: SharpLight) -> np.ndarray:
+    """``(3, 3)``: row ``c`` is ``int L_c(w) w dw`` over ``light`` (radiance x sr): the Lambertian
+    unshadowed irradiance of channel ``c`` at a normal ``n`` that sees all of it is ``n . row_c``, exact for
+    a spread part whatever its colour varies with (``power x max(0, n . direction)`` is not: on the
+    multi-scale statue's ground, under a region whose bluer pixels lie higher, that was 6 % short in blue).
+    A disc: ``power x direction x (1 + cos r) / 2`` (the mean of ``w`` over a uniform cap)."""
+    if light.kind == "disc":
+        return np.outer(light.power(), light.direction) * (1.0 + np.cos(light.radius)) / 2.0
+    return (light.radiance * light.pixel_solid_angles()[:, None]).T @ light.pixel_directions()

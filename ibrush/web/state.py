@@ -43,7 +43,7 @@ from ..geometry.camera import from_request as camera_from_request  # noqa: F401 
 from ..geometry.camera import to_request as camera_to_request
 from ..lighting import srbf
 from ..lighting.model import Lighting, preset
-from ..lighting.shadow_parts import split
+from ..lighting.shadow_parts import cosine_vectors, split
 from ..session.model import FORMAT, READS, VERSION, WEB_FORMAT, Session
 from ..solver.groups import solve_groups
 from . import painting
@@ -188,7 +188,8 @@ class Display:
         parts the remaining slots allow (:func:`ibrush.lighting.shadow_parts.split`, each at most
         :data:`SHADOW_MAP_MAX_PART_RADIUS` wide); every light or part with at least
         :data:`SHADOW_MAP_MIN_SHARE` of the brightest light's luminous power. Each as ``(direction (3,),
-        radius (radians: the filter's angular radius), power (3,) (radiance x sr), U (n, 3), I (n, 3))``:
+        radius (radians: the filter's angular radius), power (3,) (radiance x sr), cosine vectors (3, 3)
+        (:func:`ibrush.lighting.shadow_parts.cosine_vectors`), U (n, 3), I (n, 3))``:
         its unshadowed and its per-vertex shadowed radiance toward ``eye`` (the page draws ``radiance -
         sum I + sum U v`` with each ``v`` from its own shadow map and ``U`` shaded at the pixel from the
         power where the part's BRDF is known there; docs/web-app.md "Wire formats"). What is not picked
@@ -212,8 +213,8 @@ class Display:
         se = for_engine(self.loaded.engine)
         lights = [x for x, _, _ in picked]
         U = se.unshadowed(eye, lights, q)
-        return [(np.asarray(d, float), float(r), np.asarray(x.power(), float), u, se.radiance(eye, [x], q))
-                for (x, d, r), u in zip(picked, U)]
+        return [(np.asarray(d, float), float(r), np.asarray(x.power(), float), cosine_vectors(x), u,
+                 se.radiance(eye, [x], q)) for (x, d, r), u in zip(picked, U)]
 
 
 class WebSession:
@@ -662,7 +663,7 @@ _preview_basis = bounded_cache(7)
 def encode_frame(seq: int, I, L: Lighting, dtype: str = "f32", flags: int = 0, tag: int = 0, suns=()) -> bytes:
     """The binary radiance frame (docs/web-app.md "Wire formats") of vertex radiance ``I (n, 3)`` under
     ``L``: header, radiance in ``dtype``, the lobes, the env-map preview, each shadow-mapped sun's
-    ``(direction, radius, power, U, I)``. ``flags``: bit 0 the answer to a camera stop, bit 1 a preview (the
+    ``(direction, radius, power, cosine vectors, U, I)``. ``flags``: bit 0 the answer to a camera stop, bit 1 a preview (the
     unshadowed radiance shown while the scene loads, :class:`ibrush.web.runtime.Preview`)."""
     code, dt = DTYPES[dtype]
     prev = preview_latlong(L)
@@ -677,8 +678,10 @@ def encode_frame(seq: int, I, L: Lighting, dtype: str = "f32", flags: int = 0, t
     pv = np.ascontiguousarray(np.minimum(prev, 6e4), "<f2").tobytes()
     pv += b"\0" * ((-len(pv)) % 4)
     out = head + arr(I) + lobes + pv
-    for d, r, p, U, Iv in suns:  # each shadow-mapped sun (or part): direction, angular radius, power, U, I
-        out += np.array([*d, r, *p, 0.0], "<f4").tobytes() + arr(U) + arr(Iv)
+    for d, r, p, cv, U, Iv in suns:  # each shadow-mapped sun (or part): direction, angular radius, power,
+        cv = np.asarray(cv, float).reshape(3, 3)   # the channels' cosine vectors, U, I
+        rec = [*d, r, *p, 0.0] + [v for c in range(3) for v in (*cv[c], 0.0)]
+        out += np.array(rec, "<f4").tobytes() + arr(U) + arr(Iv)
     return out
 
 

@@ -285,18 +285,19 @@ function onFrame(buf) {
   const lobes = new Float32Array(buf.slice(off, off + nl * 28)); off += nl * 28;
   const half = new Uint16Array(buf.slice(off, off + ph * pw * 6)); off += ph * pw * 6; off += (4 - (off % 4)) % 4;
   const prevImg = halfToFloat(half);
-  // the shadow-mapped suns (header slot 9: how many): each its direction, radius, power, unshadowed and
-  // per-vertex radiance
+  // the shadow-mapped suns (header slot 9: how many): each its direction, radius, power, the channels'
+  // cosine vectors, unshadowed and per-vertex radiance
   const suns = [];
-  for (let k = 0; k < u(9) && off + 32 <= buf.byteLength; k++) {
-    const d = new Float32Array(buf.slice(off, off + 32)); off += 32;
+  for (let k = 0; k < u(9) && off + 80 <= buf.byteLength; k++) {
+    const d = new Float32Array(buf.slice(off, off + 80)); off += 80;
     const vec = () => {
       let a;
       if (code === 2) { a = halfToFloat(new Uint16Array(buf.slice(off, off + n * 6))); off += n * 6; off += (4 - (off % 4)) % 4; } else { a = new Float32Array(buf.slice(off, off + n * 12)); off += n * 12; }
       return a;
     };
     const U = vec(), I = vec();
-    suns.push({ dir: [d[0], d[1], d[2]], radius: d[3], power: [d[4], d[5], d[6]], U, I });
+    suns.push({ dir: [d[0], d[1], d[2]], radius: d[3], power: [d[4], d[5], d[6]],
+      cosv: [[d[8], d[9], d[10]], [d[12], d[13], d[14]], [d[16], d[17], d[18]]], U, I });
   }
   viewer.setSuns(suns);
   env.set(ph, pw, prevImg, lobes, nBase);

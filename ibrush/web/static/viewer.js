@@ -59,7 +59,9 @@ uniform mat4 uShadowMatrix[16];
 uniform vec3 uShadowTile[16];
 uniform float uSunTan[16];
 uniform vec3 uSunDir[16];
-uniform vec3 uSunPower[16];
+uniform vec3 uSunCosR[16];
+uniform vec3 uSunCosG[16];
+uniform vec3 uSunCosB[16];
 uniform sampler2D uParts;
 uniform highp sampler3D uBrdf;
 uniform vec4 uBrdfShape;
@@ -103,7 +105,9 @@ vec3 tableBrdf(float slot, float centred, vec3 n, vec3 wo, vec3 wi) {
   float zh = clamp(u.z * uBrdfShape.z, 0.5, uBrdfShape.z - 0.5);   // within this table's slab
   return texture(uBrdf, vec3(u.xy, (slot * uBrdfShape.z + zh) / (uBrdfShape.z * uBrdfShape.w))).rgb;
 }
-// Sun k's unshadowed radiance at this pixel: its power x the part's BRDF x max(0, n . l) at the
+// Sun k's unshadowed radiance at this pixel: the part's BRDF toward the sun's direction l x, per channel,
+// max(0, n . c) with c that channel's cosine vector (int L w dw over the light: its power x l for a small
+// sun; for a spread part exact Lambertian irradiance whatever its colour varies with), at the
 // interpolated normal n (0 where n faces away from the sun or the eye, as Mitsuba's BSDFs, and where
 // the triangle itself, ng, faces away from the sun: a renderer's shadow ray from there enters the mesh,
 // the dark band along a smooth-shaded rim's terminator); vU, the interpolated per-vertex U, for a part
@@ -114,7 +118,7 @@ vec3 sunShade(int k, vec4 p, float centred, vec3 n, vec3 ng, vec3 wo, vec3 vU) {
   float ci = dot(n, wi);
   if (ci <= 0.0 || dot(n, wo) <= 0.0 || dot(ng, wi) <= 0.0) return vec3(0.0);
   vec3 f = p.a < -0.5 ? p.rgb : tableBrdf(p.a, centred, n, wo, wi);
-  return uSunPower[k] * f * ci;
+  return f * max(vec3(dot(n, uSunCosR[k]), dot(n, uSunCosG[k]), dot(n, uSunCosB[k])), 0.0);
 }
 // 16 points of a Poisson disc in the unit disc (blocker search and filter)
 const vec2 DISC[16] = vec2[16](
@@ -311,6 +315,9 @@ export class Viewer extends EventTarget {
       uSunTan: { value: new Array(MAX_SUNS).fill(0) },
       uSunDir: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Vector3()) },
       uSunPower: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Vector3()) },
+      uSunCosR: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Vector3()) },
+      uSunCosG: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Vector3()) },
+      uSunCosB: { value: Array.from({ length: MAX_SUNS }, () => new THREE.Vector3()) },
       uParts: { value: null }, uBrdf: { value: null }, uBrdfShape: { value: new THREE.Vector4(1, 1, 1, 1) },
     };
     this.suns = []; // the shadow-mapped suns of the last frame (setSuns); this.sun: the first or null
@@ -488,7 +495,7 @@ export class Viewer extends EventTarget {
   }
 
   /** The shadow-mapped suns of a radiance frame, brightest first: ``[{dir (toward the sun), radius,
-   * power (RGB, radiance x sr), U, I}]`` (n x 3 each: unshadowed and per-vertex shadowed radiance);
+   * power (RGB, radiance x sr), cosv (optional: per channel int L w dw, 3 x 3), U, I}]`` (n x 3 each: unshadowed and per-vertex shadowed radiance);
    * empty: the per-vertex radiance is drawn. At most MAX_SUNS are used. */
   setSuns(suns) {
     suns = (suns || []).slice(0, MAX_SUNS);
@@ -516,6 +523,11 @@ export class Viewer extends EventTarget {
       this.uniforms.uSunTan.value[k] = Math.tan(Math.min(s.radius || 0, 0.5));
       this.uniforms.uSunDir.value[k].fromArray(s.dir).normalize();
       this.uniforms.uSunPower.value[k].fromArray(s.power || [0, 0, 0]);
+      const dir = this.uniforms.uSunDir.value[k];
+      ["uSunCosR", "uSunCosG", "uSunCosB"].forEach((name, c) => { // without them: power x direction
+        const v = this.uniforms[name].value[k];
+        if (s.cosv) v.fromArray(s.cosv[c]); else v.copy(dir).multiplyScalar((s.power || [0, 0, 0])[c]);
+      });
     });
     Ix.needsUpdate = true;
     I.needsUpdate = true;
