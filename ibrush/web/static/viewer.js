@@ -49,6 +49,20 @@ void main() {
   gl_Position = projectionMatrix * viewMatrix * w;
 }`;
 
+// The fragment's sum over the first 4 suns, written out (constant indices, as before there were more), then
+// a loop over the others that ends at uSunCount: written out, all 16 slots made every draw about 5 x as slow
+// in SwiftShader whatever the suns' number (their masked code runs); a loop over all 16 made each sun
+// cost about 90 ms per frame on the statue at 962 x 752 (the uniform arrays indexed by its counter)
+const SUN_TERMS = Array.from({ length: 4 }, (_, k) => `
+    if (${k} < ns) {
+      vec3 U = sunShade(${k}, p, centred, n, ng, wo, ${k < 4 ? `vSunU[${k}]` : "vec3(0.0)"});
+      if (dot(U, vec3(1.0)) > 0.0) {   // facing away: no light, no tap
+        float v;
+        if (uVisMode == 2) v = V${k >> 2}.${"xyzw"[k & 3]}; else v = sunVisibility(${k}, wdx, wdy);
+        S += U * v;
+      }
+    }`).join("");
+
 const FRAGMENT = /* glsl */ `
 uniform float uKey;
 uniform float uLogAvg;
@@ -219,24 +233,29 @@ void main() {
       gl_FragColor = W;
       return;
     }
-    vec3 U[16];
-    for (int k = 0; k < 16; k++) {
-      vec3 vu = k == 0 ? vSunU[0] : k == 1 ? vSunU[1] : k == 2 ? vSunU[2] : k == 3 ? vSunU[3] : vec3(0.0);
-      U[k] = k < ns ? sunShade(k, p, centred, n, ng, wo, vu) : vec3(0.0);
-    }
-    mat4 V = mat4(0.0);
+    vec4 V0 = vec4(0.0), V1 = vec4(0.0), V2 = vec4(0.0), V3 = vec4(0.0);
     if (uVisMode == 2) {
       ivec2 fc = ivec2(gl_FragCoord.xy);
-      V[0] = texelFetch(uVis0, fc, 0);
-      if (ns > 4) V[1] = texelFetch(uVis1, fc, 0);
-      if (ns > 8) V[2] = texelFetch(uVis2, fc, 0);
-      if (ns > 12) V[3] = texelFetch(uVis3, fc, 0);
-    } else {
-      for (int k = 0; k < 16; k++)
-        if (k < ns && dot(U[k], vec3(1.0)) > 0.0) V[k / 4][k % 4] = sunVisibility(k, wdx, wdy);
+      V0 = texelFetch(uVis0, fc, 0);
+      if (ns > 4) V1 = texelFetch(uVis1, fc, 0);
+      if (ns > 8) V2 = texelFetch(uVis2, fc, 0);
+      if (ns > 12) V3 = texelFetch(uVis3, fc, 0);
     }
     vec3 S = -vSunI - (table ? vSunIx : vec3(0.0));
-    for (int k = 0; k < 16; k++) if (k < ns) S += U[k] * V[k / 4][k % 4];
+${SUN_TERMS}
+    for (int k = 4; k < 16; k++) {
+      if (k >= ns) break;
+      vec3 U = sunShade(k, p, centred, n, ng, wo, vec3(0.0));
+      if (dot(U, vec3(1.0)) <= 0.0) continue;   // facing away: no light, no tap
+      float v;
+      if (uVisMode == 2) {
+        vec4 Vg = k < 8 ? V1 : k < 12 ? V2 : V3;
+        v = Vg[k % 4];
+      } else {
+        v = sunVisibility(k, wdx, wdy);
+      }
+      S += U * v;
+    }
     L = max(L + S, 0.0);
   }
   // the linear frame (readLinear: a float target, before the tone map) or the displayed one
