@@ -13,12 +13,12 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 require_browser()
 
 #: each case's bound at 128 px (4 x 4 samples per pixel in the page, 2 x 256 spp in Mitsuba): about 1.5 x
-#: what it measured there (4.0 %, 4.3 %, 4.6 %; multi-scale, unchanged, keeps its earlier bound). At 256 px
-#: and 2 x 512 spp (docs/web-app.md) they are 4.5 %, 5.2 %, 2.9 % against the 3 % target: the key light's
-#: error is the smooth lobes' per-vertex radiance along the pedestal's foot, the multi-scale cast shadow is
-#: per vertex. With the suns' U per vertex the glossy case was 9.0 % at 256 px (its bound was 13 %). A
-#: misregistered camera or a mirrored frame gives tens of percent.
-BOUNDS = {"keylight": 0.06, "multiscale": 0.075, "glossy": 0.07}
+#: what it measured there (4.0 %, 2.5 %, 4.6 %; multi-scale 2.5 % since its fine lobes are 6 shadow-mapped
+#: parts, per vertex it was bound at 7.5 %). At 256 px and 2 x 512 spp (docs/web-app.md) they are 4.5 %,
+#: 2.7 %, 2.9 % against the 3 % target: the key light's error is the smooth lobes' per-vertex radiance along
+#: the pedestal's foot. With the suns' U per vertex the glossy case was 9.0 % at 256 px (its bound was 13 %).
+#: A misregistered camera or a mirrored frame gives tens of percent.
+BOUNDS = {"keylight": 0.06, "multiscale": 0.037, "glossy": 0.07}
 
 
 @pytest.mark.parametrize("case", ["keylight", "multiscale", "glossy"])
