@@ -61,11 +61,17 @@ DTYPES = {"f32": (1, np.dtype("<f4")), "f16": (2, np.dtype("<f2"))}
 #: SHADOW_MAP_MAX_PART_RADIUS wide (equivalent radius, ibrush.lighting.shadow_parts)
 SHADOW_MAP_MAX_RADIUS = float(np.deg2rad(2.0))
 SHADOW_MAP_MAX_PART_RADIUS = float(np.deg2rad(5.0))
-#: the page shadow-maps at most this many lights and parts (the tiles of its depth atlas, viewer.js
-#: MAX_SUNS), of them at most SHADOW_MAP_MAX_SUNS lights at most SHADOW_MAP_MAX_RADIUS wide (the
-#: brightest), each at least this share of the brightest one's luminous power (a dimmer one's shadow is
-#: not visible next to it)
-SHADOW_MAP_MAX_LIGHTS = 16
+#: the page shadow-maps at most this many lights and parts, of them at most SHADOW_MAP_MAX_SUNS lights at
+#: most SHADOW_MAP_MAX_RADIUS wide (the brightest), each at least this share of the brightest one's luminous
+#: power (a dimmer one's shadow is not visible next to it). The viewer's depth atlas holds 16 (viewer.js
+#: MAX_SUNS); 6 keeps a lighting change within 2x of the per-vertex draw in software GL (validation.page_shadows,
+#: 2026-12-22, medians of 3 rounds: 6 lights 1.41-1.58x, 8 lights 2.07x, 16 lights 3.05-3.58x) and is what the
+#: multi-scale solve's fine lobes split into on the statue (6 parts of 3-5 degrees)
+SHADOW_MAP_MAX_LIGHTS = 6
+#: a wide light is split into at most this many compact parts (the atlas's tiles), of which the brightest
+#: that SHADOW_MAP_MAX_LIGHTS leaves room for are mapped (a split into at most 6 found 3 compact parts of the
+#: multi-scale fine lobes, 3.6 % from Mitsuba; into at most 16, 6 parts carrying 91 % of the power, 2.7 %)
+SHADOW_MAP_SPLIT_PARTS = 16
 SHADOW_MAP_MAX_SUNS = 4
 SHADOW_MAP_MIN_SHARE = 0.02
 
@@ -184,9 +190,9 @@ class Display:
         """The sharp lights (or parts of them) the page shadow-maps, at most :data:`SHADOW_MAP_MAX_LIGHTS`:
         first the lights at most :data:`SHADOW_MAP_MAX_RADIUS` wide, brightest first, at most
         :data:`SHADOW_MAP_MAX_SUNS`, then each wider
-        one (lamp regions, wide discs) split into the fewest compact
-        parts the remaining slots allow (:func:`ibrush.lighting.shadow_parts.split`, each at most
-        :data:`SHADOW_MAP_MAX_PART_RADIUS` wide); every light or part with at least
+        one (lamp regions, wide discs) split into the fewest compact parts, at most
+        :data:`SHADOW_MAP_SPLIT_PARTS` (:func:`ibrush.lighting.shadow_parts.split`, each at most
+        :data:`SHADOW_MAP_MAX_PART_RADIUS` wide), its brightest parts in the remaining slots; every light or part with at least
         :data:`SHADOW_MAP_MIN_SHARE` of the brightest light's luminous power. Each as ``(direction (3,),
         radius (radians: the filter's angular radius), power (3,) (radiance x sr), cosine vectors (3, 3)
         (:func:`ibrush.lighting.shadow_parts.cosine_vectors`), U (n, 3), I (n, 3))``:
@@ -205,8 +211,10 @@ class Display:
             left = SHADOW_MAP_MAX_LIGHTS - len(picked)
             if left <= 0:
                 break
-            picked += [(p.light, p.direction, p.radius) for p in split(x, left, SHADOW_MAP_MAX_PART_RADIUS)
-                       if p.share * power[id(x)] >= SHADOW_MAP_MIN_SHARE * top]
+            # split as finely as the atlas allows, then map the brightest parts the slots left take
+            parts = [p for p in split(x, SHADOW_MAP_SPLIT_PARTS, SHADOW_MAP_MAX_PART_RADIUS)
+                     if p.share * power[id(x)] >= SHADOW_MAP_MIN_SHARE * top]
+            picked += [(p.light, p.direction, p.radius) for p in parts[:left]]
         if not picked:
             return []
         q = "coarse" if stale_ok else "full"
