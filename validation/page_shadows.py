@@ -100,14 +100,15 @@ def shadow_check(pg, umbra: float = 20.0, margin_px: int = 8, with_mask: bool = 
 #: the timed configurations: (name, suns, whether they move every change)
 TIMED = (("per_vertex", (), False), ("one_sun", SUNS[:1], False), ("two_suns", SUNS, False),
          ("four_suns", SUNS * 2, False), ("four_suns_moving", SUNS * 2, True),
-         ("six_suns", SUNS * 3, False), ("eight_suns", SUNS * 4, False), ("sixteen_suns", SUNS * 8, False))
+         ("six_suns", SUNS * 3, False), ("six_suns_moving", SUNS * 3, True), ("eight_suns", SUNS * 4, False),
+         ("sixteen_suns", SUNS * 8, False))
 
 
 def run(frames: int = 3, rounds: int = 5, timings: bool = True) -> dict:
     """``{"cast", "acne", "penumbra_px"}``: :func:`shadow_check`'s, per sun of :data:`SUNS` alone;
     ``"both"``: the fraction of the view darkened by >= 3 levels with both suns on, ``"union"``: the
     fraction either darkens so alone; with ``timings``: ``"ms"`` ``{"per_vertex", "one_sun", "two_suns",
-    "four_suns", "four_suns_moving", "six_suns", "sixteen_suns"}`` (six: as many as the multi-scale solve's fine lobes
+    "four_suns", "four_suns_moving", "six_suns", "six_suns_moving", "eight_suns", "sixteen_suns"}`` (six: as many as the multi-scale solve's fine lobes
     make parts on the statue; sixteen: the atlas's 4 x 4 tiles, a region's parts), a lighting change, median ms (``frames`` per round, ``rounds``
     rounds interleaved) and ``"ratio_to_per_vertex"``, the median over rounds of each one's ratio to the
     per-vertex draw of the same round; ``"software_gl"``, ``"errors"``."""
