@@ -24,6 +24,7 @@ import re
 import threading
 
 from .errors import IbrushError
+from .threads import in_background
 
 VARIANT = "llvm_ad_rgb"          # the default variant
 VARIANTS = ("llvm_ad_rgb", "cuda_ad_rgb")
@@ -118,17 +119,7 @@ def start_in_background() -> threading.Thread | None:
     raise, where it is asked for."""
     if _mi is not None:
         return None
-
-    def start():
-        try:
-            mitsuba()
-        except Exception:  # noqa: BLE001 - raised again by the caller's own mitsuba()
-            pass
-
-    # not a daemon: the interpreter waits for it at exit (a process leaving while Mitsuba starts crashes)
-    t = threading.Thread(target=start, daemon=False, name="mitsuba start")
-    t.start()
-    return t
+    return in_background(mitsuba, name="mitsuba start")
 
 
 def variant() -> str:

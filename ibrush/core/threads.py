@@ -13,6 +13,9 @@ development machine: a radiance frame 43 ms with the default pool, 7 ms on one t
 * only the large rank-``m`` Gram products of the normal equations may take a second thread, and only
   when one is free: :func:`idle_cores`.
 
+:func:`in_background` runs a cache's warm-up in a thread of its own (Mitsuba's start, the painting's
+ray-casting scene), ahead of its use.
+
 Every limit goes through :func:`controller` (one :class:`threadpoolctl.ThreadpoolController` per
 process, made once: ``threadpool_limits`` makes a new one per call, about 5 ms with Mitsuba loaded,
 ``controller().limit`` about 20 us).
@@ -33,6 +36,21 @@ DISPLAY_BLAS_THREADS = 1
 
 _controller = None
 _lock = threading.Lock()
+
+
+def in_background(fn, *args, name: str | None = None) -> threading.Thread:
+    """``fn(*args)`` in a thread, its failure ignored: a cache warmed ahead of its use, whose use makes it again
+    and raises there. Not a daemon: the interpreter waits for it at exit (a process that leaves inside a
+    Mitsuba call can crash)."""
+    def run():
+        try:
+            fn(*args)
+        except Exception:  # noqa: BLE001 - whoever needs the result makes it again and reports
+            pass
+
+    t = threading.Thread(target=run, daemon=False, name=name or f"warm {getattr(fn, '__name__', 'cache')}")
+    t.start()
+    return t
 
 
 def controller():

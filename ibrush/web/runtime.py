@@ -30,6 +30,7 @@ import numpy as np
 
 from ..core.backend import start_in_background as start_mitsuba
 from ..core.errors import IbrushError
+from ..core.threads import in_background
 from ..engine.pipeline import engine_for
 from ..engine.preview import unshadowed_radiance
 from ..engine.visibility import coarse_visibility, compute_visibility
@@ -105,7 +106,7 @@ class LoadedScene:
         scipy)."""
         if not self._picking_warmed:
             self._picking_warmed = True
-            _in_background(_warm_picking, self.scene)
+            in_background(_warm_picking, self.scene)
 
     def info(self) -> dict:
         s = self.scene
@@ -183,20 +184,6 @@ class _Job:
 def _warm_picking(scene) -> None:
     scene_for(scene)
     import scipy.spatial  # noqa: F401  (deferred: ~0.15 s; strokes.surface's KD-tree, ready before the first stroke)
-
-
-def _in_background(fn, *args) -> threading.Thread:
-    """``fn(*args)`` in a thread, its failure ignored (a cache warmed ahead of its use: the use raises). Not a
-    daemon: the interpreter waits for it at exit (a process that leaves inside a Mitsuba call can crash)."""
-    def run():
-        try:
-            fn(*args)
-        except Exception:  # noqa: BLE001 - whoever needs the result makes it again and reports
-            pass
-
-    t = threading.Thread(target=run, daemon=False, name=f"warm {getattr(fn, '__name__', 'cache')}")
-    t.start()
-    return t
 
 
 class SceneLoader:
