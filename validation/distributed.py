@@ -170,10 +170,15 @@ def execute(store_url: str, task: Task, run_id: str = "", *deps) -> dict:
     return {"key": task.key, "cached": False, "seconds": seconds, **info}
 
 
-def read_log(store: Store, run_id: str, folder: str = "") -> list[dict]:
-    """The computations of run ``run_id`` (see :func:`execute`); ``folder="begun"``: the tasks it began."""
-    kind = f"log/{run_id}/{folder}" if folder else f"log/{run_id}"
-    return [store.get_json(kind, k) for k in sorted(store.keys(kind, "json"))]
+def read_log(store: Store, run_id: str) -> list[dict]:
+    """The computations of run ``run_id`` (see :func:`execute`)."""
+    return [store.get_json(f"log/{run_id}", k) for k in sorted(store.keys(f"log/{run_id}", "json"))]
+
+
+def begun_keys(store: Store, run_id: str) -> set:
+    """The keys of the tasks run ``run_id`` began (see :func:`execute`), from the entries' names alone
+    (``<key>-<random>``: nothing is read)."""
+    return {k.rsplit("-", 1)[0] for k in store.keys(f"log/{run_id}/begun", "json")}
 
 
 def _needed(tasks: list[Task], store: Store) -> tuple[list[Task], set]:
@@ -268,13 +273,13 @@ def run_graph(tasks: list[Task], store: Store, *, scheduler: str | None = None, 
     times: dict = {}
     for entry in read_log(store, stats.run_id) if order else []:
         times.setdefault(entry["key"], []).append(float(entry["seconds"]))
-    begun = {e["key"] for e in read_log(store, stats.run_id, "begun")} if order else set()
-    for t in order:  # its worker died between the result's write and the log's: computed once, time unknown
+    begun = begun_keys(store, stats.run_id) if order else set()
+    for t in order:  # its worker died between the result's write and the log's: computed once, its time lost
         if t.key not in times and t.key in begun and store.exists(t.kind, t.key, t.ext):
-            times[t.key] = [float("nan")]
+            times[t.key] = []
     for key, secs in times.items():
         stats.computed[kinds.get(key, "?")] = stats.computed.get(kinds.get(key, "?"), 0) + 1
-        if secs[-1] == secs[-1]:  # not NaN (a task whose log entry died with its worker has no time)
+        if secs:
             stats.seconds[key] = secs[-1]
         if len(secs) > 1:
             stats.repeated.append(key)
