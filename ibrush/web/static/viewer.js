@@ -55,7 +55,7 @@ void main() {
 // cost about 90 ms per frame on the statue at 962 x 752 (the uniform arrays indexed by its counter)
 const SUN_TERMS = Array.from({ length: 4 }, (_, k) => `
     if (${k} < ns) {
-      vec3 U = sunShade(${k}, p, centred, n, ng, wo, ${k < 4 ? `vSunU[${k}]` : "vec3(0.0)"});
+      vec3 U = sunShade(${k}, p, centred, n, ng, wo, vSunU[${k}]);
       if (dot(U, vec3(1.0)) > 0.0) {   // facing away: no light, no tap
         float v;
         if (uVisMode == 2) v = V${k >> 2}.${"xyzw"[k & 3]}; else v = sunVisibility(${k}, wdx, wdy);
@@ -262,7 +262,8 @@ ${SUN_TERMS}
   gl_FragColor = uLinear == 1 ? vec4(L, 1.0) : vec4(ibrushToneMap(L, uKey, uLogAvg, uSat), 1.0);
 }`;
 
-/** At most this many shadow-mapped suns (web.state.SHADOW_MAP_MAX_LIGHTS); the first MAX_VERTEX_SUNS
+/** At most this many shadow-mapped suns: the atlas's tiles (the server sends at most web.state.SHADOW_MAP_MAX_LIGHTS,
+ * 6, which keeps a lighting change within 2x of the per-vertex draw in software GL); the first MAX_VERTEX_SUNS
  * have a per-vertex U attribute (the fallback where a part's BRDF is unknown). */
 const MAX_SUNS = 16;
 const MAX_VERTEX_SUNS = 4;
